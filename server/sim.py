@@ -1,0 +1,130 @@
+"""The simulated slave side: MuJoCo physics of the cell plus the arms' Pinocchio kinematics.
+
+MuJoCo integrates everything (arms through position servos with gravity compensation, gripper
+fingers through force-limited servos, objects through contacts and friction). Joint positions
+are written directly only by :meth:`Simulation.reset`. Pinocchio gives the gripper arm's TCP pose
+and Jacobian at the measured joint positions.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pinocchio as pin
+from numpy.typing import NDArray
+
+import scenes
+from scenes import Scene
+
+FloatArray = NDArray[np.float64]
+
+
+class Simulation:
+    """One MuJoCo world of a scene; not thread-safe (the loop owns it)."""
+
+    def __init__(self, scene: Scene, seed: int = 0) -> None:
+        self.scene = scene
+        self.model = scene.mj_model
+        self.data = mujoco.MjData(self.model)
+        self.arm = scene.gripper_arm
+        self.pin_data = self.arm.model.createData()
+        self.q_des = np.zeros(6)
+        self.gripper_target_m = 0.08
+        self._geom_quat = np.zeros((self.model.ngeom, 4))
+        body_name = [str(self.model.body(int(self.model.geom_bodyid[g])).name) for g in range(self.model.ngeom)]
+        self.left_finger_geoms = frozenset(g for g in scene.finger_geom_ids if "left" in body_name[g])
+        self.right_finger_geoms = frozenset(scene.finger_geom_ids) - self.left_finger_geoms
+        self.reset(seed)
+
+    # -- state changes -------------------------------------------------------------------
+    def reset(self, seed: int = 0) -> None:
+        """Home keyframe; seed 0 keeps the authored object layout, any other seed re-lays it."""
+        mujoco.mj_resetDataKeyframe(self.model, self.data, self.scene.home_key_id)
+        if seed:
+            scenes.relayout(self.scene, self.data, seed)
+        self.q_des = np.array(self.data.qpos[self.arm.qpos_adr], dtype=float)
+        self.gripper_target_m = float(sum(self.data.qpos[self.scene.finger_qpos_adr]))
+        self.data.ctrl[self.arm.actuator_ids] = self.q_des
+        self.data.ctrl[self.scene.finger_actuator_ids] = self.gripper_target_m / 2
+        cam = self.scene.camera_arm
+        self.data.ctrl[cam.actuator_ids] = self.data.qpos[cam.qpos_adr]
+        mujoco.mj_forward(self.model, self.data)
+        self.update_kinematics()
+
+    def set_joint_target(self, q_des: FloatArray) -> None:
+        """Joint-space servo target of the gripper arm (rad), clipped to the joint limits."""
+        np.clip(q_des, self.arm.q_min, self.arm.q_max, out=self.q_des)
+        self.data.ctrl[self.arm.actuator_ids] = self.q_des
+
+    def set_gripper_width(self, width_m: float) -> None:
+        """Opening target 0..max width (m); the finger servos are force-limited in the MJCF."""
+        w = float(np.clip(width_m, 0.0, self.scene.gripper_max_width_m))
+        self.gripper_target_m = w
+        self.data.ctrl[self.scene.finger_actuator_ids] = w / 2
+
+    def step(self) -> None:
+        mujoco.mj_step(self.model, self.data)
+        self.update_kinematics()
+
+    # -- readings ------------------------------------------------------------------------
+    def update_kinematics(self) -> None:
+        """Pinocchio FK and world-aligned TCP Jacobian at the measured q."""
+        m, d = self.arm.model, self.pin_data
+        q = self.q
+        pin.computeJointJacobians(m, d, q)
+        pin.updateFramePlacement(m, d, self.arm.tcp_frame_id)
+
+    @property
+    def t(self) -> float:
+        return float(self.data.time)
+
+    @property
+    def q(self) -> FloatArray:
+        return np.array(self.data.qpos[self.arm.qpos_adr], dtype=float)
+
+    @property
+    def qdot(self) -> FloatArray:
+        return np.array(self.data.qvel[self.arm.dof_adr], dtype=float)
+
+    def tcp_pose(self) -> tuple[FloatArray, FloatArray]:
+        """(p_s (3,), R_s (3, 3)) of the TCP frame S in W, from Pinocchio at the measured q."""
+        oMf = self.pin_data.oMf[self.arm.tcp_frame_id]
+        return oMf.translation.copy(), oMf.rotation.copy()
+
+    def tcp_jacobian(self) -> FloatArray:
+        """(6, 6) TCP Jacobian, LOCAL_WORLD_ALIGNED: rows [v; ω] in W at the TCP point."""
+        return pin.getFrameJacobian(
+            self.arm.model, self.pin_data, self.arm.tcp_frame_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+        )
+
+    @property
+    def gripper_width_m(self) -> float:
+        return float(sum(self.data.qpos[self.scene.finger_qpos_adr]))
+
+    def object_pose(self, body_id: int) -> tuple[FloatArray, FloatArray]:
+        """(position (3,), wxyz (4,)) of a body in W."""
+        return self.data.xpos[body_id].copy(), self.data.xquat[body_id].copy()
+
+    def geom_poses(self) -> tuple[FloatArray, FloatArray]:
+        """World poses of every geom: (G, 3) positions and (G, 4) wxyz."""
+        xmat = self.data.geom_xmat
+        for g in range(self.model.ngeom):
+            mujoco.mju_mat2Quat(self._geom_quat[g], xmat[g])
+        return self.data.geom_xpos.copy(), self._geom_quat.copy()
+
+    def contacts_between(self, geoms_a: frozenset[int], geoms_b: frozenset[int]) -> bool:
+        """True if any active contact touches one geom of each set."""
+        d = self.data
+        for i in range(d.ncon):
+            c = d.contact[i]
+            g1, g2 = int(c.geom1), int(c.geom2)
+            if (g1 in geoms_a and g2 in geoms_b) or (g2 in geoms_a and g1 in geoms_b):
+                return True
+        return False
+
+    def finger_contacts(self, object_geoms: frozenset[int]) -> tuple[bool, bool]:
+        """Whether the left and the right finger touch the object."""
+        return (
+            self.contacts_between(self.left_finger_geoms, object_geoms),
+            self.contacts_between(self.right_finger_geoms, object_geoms),
+        )
