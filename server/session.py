@@ -14,3 +14,414 @@ Contract used by the API (``server/app.py``) and the page (``webui/``):
 
 Thread safety: every public method may be called from any thread.
 """
+
+from __future__ import annotations
+
+import itertools
+import os
+import threading
+import time
+import uuid
+from collections import deque
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import scenes
+from control import dls, master
+from control.rotations import matrix_to_quat, quat_to_matrix
+from server import protocol as P
+from server.errors import (
+    BadMessage,
+    ControlTaken,
+    EStopEngaged,
+    NotController,
+    UnknownMode,
+    WrongClock,
+)
+from server.loop import CLOCKS, DT, HealthMeter, LoopThread
+from server.metrics import ObjectMonitor, TickRecord, Trial
+from server.modes import MODES, Mode, ModeOutput, TickInput
+from server.sim import Simulation
+from server.snapshot import Pose, Snapshot, TrialStatus, frozen_array
+
+WATCHDOG_S = 0.2  # realtime: controller silence after which the slave holds
+PUBLISH_EVERY_S = 0.004  # wall time between two snapshots while the loop runs on its own
+# Slave joint velocity limits of the Viper s850 (deg/s, ARTE parameters).
+QDOT_MAX = np.radians([250.0, 250.0, 250.0, 375.0, 375.0, 600.0])
+JOINT_MARGIN_RAD = np.radians(0.5)
+
+MOTION = (P.HandPose, P.HandWrench, P.Clutch, P.Gripper, P.Mode, P.Reset, P.TrialStart, P.TrialStop)
+
+
+def default_master_params(p_s: np.ndarray, R_s: np.ndarray) -> master.MasterParams:
+    """The virtual master's workspace covers the cell at scale 1 (table, objects and bin)."""
+    return master.MasterParams(
+        workspace_center_m=(0.55, -0.15, 0.32),
+        workspace_half_extents_m=(0.45, 0.62, 0.42),
+        rest_orientation_wxyz=tuple(matrix_to_quat(R_s).tolist()),  # type: ignore[arg-type]
+        max_tilt_rad=np.radians(150.0),
+    )
+
+
+class Session:
+    """One simulated cell with its master, mode, clock, inbox and published snapshot."""
+
+    def __init__(
+        self,
+        scene: scenes.Scene,
+        *,
+        clock: str = "realtime",
+        seed: int = 0,
+        session_id: str | None = None,
+        data_dir: Path | None = None,
+        mode: str = "teleop",
+    ) -> None:
+        if clock not in CLOCKS:
+            raise BadMessage(f"unknown clock {clock!r}; clocks: {', '.join(CLOCKS)}")
+        if mode not in MODES:
+            raise UnknownMode(f"unknown mode {mode!r}; modes: {', '.join(MODES)}")
+        self.id = session_id or uuid.uuid4().hex[:8]
+        self.scene = scene
+        self.clock = clock
+        self.seed = int(seed)
+        self.data_dir = data_dir if data_dir is not None else Path(os.environ.get("TELEOP_CONSOLE_DATA", "runs"))
+        self.created_wall = time.time()
+        self._lock = threading.RLock()  # guards the simulation state (ticks)
+        self._ctl_lock = threading.Lock()  # guards control ownership
+        self._inbox: deque[P.ClientMessage] = deque()
+        self._clients: set[str] = set()
+        self._client_ids = itertools.count(1)
+        self._controller: str | None = None
+        self._last_cmd_wall = time.monotonic()
+        self.meter = HealthMeter()
+        self._loop: LoopThread | None = None
+        self._last_publish = 0.0
+        self._trial_counter = 0
+        self._trial_seq = 0
+        self._trial_summary: dict[str, Any] | None = None
+        self.trial_summaries: list[dict[str, Any]] = []
+        self.sim = Simulation(scene, seed=self.seed)
+        self.monitor = ObjectMonitor(scene)
+        self._mode_name = mode
+        self._reset_state(self.seed)
+
+    # ------------------------------------------------------------------ lifecycle
+    def start(self) -> None:
+        if self.clock in ("realtime", "fast") and self._loop is None:
+            self.meter.reset_window(self.sim.t)
+            self._loop = LoopThread(self.clock, self._run_ticks, self.meter, self.id)
+            self._loop.start()
+
+    def close(self) -> None:
+        if self._loop is not None:
+            self._loop.stop()
+            self._loop = None
+        with self._lock:
+            if self.trial is not None:
+                self._finish_trial("session_closed")
+
+    # ------------------------------------------------------------------ clients and control
+    def connect(self) -> str:
+        cid = f"c{next(self._client_ids)}"
+        with self._ctl_lock:
+            self._clients.add(cid)
+        return cid
+
+    def disconnect(self, client_id: str) -> None:
+        with self._ctl_lock:
+            self._clients.discard(client_id)
+            if self._controller == client_id:
+                self._controller = None
+
+    @property
+    def controller(self) -> str | None:
+        return self._controller
+
+    def handle(self, client_id: str, msg: P.ClientMessage) -> None:
+        """Apply a control message at once or queue a motion command; raises ConsoleError."""
+        with self._ctl_lock:
+            if client_id not in self._clients:
+                raise NotController(f"client {client_id!r} is not connected to session {self.id!r}")
+            if isinstance(msg, P.TakeControl):
+                if self._controller not in (None, client_id):
+                    raise ControlTaken("another client holds control; it must release it (or disconnect) first")
+                self._controller = client_id
+                self._last_cmd_wall = time.monotonic()
+                return
+            if isinstance(msg, P.ReleaseControl):
+                if self._controller != client_id:
+                    raise NotController("release_control from a client that does not hold control")
+                self._controller = None
+                return
+            if isinstance(msg, P.Ping):
+                if self._controller == client_id:
+                    self._last_cmd_wall = time.monotonic()
+                return
+            if isinstance(msg, P.EStop):
+                # anyone may engage the emergency stop; only the controller may release it
+                if not msg.engaged and self._controller != client_id:
+                    raise NotController("only the controlling client may release the emergency stop")
+                if self._controller == client_id:
+                    self._last_cmd_wall = time.monotonic()
+                self._inbox.append(msg)
+                return
+            if isinstance(msg, (P.Subscribe, P.Step)):
+                if isinstance(msg, P.Step) and self.clock != "lockstep":
+                    raise WrongClock(f"step is only allowed in a lockstep session; this one is {self.clock!r}")
+                return  # transport-level messages: the API layer acts on them
+            if not isinstance(msg, MOTION):
+                raise BadMessage(f"unsupported message type {getattr(msg, 'type', type(msg).__name__)!r}")
+            if self._controller != client_id:
+                raise NotController(f"{msg.type}: this client does not hold control (send take_control first)")
+            if isinstance(msg, P.Mode) and msg.mode not in MODES:
+                raise UnknownMode(f"unknown mode {msg.mode!r}; modes: {', '.join(MODES)}")
+            if isinstance(msg, P.Gripper) and self._estop:
+                raise EStopEngaged("gripper command rejected: the emergency stop is engaged")
+            if isinstance(msg, P.TrialStart) and msg.task not in ("cube", "all"):
+                raise BadMessage(f"unknown task {msg.task!r}; tasks: cube, all")
+            self._last_cmd_wall = time.monotonic()
+            self._inbox.append(msg)
+
+    # ------------------------------------------------------------------ stepping
+    def step(self, client_id: str | None, n: int) -> Snapshot:
+        """Lockstep: apply the queued commands, advance ``n`` ticks, return the last snapshot."""
+        if self.clock != "lockstep":
+            raise WrongClock(f"step is only allowed in a lockstep session; this one is {self.clock!r}")
+        if not isinstance(n, int) or not 1 <= n <= 100_000:
+            raise BadMessage("step n must be an integer in 1..100000")
+        with self._lock:
+            for _ in range(n):
+                self._tick()
+            self._publish()
+            return self._snapshot
+
+    def snapshot(self) -> Snapshot:
+        return self._snapshot
+
+    def _run_ticks(self, n: int) -> None:
+        with self._lock:
+            for _ in range(n):
+                self._tick()
+            self.meter.window(self.sim.t)
+            now = time.perf_counter()
+            if now - self._last_publish >= PUBLISH_EVERY_S:
+                self._publish()
+                self._last_publish = now
+
+    # ------------------------------------------------------------------ state
+    def _reset_state(self, seed: int) -> None:
+        """Scene reset: home pose, objects laid by ``seed``; the mode and the e-stop are kept."""
+        self.sim.reset(seed)
+        self.seed = seed
+        p_s, R_s = self.sim.tcp_pose()
+        self.master_params = default_master_params(p_s, R_s)
+        self.master_state = master.MasterState(p=p_s.copy(), R=R_s.copy(), v=np.zeros(6))
+        self.hand_p, self.hand_R = p_s.copy(), R_s.copy()
+        self.hand_wrench_override: np.ndarray | None = None
+        self.tau_h = np.zeros(6)
+        self.tau_prev = np.zeros(6)
+        self._clutch = False
+        self._estop = getattr(self, "_estop", False)
+        self.tick = 0
+        self.trial: Trial | None = None
+        self.mode: Mode = MODES[self._mode_name](self.scene)
+        self._inp = self._tick_input(decoupled=True)
+        self.mode.reset(self._inp)
+        self._out: ModeOutput = self.mode.update(self._inp)
+        self.tau_prev = self._out.tau
+        self._hold = False
+        self._publish()
+
+    def _tick_input(self, decoupled: bool) -> TickInput:
+        sim = self.sim
+        p_s, R_s = sim.tcp_pose()
+        ms = self.master_state
+        return TickInput(
+            t=sim.t,
+            dt=DT,
+            q=sim.q,
+            p_s=p_s,
+            R_s=R_s,
+            J=sim.tcp_jacobian(),
+            p_m=ms.p,
+            R_m=ms.R,
+            v_m=ms.v,
+            R_hand=self.hand_R,
+            decoupled=decoupled,
+            pin_model=sim.arm.model,
+            pin_data=sim.pin_data,
+            frame_id=sim.arm.tcp_frame_id,
+        )
+
+    def _apply(self, msg: P.ClientMessage) -> None:
+        if isinstance(msg, P.HandPose):
+            self.hand_p = np.array(msg.position, dtype=float)
+            self.hand_R = quat_to_matrix(np.asarray(msg.wxyz, dtype=float) / np.linalg.norm(msg.wxyz))
+            self.hand_wrench_override = None
+        elif isinstance(msg, P.HandWrench):
+            self.hand_wrench_override = np.array([*msg.force, *msg.torque], dtype=float)
+        elif isinstance(msg, P.Clutch):
+            self._clutch = bool(msg.engaged)
+        elif isinstance(msg, P.Gripper):
+            if not self._estop:
+                w = msg.width_m if msg.width_m is not None else (0.0 if msg.command == "close" else 1.0)
+                self.sim.set_gripper_width(w)
+        elif isinstance(msg, P.EStop):
+            self._estop = bool(msg.engaged)
+        elif isinstance(msg, P.Mode):
+            if msg.mode != self._mode_name:
+                self._mode_name = msg.mode
+                self.mode = MODES[msg.mode](self.scene)
+                self.mode.reset(self._tick_input(decoupled=True))
+        elif isinstance(msg, P.Reset):
+            if self.trial is not None:
+                self._finish_trial("reset")
+            self._reset_state(self.seed if msg.seed is None else msg.seed)
+        elif isinstance(msg, P.TrialStart):
+            if self.trial is not None:
+                self._finish_trial("restarted")
+            self._start_trial(msg.task)
+        elif isinstance(msg, P.TrialStop):
+            if self.trial is not None:
+                self._finish_trial("stopped")
+
+    def _tick(self) -> None:
+        t_start = time.perf_counter()
+        while self._inbox:
+            self._apply(self._inbox.popleft())
+        sim = self.sim
+        hold = self.clock == "realtime" and self._controller is not None and (
+            time.monotonic() - self._last_cmd_wall > WATCHDOG_S
+        )
+        self._hold = hold
+        decoupled = self._clutch or self._estop or hold or self._controller is None
+        # 1) the master: hand → τ_h, integrate with last tick's feedback
+        if self.hand_wrench_override is not None:
+            tau_h = self.hand_wrench_override
+        else:
+            tau_h = master.hand_wrench(self.master_params, self.master_state, self.hand_p, self.hand_R)
+        self.tau_h = tau_h
+        self.master_state = master.step(self.master_params, self.master_state, self.tau_prev, tau_h, DT)
+        # 2) the mode: slave twist and next feedback
+        inp = self._tick_input(decoupled)
+        out = self.mode.update(inp)
+        n_slow = self.mode.slow_every_n_ticks
+        if n_slow and self.tick % n_slow == 0:
+            self.mode.slow_update(inp)
+        self._inp, self._out = inp, out
+        self.tau_prev = out.tau
+        # 3) slave: twist → joint velocities (damped least squares) → joint servo targets
+        if not decoupled:
+            qdot = dls.dls_joint_velocity(inp.J, out.v_s)
+            qdot = dls.limit_joint_velocity(
+                sim.q_des, qdot, sim.arm.q_min, sim.arm.q_max, DT, JOINT_MARGIN_RAD, QDOT_MAX
+            )
+            sim.set_joint_target(sim.q_des + qdot * DT)
+        sim.step()
+        self.tick += 1
+        # 4) record
+        if self.trial is not None:
+            p_s, R_s = sim.tcp_pose()
+            grasped, lifted, in_bin = self.monitor.observe(sim)
+            rec = TickRecord(
+                t=sim.t, p_s=p_s, R_s=R_s, q=sim.q, p_m=self.master_state.p, f_h=tau_h[:3], tau=out.tau,
+                H=out.H, gripper_width_m=sim.gripper_width_m, clutch=self._clutch, dt=DT,
+            )
+            self.trial.update(rec, grasped, lifted, in_bin)
+            if self.trial.success:
+                self._finish_trial("success")
+        self.meter.record(time.perf_counter() - t_start)
+
+    # ------------------------------------------------------------------ trials
+    def _start_trial(self, task: str) -> None:
+        self._trial_counter += 1
+        p_s, R_s = self.sim.tcp_pose()
+        first = TickRecord(
+            t=self.sim.t, p_s=p_s, R_s=R_s, q=self.sim.q, p_m=self.master_state.p, f_h=self.tau_h[:3],
+            tau=self.tau_prev, H=self._out.H, gripper_width_m=self.sim.gripper_width_m, clutch=self._clutch, dt=DT,
+        )
+        out_dir = self.data_dir / f"session_{self.id}" / f"trial_{self._trial_counter:03d}"
+        self.trial = Trial(self.scene, task, self._trial_counter, out_dir, first)
+
+    def _finish_trial(self, reason: str) -> None:
+        assert self.trial is not None
+        summary = self.trial.finish(self.sim.t, reason)
+        summary["session"] = self.id
+        summary["mode"] = self._mode_name
+        summary["seed"] = self.seed
+        self.trial = None
+        self.trial_summaries.append(summary)
+        self._trial_summary = summary
+        self._trial_seq += 1
+
+    # ------------------------------------------------------------------ snapshots
+    def _publish(self) -> None:
+        sim = self.sim
+        p_s, R_s = sim.tcp_pose()
+        out = self._out
+        ms = self.master_state
+        geom_xpos, geom_wxyz = sim.geom_poses()
+        objects = {}
+        for o in self.scene.objects:
+            pos, quat = sim.object_pose(o.body_id)
+            objects[o.name] = Pose(frozen_array(pos), frozen_array(quat))
+        trial = self.trial
+        if trial is not None:
+            status = TrialStatus(
+                active=True,
+                task=trial.task,
+                elapsed_s=trial.elapsed(sim.t),
+                started=trial.t_motion is not None,
+                grasped=tuple(sorted(trial.grasped)),
+                in_bin=tuple(sorted(trial.in_bin)),
+            )
+        else:
+            status = TrialStatus()
+        self._snapshot = Snapshot(
+            tick=self.tick,
+            t=sim.t,
+            clock=self.clock,
+            mode=self._mode_name,
+            q=frozen_array(sim.q),
+            slave=Pose(frozen_array(p_s), frozen_array(matrix_to_quat(R_s))),
+            master=Pose(frozen_array(ms.p), frozen_array(matrix_to_quat(ms.R))),
+            hand=Pose(frozen_array(self.hand_p), frozen_array(matrix_to_quat(self.hand_R))),
+            H=float(out.H),
+            H_terms=dict(out.H_terms),
+            tau_c=frozen_array(out.tau_c),
+            tau=frozen_array(master.saturate_wrench(out.tau, self.master_params.max_force_N, self.master_params.max_torque_Nm)),
+            vibration=frozen_array(out.vibration),
+            gripper_width_m=sim.gripper_width_m,
+            clutch=self._clutch,
+            estop=self._estop,
+            controller=self._controller,
+            watchdog_hold=self._hold,
+            trial=status,
+            health=self.meter.health(),
+            geom_xpos=frozen_array(geom_xpos),
+            geom_wxyz=frozen_array(geom_wxyz),
+            objects=objects,
+            extras={"tau_h": self.tau_h.tolist(), "overruns": self.meter.overruns},
+            trial_seq=self._trial_seq,
+            trial_summary=self._trial_summary,
+        )
+
+    def summary(self) -> dict[str, Any]:
+        snap = self._snapshot
+        return {
+            "id": self.id,
+            "scene": self.scene.name,
+            "clock": self.clock,
+            "seed": self.seed,
+            "mode": snap.mode,
+            "tick": snap.tick,
+            "t": snap.t,
+            "clients": len(self._clients),
+            "controlled": self._controller is not None,
+            "health": snap.health.to_wire(),
+            "loop_alive": self._loop.alive if self._loop is not None else None,
+            "trials": len(self.trial_summaries),
+        }
+

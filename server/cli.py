@@ -1,0 +1,88 @@
+"""``teleop-console``: the composition root, the one module that imports both server and webui.
+
+``teleop-console serve [--scene NAME] [--host 127.0.0.1] [--ui-port 8080] [--api-port 8000]
+[--clock realtime|fast|lockstep] [--headless] [--token T] [--seed N]`` creates the session
+``default`` and serves the API (uvicorn) and, unless ``--headless``, the viser page.
+Binding to anything but loopback needs a token (``--token`` or ``TELEOP_CONSOLE_TOKEN``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+import scenes
+from server.loop import CLOCKS
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="teleop-console", description=__doc__.split("\n\n")[0])
+    sub = p.add_subparsers(dest="command", required=True)
+    s = sub.add_parser("serve", help="start the API and the page on one session 'default'")
+    s.add_argument("--scene", default="romans_cell", help=f"scene name ({', '.join(scenes.names())})")
+    s.add_argument("--host", default="127.0.0.1")
+    s.add_argument("--ui-port", type=int, default=8080)
+    s.add_argument("--api-port", type=int, default=8000)
+    s.add_argument("--clock", default="realtime", choices=CLOCKS)
+    s.add_argument("--seed", type=int, default=0, help="object layout seed (0: the authored layout)")
+    s.add_argument("--headless", action="store_true", help="no viser page, API only")
+    s.add_argument("--token", default=None, help="access token (env TELEOP_CONSOLE_TOKEN)")
+    s.add_argument("--data-dir", type=Path, default=None, help="where trials are recorded (default ./runs)")
+    sub.add_parser("scenes", help="list the scenes")
+    return p
+
+
+def serve(args: argparse.Namespace) -> int:
+    import uvicorn
+
+    from server.app import create_app, require_token_for_host
+    from server.errors import ConsoleError
+    from server.sessions import SessionManager
+
+    if args.scene not in scenes.names():
+        print(f"teleop-console: unknown scene {args.scene!r}; scenes: {', '.join(scenes.names())}", file=sys.stderr)
+        return 2
+    try:
+        token = require_token_for_host(args.host, args.token or os.environ.get("TELEOP_CONSOLE_TOKEN"))
+    except ConsoleError as e:
+        print(f"teleop-console: {e.message}", file=sys.stderr)
+        return 2
+    manager = SessionManager(data_dir=args.data_dir)
+    session = manager.create(args.scene, args.clock, args.seed, session_id="default")
+    ui = None
+    if not args.headless:
+        from webui.console import ConsoleUI
+
+        ui = ConsoleUI(session, host=args.host, port=args.ui_port, token=token)
+    app = create_app(manager, token=token)
+    config = uvicorn.Config(app, host=args.host, port=args.api_port, log_level="warning", ws="websockets")
+    server = uvicorn.Server(config)
+    host_shown = "127.0.0.1" if args.host in ("0.0.0.0", "::") else args.host
+    q = f"?token={token}" if token else ""
+    if ui is not None:
+        ui.start()
+        print(f"teleop-console: page  http://{host_shown}:{args.ui_port}/{q}", flush=True)
+    print(f"teleop-console: API   http://{host_shown}:{args.api_port}/  (websocket /ws/default)", flush=True)
+    print(f"teleop-console: session 'default', scene {args.scene}, clock {args.clock}. Ctrl-C stops.", flush=True)
+    try:
+        server.run()
+    finally:
+        if ui is not None:
+            ui.stop()
+        manager.stop()
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.command == "scenes":
+        for n in scenes.names():
+            print(f"{n}: {scenes.SPECS[n].description}")
+        return 0
+    return serve(args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

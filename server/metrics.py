@@ -1,0 +1,224 @@
+"""Trials and their metrics (seed 001 §4.3.3 / §4.4.3).
+
+A trial is picking objects and releasing them in the bin. From the simulation each tick:
+
+- *grasped*: both fingers touch the object;
+- *lifted*: grasped and the object's body origin (on its bottom face) 1 cm or more above the table;
+- *in bin*: the object's centre of mass is inside the bin region and it is not grasped.
+
+Per trial: success (every task object in the bin), completion time (from the first slave motion,
+i.e. the TCP 2 mm or 1° away from its pose at trial start, to the last release in the bin),
+linear path length Σ‖Δp_s‖ and angular motion Σ‖log(R_k R_{k-1}ᵀ)‖ of the end-effector,
+mean and peak operator force ‖f_h‖ (the hand's force on the master handle), time spent
+clutched. The per-tick time series is streamed to disk in chunks of ``CHUNK_TICKS`` rows
+(``.npy`` files plus ``columns.json``); only one chunk is ever held in memory.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from control.rotations import log_so3
+from scenes import Scene
+
+FloatArray = NDArray[np.float64]
+
+TASKS = {"cube": ("wooden_cube",), "all": None}  # None: every object of the scene
+CHUNK_TICKS = 2000
+COLUMNS = (
+    ["t", "p_s_x", "p_s_y", "p_s_z"]
+    + [f"q{i}" for i in range(1, 7)]
+    + ["p_m_x", "p_m_y", "p_m_z", "f_h_x", "f_h_y", "f_h_z"]
+    + [f"tau_{i}" for i in range(6)]
+    + ["H", "gripper_width_m", "clutch"]
+)
+
+
+@dataclass(frozen=True)
+class TickRecord:
+    """What the recorder needs from one tick (world frame, SI)."""
+
+    t: float
+    p_s: FloatArray  # (3,)
+    R_s: FloatArray  # (3, 3)
+    q: FloatArray  # (6,)
+    p_m: FloatArray  # (3,)
+    f_h: FloatArray  # (3,) operator's force on the handle
+    tau: FloatArray  # (6,) feedback wrench
+    H: float
+    gripper_width_m: float
+    clutch: bool
+    dt: float
+
+
+class ChunkWriter:
+    """Appends rows to ``dir/chunk_NNNNN.npy`` files, ``rows_per_chunk`` rows each."""
+
+    def __init__(self, directory: Path, columns: list[str], rows_per_chunk: int = CHUNK_TICKS) -> None:
+        self.dir = directory
+        self.dir.mkdir(parents=True, exist_ok=True)
+        (self.dir / "columns.json").write_text(json.dumps(columns))
+        self.buf = np.zeros((rows_per_chunk, len(columns)))
+        self.n = 0
+        self.chunks = 0
+        self.rows = 0
+
+    def append(self, row: FloatArray) -> None:
+        self.buf[self.n] = row
+        self.n += 1
+        self.rows += 1
+        if self.n == len(self.buf):
+            self.flush()
+
+    def flush(self) -> None:
+        if self.n:
+            np.save(self.dir / f"chunk_{self.chunks:05d}.npy", self.buf[: self.n])
+            self.chunks += 1
+            self.n = 0
+
+
+def read_series(directory: Path) -> dict[str, FloatArray]:
+    """Load a trial's time series back (concatenating its chunks)."""
+    cols = json.loads((directory / "columns.json").read_text())
+    parts = [np.load(p) for p in sorted(directory.glob("chunk_*.npy"))]
+    data = np.concatenate(parts) if parts else np.zeros((0, len(cols)))
+    return {c: data[:, i] for i, c in enumerate(cols)}
+
+
+class Trial:
+    """One running trial; fed every tick by the session."""
+
+    def __init__(self, scene: Scene, task: str, index: int, out_dir: Path | None, first: TickRecord) -> None:
+        if task not in TASKS:
+            raise ValueError(f"unknown task {task!r}; tasks: {sorted(TASKS)}")
+        names = TASKS[task] or tuple(o.name for o in scene.objects)
+        self.task = task
+        self.index = index
+        self.objects = [scene.object(n) for n in names]
+        self.t_start = first.t
+        self.p0, self.R0 = first.p_s.copy(), first.R_s.copy()
+        self.prev_p, self.prev_R = first.p_s.copy(), first.R_s.copy()
+        self.t_motion: float | None = None
+        self.t_last_release: float | None = None
+        self.path_m = 0.0
+        self.angle_rad = 0.0
+        self.force_sum = 0.0
+        self.force_peak = 0.0
+        self.ticks = 0
+        self.clutched_s = 0.0
+        self.grasped: set[str] = set()
+        self.lifted: set[str] = set()
+        self.in_bin: set[str] = set()
+        self.ever_grasped: set[str] = set()
+        self.wall_start = time.time()
+        self.writer = ChunkWriter(out_dir, list(COLUMNS)) if out_dir is not None else None
+        self.out_dir = out_dir
+
+    def update(self, rec: TickRecord, grasped: set[str], lifted: set[str], in_bin: set[str]) -> None:
+        dp = float(np.linalg.norm(rec.p_s - self.prev_p))
+        dth = float(np.linalg.norm(log_so3(rec.R_s @ self.prev_R.T)))
+        if self.t_motion is None:
+            moved = np.linalg.norm(rec.p_s - self.p0) > 2e-3 or np.linalg.norm(log_so3(rec.R_s @ self.R0.T)) > np.radians(1)
+            if moved:
+                self.t_motion = rec.t
+        if self.t_motion is not None:
+            self.path_m += dp
+            self.angle_rad += dth
+        self.prev_p, self.prev_R = rec.p_s.copy(), rec.R_s.copy()
+        f = float(np.linalg.norm(rec.f_h))
+        self.force_sum += f
+        self.force_peak = max(self.force_peak, f)
+        self.ticks += 1
+        if rec.clutch:
+            self.clutched_s += rec.dt
+        task_names = {o.name for o in self.objects}
+        newly_in = (in_bin & task_names) - self.in_bin
+        if newly_in:
+            self.t_last_release = rec.t
+        self.grasped = grasped & task_names
+        self.lifted |= lifted & task_names
+        self.ever_grasped |= self.grasped
+        self.in_bin = in_bin & task_names
+        if self.writer is not None:
+            row = np.concatenate(
+                (
+                    [rec.t],
+                    rec.p_s,
+                    rec.q,
+                    rec.p_m,
+                    rec.f_h,
+                    rec.tau,
+                    [rec.H, rec.gripper_width_m, float(rec.clutch)],
+                )
+            )
+            self.writer.append(row)
+
+    @property
+    def success(self) -> bool:
+        return len(self.in_bin) == len(self.objects)
+
+    def elapsed(self, t: float) -> float:
+        return t - self.t_start
+
+    def finish(self, t: float, reason: str) -> dict[str, Any]:
+        if self.writer is not None:
+            self.writer.flush()
+        start = self.t_motion if self.t_motion is not None else self.t_start
+        end = self.t_last_release if (self.success and self.t_last_release is not None) else t
+        summary: dict[str, Any] = {
+            "index": self.index,
+            "task": self.task,
+            "objects": [o.name for o in self.objects],
+            "success": self.success,
+            "reason": reason,
+            "completion_time_s": float(end - start),
+            "t_first_motion_s": None if self.t_motion is None else float(self.t_motion),
+            "t_last_release_s": None if self.t_last_release is None else float(self.t_last_release),
+            "linear_path_m": self.path_m,
+            "angular_motion_rad": self.angle_rad,
+            "mean_operator_force_N": self.force_sum / max(self.ticks, 1),
+            "peak_operator_force_N": self.force_peak,
+            "clutched_s": self.clutched_s,
+            "ticks": self.ticks,
+            "in_bin": sorted(self.in_bin),
+            "lifted": sorted(self.lifted),
+            "series_dir": None if self.out_dir is None else str(self.out_dir),
+        }
+        if self.out_dir is not None:
+            (self.out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+        return summary
+
+
+class ObjectMonitor:
+    """Grasped / lifted / in-bin detection from the simulation."""
+
+    def __init__(self, scene: Scene) -> None:
+        mj = scene.mj_model
+        self.scene = scene
+        self.geoms = {o.name: frozenset(o.geom_ids) for o in scene.objects}
+        self.bin_site = scene.bin_site_id
+        self.bin_half = np.array(mj.site_size[scene.bin_site_id])
+
+    def observe(self, sim: Any) -> tuple[set[str], set[str], set[str]]:
+        d = sim.data
+        grasped, lifted, in_bin = set(), set(), set()
+        centre = d.site_xpos[self.bin_site]
+        R = d.site_xmat[self.bin_site].reshape(3, 3)
+        for o in self.scene.objects:
+            left, right = sim.finger_contacts(self.geoms[o.name])
+            g = left and right
+            if g:
+                grasped.add(o.name)
+                if d.xpos[o.body_id][2] > 0.01:  # body origins lie on the objects' bottom faces
+                    lifted.add(o.name)
+            local = R.T @ (d.xipos[o.body_id] - centre)  # centre of mass
+            if not g and np.all(np.abs(local) <= self.bin_half):
+                in_bin.add(o.name)
+        return grasped, lifted, in_bin

@@ -1,0 +1,15 @@
+"""Modes of the console (``shared/DESIGN.md``): one interface, one file each.
+
+``MODES`` maps a mode name to its class; ``MODE_NAMES`` is the tuple of valid names (the wire
+protocol checks ``mode`` messages against it). Later modes register here.
+"""
+
+from __future__ import annotations
+
+from server.modes.base import Mode, ModeOutput, TickInput
+from server.modes.teleop import TeleopMode
+
+MODES: dict[str, type[Mode]] = {TeleopMode.name: TeleopMode}
+MODE_NAMES: tuple[str, ...] = tuple(MODES)
+
+__all__ = ["MODES", "MODE_NAMES", "Mode", "ModeOutput", "TickInput", "TeleopMode"]

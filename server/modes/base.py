@@ -1,0 +1,90 @@
+"""The mode interface: one Mode turns master state into a slave command and the next feedback.
+
+A mode is called once per 1 ms tick by the session with a :class:`TickInput` and returns a
+:class:`ModeOutput`. It may only call ``control/`` functions for its maths. Slow work (trajectory
+correctors, camera control, learning updates) goes in :meth:`Mode.slow_update`, which the loop
+calls every ``slow_every_n_ticks`` ticks: synchronously in ``fast`` and ``lockstep`` (so that a
+seed and a command sequence give the same states) and on a worker in ``realtime``.
+
+Frames: every twist and wrench here is in the world frame W, ordered [linear; angular].
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import numpy as np
+import pinocchio as pin
+from numpy.typing import NDArray
+
+from scenes import Scene
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class TickInput:
+    """What a mode sees at one tick (all world frame, SI units)."""
+
+    t: float  # simulated time, s
+    dt: float  # tick period, s
+    q: FloatArray  # (6,) measured joint positions of the gripper arm, rad
+    p_s: FloatArray  # (3,) TCP position
+    R_s: FloatArray  # (3, 3) TCP orientation
+    J: FloatArray  # (6, 6) TCP Jacobian, LOCAL_WORLD_ALIGNED, rows [v; ω]
+    p_m: FloatArray  # (3,) master handle position
+    R_m: FloatArray  # (3, 3) master handle orientation
+    v_m: FloatArray  # (6,) master handle twist [ṗ_m; ω_m]
+    R_hand: FloatArray  # (3, 3) operator hand orientation (for directional vibration)
+    decoupled: bool  # clutch engaged, e-stop, watchdog hold or nobody in control
+    pin_model: pin.Model
+    pin_data: pin.Data  # scratch data of the gripper arm (kinematics already at q)
+    frame_id: int  # TCP frame of the gripper arm
+
+
+@dataclass(frozen=True)
+class ModeOutput:
+    """A mode's answer: the slave twist and the feedback on the master for the next tick."""
+
+    v_s: FloatArray  # (6,) commanded slave twist in W
+    tau: FloatArray  # (6,) total feedback wrench on the master in W (before device saturation)
+    tau_c: FloatArray  # (6,) constraint cue part of tau
+    H: float
+    H_terms: dict[str, float]
+    vibration: FloatArray  # (4,) bracelet levels 0..1
+    extras: dict[str, Any] = field(default_factory=dict)
+
+
+class Mode(ABC):
+    """Base of every mode; subclasses set ``name`` and implement :meth:`update`."""
+
+    name: ClassVar[str]
+    seed_ref: ClassVar[str] = ""
+    slow_every_n_ticks: ClassVar[int] = 0  # 0: no slow work
+
+    def __init__(self, scene: Scene) -> None:
+        self.scene = scene
+
+    @abstractmethod
+    def reset(self, inp: TickInput) -> None:
+        """Start (or restart) the mode from the current master and slave state."""
+
+    @abstractmethod
+    def update(self, inp: TickInput) -> ModeOutput:
+        """One tick."""
+
+    def slow_update(self, inp: TickInput) -> None:  # noqa: B027 - optional hook
+        """Slow work every ``slow_every_n_ticks`` ticks (default: none)."""
+
+    def tune(self, params: dict[str, float]) -> None:
+        """Live parameter changes (later modes); the default mode has none."""
+        if params:
+            from server.errors import BadMessage
+
+            raise BadMessage(f"mode {self.name!r} has no tunable parameters; got {sorted(params)}")
+
+
+ZERO6 = np.zeros(6)
+ZERO6.setflags(write=False)

@@ -1,0 +1,62 @@
+"""Mode ``teleop``: condition T of seed 001 (§4.3.1.1).
+
+The operator commands all six DoF of the gripper through the master/slave coupling of eq. 3
+(``control.coupling``) and feels only the constraint cues: eq. 19 with the damping sign
+corrected (``docs/conventions.md``)::
+
+    τ = τ_c − B v_m,    τ_c = −ν_c (∂H/∂q J†)ᵀ   (eq. 9),    τ_v = ν_v ‖τ_c‖   (eq. 10)
+
+with H the joint-limit + singularity cost of eq. 4-6 (``control.constraints``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from control import constraints, coupling
+from scenes import Scene
+from server.modes.base import Mode, ModeOutput, TickInput
+
+
+class TeleopMode(Mode):
+    name = "teleop"
+    seed_ref = "seed 001 §4.3.1.1, eq. 3, 4-10, 19"
+
+    def __init__(
+        self,
+        scene: Scene,
+        *,
+        coupling_params: coupling.CouplingParams | None = None,
+        constraint_params: constraints.ConstraintParams | None = None,
+        damping_B: tuple[float, float] = (4.0, 0.04),
+    ) -> None:
+        super().__init__(scene)
+        arm = scene.gripper_arm
+        self.coupling_params = coupling_params or coupling.CouplingParams()
+        base = constraint_params or constraints.ConstraintParams()
+        self.constraint_params = replace(base, q_min_rad=tuple(arm.q_min), q_max_rad=tuple(arm.q_max))
+        # B: translational N·s/m and rotational N·m·s/rad damping of eq. 19 (applied as −B v_m).
+        self.B = np.array([damping_B[0]] * 3 + [damping_B[1]] * 3)
+        self.anchor: coupling.CouplingAnchor | None = None
+        self._was_decoupled = True
+
+    def reset(self, inp: TickInput) -> None:
+        self.anchor = coupling.anchor(inp.p_m, inp.R_m, inp.p_s, inp.R_s)
+        self._was_decoupled = inp.decoupled
+
+    def update(self, inp: TickInput) -> ModeOutput:
+        ev = constraints.constraint_cost(self.constraint_params, inp.pin_model, inp.pin_data, inp.q, inp.frame_id)
+        tau_c = constraints.constraint_cue(self.constraint_params, ev.dH_dq, ev.J)
+        vib = constraints.vibration_levels(self.constraint_params, tau_c, inp.R_hand)
+        tau = tau_c - self.B * inp.v_m
+        if inp.decoupled or self.anchor is None:
+            v_s = np.zeros(6)
+        else:
+            if self._was_decoupled:
+                # clutch released / control resumed: re-anchor so that the slave does not jump
+                self.anchor = coupling.anchor(inp.p_m, inp.R_m, inp.p_s, inp.R_s)
+            v_s = coupling.slave_twist(self.coupling_params, self.anchor, inp.p_m, inp.R_m, inp.v_m, inp.p_s, inp.R_s)
+        self._was_decoupled = inp.decoupled
+        return ModeOutput(v_s=v_s, tau=tau, tau_c=tau_c, H=float(ev.H), H_terms=dict(ev.H_terms), vibration=vib)
