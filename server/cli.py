@@ -57,7 +57,7 @@ def serve(args: argparse.Namespace) -> int:
 
         ui = ConsoleUI(session, host=args.host, port=args.ui_port, token=token)
     app = create_app(manager, token=token)
-    config = uvicorn.Config(app, host=args.host, port=args.api_port, log_level="warning", ws="websockets")
+    config = uvicorn.Config(app, host=args.host, port=args.api_port, log_level="warning", ws="websockets-sansio")
     server = uvicorn.Server(config)
     host_shown = "127.0.0.1" if args.host in ("0.0.0.0", "::") else args.host
     q = f"?token={token}" if token else ""

@@ -1,0 +1,549 @@
+"""The FastAPI application: REST for sessions, one websocket per client (``docs/protocol.md``).
+
+Thin by design: handlers parse, enqueue commands into a ``Session`` and read its latest
+immutable ``Snapshot``. The one blocking call, ``Session.step`` (lockstep), runs in a worker
+thread; manager calls that may load a scene or join a thread run there too.
+
+The ``SessionManager`` (``server/sessions.py``) and ``Session`` (``server/session.py``) are
+used through the small protocols below.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import builtins
+import contextlib
+import hmac
+import ipaddress
+import json
+import logging
+import math
+import os
+import time
+from collections.abc import AsyncIterator, Collection, Mapping
+from typing import Any, Protocol
+from urllib.parse import urlsplit
+
+from fastapi import FastAPI, Request, WebSocket
+from fastapi.responses import JSONResponse
+from starlette.concurrency import run_in_threadpool
+from starlette.websockets import WebSocketDisconnect
+
+from server.errors import (
+    ConsoleError,
+    FrameTooLarge,
+    RateLimited,
+    Unauthorized,
+    UnknownSession,
+    WrongClock,
+)
+from server.protocol import (
+    ACKED_TYPES,
+    PROTOCOL_VERSION,
+    CreateSessionRequest,
+    GetState,
+    Ping,
+    Step,
+    Subscribe,
+    decode_json,
+    message_type_of,
+    parse_create_request,
+    validate_client_message,
+)
+from server.snapshot import Snapshot
+
+logger = logging.getLogger(__name__)
+
+TOKEN_ENV = "TELEOP_CONSOLE_TOKEN"
+MAX_FRAME_BYTES = 64 * 1024
+MAX_MESSAGES_PER_S = 1000.0
+CLOSE_UNAUTHORIZED = 4401
+CLOSE_UNKNOWN_SESSION = 4404
+
+_HTTP_STATUS = {"unauthorized": 401, "unknown_session": 404, "internal": 500}
+
+
+class SessionLike(Protocol):
+    """What the app uses of ``server.session.Session``."""
+
+    @property
+    def id(self) -> str: ...
+    @property
+    def clock(self) -> str: ...
+    def connect(self) -> str: ...
+    def disconnect(self, client_id: str) -> None: ...
+    def handle(self, client_id: str, msg: Any) -> None: ...
+    def step(self, client_id: str, n: int) -> Snapshot: ...
+    def snapshot(self) -> Snapshot: ...
+    def summary(self) -> dict[str, Any]: ...
+
+
+class SessionManagerLike(Protocol):
+    """What the app uses of ``server.sessions.SessionManager``."""
+
+    def create(self, scene: str = ..., clock: str = ..., seed: int = ...) -> SessionLike: ...
+    def get(self, session_id: str) -> SessionLike: ...
+    def list(self) -> builtins.list[dict[str, Any]]: ...
+    def delete(self, session_id: str) -> None: ...
+    def scenes(self) -> builtins.list[str]: ...
+    def start(self) -> None: ...
+    def stop(self) -> None: ...
+
+
+# --------------------------------------------------------------------------------------
+# Tokens and origins
+# --------------------------------------------------------------------------------------
+
+
+class TokenRequired(Unauthorized):
+    """Binding a non-loopback address without a token."""
+
+
+def is_loopback(host: str) -> bool:
+    """True for ``localhost``, 127.0.0.0/8 and ::1 (brackets allowed)."""
+    name = host.strip().strip("[]").rstrip(".").lower()
+    if name == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(name).is_loopback
+    except ValueError:
+        return False
+
+
+def require_token_for_host(host: str, token: str | None) -> str | None:
+    """The token to use when serving on ``host``: ``token``, else ``$TELEOP_CONSOLE_TOKEN``.
+
+    Raises:
+        TokenRequired: ``host`` is not loopback (127.0.0.0/8, ::1, localhost) and no token
+            was given: anyone on the network could otherwise drive the robot cell.
+    """
+    effective = token or os.environ.get(TOKEN_ENV) or None
+    if effective is None and not is_loopback(host):
+        raise TokenRequired(
+            f"serving on {host!r}, which is not a loopback address, needs a token: pass "
+            f"--token or set {TOKEN_ENV}, or bind 127.0.0.1 / ::1 / localhost"
+        )
+    return effective
+
+
+def _token_ok(token: str | None, headers: Mapping[str, str], query: Mapping[str, str]) -> bool:
+    if token is None:
+        return True
+    expected = token.encode()
+    auth = headers.get("authorization", "")
+    scheme, _, value = auth.partition(" ")
+    if scheme.lower() == "bearer" and hmac.compare_digest(value.strip().encode(), expected):
+        return True
+    given = query.get("token")
+    return given is not None and hmac.compare_digest(given.encode(), expected)
+
+
+def _origin_ok(headers: Mapping[str, str], allowed: Collection[str]) -> bool:
+    """Refuse browser requests from other sites (no ``Origin`` = not a browser = fine)."""
+    origin = headers.get("origin")
+    if origin is None or origin in allowed:
+        return True
+    return urlsplit(origin).netloc.lower() == headers.get("host", "").lower()
+
+
+def _check_access(
+    token: str | None,
+    allowed_origins: Collection[str],
+    headers: Mapping[str, str],
+    query: Mapping[str, str],
+) -> None:
+    if token is None:
+        if not _origin_ok(headers, allowed_origins):
+            raise Unauthorized(
+                f"cross-origin request from {headers.get('origin')!r} refused: configure a "
+                "token, or list the origin in allowed_origins"
+            )
+        return
+    if not _token_ok(token, headers, query):
+        raise Unauthorized("missing or wrong token: send 'Authorization: Bearer <token>' or '?token=<token>'")
+
+
+# --------------------------------------------------------------------------------------
+# Wire helpers
+# --------------------------------------------------------------------------------------
+
+
+def error_message(exc: ConsoleError, of: str | None = None) -> dict[str, Any]:
+    """The wire ``error`` message of ``exc``."""
+    return {"type": "error", "code": exc.code, "message": exc.message, "of": of}
+
+
+def _plain(obj: Any) -> Any:
+    """json.dumps fallback: numpy scalars and arrays (e.g. in a trial summary) as lists/numbers."""
+    if hasattr(obj, "tolist"):
+        return obj.tolist()
+    if isinstance(obj, (set, frozenset, tuple)):
+        return list(obj)
+    raise TypeError(f"{type(obj).__name__} is not JSON serialisable")
+
+
+def _encode(msg: Mapping[str, Any]) -> str:
+    return json.dumps(msg, allow_nan=False, separators=(",", ":"), default=_plain)
+
+
+def _error_response(exc: ConsoleError) -> JSONResponse:
+    return JSONResponse(error_message(exc), status_code=_HTTP_STATUS.get(exc.code, 400))
+
+
+class _TokenBucket:
+    """``rate`` tokens per second, bursts up to ``rate`` (one second's worth)."""
+
+    def __init__(self, rate: float) -> None:
+        self.rate = rate
+        self.tokens = rate
+        self.t = time.monotonic()
+
+    def take(self) -> bool:
+        now = time.monotonic()
+        self.tokens = min(self.rate, self.tokens + (now - self.t) * self.rate)
+        self.t = now
+        if self.tokens >= 1.0:
+            self.tokens -= 1.0
+            return True
+        return False
+
+
+def _frame_bytes(raw: str | bytes, limit: int) -> int:
+    if isinstance(raw, bytes):
+        return len(raw)
+    if len(raw) > limit or 4 * len(raw) <= limit:  # UTF-8: 1..4 bytes per character
+        return len(raw)
+    return len(raw.encode("utf-8", "surrogatepass"))
+
+
+# --------------------------------------------------------------------------------------
+# One websocket connection
+# --------------------------------------------------------------------------------------
+
+
+class _Connection:
+    """Reader loop, optional sender task and trial bookkeeping of one websocket client."""
+
+    def __init__(
+        self,
+        ws: WebSocket,
+        session: SessionLike,
+        client_id: str,
+        *,
+        max_frame_bytes: int,
+        max_messages_per_s: float,
+    ) -> None:
+        self.ws = ws
+        self.session = session
+        self.client_id = client_id
+        self.max_frame_bytes = max_frame_bytes
+        self.max_messages_per_s = max_messages_per_s
+        self.lockstep = session.clock == "lockstep"
+        self._bucket = _TokenBucket(max_messages_per_s)
+        self._last_rate_error = -math.inf
+        self._send_lock = asyncio.Lock()
+        self._sender: asyncio.Task[None] | None = None
+        self._closed = False
+        self._trial_seq = session.snapshot().trial_seq
+
+    # --- sending ---------------------------------------------------------------------
+
+    async def send(self, msg: Mapping[str, Any]) -> None:
+        try:
+            text = _encode(msg)
+        except (ValueError, TypeError):  # NaN/inf or an odd type: a server bug, report it
+            logger.error("cannot encode a %s message of session %s", msg.get("type"), self.session.id, exc_info=True)
+            text = _encode(
+                {
+                    "type": "error",
+                    "code": "internal",
+                    "of": msg.get("of"),
+                    "message": f"the server could not encode a {msg.get('type')} message (a non-finite "
+                    "value or an unsupported type)",
+                }
+            )
+        async with self._send_lock:
+            if self._closed:
+                return
+            await self.ws.send_text(text)
+
+    async def send_error(self, exc: ConsoleError, of: str | None = None) -> None:
+        await self.send(error_message(exc, of))
+
+    async def send_state(self, snap: Snapshot, of: str | None) -> None:
+        """Send ``snap`` as a state, preceded by a ``trial`` message if a trial ended."""
+        await self.check_trial(snap)
+        msg = snap.state_message(self.client_id)
+        msg["of"] = of
+        await self.send(msg)
+
+    async def check_trial(self, snap: Snapshot) -> None:
+        if snap.trial_seq != self._trial_seq:
+            self._trial_seq = snap.trial_seq
+            await self.send({"type": "trial", "summary": snap.trial_summary or {}})
+
+    async def close(self, exc: ConsoleError | None, code: int) -> None:
+        """Send ``error`` (if ``exc``), then close the websocket with ``code``."""
+        if exc is not None:
+            with contextlib.suppress(Exception):
+                await self.send_error(exc)
+        async with self._send_lock:
+            if not self._closed:
+                self._closed = True
+                with contextlib.suppress(Exception):
+                    await self.ws.close(code=code, reason=exc.code if exc else "")
+
+    # --- subscription ----------------------------------------------------------------
+
+    def _subscribe(self, rate_hz: float) -> None:
+        self._stop_sender()
+        if not self.lockstep:
+            self._sender = asyncio.create_task(self._send_states(1.0 / rate_hz))
+
+    def _stop_sender(self) -> None:
+        if self._sender is not None:
+            self._sender.cancel()
+            self._sender = None
+
+    async def _send_states(self, period_s: float) -> None:
+        loop = asyncio.get_running_loop()
+        due = loop.time()
+        try:
+            while not self._closed:
+                await self.send_state(self.session.snapshot(), None)
+                due += period_s
+                now = loop.time()
+                if due < now:  # fell behind: skip, don't burst
+                    due = now
+                await asyncio.sleep(due - now)
+        except (WebSocketDisconnect, RuntimeError):
+            pass  # the client went away; the reader loop notices and cleans up
+        except Exception:
+            logger.exception("state sender of session %s failed", self.session.id)
+
+    # --- reading ---------------------------------------------------------------------
+
+    async def run(self) -> None:
+        try:
+            while True:
+                event = await self.ws.receive()
+                if event["type"] == "websocket.disconnect":
+                    return
+                raw = event.get("text")
+                if raw is None:
+                    raw = event.get("bytes")
+                if raw is None:
+                    continue
+                await self._on_frame(raw)
+        except WebSocketDisconnect:
+            return
+        finally:
+            self._stop_sender()
+
+    async def _on_frame(self, raw: str | bytes) -> None:
+        if not self._bucket.take():
+            now = time.monotonic()
+            if now - self._last_rate_error >= 1.0:
+                self._last_rate_error = now
+                await self.send_error(
+                    RateLimited(
+                        f"more than {self.max_messages_per_s:g} messages/s: excess messages are "
+                        "dropped (at most one rate_limited error per second)"
+                    )
+                )
+            return
+        size = _frame_bytes(raw, self.max_frame_bytes)
+        if size > self.max_frame_bytes:
+            await self.send_error(
+                FrameTooLarge(f"frame of {size} bytes dropped: at most {self.max_frame_bytes} bytes allowed")
+            )
+            return
+        of: str | None = None
+        try:
+            obj = decode_json(raw)
+            of = message_type_of(obj)
+            await self._dispatch(validate_client_message(obj))
+        except ConsoleError as e:
+            await self.send_error(e, of)
+        except (WebSocketDisconnect, asyncio.CancelledError):
+            raise
+        except Exception as e:  # a bug in a session; report it and keep serving
+            logger.exception("handling %s for session %s failed", of, self.session.id)
+            await self.send_error(ConsoleError(f"{type(e).__name__}: {e}"), of)
+
+    async def _dispatch(self, msg: Any) -> None:
+        session = self.session
+        if isinstance(msg, Step):
+            if not self.lockstep:
+                raise WrongClock(
+                    f"step needs a lockstep session; this one runs on the {session.clock!r} "
+                    "clock (use subscribe to receive states)"
+                )
+            snap = await run_in_threadpool(session.step, self.client_id, msg.n)
+            await self.send_state(snap, "step")
+        elif isinstance(msg, GetState):
+            await self.send_state(session.snapshot(), "get_state")
+        elif isinstance(msg, Subscribe):
+            await self.send({"type": "ack", "of": "subscribe"})
+            self._subscribe(msg.rate_hz)
+            if self.lockstep:
+                await self.send_state(session.snapshot(), None)
+        else:
+            session.handle(self.client_id, msg)
+            if isinstance(msg, Ping):
+                await self.send({"type": "pong"})
+            elif msg.type in ACKED_TYPES:
+                await self.send({"type": "ack", "of": msg.type})
+                await self.check_trial(session.snapshot())
+
+
+# --------------------------------------------------------------------------------------
+# The application
+# --------------------------------------------------------------------------------------
+
+
+def create_app(
+    manager: SessionManagerLike,
+    *,
+    token: str | None,
+    max_frame_bytes: int = MAX_FRAME_BYTES,
+    max_messages_per_s: float = MAX_MESSAGES_PER_S,
+    allowed_origins: Collection[str] = (),
+) -> FastAPI:
+    """The console API over ``manager``; ``lifespan`` starts and stops the manager.
+
+    Args:
+        manager: the session manager (``server.sessions.SessionManager``).
+        token: if set, every REST call but ``/health`` needs ``Authorization: Bearer <token>``
+            or ``?token=<token>``, and a websocket needs ``?token=<token>``.
+        max_frame_bytes: larger websocket frames are dropped with ``frame_too_large``.
+        max_messages_per_s: sustained websocket message rate per connection (bursts up to
+            one second's worth); the excess is dropped with ``rate_limited``.
+        allowed_origins: browser origins allowed besides the server's own, without a token.
+    """
+    connections: dict[str, set[_Connection]] = {}
+
+    @contextlib.asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        await run_in_threadpool(manager.start)
+        try:
+            yield
+        finally:
+            for conns in list(connections.values()):
+                for conn in list(conns):
+                    await conn.close(None, 1001)  # going away: the server shuts down
+            await run_in_threadpool(manager.stop)
+
+    app = FastAPI(
+        title="Teleoperation console",
+        version=str(PROTOCOL_VERSION),
+        lifespan=lifespan,
+        description="Sessions over REST, one websocket per client: see docs/protocol.md.",
+    )
+
+    @app.exception_handler(ConsoleError)
+    async def _console_error(request: Request, exc: ConsoleError) -> JSONResponse:
+        return _error_response(exc)
+
+    @app.exception_handler(Exception)
+    async def _internal(request: Request, exc: Exception) -> JSONResponse:
+        logger.exception("%s %s failed", request.method, request.url.path)
+        return _error_response(ConsoleError(f"{type(exc).__name__}: {exc}"))
+
+    def authorize(request: Request) -> None:
+        _check_access(token, allowed_origins, request.headers, request.query_params)
+
+    @app.get("/health")
+    async def health() -> dict[str, Any]:
+        return {"status": "ok", "protocol": PROTOCOL_VERSION, "auth": token is not None}
+
+    @app.get("/scenes")
+    async def scenes(request: Request) -> list[str]:
+        authorize(request)
+        return list(manager.scenes())
+
+    @app.get("/sessions")
+    async def list_sessions(request: Request) -> list[dict[str, Any]]:
+        authorize(request)
+        return manager.list()
+
+    @app.post(
+        "/sessions",
+        status_code=201,
+        openapi_extra={
+            "requestBody": {
+                "content": {"application/json": {"schema": CreateSessionRequest.model_json_schema()}},
+                "required": False,
+            }
+        },
+    )
+    async def create_session(request: Request) -> dict[str, Any]:
+        authorize(request)
+        body = parse_create_request(await request.body())
+        kwargs = body.model_dump(exclude_none=True)
+        session = await run_in_threadpool(manager.create, **kwargs)
+        return {"id": session.id}
+
+    @app.get("/sessions/{session_id}")
+    async def get_session(session_id: str, request: Request) -> dict[str, Any]:
+        authorize(request)
+        return manager.get(session_id).summary()
+
+    @app.delete("/sessions/{session_id}")
+    async def delete_session(session_id: str, request: Request) -> dict[str, Any]:
+        authorize(request)
+        await run_in_threadpool(manager.delete, session_id)
+        for conn in list(connections.pop(session_id, ())):
+            await conn.close(UnknownSession(f"session {session_id!r} was deleted"), CLOSE_UNKNOWN_SESSION)
+        return {"id": session_id, "deleted": True}
+
+    @app.websocket("/ws/{session_id}")
+    async def websocket(ws: WebSocket, session_id: str) -> None:
+        await ws.accept()
+        try:
+            _check_access(token, allowed_origins, ws.headers, ws.query_params)
+            session = manager.get(session_id)
+        except ConsoleError as e:
+            code = CLOSE_UNAUTHORIZED if e.code == "unauthorized" else CLOSE_UNKNOWN_SESSION
+            with contextlib.suppress(Exception):
+                await ws.send_text(_encode(error_message(e)))
+                await ws.close(code=code, reason=e.code)
+            return
+        client_id = session.connect()
+        conn = _Connection(
+            ws,
+            session,
+            client_id,
+            max_frame_bytes=max_frame_bytes,
+            max_messages_per_s=max_messages_per_s,
+        )
+        connections.setdefault(session_id, set()).add(conn)
+        try:
+            await conn.send(
+                {
+                    "type": "hello",
+                    "protocol": PROTOCOL_VERSION,
+                    "session_id": session.id,
+                    "client_id": client_id,
+                    "clock": session.clock,
+                    "limits": {
+                        "max_frame_bytes": max_frame_bytes,
+                        "max_messages_per_s": max_messages_per_s,
+                    },
+                }
+            )
+            await conn.run()
+        except WebSocketDisconnect:
+            pass
+        finally:
+            conns = connections.get(session_id)
+            if conns is not None:
+                conns.discard(conn)
+                if not conns:
+                    connections.pop(session_id, None)
+            try:
+                session.disconnect(client_id)
+            except Exception:
+                logger.debug("disconnect of %s from session %s failed", client_id, session_id, exc_info=True)
+
+    return app

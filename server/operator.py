@@ -1,0 +1,90 @@
+"""A scripted operator that picks an object and drops it into the bin over the websocket API.
+
+It uses only what a person at the page has: hand poses (the gizmo), the clutch and the gripper
+buttons, plus the object and bin poses that the operator sees on screen (from ``state``). Hand
+motions are minimum-jerk segments; the hand is the *desired* TCP pose (scale 1, the master is
+mapped 1:1 into the world frame). Works in ``lockstep`` sessions (it calls ``step``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from control.rotations import matrix_to_quat, quat_to_matrix
+from server.client import ConsoleConnection
+
+BIN_DROP = np.array([0.40, -0.58, 0.24])  # above the bin's centre (m, W)
+
+
+def min_jerk(s: float) -> float:
+    """Minimum-jerk profile 10s³ − 15s⁴ + 6s⁵ on s ∈ [0, 1]."""
+    s = min(max(s, 0.0), 1.0)
+    return s**3 * (10 - 15 * s + 6 * s * s)
+
+
+def grasp_orientation(R_home: np.ndarray, object_wxyz: np.ndarray) -> np.ndarray:
+    """Top-down grasp: the home orientation turned about z_W to the object's yaw modulo 90°."""
+    R_o = quat_to_matrix(object_wxyz)
+    yaw = math.atan2(R_o[1, 0], R_o[0, 0])
+    yaw = (yaw + math.pi / 4) % (math.pi / 2) - math.pi / 4
+    c, s = math.cos(yaw), math.sin(yaw)
+    Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return Rz @ R_home
+
+
+class ScriptedOperator:
+    """Drives one lockstep connection; ``ticks_per_command`` ticks between two hand poses."""
+
+    def __init__(self, conn: ConsoleConnection, *, ticks_per_command: int = 10) -> None:
+        self.conn = conn
+        self.n = ticks_per_command
+        self.state = conn.step(1)
+        self.hand_p = np.array(self.state["hand"]["position"])
+        self.hand_R = quat_to_matrix(np.array(self.state["hand"]["wxyz"]))
+
+    def wait(self, seconds: float) -> dict[str, Any]:
+        self.state = self.conn.step(max(1, int(round(seconds * 1000))))
+        return self.state
+
+    def move(self, p: np.ndarray, R: np.ndarray | None = None, duration_s: float = 1.0) -> dict[str, Any]:
+        p0, R0 = self.hand_p.copy(), self.hand_R.copy()
+        R1 = R0 if R is None else R
+        from control.rotations import exp_so3, log_so3
+
+        w = log_so3(R1 @ R0.T)
+        steps = max(1, int(duration_s * 1000 / self.n))
+        for k in range(1, steps + 1):
+            s = min_jerk(k / steps)
+            self.hand_p = p0 + s * (np.asarray(p) - p0)
+            self.hand_R = exp_so3(s * w) @ R0
+            self.conn.hand_pose(self.hand_p.tolist(), matrix_to_quat(self.hand_R).tolist())
+            self.state = self.conn.step(self.n)
+        return self.state
+
+    def pick_and_place(self, name: str, log: Callable[[str], None] | None = None) -> dict[str, Any]:
+        say = log or (lambda _m: None)
+        obj = self.state["objects"][name]
+        p_o = np.array(obj["position"])
+        R_g = grasp_orientation(self.hand_R, np.array(obj["wxyz"]))
+        # grasp point: the object's centre, for a cube 2 cm above its bottom face
+        centre = p_o + quat_to_matrix(np.array(obj["wxyz"])) @ np.array([0.0, 0.0, 0.02])
+        say(f"approach {name} at {np.round(centre, 3).tolist()}")
+        self.conn.gripper(command="open")
+        self.move(centre + [0, 0, 0.15], R_g, 2.0)
+        self.move(centre + [0, 0, 0.004], None, 1.5)
+        self.wait(0.3)
+        say("close")
+        self.conn.gripper(command="close")
+        self.wait(0.6)
+        say("lift")
+        self.move(centre + [0, 0, 0.18], None, 1.2)
+        say("to the bin")
+        self.move(BIN_DROP, None, 2.0)
+        self.wait(0.3)
+        say("release")
+        self.conn.gripper(command="open")
+        return self.wait(1.0)

@@ -1,0 +1,703 @@
+"""The wire protocol of the console: every websocket message as a pydantic model.
+
+Normative description: ``docs/protocol.md``; JSON Schema: ``docs/protocol.schema.json``
+(regenerate with ``python -m server.protocol --schema > docs/protocol.schema.json``).
+
+Conventions (``docs/conventions.md``): SI units (m, rad, s, N, N·m), world frame W,
+quaternions (w, x, y, z).
+
+Client → server messages are validated strictly: unknown fields, wrong JSON types
+(``"1.0"`` or ``true`` for a number), wrong array lengths, NaN/Infinity literals and numbers
+that overflow a double (``1e999``) are ``bad_message``; well-formed values outside their
+range are ``out_of_range``; an unknown mode name is ``unknown_mode``. Integers are accepted
+where floats are expected.
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import math
+import sys
+from collections.abc import Callable, Iterator
+from typing import Annotated, Any, Literal
+
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    TypeAdapter,
+    ValidationError,
+    model_validator,
+)
+from pydantic_core import PydanticCustomError
+
+from server.errors import BadMessage, ConsoleError, OutOfRange, UnknownMode
+
+PROTOCOL_VERSION = 1
+
+#: Stable wire error codes (``error.code``) and what each means.
+ERROR_CODES: dict[str, str] = {
+    "bad_message": "malformed JSON, not an object, missing or unknown type, unknown field, "
+    "wrong type or array length, NaN/Infinity or an overflowing number",
+    "out_of_range": "a well-formed value outside its allowed range",
+    "not_controller": "a motion command from a client that does not hold control",
+    "control_taken": "take_control while another client holds control",
+    "wrong_clock": "a command the session's clock does not allow (step outside lockstep)",
+    "unknown_session": "no session with this id",
+    "unknown_scene": "no scene with this name",
+    "unknown_mode": "no mode with this name",
+    "estop_engaged": "a motion command while the emergency stop is engaged",
+    "rate_limited": "more than the allowed messages per second: the excess was dropped",
+    "frame_too_large": "a websocket frame above the size limit: it was dropped",
+    "unauthorized": "missing or wrong token, or a refused cross-origin request",
+    "internal": "a server bug; the message says what failed",
+}
+ErrorCode = Literal[
+    "bad_message",
+    "out_of_range",
+    "not_controller",
+    "control_taken",
+    "wrong_clock",
+    "unknown_session",
+    "unknown_scene",
+    "unknown_mode",
+    "estop_engaged",
+    "rate_limited",
+    "frame_too_large",
+    "unauthorized",
+    "internal",
+]
+
+# Limits of client messages (SI units).
+POSITION_LIMIT_M = 10.0
+QUAT_NORM_MIN = 0.5
+QUAT_NORM_MAX = 2.0
+FORCE_LIMIT_N = 200.0
+TORQUE_LIMIT_NM = 20.0
+GRIPPER_WIDTH_MAX_M = 0.10
+RATE_MIN_HZ = 1.0
+RATE_MAX_HZ = 120.0
+STEP_MAX = 100_000
+SEED_MAX = 2**63 - 1
+
+
+# --------------------------------------------------------------------------------------
+# Field types
+# --------------------------------------------------------------------------------------
+
+
+def _as_tuple(v: Any) -> Any:
+    """Accept a JSON array (list) or a numpy array where a fixed-length tuple is expected.
+
+    Strict mode would otherwise accept only Python tuples; the elements are still checked
+    strictly (numbers only, no strings or booleans).
+    """
+    if isinstance(v, list):
+        return tuple(v)
+    if not isinstance(v, (str, bytes, dict, tuple)) and hasattr(v, "tolist"):
+        out = v.tolist()
+        return tuple(out) if isinstance(out, list) else out
+    return v
+
+
+_Pos = Annotated[float, Field(ge=-POSITION_LIMIT_M, le=POSITION_LIMIT_M)]
+Position = Annotated[tuple[_Pos, _Pos, _Pos], BeforeValidator(_as_tuple)]
+Vec3 = Annotated[tuple[float, float, float], BeforeValidator(_as_tuple)]
+Vec4 = Annotated[tuple[float, float, float, float], BeforeValidator(_as_tuple)]
+Vec6 = Annotated[tuple[float, float, float, float, float, float], BeforeValidator(_as_tuple)]
+
+
+def _normalised_quaternion(q: tuple[float, float, float, float]) -> tuple[float, ...]:
+    n = math.sqrt(sum(c * c for c in q))
+    if not QUAT_NORM_MIN <= n <= QUAT_NORM_MAX:
+        raise PydanticCustomError(
+            "out_of_range", f"quaternion norm {n:.6g} outside [{QUAT_NORM_MIN:g}, {QUAT_NORM_MAX:g}]"
+        )
+    return tuple(c / n for c in q)
+
+
+Quaternion = Annotated[Vec4, AfterValidator(_normalised_quaternion)]
+
+
+def _norm_at_most(limit: float, unit: str) -> Callable[[tuple[float, ...]], tuple[float, ...]]:
+    def check(v: tuple[float, ...]) -> tuple[float, ...]:
+        n = math.sqrt(sum(c * c for c in v))
+        if n > limit:
+            raise PydanticCustomError("out_of_range", f"magnitude {n:.6g} {unit} above {limit:g} {unit}")
+        return v
+
+    return check
+
+
+def _known_mode(name: str) -> str:
+    # Lazy: server.modes imports every mode class (and control/); only a mode message needs it.
+    names: tuple[str, ...] = tuple(importlib.import_module("server.modes").MODE_NAMES)
+    if name not in names:
+        raise PydanticCustomError("unknown_mode", f"unknown mode {name!r} (allowed: {', '.join(names)})")
+    return name
+
+
+# --------------------------------------------------------------------------------------
+# Client → server
+# --------------------------------------------------------------------------------------
+
+
+class ClientModel(BaseModel):
+    """Base of client → server messages: strict, frozen, no unknown fields, finite floats."""
+
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True, allow_inf_nan=False)
+
+
+class TakeControl(ClientModel):
+    """Ask for control of the slave. Reply: ``ack`` or ``error`` (``control_taken``)."""
+
+    type: Literal["take_control"] = "take_control"
+
+
+class ReleaseControl(ClientModel):
+    """Give control back. Reply: ``ack``."""
+
+    type: Literal["release_control"] = "release_control"
+
+
+class Ping(ClientModel):
+    """Reply: ``pong``. Counts as a sign of life for the realtime watchdog."""
+
+    type: Literal["ping"] = "ping"
+
+
+class HandPose(ClientModel):
+    """The operator's hand pose in the world frame W (controller only, fire-and-forget)."""
+
+    type: Literal["hand_pose"] = "hand_pose"
+    position: Position = Field(
+        description="hand position p_W (x, y, z), m, each in [-10, 10]",
+    )
+    wxyz: Quaternion = Field(
+        description="hand orientation, quaternion (w, x, y, z), norm in [0.5, 2], normalised by the server",
+    )
+
+
+class HandWrench(ClientModel):
+    """A wrench the operator's hand applies to the master handle, world frame W."""
+
+    type: Literal["hand_wrench"] = "hand_wrench"
+    force: Annotated[Vec3, AfterValidator(_norm_at_most(FORCE_LIMIT_N, "N"))] = Field(
+        description="force (fx, fy, fz), N, magnitude at most 200",
+    )
+    torque: Annotated[Vec3, AfterValidator(_norm_at_most(TORQUE_LIMIT_NM, "N·m"))] = Field(
+        description="torque (tx, ty, tz), N·m, magnitude at most 20",
+    )
+
+
+class Clutch(ClientModel):
+    """Clutch of the master: ``engaged=true`` decouples master and slave."""
+
+    type: Literal["clutch"] = "clutch"
+    engaged: bool = Field(description="true = decoupled (the slave holds still)")
+
+
+class Gripper(ClientModel):
+    """Gripper command: exactly one of ``command`` and ``width_m``."""
+
+    type: Literal["gripper"] = "gripper"
+    command: Literal["open", "close"] | None = Field(default=None, description='"open" or "close"')
+    width_m: float | None = Field(
+        default=None, ge=0.0, le=GRIPPER_WIDTH_MAX_M, description="opening width, m, in [0, 0.10]"
+    )
+
+    @model_validator(mode="after")
+    def _exactly_one(self) -> Gripper:
+        if (self.command is None) == (self.width_m is None):
+            raise PydanticCustomError("bad_message", "give exactly one of 'command' (\"open\"|\"close\") and 'width_m'")
+        return self
+
+
+class Mode(ClientModel):
+    """Switch the shared-control mode (one of ``server.modes.MODE_NAMES``)."""
+
+    type: Literal["mode"] = "mode"
+    mode: Annotated[str, AfterValidator(_known_mode)] = Field(
+        description="mode name, one of server.modes.MODE_NAMES (teleop, fixed, guided, ...)",
+    )
+
+
+class EStop(ClientModel):
+    """Emergency stop: ``engaged=true`` freezes the slave for every client until released."""
+
+    type: Literal["estop"] = "estop"
+    engaged: bool = Field(description="true = stop engaged")
+
+
+class Reset(ClientModel):
+    """Reset the cell (objects, arms, master) with an optional new seed."""
+
+    type: Literal["reset"] = "reset"
+    seed: int | None = Field(default=None, ge=0, le=SEED_MAX, description="random seed, integer in [0, 2^63 - 1]")
+
+
+class TrialStart(ClientModel):
+    """Start a timed trial: sort ``cube`` only, or ``all`` objects."""
+
+    type: Literal["trial_start"] = "trial_start"
+    task: Literal["cube", "all"] = Field(description='"cube" or "all"')
+
+
+class TrialStop(ClientModel):
+    """Stop the running trial; its summary arrives as a ``trial`` message."""
+
+    type: Literal["trial_stop"] = "trial_stop"
+
+
+class Subscribe(ClientModel):
+    """Receive ``state`` messages at ``rate_hz`` (wall clock); in lockstep, one state now."""
+
+    type: Literal["subscribe"] = "subscribe"
+    rate_hz: float = Field(ge=RATE_MIN_HZ, le=RATE_MAX_HZ, description="rate, Hz, in [1, 120]")
+
+
+class Step(ClientModel):
+    """Lockstep only: advance ``n`` ticks (1 ms each); reply: exactly one ``state``."""
+
+    type: Literal["step"] = "step"
+    n: int = Field(ge=1, le=STEP_MAX, description="number of ticks, integer in [1, 100000]")
+
+
+class GetState(ClientModel):
+    """Reply: exactly one ``state`` (the latest snapshot), in any clock."""
+
+    type: Literal["get_state"] = "get_state"
+
+
+ClientMessage = Annotated[
+    (
+        TakeControl
+        | ReleaseControl
+        | Ping
+        | HandPose
+        | HandWrench
+        | Clutch
+        | Gripper
+        | Mode
+        | EStop
+        | Reset
+        | TrialStart
+        | TrialStop
+        | Subscribe
+        | Step
+        | GetState
+    ),
+    Field(discriminator="type"),
+]
+CLIENT_MESSAGES: tuple[type[ClientModel], ...] = (
+    TakeControl,
+    ReleaseControl,
+    Ping,
+    HandPose,
+    HandWrench,
+    Clutch,
+    Gripper,
+    Mode,
+    EStop,
+    Reset,
+    TrialStart,
+    TrialStop,
+    Subscribe,
+    Step,
+    GetState,
+)
+_BY_TYPE: dict[str, type[ClientModel]] = {m.model_fields["type"].default: m for m in CLIENT_MESSAGES}
+MESSAGE_TYPES: tuple[str, ...] = tuple(_BY_TYPE)
+#: Messages answered with ``ack{of: type}`` when the session accepted them.
+ACKED_TYPES: frozenset[str] = frozenset(
+    {"take_control", "release_control", "mode", "estop", "reset", "trial_start", "trial_stop", "subscribe"}
+)
+
+_client_adapter: TypeAdapter[Any] = TypeAdapter(ClientMessage)
+
+
+class CreateSessionRequest(BaseModel):
+    """Body of ``POST /sessions``; every field optional (the manager's defaults apply)."""
+
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
+
+    scene: str | None = Field(default=None, description="scene name, one of GET /scenes")
+    clock: Literal["realtime", "fast", "lockstep"] | None = Field(
+        default=None, description='"realtime", "fast" or "lockstep"'
+    )
+    seed: int | None = Field(default=None, ge=0, le=SEED_MAX, description="integer in [0, 2^63-1]")
+
+
+# --------------------------------------------------------------------------------------
+# Parsing
+# --------------------------------------------------------------------------------------
+
+
+def _reject_constant(name: str) -> Any:
+    raise BadMessage(f"{name} is not allowed: numbers must be finite")
+
+
+def _parse_float(text: str) -> float:
+    value = float(text)
+    if not math.isfinite(value):
+        raise BadMessage(f"number {text[:40]} overflows a double: numbers must be finite")
+    return value
+
+
+def _no_duplicate_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in pairs:
+        if key in out:
+            raise BadMessage(f"duplicate field {key!r}")
+        out[key] = value
+    return out
+
+
+def _non_finite(obj: Any, path: str = "") -> Iterator[str]:
+    stack: list[tuple[Any, str]] = [(obj, path)]
+    while stack:
+        value, where = stack.pop()
+        if isinstance(value, float):
+            if not math.isfinite(value):
+                yield where or "<root>"
+        elif isinstance(value, dict):
+            stack.extend((v, f"{where}.{k}" if where else str(k)) for k, v in value.items())
+        elif isinstance(value, list):
+            stack.extend((v, f"{where}[{i}]") for i, v in enumerate(value))
+
+
+def decode_json(raw: str | bytes) -> Any:
+    """Decode one JSON document strictly (finite numbers, no duplicate keys).
+
+    Raises:
+        BadMessage: invalid UTF-8 or JSON, NaN/Infinity literals, overflowing numbers,
+            duplicate keys, nesting too deep.
+    """
+    if isinstance(raw, (bytes, bytearray)):
+        try:
+            text = bytes(raw).decode("utf-8")
+        except UnicodeDecodeError as e:
+            raise BadMessage(f"message is not valid UTF-8: {e.reason} at byte {e.start}") from None
+    else:
+        text = raw
+    try:
+        obj = json.loads(
+            text,
+            parse_constant=_reject_constant,
+            parse_float=_parse_float,
+            object_pairs_hook=_no_duplicate_keys,
+        )
+    except BadMessage:
+        raise
+    except RecursionError:
+        raise BadMessage("message is nested too deeply") from None
+    except ValueError as e:  # JSONDecodeError, or an integer with too many digits
+        raise BadMessage(f"message is not valid JSON: {e}") from None
+    bad = next(_non_finite(obj), None)
+    if bad is not None:
+        raise BadMessage(f"{bad}: numbers must be finite")
+    return obj
+
+
+def _describe_input(v: Any) -> str:
+    text = json.dumps(v) if isinstance(v, (int, float, str, bool, type(None))) else repr(v)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _field_description(model: type[BaseModel] | None, loc: tuple[Any, ...]) -> str | None:
+    if model is None or not loc or not isinstance(loc[0], str):
+        return None
+    field = model.model_fields.get(loc[0])
+    return field.description if field is not None else None
+
+
+def _path(msg_type: str | None, loc: tuple[Any, ...]) -> str:
+    out = msg_type or "message"
+    for part in loc:
+        out += f"[{part}]" if isinstance(part, int) else f".{part}"
+    return out
+
+
+_RANGE_ERRORS = frozenset(
+    {"greater_than", "greater_than_equal", "less_than", "less_than_equal", "out_of_range", "literal_error"}
+)
+
+
+def errors_to_console_error(exc: ValidationError, model: type[BaseModel] | None, msg_type: str | None) -> ConsoleError:
+    """Turn a pydantic ``ValidationError`` into ``BadMessage``, ``UnknownMode`` or ``OutOfRange``.
+
+    Structural errors win over ``unknown_mode``, which wins over range errors. The message
+    names each field, what was wrong and what is allowed.
+    """
+    bad: list[str] = []
+    modes: list[str] = []
+    ranges: list[str] = []
+    allowed_fields = ", ".join(k for k in model.model_fields if k != "type") if model is not None else ""
+    for err in exc.errors(include_url=False):
+        kind = err["type"]
+        loc = tuple(err["loc"])
+        if msg_type is not None and loc and loc[0] == msg_type:
+            loc = loc[1:]  # the discriminated union prefixes the tag
+        where = _path(msg_type, loc)
+        if kind == "extra_forbidden":
+            bad.append(f"{where}: unknown field (allowed: {allowed_fields or 'none'})")
+        elif kind == "missing":
+            desc = _field_description(model, loc)
+            bad.append(f"{where}: missing" + (f" ({desc})" if desc else ""))
+        elif kind in ("union_tag_invalid", "union_tag_not_found"):
+            bad.append(
+                f"unknown or missing 'type' {_describe_input(msg_type)}: allowed types: {', '.join(MESSAGE_TYPES)}"
+            )
+        elif kind == "unknown_mode":
+            modes.append(f"{where}: {err['msg']}")
+        elif kind == "bad_message":
+            bad.append(f"{where}: {err['msg']}")
+        elif kind in _RANGE_ERRORS and not (kind == "literal_error" and not isinstance(err.get("input"), str)):
+            desc = _field_description(model, loc)
+            got = "" if kind == "out_of_range" else f", got {_describe_input(err.get('input'))}"
+            ranges.append(f"{where}: {err['msg']}{got}" + (f" (allowed: {desc})" if desc else ""))
+        else:
+            desc = _field_description(model, loc)
+            bad.append(
+                f"{where}: {err['msg']}, got {_describe_input(err.get('input'))}"
+                + (f" (expected: {desc})" if desc else "")
+            )
+    if bad:
+        return BadMessage("; ".join(bad[:4]))
+    if modes:
+        return UnknownMode("; ".join(modes[:4]))
+    return OutOfRange("; ".join(ranges[:4]))
+
+
+def message_type_of(obj: Any) -> str | None:
+    """The ``type`` string of a decoded message, or None."""
+    if isinstance(obj, dict):
+        t = obj.get("type")
+        if isinstance(t, str):
+            return t
+    return None
+
+
+def validate_client_message(obj: Any) -> ClientModel:
+    """Validate a decoded JSON value as a client message (see ``parse_client_message``)."""
+    if not isinstance(obj, dict):
+        raise BadMessage(f"a message must be a JSON object with a 'type' field, got {type(obj).__name__}")
+    msg_type = message_type_of(obj)
+    if msg_type is None:
+        raise BadMessage("missing or non-string 'type': allowed types: " + ", ".join(MESSAGE_TYPES))
+    if msg_type not in _BY_TYPE:
+        raise BadMessage(f"unknown message type {msg_type!r}: allowed types: {', '.join(MESSAGE_TYPES)}")
+    try:
+        msg: ClientModel = _client_adapter.validate_python(obj)
+    except ValidationError as e:
+        raise errors_to_console_error(e, _BY_TYPE[msg_type], msg_type) from None
+    return msg
+
+
+def parse_client_message(raw: str | bytes) -> ClientModel:
+    """Parse and validate one client → server websocket message.
+
+    Returns one of the ``ClientMessage`` models (``HandPose``, ``Step``, ...), with the
+    quaternion of ``HandPose`` normalised.
+
+    Raises:
+        BadMessage: malformed JSON, not an object, missing/unknown ``type``, unknown field,
+            wrong type or array length, NaN/Infinity literal, overflowing number.
+        UnknownMode: a ``mode`` message naming no mode of ``server.modes.MODE_NAMES``.
+        OutOfRange: a well-formed value outside its allowed range.
+    """
+    return validate_client_message(decode_json(raw))
+
+
+def parse_create_request(raw: bytes) -> CreateSessionRequest:
+    """Parse the body of ``POST /sessions`` (empty body = all defaults)."""
+    if not raw.strip():
+        return CreateSessionRequest()
+    obj = decode_json(raw)
+    if not isinstance(obj, dict):
+        raise BadMessage(f"the body must be a JSON object, got {type(obj).__name__}")
+    try:
+        return CreateSessionRequest.model_validate(obj)
+    except ValidationError as e:
+        raise errors_to_console_error(e, CreateSessionRequest, "body") from None
+
+
+# --------------------------------------------------------------------------------------
+# Server → client (for the schema and for tests; the server builds plain dicts)
+# --------------------------------------------------------------------------------------
+
+
+class ServerModel(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class WirePose(ServerModel):
+    """A pose in the world frame W."""
+
+    position: tuple[float, float, float] = Field(description="p_W, m")
+    wxyz: tuple[float, float, float, float] = Field(description="unit quaternion (w, x, y, z)")
+
+
+class WireTrial(ServerModel):
+    """Live trial status."""
+
+    active: bool
+    task: Literal["cube", "all"] | None
+    elapsed_s: float = Field(description="time since trial_start, s (simulated)")
+    started: bool = Field(description="the slave has moved since trial_start")
+    grasped: list[str] = Field(description="objects held by the gripper")
+    in_bin: list[str] = Field(description="objects inside the bin")
+
+
+class WireHealth(ServerModel):
+    """Loop health."""
+
+    rtf: float = Field(description="real-time factor: simulated s per wall-clock s")
+    tick_p50_ms: float = Field(description="median tick compute time, ms")
+    tick_p99_ms: float = Field(description="99th percentile tick compute time, ms")
+    ticks_per_s: float = Field(description="ticks per wall-clock second")
+
+
+class State(ServerModel):
+    """One snapshot of the session, as seen by the receiving client."""
+
+    type: Literal["state"] = "state"
+    of: Literal["step", "get_state"] | None = Field(
+        default=None, description="the request this state answers; null for subscribed states"
+    )
+    tick: int = Field(description="tick counter (1 tick = 1 ms simulated)")
+    t: float = Field(description="simulated time, s")
+    clock: Literal["realtime", "fast", "lockstep"]
+    mode: str = Field(description="active mode")
+    q: tuple[float, float, float, float, float, float] = Field(description="gripper-arm joint positions, rad")
+    slave: WirePose = Field(description="gripper TCP frame S in W")
+    master: WirePose = Field(description="virtual master handle M, mapped into W")
+    hand: WirePose = Field(description="the operator's hand (gizmo) in W")
+    H: float = Field(description="constraint cost H(q) of the active mode (dimensionless)")
+    H_terms: dict[str, float] = Field(description="terms of H, e.g. joint_limits, singularity")
+    tau_c: tuple[float, float, float, float, float, float] = Field(
+        description="constraint cue wrench on the master (fx, fy, fz, tx, ty, tz) in W, N and N·m"
+    )
+    tau: tuple[float, float, float, float, float, float] = Field(
+        description="total feedback wrench on the master in W, N and N·m"
+    )
+    vibration: tuple[float, float, float, float] = Field(description="bracelet motor levels, 0..1")
+    gripper_width_m: float = Field(description="gripper opening, m")
+    clutch: bool = Field(description="true = master decoupled from slave")
+    estop: bool = Field(description="emergency stop engaged")
+    controller: bool = Field(description="the receiving client holds control")
+    controlled: bool = Field(description="some client holds control")
+    watchdog_hold: bool = Field(description="realtime: the controller was silent > 200 ms, the slave holds still")
+    trial: WireTrial
+    health: WireHealth
+    objects: dict[str, WirePose] = Field(description="world pose of each waste object")
+
+
+class TrialSummary(ServerModel):
+    """Sent once when a trial ends (trial_stop, completion or timeout)."""
+
+    type: Literal["trial"] = "trial"
+    summary: dict[str, Any] = Field(description="trial metrics (see docs/protocol.md)")
+
+
+class Error(ServerModel):
+    """A request failed or input was dropped; the connection stays open (except 44xx closes)."""
+
+    type: Literal["error"] = "error"
+    code: ErrorCode
+    message: str = Field(description="what was wrong and what is allowed")
+    of: str | None = Field(default=None, description="type of the client message that failed, when known")
+
+
+class Pong(ServerModel):
+    type: Literal["pong"] = "pong"
+
+
+class Ack(ServerModel):
+    """The session accepted a control message (see ACKED_TYPES)."""
+
+    type: Literal["ack"] = "ack"
+    of: Literal[
+        "take_control",
+        "release_control",
+        "mode",
+        "estop",
+        "reset",
+        "trial_start",
+        "trial_stop",
+        "subscribe",
+    ]
+
+
+class Limits(ServerModel):
+    max_frame_bytes: int = Field(description="largest accepted frame, bytes")
+    max_messages_per_s: float = Field(description="sustained message rate limit")
+
+
+class Hello(ServerModel):
+    """First message on every accepted connection."""
+
+    type: Literal["hello"] = "hello"
+    protocol: int = Field(description="protocol version")
+    session_id: str
+    client_id: str
+    clock: Literal["realtime", "fast", "lockstep"]
+    limits: Limits
+
+
+ServerMessage = Annotated[
+    Hello | State | TrialSummary | Error | Pong | Ack,
+    Field(discriminator="type"),
+]
+SERVER_MESSAGES: tuple[type[ServerModel], ...] = (Hello, State, TrialSummary, Error, Pong, Ack)
+
+
+def export_json_schema() -> dict[str, Any]:
+    """JSON Schema (draft 2020-12) of every message, client → server and server → client."""
+    template = "#/$defs/{model}"
+    client = TypeAdapter(ClientMessage).json_schema(ref_template=template)
+    server = TypeAdapter(ServerMessage).json_schema(ref_template=template)
+    create = CreateSessionRequest.model_json_schema(ref_template=template)
+    defs: dict[str, Any] = {}
+    for part in (client, server, create):
+        defs.update(part.pop("$defs", {}))
+    defs["ClientMessage"] = client
+    defs["ServerMessage"] = server
+    defs["CreateSessionRequest"] = create
+    for name, schema in defs.items():  # "type" has a default for Python callers, not on the wire
+        props = schema.get("properties", {})
+        if "type" in props and "const" in props["type"]:
+            props["type"].pop("default", None)
+            required = schema.setdefault("required", [])
+            if "type" not in required:
+                required.insert(0, "type")
+        if name == "Error":
+            schema["properties"]["code"]["description"] = "; ".join(f"{k}: {v}" for k, v in ERROR_CODES.items())
+    return {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": "Teleoperation console wire protocol",
+        "description": f"Protocol version {PROTOCOL_VERSION}; normative text: docs/protocol.md",
+        "anyOf": [{"$ref": "#/$defs/ClientMessage"}, {"$ref": "#/$defs/ServerMessage"}],
+        "$defs": dict(sorted(defs.items())),
+    }
+
+
+def schema_text() -> str:
+    """The committed form of ``docs/protocol.schema.json``."""
+    return json.dumps(export_json_schema(), indent=2, ensure_ascii=False) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = sys.argv[1:] if argv is None else argv
+    if args != ["--schema"]:
+        print("usage: python -m server.protocol --schema > docs/protocol.schema.json", file=sys.stderr)
+        return 2
+    sys.stdout.write(schema_text())
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
