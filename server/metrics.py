@@ -205,15 +205,26 @@ class ObjectMonitor:
         self.geoms = {o.name: frozenset(o.geom_ids) for o in scene.objects}
         self.bin_site = scene.bin_site_id
         self.bin_half = np.array(mj.site_size[scene.bin_site_id])
+        self.owner = {g: o.name for o in scene.objects for g in o.geom_ids}
 
     def observe(self, sim: Any) -> tuple[set[str], set[str], set[str]]:
         d = sim.data
+        # one pass over the active contacts: which finger touches which object
+        touching: dict[str, set[str]] = {}
+        left, right = sim.left_finger_geoms, sim.right_finger_geoms
+        owner = self.owner
+        for i in range(d.ncon):
+            c = d.contact[i]
+            g1, g2 = int(c.geom1), int(c.geom2)
+            for f, o in ((g1, g2), (g2, g1)):
+                name = owner.get(o)
+                if name is not None and (f in left or f in right):
+                    touching.setdefault(name, set()).add("L" if f in left else "R")
         grasped, lifted, in_bin = set(), set(), set()
         centre = d.site_xpos[self.bin_site]
         R = d.site_xmat[self.bin_site].reshape(3, 3)
         for o in self.scene.objects:
-            left, right = sim.finger_contacts(self.geoms[o.name])
-            g = left and right
+            g = len(touching.get(o.name, ())) == 2
             if g:
                 grasped.add(o.name)
                 if d.xpos[o.body_id][2] > 0.01:  # body origins lie on the objects' bottom faces

@@ -65,6 +65,45 @@ def default_master_params(p_s: np.ndarray, R_s: np.ndarray) -> master.MasterPara
     )
 
 
+class SlowWorker:
+    """Realtime only: runs ``mode.slow_update`` on its own thread with the latest tick input.
+
+    ``offer`` never blocks the tick: if the worker is still busy with the previous input, the new
+    one replaces the pending one (the mode hands its latest result to the tick by itself).
+    """
+
+    def __init__(self, name: str) -> None:
+        self._cv = threading.Condition()
+        self._pending: tuple[Mode, TickInput] | None = None
+        self._stopped = False
+        self._thread = threading.Thread(target=self._run, name=f"slow-{name}", daemon=True)
+        self.runs = 0
+
+    def offer(self, mode: Mode, inp: TickInput) -> None:
+        with self._cv:
+            if not self._thread.is_alive() and not self._stopped:
+                self._thread.start()
+            self._pending = (mode, inp)
+            self._cv.notify()
+
+    def stop(self) -> None:
+        with self._cv:
+            self._stopped = True
+            self._cv.notify()
+
+    def _run(self) -> None:
+        while True:
+            with self._cv:
+                while self._pending is None and not self._stopped:
+                    self._cv.wait()
+                if self._stopped:
+                    return
+                mode, inp = self._pending  # type: ignore[misc]
+                self._pending = None
+            mode.slow_update(inp)
+            self.runs += 1
+
+
 class Session:
     """One simulated cell with its master, mode, clock, inbox and published snapshot."""
 
@@ -97,6 +136,7 @@ class Session:
         self._last_cmd_wall = time.monotonic()
         self.meter = HealthMeter()
         self._loop: LoopThread | None = None
+        self._slow: SlowWorker | None = SlowWorker(self.id) if clock == "realtime" else None
         self._last_publish = 0.0
         self._trial_counter = 0
         self._trial_seq = 0
@@ -118,6 +158,8 @@ class Session:
         if self._loop is not None:
             self._loop.stop()
             self._loop = None
+        if self._slow is not None:
+            self._slow.stop()
         with self._lock:
             if self.trial is not None:
                 self._finish_trial("session_closed")
@@ -309,7 +351,10 @@ class Session:
         out = self.mode.update(inp)
         n_slow = self.mode.slow_every_n_ticks
         if n_slow and self.tick % n_slow == 0:
-            self.mode.slow_update(inp)
+            if self._slow is not None:
+                self._slow.offer(self.mode, inp)  # realtime: on its own worker, never waits
+            else:
+                self.mode.slow_update(inp)  # fast / lockstep: synchronous, deterministic
         self._inp, self._out = inp, out
         self.tau_prev = out.tau
         # 3) slave: twist → joint velocities (damped least squares) → joint servo targets

@@ -111,20 +111,3 @@ class Simulation:
         for g in range(self.model.ngeom):
             mujoco.mju_mat2Quat(self._geom_quat[g], xmat[g])
         return self.data.geom_xpos.copy(), self._geom_quat.copy()
-
-    def contacts_between(self, geoms_a: frozenset[int], geoms_b: frozenset[int]) -> bool:
-        """True if any active contact touches one geom of each set."""
-        d = self.data
-        for i in range(d.ncon):
-            c = d.contact[i]
-            g1, g2 = int(c.geom1), int(c.geom2)
-            if (g1 in geoms_a and g2 in geoms_b) or (g2 in geoms_a and g1 in geoms_b):
-                return True
-        return False
-
-    def finger_contacts(self, object_geoms: frozenset[int]) -> tuple[bool, bool]:
-        """Whether the left and the right finger touch the object."""
-        return (
-            self.contacts_between(self.left_finger_geoms, object_geoms),
-            self.contacts_between(self.right_finger_geoms, object_geoms),
-        )

@@ -1,0 +1,164 @@
+"""Loop benchmarks for mode ``teleop`` (issue 2 targets). Prints its figures; asserts nothing.
+
+    python bench/bench_loop.py               # everything, realtime soak of 60 s, memory after it
+    python bench/bench_loop.py --soak-s 600  # the 10-minute memory-growth run
+    python bench/bench_loop.py --only fast,rtt
+
+Figures:
+- ``fast``: ticks per second of a fast-clock session (the loop thread alone), median of 5 runs
+  of 3 s, with the controller commanding a moving hand (coupled, cues computed);
+- ``realtime``: real-time factor over the soak and tick compute-time p50/p99 (sampled every 2 s
+  from the loop's own meter) with the API server running and a headless Chromium page connected
+  to the viser console and streaming;
+- ``rtt``: websocket lockstep ``step {n: 1}`` round trip, p50/p99 over 2,000 steps;
+- ``memory``: resident set size of this process (server + page server in one process) at start
+  and after the soak.
+Targets: fast ≥ 5,000 ticks/s; realtime RTF 1.00 ± 0.01 and p99 < 1 ms; rtt p50 < 2 ms;
+RSS < 1.5 GB, growth < 20 MB over 10 minutes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import psutil
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from server import protocol as P  # noqa: E402
+from server.client import ConsoleClient  # noqa: E402
+from server.harness import free_port, serve_in_thread  # noqa: E402
+from server.loop import configure_interpreter  # noqa: E402
+from server.sessions import SessionManager  # noqa: E402
+
+DOWN = [0.0, 0.0, 1.0, 0.0]
+
+
+def hand_at(t: float) -> list[float]:
+    return [0.5 + 0.08 * math.sin(t), 0.08 * math.cos(0.7 * t), 0.45 + 0.05 * math.sin(1.3 * t)]
+
+
+def bench_fast(manager: SessionManager) -> None:
+    s = manager.create(clock="fast")
+    cid = s.connect()
+    s.handle(cid, P.TakeControl(type="take_control"))
+    rates = []
+    for r in range(6):
+        s.handle(cid, P.HandPose(type="hand_pose", position=hand_at(r), wxyz=DOWN))
+        t0, n0 = time.perf_counter(), s.snapshot().tick
+        time.sleep(3.0)
+        t1, n1 = time.perf_counter(), s.snapshot().tick
+        if r:  # the first run warms up
+            rates.append((n1 - n0) / (t1 - t0))
+    h = s.snapshot().health
+    manager.delete(s.id)
+    print(f"fast: ticks/s median {statistics.median(rates):,.0f} (runs: {', '.join(f'{x:,.0f}' for x in rates)}); "
+          f"tick compute p50 {h.tick_p50_s * 1e6:.0f} µs p99 {h.tick_p99_s * 1e6:.0f} µs")
+
+
+def bench_rtt(url: str) -> None:
+    client = ConsoleClient(url)
+    sid = client.create_session(clock="lockstep")
+    with client.connect(sid) as conn:
+        conn.take_control()
+        for _ in range(200):
+            conn.step(1)
+        rtt = []
+        for k in range(2000):
+            if k % 10 == 0:
+                conn.hand_pose(hand_at(k * 0.01), DOWN)
+            t = time.perf_counter()
+            conn.step(1)
+            rtt.append(time.perf_counter() - t)
+    client.delete_session(sid)
+    p50, p99 = np.percentile(rtt, [50, 99]) * 1e3
+    print(f"rtt: lockstep step{{n:1}} round trip p50 {p50:.3f} ms p99 {p99:.3f} ms (2,000 steps)")
+
+
+def bench_realtime(manager: SessionManager, soak_s: float, with_page: bool) -> None:
+    proc = psutil.Process()
+    s = manager.create(clock="realtime")
+    cid = s.connect()
+    s.handle(cid, P.TakeControl(type="take_control"))
+    ui = browser = pw = None
+    if with_page:
+        from playwright.sync_api import sync_playwright
+
+        from webui.console import ConsoleUI
+
+        ui = ConsoleUI(s, port=free_port())
+        ui.start()
+        pw = sync_playwright().start()
+        browser = pw.chromium.launch(
+            executable_path="/usr/bin/chromium",
+            args=["--headless", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader", "--disable-quic",
+                  "--no-first-run", "--disable-background-networking", "--disable-component-update", "--disable-sync"],
+        )
+        page = browser.new_page(viewport={"width": 1280, "height": 800})
+        page.goto(ui.url)
+        page.wait_for_selector("canvas", timeout=30_000)
+        time.sleep(3.0)
+    time.sleep(1.5)
+    rss0 = proc.memory_info().rss
+    snap0, wall0 = s.snapshot(), time.perf_counter()
+    p50s, p99s, rtfs = [], [], []
+    next_sample = wall0 + 2.0
+    end = wall0 + soak_s
+    k = 0
+    while time.perf_counter() < end:
+        s.handle(cid, P.HandPose(type="hand_pose", position=hand_at(time.perf_counter() - wall0), wxyz=DOWN))
+        k += 1
+        time.sleep(0.02)  # the operator's hand at 50 Hz (also feeds the watchdog)
+        if time.perf_counter() >= next_sample:
+            h = s.snapshot().health
+            p50s.append(h.tick_p50_s)
+            p99s.append(h.tick_p99_s)
+            rtfs.append(h.rtf)
+            next_sample += 2.0
+    snap1, wall1 = s.snapshot(), time.perf_counter()
+    rss1 = proc.memory_info().rss
+    rtf = (snap1.t - snap0.t) / (wall1 - wall0)
+    page_note = "with a headless Chromium page connected" if with_page else "no page"
+    print(f"realtime ({page_note}, {soak_s:.0f} s): RTF {rtf:.4f} (1 s windows min {min(rtfs):.3f} max {max(rtfs):.3f}); "
+          f"tick compute p50 {statistics.median(p50s) * 1e6:.0f} µs, p99 median {statistics.median(p99s) * 1e6:.0f} µs "
+          f"max {max(p99s) * 1e6:.0f} µs; overruns {snap1.extras.get('overruns', 0)}")
+    print(f"memory: RSS at start {rss0 / 2**20:.0f} MB, after {soak_s:.0f} s {rss1 / 2**20:.0f} MB "
+          f"(growth {(rss1 - rss0) / 2**20:+.1f} MB)")
+    if browser is not None:
+        browser.close()
+    if pw is not None:
+        pw.stop()
+    if ui is not None:
+        ui.stop()
+    manager.delete(s.id)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--soak-s", type=float, default=60.0)
+    ap.add_argument("--only", default="fast,rtt,realtime")
+    ap.add_argument("--no-page", action="store_true", help="realtime run without the browser page")
+    args = ap.parse_args()
+    which = set(args.only.split(","))
+    configure_interpreter()
+    with tempfile.TemporaryDirectory() as tmp:
+        manager = SessionManager(data_dir=Path(tmp))
+        with serve_in_thread(manager) as url:
+            print(f"RSS with the API server up: {psutil.Process().memory_info().rss / 2**20:.0f} MB")
+            if "fast" in which:
+                bench_fast(manager)
+            if "rtt" in which:
+                bench_rtt(url)
+            if "realtime" in which:
+                bench_realtime(manager, args.soak_s, not args.no_page)
+
+
+if __name__ == "__main__":
+    main()
