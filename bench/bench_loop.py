@@ -59,8 +59,10 @@ def bench_fast(manager: SessionManager) -> None:
             rates.append((n1 - n0) / (t1 - t0))
     h = s.snapshot().health
     manager.delete(s.id)
-    print(f"fast: ticks/s median {statistics.median(rates):,.0f} (runs: {', '.join(f'{x:,.0f}' for x in rates)}); "
-          f"tick compute p50 {h.tick_p50_s * 1e6:.0f} µs p99 {h.tick_p99_s * 1e6:.0f} µs")
+    print(
+        f"fast: ticks/s median {statistics.median(rates):,.0f} (runs: {', '.join(f'{x:,.0f}' for x in rates)}); "
+        f"tick compute p50 {h.tick_p50_s * 1e6:.0f} µs p99 {h.tick_p99_s * 1e6:.0f} µs"
+    )
 
 
 def bench_rtt(url: str) -> None:
@@ -98,8 +100,17 @@ def bench_realtime(manager: SessionManager, soak_s: float, with_page: bool) -> N
         pw = sync_playwright().start()
         browser = pw.chromium.launch(
             executable_path="/usr/bin/chromium",
-            args=["--headless", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader", "--disable-quic",
-                  "--no-first-run", "--disable-background-networking", "--disable-component-update", "--disable-sync"],
+            args=[
+                "--headless",
+                "--no-sandbox",
+                "--disable-gpu",
+                "--enable-unsafe-swiftshader",
+                "--disable-quic",
+                "--no-first-run",
+                "--disable-background-networking",
+                "--disable-component-update",
+                "--disable-sync",
+            ],
         )
         page = browser.new_page(viewport={"width": 1280, "height": 800})
         page.goto(ui.url)
@@ -126,11 +137,15 @@ def bench_realtime(manager: SessionManager, soak_s: float, with_page: bool) -> N
     rss1 = proc.memory_info().rss
     rtf = (snap1.t - snap0.t) / (wall1 - wall0)
     page_note = "with a headless Chromium page connected" if with_page else "no page"
-    print(f"realtime ({page_note}, {soak_s:.0f} s): RTF {rtf:.4f} (1 s windows min {min(rtfs):.3f} max {max(rtfs):.3f}); "
-          f"tick compute p50 {statistics.median(p50s) * 1e6:.0f} µs, p99 median {statistics.median(p99s) * 1e6:.0f} µs "
-          f"max {max(p99s) * 1e6:.0f} µs; overruns {snap1.extras.get('overruns', 0)}")
-    print(f"memory: RSS at start {rss0 / 2**20:.0f} MB, after {soak_s:.0f} s {rss1 / 2**20:.0f} MB "
-          f"(growth {(rss1 - rss0) / 2**20:+.1f} MB)")
+    print(
+        f"realtime ({page_note}, {soak_s:.0f} s): RTF {rtf:.4f} (1 s windows min {min(rtfs):.3f} max {max(rtfs):.3f}); "
+        f"tick compute p50 {statistics.median(p50s) * 1e6:.0f} µs, p99 median {statistics.median(p99s) * 1e6:.0f} µs "
+        f"max {max(p99s) * 1e6:.0f} µs; overruns {snap1.extras.get('overruns', 0)}"
+    )
+    print(
+        f"memory: RSS at start {rss0 / 2**20:.0f} MB, after {soak_s:.0f} s {rss1 / 2**20:.0f} MB "
+        f"(growth {(rss1 - rss0) / 2**20:+.1f} MB)"
+    )
     if browser is not None:
         browser.close()
     if pw is not None:

@@ -75,7 +75,9 @@ class HealthMeter:
         if self.n - self._cached_at >= 250 or self._cached_at == 0:
             k = min(self.n, len(self.durations))
             p50, p99 = np.percentile(self.durations[:k], [50, 99])
-            self._cached = Health(rtf=self.rtf, tick_p50_s=float(p50), tick_p99_s=float(p99), ticks_per_s=self.ticks_per_s)
+            self._cached = Health(
+                rtf=self.rtf, tick_p50_s=float(p50), tick_p99_s=float(p99), ticks_per_s=self.ticks_per_s
+            )
             self._cached_at = self.n
         return self._cached
 

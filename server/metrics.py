@@ -125,7 +125,9 @@ class Trial:
         dp = float(np.linalg.norm(rec.p_s - self.prev_p))
         dth = float(np.linalg.norm(log_so3(rec.R_s @ self.prev_R.T)))
         if self.t_motion is None:
-            moved = np.linalg.norm(rec.p_s - self.p0) > 2e-3 or np.linalg.norm(log_so3(rec.R_s @ self.R0.T)) > np.radians(1)
+            moved = np.linalg.norm(rec.p_s - self.p0) > 2e-3 or np.linalg.norm(
+                log_so3(rec.R_s @ self.R0.T)
+            ) > np.radians(1)
             if moved:
                 self.t_motion = rec.t
         if self.t_motion is not None:
@@ -216,8 +218,8 @@ class ObjectMonitor:
         for i in range(d.ncon):
             c = d.contact[i]
             g1, g2 = int(c.geom1), int(c.geom2)
-            for f, o in ((g1, g2), (g2, g1)):
-                name = owner.get(o)
+            for f, other in ((g1, g2), (g2, g1)):
+                name = owner.get(other)
                 if name is not None and (f in left or f in right):
                     touching.setdefault(name, set()).add("L" if f in left else "R")
         grasped, lifted, in_bin = set(), set(), set()

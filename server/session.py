@@ -334,8 +334,10 @@ class Session:
         while self._inbox:
             self._apply(self._inbox.popleft())
         sim = self.sim
-        hold = self.clock == "realtime" and self._controller is not None and (
-            time.monotonic() - self._last_cmd_wall > WATCHDOG_S
+        hold = (
+            self.clock == "realtime"
+            and self._controller is not None
+            and (time.monotonic() - self._last_cmd_wall > WATCHDOG_S)
         )
         self._hold = hold
         decoupled = self._clutch or self._estop or hold or self._controller is None
@@ -371,8 +373,17 @@ class Session:
             p_s, R_s = sim.tcp_pose()
             grasped, lifted, in_bin = self.monitor.observe(sim)
             rec = TickRecord(
-                t=sim.t, p_s=p_s, R_s=R_s, q=sim.q, p_m=self.master_state.p, f_h=tau_h[:3], tau=out.tau,
-                H=out.H, gripper_width_m=sim.gripper_width_m, clutch=self._clutch, dt=DT,
+                t=sim.t,
+                p_s=p_s,
+                R_s=R_s,
+                q=sim.q,
+                p_m=self.master_state.p,
+                f_h=tau_h[:3],
+                tau=out.tau,
+                H=out.H,
+                gripper_width_m=sim.gripper_width_m,
+                clutch=self._clutch,
+                dt=DT,
             )
             self.trial.update(rec, grasped, lifted, in_bin)
             if self.trial.success:
@@ -384,8 +395,17 @@ class Session:
         self._trial_counter += 1
         p_s, R_s = self.sim.tcp_pose()
         first = TickRecord(
-            t=self.sim.t, p_s=p_s, R_s=R_s, q=self.sim.q, p_m=self.master_state.p, f_h=self.tau_h[:3],
-            tau=self.tau_prev, H=self._out.H, gripper_width_m=self.sim.gripper_width_m, clutch=self._clutch, dt=DT,
+            t=self.sim.t,
+            p_s=p_s,
+            R_s=R_s,
+            q=self.sim.q,
+            p_m=self.master_state.p,
+            f_h=self.tau_h[:3],
+            tau=self.tau_prev,
+            H=self._out.H,
+            gripper_width_m=self.sim.gripper_width_m,
+            clutch=self._clutch,
+            dt=DT,
         )
         out_dir = self.data_dir / f"session_{self.id}" / f"trial_{self._trial_counter:03d}"
         self.trial = Trial(self.scene, task, self._trial_counter, out_dir, first)
@@ -436,7 +456,9 @@ class Session:
             H=float(out.H),
             H_terms=dict(out.H_terms),
             tau_c=frozen_array(out.tau_c),
-            tau=frozen_array(master.saturate_wrench(out.tau, self.master_params.max_force_N, self.master_params.max_torque_Nm)),
+            tau=frozen_array(
+                master.saturate_wrench(out.tau, self.master_params.max_force_N, self.master_params.max_torque_Nm)
+            ),
             vibration=frozen_array(out.vibration),
             gripper_width_m=sim.gripper_width_m,
             clutch=self._clutch,
@@ -469,4 +491,3 @@ class Session:
             "loop_alive": self._loop.alive if self._loop is not None else None,
             "trials": len(self.trial_summaries),
         }
-

@@ -6,7 +6,7 @@ import threading
 from pathlib import Path
 from typing import Any
 
-import scenes
+from scenes import Scene, UnknownSceneError, load, names
 from server.errors import BadMessage, UnknownScene, UnknownSession
 from server.loop import CLOCKS, configure_interpreter
 from server.session import Session
@@ -20,20 +20,20 @@ class SessionManager:
 
     def __init__(self, *, data_dir: Path | None = None) -> None:
         self._sessions: dict[str, Session] = {}
-        self._scenes: dict[str, scenes.Scene] = {}
+        self._scenes: dict[str, Scene] = {}
         self._lock = threading.Lock()
         self.data_dir = data_dir
         self._started = False
 
     def scenes(self) -> list[str]:
-        return scenes.names()
+        return names()
 
-    def scene(self, name: str) -> scenes.Scene:
+    def scene(self, name: str) -> Scene:
         with self._lock:
             if name not in self._scenes:
                 try:
-                    self._scenes[name] = scenes.load(name)
-                except scenes.UnknownSceneError as e:
+                    self._scenes[name] = load(name)
+                except UnknownSceneError as e:
                     raise UnknownScene(str(e)) from None
             return self._scenes[name]
 
@@ -66,7 +66,9 @@ class SessionManager:
         with self._lock:
             s = self._sessions.get(session_id)
         if s is None:
-            raise UnknownSession(f"unknown session {session_id!r}; sessions: {', '.join(sorted(self._sessions)) or 'none'}")
+            raise UnknownSession(
+                f"unknown session {session_id!r}; sessions: {', '.join(sorted(self._sessions)) or 'none'}"
+            )
         return s
 
     def list(self) -> list[dict[str, Any]]:

@@ -1,0 +1,32 @@
+"""Pure control algorithms of the haptic shared-control console (numpy, scipy, pinocchio only).
+
+No threads, clocks, I/O, MuJoCo or UI in here: every function is a pure map of its arguments,
+time steps ``dt`` (s) are passed in, and parameters are frozen dataclasses validated on
+construction (:class:`control.errors.ParameterError`). Seed 001 is
+``shared/seeds/001_3c3a64885f4bcf6f.txt`` (haptic shared control for grasping, §3.2).
+
+Notation (shared by every module)
+---------------------------------
+Frames: ``W`` fixed world, ``M`` master handle, ``S`` slave end-effector (gripper TCP),
+``H`` the operator's hand (the browser gizmo).
+
+- Positions ``p_m``, ``p_s``, ``p_hand``: (3,) m, of the frame origin in W, expressed in W.
+- Orientations ``R_m``, ``R_s``, ``R_hand``: (3, 3) rotation matrices world-from-local
+  (``R_s`` maps S coordinates to W coordinates; its columns are S's axes in W).
+- Quaternions: (4,) ``(w, x, y, z)``, unit norm, the same rotation as the matrix
+  world-from-local. :mod:`control.rotations` is the only module that converts to scipy's
+  ``(x, y, z, w)``.
+- Twists ``v = [ṗ; ω]``: (6,) linear first (m/s) then angular (rad/s), both in W (Pinocchio's
+  ``LOCAL_WORLD_ALIGNED`` convention for a frame).
+- Wrenches ``τ = [f; m]``: (6,) force (N) then torque (N·m), both in W, applied at the frame
+  origin.
+- Joint configuration ``q``: (6,) rad for the six revolute joints of the Viper s850;
+  Jacobian ``J``: (6, 6) with ``v_s = J q̇`` (world-aligned, at the gripper frame).
+- Rotation vectors (``θu``): (3,) rad; ``exp_so3`` / ``log_so3`` map them to and from SO(3).
+  A left increment ``R ← exp_so3(ω dt) R`` integrates a world-frame angular velocity.
+
+Modules: :mod:`~control.rotations` (SO(3) helpers), :mod:`~control.master` (virtual haptic
+master, eq. 1), :mod:`~control.coupling` (master/slave coupling and clutch, eq. 3),
+:mod:`~control.constraints` (joint-limit and singularity cues, eq. 4-10),
+:mod:`~control.dls` (damped least squares and joint-velocity limits).
+"""

@@ -1,0 +1,475 @@
+"""Haptic cues that keep the operator away from joint limits and singularities (seed 001, eq. 4-10).
+
+Seed 001, §3.2.2. The kinematic constraints of the slave are a cost ``H(q)``:
+
+- eq. 4, joint limits, per joint i, active within ``q_th`` of a limit:
+  ``h_i = k_JL tan²(π/2 (1 − (q_max,i − q_i)/q_th))`` near the upper limit,
+  ``h_i = k_JL tan²(π/2 (1 − (q_i − q_min,i)/q_th))`` near the lower limit, 0 otherwise;
+- eq. 5, singularity, with ``x = det(J)²``:
+  ``h_s = k_s tan²(π/2 (1 − x/δ))`` for ``0 < x < δ``, 0 otherwise;
+- eq. 6, ``H = Σ_i h_i + h_s``; eq. 7-8, ``Ḣ = ∂H/∂q J† v_s`` so ``−(∂H/∂q J†)ᵀ`` is the
+  slave twist of steepest descent;
+- eq. 9, force cue ``τ_c = −ν_c R_s (∂H/∂q J†)ᵀ``; eq. 10, vibration ``τ_v = ν_v ‖τ_c‖``.
+
+Finite everywhere (the tick must never see Inf or NaN). Writing both terms as
+``h = k cot²(π u / 2)`` of a normalised distance ``u ∈ (0, 1)`` to the constraint
+(``u = d/q_th`` for a joint at distance ``d`` from its limit; ``u = det(J)²/δ``), the paper's
+cost grows to infinity as ``u → 0``. Here, below a distance ``u_c`` chosen so that the cost at
+the constraint itself equals ``h_max``, the cost continues along its tangent (linear in the
+joint distance, and linear in ``|det J|``), so that
+
+- ``h ≤ h_max`` always, ``h`` is C¹ everywhere inside, and equal to eq. 4/5 for ``u ≥ u_c``;
+- the gradient keeps a finite magnitude pointing *away* from the constraint right up to it;
+  a joint at or beyond its limit gets ``h = h_max`` and the same outward gradient;
+- at ``det J = 0`` exactly (excluded by eq. 5's ``0 < x``) ``h_s = h_max`` and the one-sided
+  derivative toward ``det J > 0`` is returned (either side is away from the singularity).
+
+A tangent in ``|det J|`` rather than in ``x = det²`` matters: ``∂x/∂q = 2 det ∂det/∂q``
+vanishes at the singularity, so a cost smooth in ``x`` would give no cue exactly where the
+operator needs one.
+
+Jacobian conventions: ``J`` is Pinocchio's ``LOCAL_WORLD_ALIGNED`` Jacobian of the gripper
+frame, ``v_s = [ṗ_s; ω_s] = J q̇`` in W. The paper's eq. 9 rotates a result computed with the
+body Jacobian ``J_b = blockdiag(R_s, R_s)ᵀ J``: since ``J_b† = J† blockdiag(R_s, R_s)``,
+``blockdiag(R_s, R_s) (∂H/∂q J_b†)ᵀ = (∂H/∂q J†)ᵀ``, i.e. eq. 9's ``R_s`` (read as the
+block-diagonal world rotation) is already built into the world-aligned ``J``.
+``J†`` is the damped pseudo-inverse ``Jᵀ (J Jᵀ + μ² I)⁻¹`` (``μ = jpinv_damping``), finite
+at a singularity (its gain is at most ``1/(2μ)``).
+
+Default gains for the Adept Viper s850 (joint limits from ``shared/notes/references.md`` §1):
+
+- ``q_th_rad = 20°``, ``k_JL = 1``, ``h_max = 100``: the tangent continuation starts 2.2°
+  from a limit (and at ``|det J| = 0.0060`` m³, i.e. |q5| ≈ 4.8° around the rest pose).
+- ``det J`` (m³: three rows in m/rad, three dimensionless) is −0.0710 m³ at the rest pose
+  (0, −90, 180, 0, 90, 0)° and scales with ``sin q5`` (wrist singularity at q5 = 0);
+  ``delta_m6 = 2.5e-4`` m⁶ puts the band at ``|q5| < 12.9°`` around the rest pose (wider where
+  the elbow is less folded: ``det = −0.0425 sin q5`` m³ at q3 = 150°).
+- ``nu_c = 0.05``, ``jpinv_damping = 0.05``: see :class:`ConstraintParams`.
+- ``nu_v = 0.05`` /N: full vibration for a cue of 20 N (the saturated cue is 30 N).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal, NamedTuple
+
+import numpy as np
+import numpy.typing as npt
+import pinocchio as pin
+from scipy.linalg import lapack
+from scipy.optimize import brentq
+
+from control.errors import ParameterError, ShapeError
+
+__all__ = [
+    "ArmChain",
+    "ConstraintEval",
+    "ConstraintParams",
+    "arm_chain",
+    "constraint_cost",
+    "constraint_cue",
+    "det_jacobian_and_gradient",
+    "joint_limit_cost",
+    "singularity_cost",
+    "vibration_levels",
+]
+
+FloatArray = npt.NDArray[np.float64]
+VibrationMode = Literal["uniform", "directional"]
+
+_VIPER_Q_MIN_DEG = (-170.0, -190.0, -29.0, -190.0, -120.0, -360.0)
+_VIPER_Q_MAX_DEG = (170.0, 45.0, 256.0, 190.0, 120.0, 360.0)
+_HALF_PI = 0.5 * math.pi
+
+
+def _deg(values: tuple[float, ...]) -> tuple[float, float, float, float, float, float]:
+    a, b, c, d, e, f = (math.radians(v) for v in values)
+    return (a, b, c, d, e, f)
+
+
+def _solve_tangent_start(k: float, h_max: float, weight: float) -> float:
+    """``t_c ∈ (0, π/2)`` with ``k (cot² t + weight · t cot t csc² t) = h_max``.
+
+    The left side decreases from +∞ to 0 on (0, π/2), so the root is unique. ``weight = 2`` for
+    a cost linear in ``u`` (joint limits), 4 for a cost linear in ``√u`` (``|det J|``).
+    """
+
+    def f(t: float) -> float:
+        s, c = math.sin(t), math.cos(t)
+        return k * (c * c / (s * s) + weight * t * c / (s * s * s)) - h_max
+
+    return float(brentq(f, 1e-9, _HALF_PI, xtol=1e-15, rtol=1e-15, maxiter=200))
+
+
+@dataclass(frozen=True)
+class ConstraintParams:
+    """Parameters of the constraint cost and cues (seed 001, eq. 4-10).
+
+    - ``k_JL`` (> 0) and ``q_th_rad`` (rad, > 0, less than half of every joint range): eq. 4.
+    - ``k_s`` (> 0) and ``delta_m6`` (m⁶, > 0, the threshold δ on ``det(J)²``): eq. 5.
+    - ``h_max`` (> 0): the cost of each term at its constraint (module docstring: never Inf).
+    - ``nu_c`` (N per unit of ``(∂H/∂q J†)ᵀ``, > 0): eq. 9 gain. With the defaults, around the
+      rest pose the force cue is 0.6 N at |q5| = 12°, 2.6 N at 10°, 8.5 N at 8° and saturated
+      (30 N, 3 N·m) below about 6.5°; approaching J1's limit it is 1.8 N at 10° from the limit,
+      8.7 N at 6°, 30 N at 4°.
+    - ``jpinv_damping`` (μ, > 0): damping of ``J† = Jᵀ (J Jᵀ + μ² I)⁻¹``.
+    - ``max_force_N``, ``max_torque_Nm`` (> 0): saturation of ``τ_c`` (Virtuose 6D: 30 N, 3 N·m).
+    - ``nu_v`` (1/N, > 0): eq. 10 gain, ``τ_v = clip(ν_v ‖τ_c‖, 0, 1)``.
+    - ``q_min_rad``, ``q_max_rad`` (6,) rad: joint limits (Viper s850 software limits).
+    - ``vibration_mode``: ``"uniform"`` (the paper: four motors alike) or ``"directional"``.
+    """
+
+    k_JL: float = 1.0
+    q_th_rad: float = math.radians(20.0)
+    k_s: float = 1.0
+    delta_m6: float = 2.5e-4
+    h_max: float = 100.0
+    nu_c: float = 0.05
+    jpinv_damping: float = 0.05
+    max_force_N: float = 30.0
+    max_torque_Nm: float = 3.0
+    nu_v: float = 0.05
+    q_min_rad: tuple[float, float, float, float, float, float] = _deg(_VIPER_Q_MIN_DEG)
+    q_max_rad: tuple[float, float, float, float, float, float] = _deg(_VIPER_Q_MAX_DEG)
+    vibration_mode: VibrationMode = "uniform"
+
+    # Derived tangent-continuation constants (see the module docstring); not init, not compared.
+    _jl_u_c: float = field(init=False, repr=False, compare=False)
+    _jl_h_c: float = field(init=False, repr=False, compare=False)
+    _jl_slope_c: float = field(init=False, repr=False, compare=False)
+    _s_d_c: float = field(init=False, repr=False, compare=False)
+    _s_h_c: float = field(init=False, repr=False, compare=False)
+    _s_slope_c: float = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        for name in (
+            "k_JL",
+            "q_th_rad",
+            "k_s",
+            "delta_m6",
+            "h_max",
+            "nu_c",
+            "jpinv_damping",
+            "max_force_N",
+            "max_torque_Nm",
+            "nu_v",
+        ):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0.0):
+                raise ParameterError(f"{name} must be finite and in (0, inf), got {value!r}")
+        if self.vibration_mode not in ("uniform", "directional"):
+            raise ParameterError(f"vibration_mode must be one of 'uniform', 'directional', got {self.vibration_mode!r}")
+        for name in ("q_min_rad", "q_max_rad"):
+            value = getattr(self, name)
+            if len(value) != 6 or not all(math.isfinite(float(x)) for x in value):
+                raise ParameterError(f"{name} must be 6 finite floats (rad), got {value!r}")
+        for i, (lo, hi) in enumerate(zip(self.q_min_rad, self.q_max_rad, strict=True)):
+            if not hi - lo > 2.0 * self.q_th_rad:
+                raise ParameterError(
+                    f"q_max_rad[{i}] - q_min_rad[{i}] must exceed 2 * q_th_rad = "
+                    f"{2.0 * self.q_th_rad:.6g} rad, got {hi - lo:.6g} rad"
+                )
+        # Joint limits: h(u) = k cot²(πu/2), tangent below u_c, h(0) = h_max.
+        t = _solve_tangent_start(self.k_JL, self.h_max, 2.0)
+        cot, csc2 = math.cos(t) / math.sin(t), 1.0 / math.sin(t) ** 2
+        object.__setattr__(self, "_jl_u_c", t / _HALF_PI)
+        object.__setattr__(self, "_jl_h_c", self.k_JL * cot * cot)
+        object.__setattr__(self, "_jl_slope_c", -self.k_JL * math.pi * cot * csc2)  # dh/du
+        # Singularity: h(|d|) = k cot²(π d² / (2δ)), tangent in |d| below d_c, h(0) = h_max.
+        t = _solve_tangent_start(self.k_s, self.h_max, 4.0)
+        cot, csc2 = math.cos(t) / math.sin(t), 1.0 / math.sin(t) ** 2
+        d_c = math.sqrt(t * self.delta_m6 / _HALF_PI)
+        object.__setattr__(self, "_s_d_c", d_c)
+        object.__setattr__(self, "_s_h_c", self.k_s * cot * cot)
+        object.__setattr__(self, "_s_slope_c", -2.0 * self.k_s * math.pi * d_c * cot * csc2 / self.delta_m6)  # dh/d|d|
+
+
+class ConstraintEval(NamedTuple):
+    """Result of :func:`constraint_cost` at one configuration (seed 001, eq. 6).
+
+    ``H``: total cost; ``H_terms``: ``{"joint_limits": Σ_i h_i, "singularity": h_s}``;
+    ``dH_dq`` (6,) 1/rad: ``∂H/∂q`` over the arm joints; ``J`` (6, 6): world-aligned Jacobian
+    of the gripper frame over the arm joints (``v_s = J q̇``); ``det_J`` (m³): ``det J``.
+    """
+
+    H: float
+    H_terms: dict[str, float]
+    dH_dq: FloatArray
+    J: FloatArray
+    det_J: float
+
+
+@dataclass(frozen=True)
+class ArmChain:
+    """Configuration and velocity indices (6 each) of the revolute joints supporting a frame."""
+
+    frame_id: int
+    idx_q: tuple[int, ...]
+    idx_v: tuple[int, ...]
+
+
+def arm_chain(model: pin.Model, frame_id: int) -> ArmChain:
+    """The 6 one-DoF joints that move ``frame_id``, root first (e.g. skipping gripper fingers).
+
+    Compute once and pass as ``chain=`` to :func:`constraint_cost` when ``model.nv != 6``.
+    """
+    joint_id = model.frames[frame_id].parentJoint
+    idx_q: list[int] = []
+    idx_v: list[int] = []
+    for j in list(model.supports[joint_id])[1:]:
+        jm = model.joints[j]
+        if jm.nq != 1 or jm.nv != 1:
+            raise ParameterError(f"joint {model.names[j]!r} supporting the frame is not 1-DoF")
+        idx_q.append(jm.idx_q)
+        idx_v.append(jm.idx_v)
+    if len(idx_v) != 6:
+        raise ParameterError(f"the frame must be moved by exactly 6 joints, got {len(idx_v)}")
+    return ArmChain(frame_id=frame_id, idx_q=tuple(idx_q), idx_v=tuple(idx_v))
+
+
+def joint_limit_cost(params: ConstraintParams, q: npt.ArrayLike) -> tuple[FloatArray, FloatArray]:
+    """Joint-limit costs ``h`` (6,) and their derivatives ``dh_i/dq_i`` (6,) 1/rad (seed 001, eq. 4).
+
+    ``q`` (6,) rad. Zero (and zero slope) farther than ``q_th_rad`` from both limits; eq. 4
+    inside the band down to the tangent start ``u_c``; then linear up to ``h_max`` at the limit;
+    ``h_max`` at and beyond the limit with the outward slope kept (module docstring).
+    """
+    qa = np.asarray(q, dtype=np.float64)
+    if qa.shape != (6,):
+        raise ShapeError(f"q must have shape (6,), got {qa.shape}")
+    q_th, k = params.q_th_rad, params.k_JL
+    u_c, h_c, slope_c = params._jl_u_c, params._jl_h_c, params._jl_slope_c
+    h = [0.0] * 6
+    g = [0.0] * 6
+    for i, (qi, lo, hi) in enumerate(zip(qa.tolist(), params.q_min_rad, params.q_max_rad, strict=True)):
+        d_hi, d_lo = hi - qi, qi - lo
+        if d_hi < d_lo:
+            u, du_dq = d_hi / q_th, -1.0 / q_th
+        else:
+            u, du_dq = d_lo / q_th, 1.0 / q_th
+        if u >= 1.0 or u != u:  # outside the band (or NaN q: no cue rather than NaN)
+            continue
+        if u > u_c:
+            t = _HALF_PI * u
+            s, c = math.sin(t), math.cos(t)
+            cot = c / s
+            h[i] = k * cot * cot
+            g[i] = -k * math.pi * cot / (s * s) * du_dq
+        elif u > 0.0:
+            h[i] = h_c + slope_c * (u - u_c)
+            g[i] = slope_c * du_dq
+        else:
+            h[i] = params.h_max
+            g[i] = slope_c * du_dq
+    return np.array(h), np.array(g)
+
+
+def singularity_cost(params: ConstraintParams, det_J: float) -> tuple[float, float]:
+    """Singularity cost ``h_s`` and ``dh_s/d det J`` (1/m³) of ``det_J`` (m³) (seed 001, eq. 5).
+
+    ``x = det_J²``: zero for ``x ≥ δ``; eq. 5 for ``d_c < |det_J|``; tangent in ``|det_J|`` below
+    ``d_c`` reaching ``h_max`` at ``det_J = 0``, where the one-sided derivative toward
+    ``det_J > 0`` is returned. A non-finite ``det_J`` gives ``(h_max, 0)``.
+    """
+    d = float(det_J)
+    if not math.isfinite(d):
+        return params.h_max, 0.0
+    a = abs(d)
+    sign = -1.0 if d < 0.0 else 1.0
+    x = a * a
+    if x >= params.delta_m6:
+        return 0.0, 0.0
+    if a > params._s_d_c:
+        t = _HALF_PI * x / params.delta_m6
+        s, c = math.sin(t), math.cos(t)
+        cot = c / s
+        h = params.k_s * cot * cot
+        dh_da = -2.0 * params.k_s * math.pi * a * cot / (s * s * params.delta_m6)
+        return h, sign * dh_da
+    return params._s_h_c + params._s_slope_c * (a - params._s_d_c), sign * params._s_slope_c
+
+
+def _ad_tables() -> tuple[npt.NDArray[np.intp], FloatArray]:
+    """Gather tables of ``ad(ξ) = [[ω×, v×], [0, ω×]]`` for a twist ``ξ = [v; ω]`` (Pinocchio's order).
+
+    Entry (r, c) of ``ad(ξ)`` is ``sign[r, c] * ξ_ext[src[r, c]]``, ``ξ_ext = [ξ; 0]`` (index 6 is 0).
+    """
+    src = np.full((6, 6), 6, dtype=np.intp)
+    sign = np.zeros((6, 6))
+    skew = ((0, 1, 2, -1.0), (0, 2, 1, 1.0), (1, 0, 2, 1.0), (1, 2, 0, -1.0), (2, 0, 1, -1.0), (2, 1, 0, 1.0))
+    for off_r, off_c, first in ((0, 0, 3), (0, 3, 0), (3, 3, 3)):  # ω× (top left), v×, ω× (bottom right)
+        for r, c, k, sg in skew:
+            src[off_r + r, off_c + c] = first + k
+            sign[off_r + r, off_c + c] = sg
+    return src, sign
+
+
+_AD_SRC, _AD_SIGN = _ad_tables()
+# Pairs (k, i), k < i: joint k moves joint i's screw. Slot n holds det(J with column i_n
+# replaced by ∂J_i/∂q_k); slot 15 holds det(J) itself.
+_PAIR_K = np.array([k for i in range(6) for k in range(i)], dtype=np.intp)
+_PAIR_I = np.array([i for i in range(6) for _ in range(i)], dtype=np.intp)
+_PAIR_N = np.arange(15)
+
+
+def _det_and_gradient_world(J_w: FloatArray) -> tuple[float, FloatArray]:
+    """``det J_w`` and ``∂det/∂q`` (6,) from the world (spatial) Jacobian ``J_w`` (6, 6) of a 6R chain."""
+    ext = np.empty((7, 6))
+    ext[:6] = J_w
+    ext[6] = 0.0
+    ad = ext[_AD_SRC].transpose(2, 0, 1) * _AD_SIGN  # (6, 6, 6): ad[k] = ad(J_k)
+    brackets = ad @ J_w  # brackets[k][:, i] = [J_k, J_i] = ∂J_i/∂q_k for k < i
+    mats = np.empty((16, 6, 6))
+    mats[:] = J_w
+    mats[_PAIR_N, :, _PAIR_I] = brackets[_PAIR_K, :, _PAIR_I]
+    dets = np.linalg.det(mats)
+    grad = np.bincount(_PAIR_K, weights=dets[:15], minlength=6).astype(np.float64, copy=False)
+    return float(dets[15]), grad
+
+
+def _jacobians(
+    model: pin.Model, data: pin.Data, q: FloatArray, frame_id: int, chain: ArmChain | None
+) -> tuple[FloatArray, FloatArray]:
+    pin.computeJointJacobians(model, data, q)
+    J = pin.getFrameJacobian(model, data, frame_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+    J_w = pin.getFrameJacobian(model, data, frame_id, pin.ReferenceFrame.WORLD)
+    if chain is not None:
+        idx = list(chain.idx_v)
+        return J[:, idx], J_w[:, idx]
+    if J.shape != (6, 6):
+        raise ShapeError(f"model.nv is {J.shape[1]}, not 6: pass chain=arm_chain(model, frame_id)")
+    return J, J_w
+
+
+def _check_q(model: pin.Model, q: npt.ArrayLike) -> FloatArray:
+    qa = np.asarray(q, dtype=np.float64)
+    if qa.shape != (model.nq,):
+        raise ShapeError(f"q must have shape ({model.nq},) (model.nq), got {qa.shape}")
+    return qa
+
+
+def det_jacobian_and_gradient(
+    model: pin.Model,
+    data: pin.Data,
+    q: npt.ArrayLike,
+    frame_id: int,
+    *,
+    chain: ArmChain | None = None,
+) -> tuple[float, FloatArray]:
+    """``det J`` (m³) of the gripper Jacobian and ``∂det J/∂q`` (6,) m³/rad (seed 001, eq. 5).
+
+    ``q`` (model.nq,) rad; ``data`` is scratch (its kinematics are updated to ``q``).
+
+    *Invariance.* ``det J`` does not depend on the reference point nor on the frame's rotation:
+    Pinocchio's ``WORLD``, ``LOCAL_WORLD_ALIGNED`` and ``LOCAL`` Jacobians differ by a left
+    factor ``[[I, −[r]×], [0, I]]`` (change of reference point, det 1) and/or
+    ``blockdiag(Rᵀ, Rᵀ)`` (det 1). So ``det J`` equals the determinant of the *world* (spatial)
+    Jacobian ``J_w``, whose columns are the joint screws ``ξ_i`` in W.
+
+    *Derivative.* For a serial chain of revolute joints, moving joint k carries every screw
+    after it: ``∂ξ_i/∂q_k = [ξ_k, ξ_i] = ad(ξ_k) ξ_i`` for ``k < i`` and 0 for ``k ≥ i``
+    (``[·,·]`` the Lie bracket of twists, ``[v; ω]`` order:
+    ``[ξ_k, ξ_i] = [ω_k × v_i + v_k × ω_i; ω_k × ω_i]``). Jacobi's formula
+    ``d det = tr(adj(J) dJ)``, expanded column by column, is
+    ``∂det/∂q_k = Σ_{i>k} det(J_w with column i replaced by [ξ_k, ξ_i])`` (each determinant
+    is the cofactor expansion of ``adj(J)`` along that column), evaluated as 15 batched LU
+    determinants: exact and well defined at ``det J = 0`` (no inverse involved).
+    (Pinocchio's ``getJointKinematicHessian`` holds the same brackets, but pinocchio 4.1's Python
+    binding hands the tensor's column-major buffer back as a C-ordered array, scrambling the
+    indices — ``H.ravel().reshape(H.shape, order="F")`` recovers them — so it is not used.)
+    """
+    qa = _check_q(model, q)
+    _, J_w = _jacobians(model, data, qa, frame_id, chain)
+    return _det_and_gradient_world(J_w)
+
+
+def constraint_cost(
+    params: ConstraintParams,
+    model: pin.Model,
+    data: pin.Data,
+    q: npt.ArrayLike,
+    frame_id: int,
+    *,
+    chain: ArmChain | None = None,
+) -> ConstraintEval:
+    """Total constraint cost ``H = Σ_i h_i + h_s`` and ``∂H/∂q`` at ``q`` (seed 001, eq. 4-6).
+
+    ``q`` (model.nq,) rad; ``frame_id`` the gripper frame; ``chain`` the arm joints
+    (required when ``model.nv != 6``, see :func:`arm_chain`). ``data`` is scratch.
+    """
+    qa = _check_q(model, q)
+    J, J_w = _jacobians(model, data, qa, frame_id, chain)
+    q_arm = qa if chain is None else qa[list(chain.idx_q)]
+    h_jl, g_jl = joint_limit_cost(params, q_arm)
+    det_J, ddet = _det_and_gradient_world(J_w)
+    h_s, dh_ddet = singularity_cost(params, det_J)
+    dH = g_jl + dh_ddet * ddet
+    H_jl = float(h_jl.sum())
+    return ConstraintEval(
+        H=H_jl + h_s,
+        H_terms={"joint_limits": H_jl, "singularity": h_s},
+        dH_dq=dH,
+        J=J,
+        det_J=det_J,
+    )
+
+
+def constraint_cue(params: ConstraintParams, dH_dq: npt.ArrayLike, J: npt.ArrayLike) -> FloatArray:
+    """Force cue ``τ_c`` (6,) ``[f; m]`` (N, N·m) in W (seed 001, eq. 9).
+
+    ``τ_c = −ν_c (∂H/∂q J†)ᵀ = −ν_c (J Jᵀ + μ² I)⁻¹ J ∂H/∂qᵀ`` with ``dH_dq`` (6,) and the
+    world-aligned ``J`` (6, 6) (eq. 9's ``R_s`` is built in, see the module docstring), then the
+    force and torque parts are saturated at ``max_force_N`` / ``max_torque_Nm`` keeping their
+    directions. Moving the slave along ``τ_c`` lowers ``H`` (also after saturation: the two
+    parts are only shrunk). Any non-finite input gives the zero wrench.
+    """
+    g = np.asarray(dH_dq, dtype=np.float64)
+    Ja = np.asarray(J, dtype=np.float64)
+    if g.shape != (6,) or Ja.shape != (6, 6):
+        raise ShapeError(f"dH_dq must be (6,) and J (6, 6), got {g.shape} and {Ja.shape}")
+    A = Ja @ Ja.T
+    A.ravel()[::7] += params.jpinv_damping * params.jpinv_damping
+    _, x, info = lapack.dposv(A, Ja @ g)
+    if info != 0 or not math.isfinite(float(x.sum())):
+        return np.zeros(6)
+    fx, fy, fz, mx, my, mz = (-params.nu_c * x).tolist()
+    nf = math.sqrt(fx * fx + fy * fy + fz * fz)
+    nm = math.sqrt(mx * mx + my * my + mz * mz)
+    sf = params.max_force_N / nf if nf > params.max_force_N else 1.0
+    sm = params.max_torque_Nm / nm if nm > params.max_torque_Nm else 1.0
+    return np.array([sf * fx, sf * fy, sf * fz, sm * mx, sm * my, sm * mz])
+
+
+def vibration_levels(params: ConstraintParams, tau_c: npt.ArrayLike, R_hand: npt.ArrayLike | None = None) -> FloatArray:
+    """Commands (4,) in [0, 1] of the four armband motors (seed 001, eq. 10).
+
+    ``τ_v = clip(ν_v ‖τ_c‖, 0, 1)`` with ``tau_c`` (6,) ``[f; m]`` (the paper's norm mixes N and
+    N·m). ``"uniform"`` (the paper): all four motors at ``τ_v``.
+    ``"directional"``: the motors sit at 0°, 90°, 180°, 270° around the forearm, which is the
+    hand frame's z axis; motor i points along ``e_i = +x_H, +y_H, −x_H, −y_H``. With ``ĉ`` the
+    unit direction of the cue force in the hand frame (``R_handᵀ f``, (3, 3) world-from-hand,
+    identity if None) projected on the x_H-y_H plane, ``level_i = τ_v max(0, ĉ·e_i) / max_j
+    max(0, ĉ·e_j)`` (the strongest motor carries ``τ_v``). A cue with no force component across
+    the forearm falls back to uniform.
+    """
+    t = np.asarray(tau_c, dtype=np.float64)
+    if t.shape != (6,):
+        raise ShapeError(f"tau_c must have shape (6,), got {t.shape}")
+    fx, fy, fz, mx, my, mz = t.tolist()
+    norm = math.sqrt(fx * fx + fy * fy + fz * fz + mx * mx + my * my + mz * mz)
+    level = min(max(params.nu_v * norm, 0.0), 1.0) if math.isfinite(norm) else 0.0
+    if params.vibration_mode == "uniform" or level == 0.0:
+        return np.full(4, level)
+    if R_hand is not None:
+        Rh = np.asarray(R_hand, dtype=np.float64)
+        if Rh.shape != (3, 3):
+            raise ShapeError(f"R_hand must have shape (3, 3), got {Rh.shape}")
+        fx, fy, fz = (Rh.T @ np.array([fx, fy, fz])).tolist()
+    n_xy = math.hypot(fx, fy)
+    if not n_xy > 1e-9 * max(norm, 1e-300):
+        return np.full(4, level)
+    cx, cy = fx / n_xy, fy / n_xy
+    raw = (max(0.0, cx), max(0.0, cy), max(0.0, -cx), max(0.0, -cy))
+    top = max(raw)
+    return np.array([level * r / top for r in raw])
