@@ -105,8 +105,7 @@ def arm_xml(prefix: str, base_pos: str, base_quat: str, tool: str, rgba: str) ->
         inertia = 0.02 * mass / 7.0 + 1e-4
         lines.append(f'{indent}<body name="{prefix}link{i}" pos="{pos}" quat="{quat}" gravcomp="1">')
         lines.append(
-            f'{indent}  <inertial pos="{com}" mass="{mass}" '
-            f'diaginertia="{inertia:.5f} {inertia:.5f} {inertia:.5f}"/>'
+            f'{indent}  <inertial pos="{com}" mass="{mass}" diaginertia="{inertia:.5f} {inertia:.5f} {inertia:.5f}"/>'
         )
         lines.append(
             f'{indent}  <joint name="{prefix}j{i}" type="hinge" axis="0 0 1" '
@@ -123,10 +122,21 @@ def arm_xml(prefix: str, base_pos: str, base_quat: str, tool: str, rgba: str) ->
     lines += ["    </body>", "  </worldbody>", "</mujoco>", ""]
     # gravcomp must also cover the tool bodies
     text = "\n".join(lines).replace("{p}", prefix)
-    text = text.replace(f'<body name="{prefix}gripper" pos="0 0 0.08">', f'<body name="{prefix}gripper" pos="0 0 0.08" gravcomp="1">')
-    text = text.replace(f'<body name="{prefix}finger_left" pos="0 0 0.05">', f'<body name="{prefix}finger_left" pos="0 0 0.05" gravcomp="1">')
-    text = text.replace(f'<body name="{prefix}finger_right" pos="0 0 0.05">', f'<body name="{prefix}finger_right" pos="0 0 0.05" gravcomp="1">')
-    text = text.replace(f'<body name="{prefix}camera_body" pos="0 0 0.08">', f'<body name="{prefix}camera_body" pos="0 0 0.08" gravcomp="1">')
+    text = text.replace(
+        f'<body name="{prefix}gripper" pos="0 0 0.08">', f'<body name="{prefix}gripper" pos="0 0 0.08" gravcomp="1">'
+    )
+    text = text.replace(
+        f'<body name="{prefix}finger_left" pos="0 0 0.05">',
+        f'<body name="{prefix}finger_left" pos="0 0 0.05" gravcomp="1">',
+    )
+    text = text.replace(
+        f'<body name="{prefix}finger_right" pos="0 0 0.05">',
+        f'<body name="{prefix}finger_right" pos="0 0 0.05" gravcomp="1">',
+    )
+    text = text.replace(
+        f'<body name="{prefix}camera_body" pos="0 0 0.08">',
+        f'<body name="{prefix}camera_body" pos="0 0 0.08" gravcomp="1">',
+    )
     return text
 
 

@@ -24,7 +24,9 @@ def test_unknown_scene_lists_the_scenes() -> None:
 
 def test_arm_files_are_generated_from_the_template() -> None:
     for name, text in make_arms.render().items():
-        assert (make_arms.HERE / name).read_text() == text, f"{name} is stale: run python -m scenes.romans_cell.make_arms"
+        assert (make_arms.HERE / name).read_text() == text, (
+            f"{name} is stale: run python -m scenes.romans_cell.make_arms"
+        )
 
 
 def test_objects_have_the_papers_sizes_and_masses(scene: scenes.Scene) -> None:
