@@ -48,18 +48,18 @@ LINK_GEOMS = [
 COMS = ["0 0 -0.08", "0.18 0 0", "0.07 0.15 0", "0 0 -0.05", "0 0 0", "0 0 0.06"]
 
 GRIPPER = """
-          <body name="{p}gripper" pos="0 0 0.08">
+          <body name="{p}gripper" pos="0 0 0.08" gravcomp="1">
             <inertial pos="0 0 0.04" mass="0.6" diaginertia="0.0012 0.0012 0.0008"/>
             <geom class="{p}gripper" type="box" size="0.06 0.025 0.025" pos="0 0 0.025" rgba="0.25 0.25 0.28 1"/>
             <camera name="{p}wrist_rgbd" pos="0 0.045 0.03" xyaxes="1 0 0 0 -1 0" fovy="55"/>
             <geom class="{p}gripper" type="box" size="0.015 0.012 0.01" pos="0 0.037 0.03" rgba="0.1 0.1 0.1 1"/>
             <site name="{p}tcp" pos="0 0 0.10" size="0.005" rgba="1 0.6 0 1"/>
-            <body name="{p}finger_left" pos="0 0 0.05">
+            <body name="{p}finger_left" pos="0 0 0.05" gravcomp="1">
               <inertial pos="0 0 0.035" mass="0.05" diaginertia="3e-5 3e-5 1e-5"/>
               <joint name="{p}finger_left" type="slide" axis="-1 0 0" range="0 0.05" damping="5" armature="0.01"/>
               <geom class="{p}finger" type="box" size="0.006 0.012 0.035" pos="-0.006 0 0.035"/>
             </body>
-            <body name="{p}finger_right" pos="0 0 0.05">
+            <body name="{p}finger_right" pos="0 0 0.05" gravcomp="1">
               <inertial pos="0 0 0.035" mass="0.05" diaginertia="3e-5 3e-5 1e-5"/>
               <joint name="{p}finger_right" type="slide" axis="1 0 0" range="0 0.05" damping="5" armature="0.01"/>
               <geom class="{p}finger" type="box" size="0.006 0.012 0.035" pos="0.006 0 0.035"/>
@@ -67,7 +67,7 @@ GRIPPER = """
           </body>"""
 
 CAMERA_TOOL = """
-          <body name="{p}camera_body" pos="0 0 0.08">
+          <body name="{p}camera_body" pos="0 0 0.08" gravcomp="1">
             <inertial pos="0 0 0.03" mass="0.4" diaginertia="0.0005 0.0005 0.0003"/>
             <geom class="{p}gripper" type="box" size="0.035 0.03 0.03" pos="0 0 0.03" rgba="0.2 0.2 0.22 1"/>
             <geom class="{p}gripper" type="cylinder" size="0.018 0.012" pos="0 0 0.07" rgba="0.05 0.05 0.05 1"/>
@@ -120,23 +120,7 @@ def arm_xml(prefix: str, base_pos: str, base_quat: str, tool: str, rgba: str) ->
         indent = indent[:-2]
         lines.append(f"{indent}</body>")
     lines += ["    </body>", "  </worldbody>", "</mujoco>", ""]
-    # gravcomp must also cover the tool bodies
     text = "\n".join(lines).replace("{p}", prefix)
-    text = text.replace(
-        f'<body name="{prefix}gripper" pos="0 0 0.08">', f'<body name="{prefix}gripper" pos="0 0 0.08" gravcomp="1">'
-    )
-    text = text.replace(
-        f'<body name="{prefix}finger_left" pos="0 0 0.05">',
-        f'<body name="{prefix}finger_left" pos="0 0 0.05" gravcomp="1">',
-    )
-    text = text.replace(
-        f'<body name="{prefix}finger_right" pos="0 0 0.05">',
-        f'<body name="{prefix}finger_right" pos="0 0 0.05" gravcomp="1">',
-    )
-    text = text.replace(
-        f'<body name="{prefix}camera_body" pos="0 0 0.08">',
-        f'<body name="{prefix}camera_body" pos="0 0 0.08" gravcomp="1">',
-    )
     return text
 
 
