@@ -68,6 +68,8 @@ def serve(args: argparse.Namespace) -> int:
     print(f"teleop-console: session 'default', scene {args.scene}, clock {args.clock}. Ctrl-C stops.", flush=True)
     try:
         server.run()
+    except KeyboardInterrupt:
+        pass  # uvicorn re-raises the SIGINT it handled after its graceful shutdown
     finally:
         if ui is not None:
             ui.stop()
