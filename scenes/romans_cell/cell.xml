@@ -83,23 +83,24 @@
   </worldbody>
 
   <actuator>
-    <!-- joint servos of arm 1 (gripper arm); gravity is compensated by body gravcomp -->
-    <position name="a1_j1" joint="a1_j1" kp="4000" kv="160" forcerange="-300 300"/>
-    <position name="a1_j2" joint="a1_j2" kp="4000" kv="160" forcerange="-300 300"/>
-    <position name="a1_j3" joint="a1_j3" kp="3000" kv="110" forcerange="-200 200"/>
-    <position name="a1_j4" joint="a1_j4" kp="600" kv="18" forcerange="-60 60"/>
-    <position name="a1_j5" joint="a1_j5" kp="600" kv="18" forcerange="-60 60"/>
-    <position name="a1_j6" joint="a1_j6" kp="400" kv="10" forcerange="-40 40"/>
+    <!-- joint servos of arm 1 (gripper arm); gravity is compensated by body gravcomp. Stiff enough
+         (about 10 ms lag) that the constraint-cue loop through the master does not limit-cycle. -->
+    <position name="a1_j1" joint="a1_j1" kp="16000" kv="320" forcerange="-600 600"/>
+    <position name="a1_j2" joint="a1_j2" kp="16000" kv="320" forcerange="-600 600"/>
+    <position name="a1_j3" joint="a1_j3" kp="12000" kv="220" forcerange="-400 400"/>
+    <position name="a1_j4" joint="a1_j4" kp="2400" kv="36" forcerange="-120 120"/>
+    <position name="a1_j5" joint="a1_j5" kp="2400" kv="36" forcerange="-120 120"/>
+    <position name="a1_j6" joint="a1_j6" kp="1600" kv="20" forcerange="-80 80"/>
     <!-- force-limited parallel gripper: each finger servo pushes with at most 12 N -->
     <position name="a1_finger_left" joint="a1_finger_left" kp="600" kv="12" forcerange="-12 12" ctrlrange="0 0.05"/>
     <position name="a1_finger_right" joint="a1_finger_right" kp="600" kv="12" forcerange="-12 12" ctrlrange="0 0.05"/>
     <!-- joint servos of arm 2 (camera arm) -->
-    <position name="a2_j1" joint="a2_j1" kp="4000" kv="160" forcerange="-300 300"/>
-    <position name="a2_j2" joint="a2_j2" kp="4000" kv="160" forcerange="-300 300"/>
-    <position name="a2_j3" joint="a2_j3" kp="3000" kv="110" forcerange="-200 200"/>
-    <position name="a2_j4" joint="a2_j4" kp="600" kv="18" forcerange="-60 60"/>
-    <position name="a2_j5" joint="a2_j5" kp="600" kv="18" forcerange="-60 60"/>
-    <position name="a2_j6" joint="a2_j6" kp="400" kv="10" forcerange="-40 40"/>
+    <position name="a2_j1" joint="a2_j1" kp="16000" kv="320" forcerange="-600 600"/>
+    <position name="a2_j2" joint="a2_j2" kp="16000" kv="320" forcerange="-600 600"/>
+    <position name="a2_j3" joint="a2_j3" kp="12000" kv="220" forcerange="-400 400"/>
+    <position name="a2_j4" joint="a2_j4" kp="2400" kv="36" forcerange="-120 120"/>
+    <position name="a2_j5" joint="a2_j5" kp="2400" kv="36" forcerange="-120 120"/>
+    <position name="a2_j6" joint="a2_j6" kp="1600" kv="20" forcerange="-80 80"/>
   </actuator>
 
   <keyframe>

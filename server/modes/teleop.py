@@ -30,7 +30,7 @@ class TeleopMode(Mode):
         *,
         coupling_params: coupling.CouplingParams | None = None,
         constraint_params: constraints.ConstraintParams | None = None,
-        damping_B: tuple[float, float] = (4.0, 0.04),
+        damping_B: tuple[float, float] = (20.0, 0.2),
     ) -> None:
         super().__init__(scene)
         arm = scene.gripper_arm
@@ -48,7 +48,9 @@ class TeleopMode(Mode):
         self._was_decoupled = inp.decoupled
 
     def update(self, inp: TickInput) -> ModeOutput:
-        ev = constraints.constraint_cost(self.constraint_params, inp.pin_model, inp.pin_data, inp.q, inp.frame_id)
+        ev = constraints.constraint_cost(
+            self.constraint_params, inp.pin_model, inp.pin_data, inp.q, inp.frame_id, kinematics_ready=True, J=inp.J
+        )
         tau_c = constraints.constraint_cue(self.constraint_params, ev.dH_dq, ev.J)
         vib = constraints.vibration_levels(self.constraint_params, tau_c, inp.R_hand)
         tau = tau_c - self.B * inp.v_m
