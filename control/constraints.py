@@ -57,7 +57,7 @@ from typing import Literal, NamedTuple
 import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
-from scipy.linalg import lapack
+from scipy.linalg import blas, lapack
 from scipy.optimize import brentq
 
 from control.errors import ParameterError, ShapeError
@@ -141,6 +141,13 @@ class ConstraintParams:
     _s_d_c: float = field(init=False, repr=False, compare=False)
     _s_h_c: float = field(init=False, repr=False, compare=False)
     _s_slope_c: float = field(init=False, repr=False, compare=False)
+    # The joint limits as Python floats (they may be given as numpy scalars): the tick's float math.
+    _q_min_f: tuple[float, ...] = field(init=False, repr=False, compare=False)
+    _q_max_f: tuple[float, ...] = field(init=False, repr=False, compare=False)
+    # A q_i strictly inside (_jl_free_lo_i, _jl_free_hi_i) is out of both bands (with a 1e-9
+    # relative margin: near the band edge the exact test u ≥ 1 decides).
+    _jl_free_lo: tuple[float, ...] = field(init=False, repr=False, compare=False)
+    _jl_free_hi: tuple[float, ...] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         for name in (
@@ -170,6 +177,11 @@ class ConstraintParams:
                     f"q_max_rad[{i}] - q_min_rad[{i}] must exceed 2 * q_th_rad = "
                     f"{2.0 * self.q_th_rad:.6g} rad, got {hi - lo:.6g} rad"
                 )
+        object.__setattr__(self, "_q_min_f", tuple(float(x) for x in self.q_min_rad))
+        object.__setattr__(self, "_q_max_f", tuple(float(x) for x in self.q_max_rad))
+        band = self.q_th_rad * (1.0 + 1e-9)
+        object.__setattr__(self, "_jl_free_lo", tuple(lo + band for lo in self._q_min_f))
+        object.__setattr__(self, "_jl_free_hi", tuple(hi - band for hi in self._q_max_f))
         # Joint limits: h(u) = k cot²(πu/2), tangent below u_c, h(0) = h_max.
         t = _solve_tangent_start(self.k_JL, self.h_max, 2.0)
         cot, csc2 = math.cos(t) / math.sin(t), 1.0 / math.sin(t) ** 2
@@ -238,16 +250,28 @@ def joint_limit_cost(params: ConstraintParams, q: npt.ArrayLike) -> tuple[FloatA
     qa = np.asarray(q, dtype=np.float64)
     if qa.shape != (6,):
         raise ShapeError(f"q must have shape (6,), got {qa.shape}")
+    h, g = _joint_limits(params, qa.tolist())
+    return np.array(h), np.array(g)
+
+
+def _joint_limits(params: ConstraintParams, q: list[float]) -> tuple[list[float], list[float]]:
+    """Float kernel of :func:`joint_limit_cost`: ``h`` and ``dh_i/dq_i`` of 6 joint angles."""
     q_th, k = params.q_th_rad, params.k_JL
     u_c, h_c, slope_c = params._jl_u_c, params._jl_h_c, params._jl_slope_c
+    inv_q_th = 1.0 / q_th
     h = [0.0] * 6
     g = [0.0] * 6
-    for i, (qi, lo, hi) in enumerate(zip(qa.tolist(), params.q_min_rad, params.q_max_rad, strict=True)):
-        d_hi, d_lo = hi - qi, qi - lo
+    free_lo, free_hi = params._jl_free_lo, params._jl_free_hi
+    q_lo, q_hi = params._q_min_f, params._q_max_f
+    for i in range(6):
+        qi = q[i]
+        if free_lo[i] < qi < free_hi[i]:
+            continue  # far from both limits
+        d_hi, d_lo = q_hi[i] - qi, qi - q_lo[i]
         if d_hi < d_lo:
-            u, du_dq = d_hi / q_th, -1.0 / q_th
+            u, du_dq = d_hi / q_th, -inv_q_th
         else:
-            u, du_dq = d_lo / q_th, 1.0 / q_th
+            u, du_dq = d_lo / q_th, inv_q_th
         if u >= 1.0 or u != u:  # outside the band (or NaN q: no cue rather than NaN)
             continue
         if u > u_c:
@@ -262,7 +286,7 @@ def joint_limit_cost(params: ConstraintParams, q: npt.ArrayLike) -> tuple[FloatA
         else:
             h[i] = params.h_max
             g[i] = slope_c * du_dq
-    return np.array(h), np.array(g)
+    return h, g
 
 
 def singularity_cost(params: ConstraintParams, det_J: float) -> tuple[float, float]:
@@ -313,8 +337,57 @@ _PAIR_I = np.array([i for i in range(6) for _ in range(i)], dtype=np.intp)
 _PAIR_N = np.arange(15)
 
 
-def _det_and_gradient_world(J_w: FloatArray) -> tuple[float, FloatArray]:
-    """``det J_w`` and ``∂det/∂q`` (6,) from the world (spatial) Jacobian ``J_w`` (6, 6) of a 6R chain."""
+_EYE6 = np.eye(6)
+_EYE6.setflags(write=False)
+
+
+def _det_and_gradient_world(J_w: FloatArray) -> tuple[float, list[float]]:
+    """``det J_w`` and ``∂det/∂q`` (6 floats) from the world (spatial) Jacobian ``J_w`` (6, 6) of a 6R chain.
+
+    Cramer's rule turns each determinant of :func:`det_jacobian_and_gradient` into a row of the
+    adjugate: ``det(J_w with column i replaced by b) = adj(J_w)_i b``. With that row
+    ``[a_i; b_i]`` and the bracket ``[ξ_k, ξ_i] = [ω_k × v_i + v_k × ω_i; ω_k × ω_i]``, the
+    scalar triple product moves ``ξ_k`` out:
+
+        adj(J_w)_i [ξ_k, ξ_i] = ξ_kᵀ s_i,    s_i = [ω_i × a_i; v_i × a_i + ω_i × b_i],
+        ∂det/∂q_k = ξ_kᵀ Σ_{i>k} s_i,
+
+    one backward running sum over the joints. ``adj(J_w) = det(J_w) J_w⁻¹`` comes from one LU
+    (``dgesv`` against I; ``det`` is the product of its pivots, so ``det · J_w⁻¹`` stays accurate
+    near a singularity). At an exactly singular (zero pivot) or non-finite ``J_w`` the 15
+    determinants are evaluated directly (:func:`_det_and_gradient_cofactors`).
+    """
+    # The LU of J_w itself (not of the copy-free J_wᵀ), as np.linalg.det would factor it: a det J
+    # that is only rounding noise at a singularity keeps its sign, and so does the cue.
+    lu, piv, inv, info = lapack.dgesv(J_w, _EYE6)
+    if info != 0:
+        return _det_and_gradient_cofactors(J_w)
+    det = math.prod(lu.diagonal().tolist())
+    for i, p in enumerate(piv.tolist()):
+        if p != i:  # each row interchange of the LU flips the sign
+            det = -det
+    if not math.isfinite(det):
+        return _det_and_gradient_cofactors(J_w)
+    xi = J_w.T.tolist()  # ξ_i = [v_i; ω_i]
+    z = inv.tolist()  # rows of J_w⁻¹: [a_i; b_i] = adj(J_w)_i / det
+    grad = [0.0] * 6  # ∂det/∂q_5 = 0: no screw comes after the last joint
+    s0 = s1 = s2 = s3 = s4 = s5 = 0.0  # Σ_{i>k} s_i / det
+    for k in range(5, 0, -1):
+        v0, v1, v2, w0, w1, w2 = xi[k]
+        a0, a1, a2, b0, b1, b2 = z[k]
+        s0 += w1 * a2 - w2 * a1
+        s1 += w2 * a0 - w0 * a2
+        s2 += w0 * a1 - w1 * a0
+        s3 += v1 * a2 - v2 * a1 + w1 * b2 - w2 * b1
+        s4 += v2 * a0 - v0 * a2 + w2 * b0 - w0 * b2
+        s5 += v0 * a1 - v1 * a0 + w0 * b1 - w1 * b0
+        v0, v1, v2, w0, w1, w2 = xi[k - 1]
+        grad[k - 1] = det * (v0 * s0 + v1 * s1 + v2 * s2 + w0 * s3 + w1 * s4 + w2 * s5)
+    return det, grad
+
+
+def _det_and_gradient_cofactors(J_w: FloatArray) -> tuple[float, list[float]]:
+    """The same as :func:`_det_and_gradient_world` by 15 batched LU determinants (exact at ``det = 0``)."""
     ext = np.empty((7, 6))
     ext[:6] = J_w
     ext[6] = 0.0
@@ -325,20 +398,32 @@ def _det_and_gradient_world(J_w: FloatArray) -> tuple[float, FloatArray]:
     mats[_PAIR_N, :, _PAIR_I] = brackets[_PAIR_K, :, _PAIR_I]
     dets = np.linalg.det(mats)
     grad = np.bincount(_PAIR_K, weights=dets[:15], minlength=6).astype(np.float64, copy=False)
-    return float(dets[15]), grad
+    return float(dets[15]), grad.tolist()
 
 
 def _jacobians(
-    model: pin.Model, data: pin.Data, q: FloatArray, frame_id: int, chain: ArmChain | None
+    model: pin.Model,
+    data: pin.Data,
+    q: FloatArray,
+    frame_id: int,
+    chain: ArmChain | None,
+    *,
+    kinematics_ready: bool = False,
+    J: FloatArray | None = None,
 ) -> tuple[FloatArray, FloatArray]:
-    pin.computeJointJacobians(model, data, q)
-    J = pin.getFrameJacobian(model, data, frame_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+    """World-aligned ``J`` and world ``J_w`` (6, 6) over the arm joints; ``J`` is reused if given."""
+    if not kinematics_ready:
+        pin.computeJointJacobians(model, data, q)
     J_w = pin.getFrameJacobian(model, data, frame_id, pin.ReferenceFrame.WORLD)
     if chain is not None:
         idx = list(chain.idx_v)
-        return J[:, idx], J_w[:, idx]
-    if J.shape != (6, 6):
-        raise ShapeError(f"model.nv is {J.shape[1]}, not 6: pass chain=arm_chain(model, frame_id)")
+        J_w = J_w[:, idx]
+    elif J_w.shape != (6, 6):
+        raise ShapeError(f"model.nv is {J_w.shape[1]}, not 6: pass chain=arm_chain(model, frame_id)")
+    if J is None:
+        J = pin.getFrameJacobian(model, data, frame_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+        if chain is not None:
+            J = J[:, idx]
     return J, J_w
 
 
@@ -373,15 +458,18 @@ def det_jacobian_and_gradient(
     ``[ξ_k, ξ_i] = [ω_k × v_i + v_k × ω_i; ω_k × ω_i]``). Jacobi's formula
     ``d det = tr(adj(J) dJ)``, expanded column by column, is
     ``∂det/∂q_k = Σ_{i>k} det(J_w with column i replaced by [ξ_k, ξ_i])`` (each determinant
-    is the cofactor expansion of ``adj(J)`` along that column), evaluated as 15 batched LU
-    determinants: exact and well defined at ``det J = 0`` (no inverse involved).
+    is the cofactor expansion of ``adj(J)`` along that column). By Cramer's rule each of them is
+    ``adj(J_w)_i [ξ_k, ξ_i]``, with ``adj(J_w) = det J_w · J_w⁻¹`` from one LU (see
+    ``_det_and_gradient_world``); at an exactly singular ``J_w`` the 15 determinants are evaluated
+    directly (batched LU), so the gradient stays exact and well defined at ``det J = 0``.
     (Pinocchio's ``getJointKinematicHessian`` holds the same brackets, but pinocchio 4.1's Python
     binding hands the tensor's column-major buffer back as a C-ordered array, scrambling the
     indices — ``H.ravel().reshape(H.shape, order="F")`` recovers them — so it is not used.)
     """
     qa = _check_q(model, q)
     _, J_w = _jacobians(model, data, qa, frame_id, chain)
-    return _det_and_gradient_world(J_w)
+    det, grad = _det_and_gradient_world(J_w)
+    return det, np.array(grad)
 
 
 def constraint_cost(
@@ -392,25 +480,40 @@ def constraint_cost(
     frame_id: int,
     *,
     chain: ArmChain | None = None,
+    kinematics_ready: bool = False,
+    J: npt.ArrayLike | None = None,
 ) -> ConstraintEval:
     """Total constraint cost ``H = Σ_i h_i + h_s`` and ``∂H/∂q`` at ``q`` (seed 001, eq. 4-6).
 
     ``q`` (model.nq,) rad; ``frame_id`` the gripper frame; ``chain`` the arm joints
     (required when ``model.nv != 6``, see :func:`arm_chain`). ``data`` is scratch.
+
+    A caller whose ``data`` is already up to date may skip the kinematics:
+    ``kinematics_ready=True`` when ``pin.computeJointJacobians(model, data, q)`` has been run at
+    this ``q``; ``J`` (6, 6) the world-aligned gripper Jacobian over the arm joints at ``q`` (as
+    :attr:`ConstraintEval.J` would be; returned there as given).
     """
     qa = _check_q(model, q)
-    J, J_w = _jacobians(model, data, qa, frame_id, chain)
+    J_given = None
+    if J is not None:
+        J_given = np.asarray(J, dtype=np.float64)
+        if J_given.shape != (6, 6):
+            raise ShapeError(f"J must have shape (6, 6) (the arm joints), got {J_given.shape}")
+    J_lwa, J_w = _jacobians(model, data, qa, frame_id, chain, kinematics_ready=kinematics_ready, J=J_given)
     q_arm = qa if chain is None else qa[list(chain.idx_q)]
-    h_jl, g_jl = joint_limit_cost(params, q_arm)
+    h_jl, g_jl = _joint_limits(params, q_arm.tolist())
     det_J, ddet = _det_and_gradient_world(J_w)
     h_s, dh_ddet = singularity_cost(params, det_J)
-    dH = g_jl + dh_ddet * ddet
-    H_jl = float(h_jl.sum())
+    H_jl = float(sum(h_jl))
+    # ∂H/∂q = Σ_i ∂h_i/∂q + (dh_s/d det J) ∂det J/∂q (eq. 6), unrolled over the 6 joints
+    g0, g1, g2, g3, g4, g5 = g_jl
+    d0, d1, d2, d3, d4, d5 = ddet
+    s = dh_ddet
     return ConstraintEval(
         H=H_jl + h_s,
         H_terms={"joint_limits": H_jl, "singularity": h_s},
-        dH_dq=dH,
-        J=J,
+        dH_dq=np.array([g0 + s * d0, g1 + s * d1, g2 + s * d2, g3 + s * d3, g4 + s * d4, g5 + s * d5]),
+        J=J_lwa,
         det_J=det_J,
     )
 
@@ -428,12 +531,16 @@ def constraint_cue(params: ConstraintParams, dH_dq: npt.ArrayLike, J: npt.ArrayL
     Ja = np.asarray(J, dtype=np.float64)
     if g.shape != (6,) or Ja.shape != (6, 6):
         raise ShapeError(f"dH_dq must be (6,) and J (6, 6), got {g.shape} and {Ja.shape}")
-    A = Ja @ Ja.T
-    A.ravel()[::7] += params.jpinv_damping * params.jpinv_damping
-    _, x, info = lapack.dposv(A, Ja @ g)
-    if info != 0 or not math.isfinite(float(x.sum())):
+    # J Jᵀ + μ² I by BLAS dsyrk (of Jᵀ, transposed: no copy of a C-ordered J): its upper
+    # triangle, the only part dposv reads
+    A = blas.dsyrk(1.0, Ja.T, beta=params.jpinv_damping * params.jpinv_damping, c=_EYE6, trans=1)
+    _, x, info = lapack.dposv(A, np.dot(Ja, g))
+    xs = x.tolist()
+    if info != 0 or not math.isfinite(sum(xs)):
         return np.zeros(6)
-    fx, fy, fz, mx, my, mz = (-params.nu_c * x).tolist()
+    nu = -params.nu_c
+    x0, x1, x2, x3, x4, x5 = xs
+    fx, fy, fz, mx, my, mz = nu * x0, nu * x1, nu * x2, nu * x3, nu * x4, nu * x5
     nf = math.sqrt(fx * fx + fy * fy + fz * fz)
     nm = math.sqrt(mx * mx + my * my + mz * mz)
     sf = params.max_force_N / nf if nf > params.max_force_N else 1.0
@@ -460,7 +567,7 @@ def vibration_levels(params: ConstraintParams, tau_c: npt.ArrayLike, R_hand: npt
     norm = math.sqrt(fx * fx + fy * fy + fz * fz + mx * mx + my * my + mz * mz)
     level = min(max(params.nu_v * norm, 0.0), 1.0) if math.isfinite(norm) else 0.0
     if params.vibration_mode == "uniform" or level == 0.0:
-        return np.full(4, level)
+        return np.array((level, level, level, level))
     if R_hand is not None:
         Rh = np.asarray(R_hand, dtype=np.float64)
         if Rh.shape != (3, 3):

@@ -30,7 +30,7 @@ import math
 
 import numpy as np
 import numpy.typing as npt
-from scipy.linalg import lapack
+from scipy.linalg import blas, lapack
 
 from control.errors import ParameterError, ShapeError
 
@@ -62,6 +62,7 @@ def dls_joint_velocity(
     ``q̇ = Jᵀ (J Jᵀ + λ² I)⁻¹ v`` with ``J`` (6, 6) world-aligned (``v = J q̇``) and ``λ²`` from
     :func:`dls_damping` (``σ_min`` from the eigenvalues of ``J Jᵀ``). Exact inverse kinematics
     (``λ = 0``) away from singularities. A non-finite ``J`` or ``v`` gives ``q̇ = 0``.
+    ``J Jᵀ`` is formed by BLAS ``dsyrk`` as its upper triangle, the only part LAPACK reads.
     """
     Ja = np.asarray(J, dtype=np.float64)
     va = np.asarray(v, dtype=np.float64)
@@ -71,21 +72,24 @@ def dls_joint_velocity(
         raise ParameterError(f"damping_max must be finite and in (0, inf), got {damping_max!r}")
     if not (sigma_threshold > 0.0 and math.isfinite(sigma_threshold)):
         raise ParameterError(f"sigma_threshold must be finite and in (0, inf), got {sigma_threshold!r}")
-    A = Ja @ Ja.T
-    if not math.isfinite(float(A.sum() + va.sum())):
+    # upper triangle of J Jᵀ (the lower one stays 0), Fortran order; dsyrk of Jᵀ, transposed,
+    # takes a C-ordered J without a copy
+    A = blas.dsyrk(1.0, Ja.T, trans=1)
+    flat = A.ravel(order="K")  # a view (A is contiguous)
+    if not math.isfinite(sum(flat.tolist()) + sum(va.tolist())):
         return np.zeros(6)
     w, _, info = lapack.dsyevd(A, compute_v=0)
     sigma_min = math.sqrt(max(float(w[0]), 0.0)) if info == 0 else 0.0
     lam2 = dls_damping(sigma_min, damping_max, sigma_threshold)
     if lam2 > 0.0:
-        A.ravel()[::7] += lam2
+        flat[::7] += lam2  # A's diagonal
     _, y, info = lapack.dposv(A, va)
     if info != 0:  # numerically singular although σ_min ≥ ε: fall back to full damping
-        A.ravel()[::7] += damping_max * damping_max
+        flat[::7] += damping_max * damping_max
         _, y, info = lapack.dposv(A, va)
         if info != 0:
             return np.zeros(6)
-    out: FloatArray = Ja.T @ y
+    out: FloatArray = np.dot(Ja.T, y)
     return out
 
 
@@ -113,39 +117,58 @@ def limit_joint_velocity(
     Step 2 only shrinks components toward 0, so both limits hold on return. NaN in ``qdot``
     counts as 0.
     """
-    qa = np.asarray(q, dtype=np.float64)
-    qd = np.asarray(qdot, dtype=np.float64)
-    lo_a = np.asarray(q_min, dtype=np.float64)
-    hi_a = np.asarray(q_max, dtype=np.float64)
     vmax = np.asarray(qdot_max, dtype=np.float64)
-    for name, arr in (("q", qa), ("qdot", qd), ("q_min", lo_a), ("q_max", hi_a)):
-        if arr.shape != (6,):
-            raise ShapeError(f"{name} must have shape (6,), got {arr.shape}")
+    qa, qd, lo_a, hi_a = _vec6("q", q), _vec6("qdot", qdot), _vec6("q_min", q_min), _vec6("q_max", q_max)
     if not (dt > 0.0 and math.isfinite(dt)):
         raise ParameterError(f"dt must be finite and in (0, inf) s, got {dt!r}")
     if not (margin_rad >= 0.0 and math.isfinite(margin_rad)):
         raise ParameterError(f"margin_rad must be finite and in [0, inf), got {margin_rad!r}")
+    dt, margin_rad = float(dt), float(margin_rad)  # numpy scalars would make the loops slow
     if vmax.shape == ():
         vm = [float(vmax)] * 6
     elif vmax.shape == (6,):
         vm = vmax.tolist()
     else:
         raise ShapeError(f"qdot_max must be a scalar or have shape (6,), got {vmax.shape}")
-    if not all(x > 0.0 for x in vm):
-        raise ParameterError(f"qdot_max must be > 0 for every joint, got {vm!r}")
-    los = [x + margin_rad for x in lo_a.tolist()]
-    his = [x - margin_rad for x in hi_a.tolist()]
-    if not all(lo < hi for lo, hi in zip(los, his, strict=True)):
-        raise ParameterError("q_min + margin_rad must be < q_max - margin_rad for every joint")
-    v = [x if math.isfinite(x) else 0.0 for x in qd.tolist()]
+    # The checks of qdot_max and of the margin sit in the loops below, in this order (the loops
+    # have no other effect before a check fails).
+    # 1. Speed: one common factor (NaN counts as 0).
+    v = []
     scale = 1.0
-    for x, m in zip(v, vm, strict=True):
+    for x, m in zip(qd, vm, strict=True):
+        if not m > 0.0:
+            raise ParameterError(f"qdot_max must be > 0 for every joint, got {vm!r}")
+        if not math.isfinite(x):
+            x = 0.0
+        v.append(x)
         if abs(x) * scale > m:
             scale = m / abs(x)
+    # 2. Position: x clipped to [min(0, (lo − q)/dt), max(0, (hi − q)/dt)] per joint.
     inv_dt = 1.0 / dt
-    out = [0.0] * 6
-    for i, (qi, x, lo, hi) in enumerate(zip(qa.tolist(), v, los, his, strict=True)):
-        upper = max(0.0, (hi - qi) * inv_dt)
-        lower = min(0.0, (lo - qi) * inv_dt)
-        out[i] = min(max(x * scale, lower), upper)
+    out = []
+    for qi, x, lo, hi in zip(qa, v, lo_a, hi_a, strict=True):
+        lo += margin_rad
+        hi -= margin_rad
+        if not lo < hi:
+            raise ParameterError("q_min + margin_rad must be < q_max - margin_rad for every joint")
+        upper = (hi - qi) * inv_dt
+        lower = (lo - qi) * inv_dt
+        if not lower < 0.0:
+            lower = 0.0
+        if not upper > 0.0:
+            upper = 0.0
+        x *= scale
+        if x < lower:
+            x = lower
+        if x > upper:
+            x = upper
+        out.append(x)
     return np.array(out)
+
+
+def _vec6(name: str, a: npt.ArrayLike) -> list[float]:
+    arr = np.asarray(a, dtype=np.float64)
+    if arr.shape != (6,):
+        raise ShapeError(f"{name} must have shape (6,), got {arr.shape}")
+    out: list[float] = arr.tolist()
+    return out

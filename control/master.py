@@ -53,7 +53,16 @@ import numpy as np
 import numpy.typing as npt
 
 from control.errors import ParameterError, ShapeError
-from control.rotations import exp_so3, log_so3, quat_to_matrix
+from control.rotations import (
+    Mat3Flat,
+    _exp_flat,
+    _flat,
+    _log_flat,
+    _mul_abt_flat,
+    _mul_flat,
+    _trace_abt_flat,
+    quat_to_matrix,
+)
 
 __all__ = [
     "MasterParams",
@@ -126,6 +135,11 @@ class MasterParams:
     _half: FloatArray = field(init=False, repr=False, compare=False)
     _inertia: FloatArray = field(init=False, repr=False, compare=False)
     _R_rest: FloatArray = field(init=False, repr=False, compare=False)
+    # The same as Python floats, for the float kernels of the tick.
+    _center_f: tuple[float, ...] = field(init=False, repr=False, compare=False)
+    _half_f: tuple[float, ...] = field(init=False, repr=False, compare=False)
+    _inertia_f: tuple[float, ...] = field(init=False, repr=False, compare=False)
+    _R_rest_f: Mat3Flat = field(init=False, repr=False, compare=False)
     _cos_stop_x2_plus_1: float = field(init=False, repr=False, compare=False)
     _cos_tilt_x2_plus_1: float = field(init=False, repr=False, compare=False)
 
@@ -191,6 +205,7 @@ class MasterParams:
         ):
             value.setflags(write=False)
             object.__setattr__(self, name, value)
+            object.__setattr__(self, name + "_f", tuple(value.ravel().tolist()))
 
 
 @dataclass(frozen=True, eq=False)
@@ -213,9 +228,38 @@ class MasterState:
             object.__setattr__(self, name, arr)
 
     @classmethod
+    def _of_arrays(cls, p: FloatArray, R: FloatArray, v: FloatArray) -> MasterState:
+        """A state of fresh float64 arrays of the right shapes (built by :func:`step`): no re-check."""
+        state = object.__new__(cls)
+        vars(state).update(p=p, R=R, v=v)  # what the frozen __init__ does, minus __post_init__
+        return state
+
+    @classmethod
     def at_rest(cls, params: MasterParams) -> MasterState:
         """The handle at the workspace centre, in its rest orientation, still."""
         return cls(p=params._center.copy(), R=params._R_rest.copy(), v=np.zeros(6))
+
+
+def _saturate(
+    t: list[float] | tuple[float, ...], max_force: float, max_torque: float
+) -> tuple[float, float, float, float, float, float]:
+    """Float kernel of :func:`saturate_wrench` on 6 floats ``[f; m]``: capped, or zeros if non-finite."""
+    fx, fy, fz, mx, my, mz = t
+    nf = math.sqrt(fx * fx + fy * fy + fz * fz)
+    nm = math.sqrt(mx * mx + my * my + mz * mz)
+    if not (math.isfinite(nf) and math.isfinite(nm)):
+        return (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    sf = max_force / nf if nf > max_force else 1.0
+    sm = max_torque / nm if nm > max_torque else 1.0
+    return (sf * fx, sf * fy, sf * fz, sm * mx, sm * my, sm * mz)
+
+
+def _wrench6(tau: npt.ArrayLike, name: str) -> list[float]:
+    t = np.asarray(tau, dtype=np.float64)
+    if t.shape != (6,):
+        raise ShapeError(f"{name} must have shape (6,), got {t.shape}")
+    out: list[float] = t.tolist()
+    return out
 
 
 def saturate_wrench(tau: npt.ArrayLike, max_force: float, max_torque: float) -> FloatArray:
@@ -224,17 +268,7 @@ def saturate_wrench(tau: npt.ArrayLike, max_force: float, max_torque: float) -> 
     ``tau`` (6,) ``[f; m]``; each part is scaled down independently, keeping its direction.
     A ``tau`` containing NaN or ±Inf gives the zero wrench (a broken cue must not push the hand).
     """
-    t = np.asarray(tau, dtype=np.float64)
-    if t.shape != (6,):
-        raise ShapeError(f"tau must have shape (6,), got {t.shape}")
-    fx, fy, fz, mx, my, mz = t.tolist()
-    nf = math.sqrt(fx * fx + fy * fy + fz * fz)
-    nm = math.sqrt(mx * mx + my * my + mz * mz)
-    if not (math.isfinite(nf) and math.isfinite(nm)):
-        return np.zeros(6)
-    sf = max_force / nf if nf > max_force else 1.0
-    sm = max_torque / nm if nm > max_torque else 1.0
-    return np.array([sf * fx, sf * fy, sf * fz, sm * mx, sm * my, sm * mz])
+    return np.array(_saturate(_wrench6(tau, "tau"), max_force, max_torque))
 
 
 def hand_wrench(
@@ -256,30 +290,32 @@ def hand_wrench(
     hR = np.asarray(hand_R, dtype=np.float64)
     if hp.shape != (3,) or hR.shape != (3, 3):
         raise ShapeError(f"hand_p must be (3,) and hand_R (3, 3), got {hp.shape} and {hR.shape}")
-    if not math.isfinite(float(hp.sum() + hR.sum())):
+    hx, hy, hz = hp.tolist()
+    R_hand = _flat(hR)
+    if not math.isfinite(hx + hy + hz + sum(R_hand)):
         return np.zeros(6)
     vx, vy, vz, wx, wy, wz = state.v.tolist()
     if hand_v is not None:
-        hv = np.asarray(hand_v, dtype=np.float64)
-        if hv.shape != (6,):
-            raise ShapeError(f"hand_v must have shape (6,), got {hv.shape}")
-        a, b, c, d, e, f = hv.tolist()
+        a, b, c, d, e, f = _wrench6(hand_v, "hand_v")
         vx, vy, vz, wx, wy, wz = vx - a, vy - b, vz - c, wx - d, wy - e, wz - f
-    ex, ey, ez = (hp - state.p).tolist()
-    rx, ry, rz = log_so3(hR @ state.R.T).tolist()
+    px, py, pz = state.p.tolist()
+    ex, ey, ez = hx - px, hy - py, hz - pz
+    rx, ry, rz = _log_flat(_mul_abt_flat(R_hand, _flat(state.R)))
     k, c_t = params.hand_stiffness_N_per_m, params.hand_damping_Ns_per_m
     kr, c_r = params.hand_rot_stiffness_Nm_per_rad, params.hand_rot_damping_Nms_per_rad
-    out = np.array(
-        [
+    out = _saturate(
+        (
             k * ex - c_t * vx,
             k * ey - c_t * vy,
             k * ez - c_t * vz,
             kr * rx - c_r * wx,
             kr * ry - c_r * wy,
             kr * rz - c_r * wz,
-        ]
+        ),
+        params.hand_max_force_N,
+        params.hand_max_torque_Nm,
     )
-    return saturate_wrench(out, params.hand_max_force_N, params.hand_max_torque_Nm)
+    return np.array(out)
 
 
 def wall_wrench(params: MasterParams, state: MasterState) -> FloatArray:
@@ -290,19 +326,24 @@ def wall_wrench(params: MasterParams, state: MasterState) -> FloatArray:
     Rotation, with ``θu = log_so3(R_m R_restᵀ)``: beyond ``θ > max_tilt_rad`` the torque is
     ``−u max(0, k_wr (θ − θ_max) + c_wr uᵀω)`` (``uᵀω = θ̇``).
     """
-    out = np.zeros(6)
-    e = (state.p - params._center).tolist()
-    h = params._half.tolist()
-    v = state.v.tolist()
-    k, c = params.wall_stiffness_N_per_m, params.wall_damping_Ns_per_m
-    for i in range(3):
-        pen = abs(e[i]) - h[i]
-        if pen > 0.0:
-            s = 1.0 if e[i] > 0.0 else -1.0
-            out[i] = -s * max(0.0, k * pen + c * s * v[i])
-    if float(np.vdot(state.R, params._R_rest)) >= params._cos_tilt_x2_plus_1:
+    return np.array(_wall(params, state.p.tolist(), _flat(state.R), state.v.tolist()))
+
+
+def _wall(params: MasterParams, p: list[float], R: Mat3Flat, v: list[float]) -> list[float]:
+    """Float kernel of :func:`wall_wrench` on ``p`` (3), ``R`` (row-major 9) and ``v`` (6) floats."""
+    out = [0.0] * 6
+    c, h = params._center_f, params._half_f
+    if not (abs(p[0] - c[0]) <= h[0] and abs(p[1] - c[1]) <= h[1] and abs(p[2] - c[2]) <= h[2]):
+        k, cw = params.wall_stiffness_N_per_m, params.wall_damping_Ns_per_m
+        for i in range(3):  # (not inside the box, or NaN)
+            e = p[i] - c[i]
+            pen = abs(e) - h[i]
+            if pen > 0.0:
+                s = 1.0 if e > 0.0 else -1.0
+                out[i] = -s * max(0.0, k * pen + cw * s * v[i])
+    if _trace_abt_flat(R, params._R_rest_f) >= params._cos_tilt_x2_plus_1:
         return out  # tr(R_m R_restᵀ) = 1 + 2 cos θ: inside the tilt cone, skip the log
-    x, y, z = log_so3(state.R @ params._R_rest.T).tolist()
+    x, y, z = _log_flat(_mul_abt_flat(R, params._R_rest_f))
     theta = math.sqrt(x * x + y * y + z * z)
     if theta > params.max_tilt_rad:
         ux, uy, uz = x / theta, y / theta, z / theta
@@ -335,17 +376,18 @@ def step(
     """
     if not (0.0 < dt <= params.max_stable_dt_s):
         raise ParameterError(f"dt must be in (0, {params.max_stable_dt_s:.6g}] s for these params, got {dt!r}")
-    th = np.asarray(tau_h, dtype=np.float64)
-    if th.shape != (6,):
-        raise ShapeError(f"tau_h must have shape (6,), got {th.shape}")
-    t = saturate_wrench(tau, params.max_force_N, params.max_torque_Nm)
-    if math.isfinite(float(th.sum())):
-        t += th
-    t += wall_wrench(params, state)
-    fx, fy, fz, mx, my, mz = t.tolist()
-    vx, vy, vz, wx, wy, wz = state.v.tolist()
-    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = state.R.tolist()
-    ix, iy, iz = params._inertia.tolist()
+    th = _wrench6(tau_h, "tau_h")
+    fx, fy, fz, mx, my, mz = _saturate(_wrench6(tau, "tau"), params.max_force_N, params.max_torque_Nm)
+    if math.isfinite(sum(th)):
+        fx, fy, fz, mx, my, mz = fx + th[0], fy + th[1], fz + th[2], mx + th[3], my + th[4], mz + th[5]
+    p_l = state.p.tolist()
+    v_l = state.v.tolist()
+    R = _flat(state.R)
+    tw = _wall(params, p_l, R, v_l)
+    fx, fy, fz, mx, my, mz = fx + tw[0], fy + tw[1], fz + tw[2], mx + tw[3], my + tw[4], mz + tw[5]
+    vx, vy, vz, wx, wy, wz = v_l
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = R
+    ix, iy, iz = params._inertia_f
     d_t, d_r = params.damping_Ns_per_m, params.rot_damping_Nms_per_rad
     h = dt / params.mass_kg
     vx += h * (fx - d_t * vx)
@@ -378,12 +420,12 @@ def step(
     wx = r00 * bx + r01 * by + r02 * bz
     wy = r10 * bx + r11 * by + r12 * bz
     wz = r20 * bx + r21 * by + r22 * bz
-    px, py, pz = state.p.tolist()
+    px, py, pz = p_l
     px, py, pz = px + dt * vx, py + dt * vy, pz + dt * vz
     if not math.isfinite(vx + vy + vz + wx + wy + wz + px + py + pz):
         return _recover(params, state)
     # Hard stops (mechanical end stops) beyond the spring walls: clamp, kill outward velocity.
-    c, hs = params._center.tolist(), params._half.tolist()
+    c, hs = params._center_f, params._half_f
     p_l = [px, py, pz]
     v_l = [vx, vy, vz]
     for i in range(3):
@@ -395,18 +437,19 @@ def step(
         elif e < -lim:
             p_l[i] = c[i] - lim
             v_l[i] = max(v_l[i], 0.0)
-    R_new = exp_so3(np.array([dt * wx, dt * wy, dt * wz])) @ state.R
-    if float(np.vdot(R_new, params._R_rest)) < params._cos_stop_x2_plus_1:
-        phi = log_so3(R_new @ params._R_rest.T)
-        theta = float(np.linalg.norm(phi))
-        u = phi / theta
+    R_new = _mul_flat(_exp_flat(dt * wx, dt * wy, dt * wz), R)
+    if _trace_abt_flat(R_new, params._R_rest_f) < params._cos_stop_x2_plus_1:
+        x, y, z = _log_flat(_mul_abt_flat(R_new, params._R_rest_f))
+        theta = math.sqrt(x * x + y * y + z * z)
+        ux, uy, uz = x / theta, y / theta, z / theta
         lim = params.max_tilt_rad + params.wall_hard_stop_rad
-        R_new = exp_so3(lim * u) @ params._R_rest
-        ux, uy, uz = u.tolist()
+        R_new = _mul_flat(_exp_flat(lim * ux, lim * uy, lim * uz), params._R_rest_f)
         out = ux * wx + uy * wy + uz * wz
         if out > 0.0:
             wx, wy, wz = wx - out * ux, wy - out * uy, wz - out * uz
-    return MasterState(p=np.array(p_l), R=R_new, v=np.array([v_l[0], v_l[1], v_l[2], wx, wy, wz]))
+    return MasterState._of_arrays(
+        np.array(p_l), np.array(R_new).reshape(3, 3), np.array([v_l[0], v_l[1], v_l[2], wx, wy, wz])
+    )
 
 
 def _recover(params: MasterParams, state: MasterState) -> MasterState:

@@ -6,7 +6,10 @@ This is the only module that converts to and from scipy's ``(x, y, z, w)`` order
 
 The functions run in the 1 ms control tick, so they avoid ``scipy.spatial.transform.Rotation``
 and small-array numpy calls: each unpacks its input into Python floats, evaluates a closed form
-and packs one output array (a few µs per call).
+and packs one output array (a few µs per call). The closed forms themselves are float kernels on
+row-major 9-tuples (``_exp_flat``, ``_log_flat``, ``_mul_flat``, ``_mul_abt_flat``,
+``_trace_abt_flat``) that the other tick modules chain without building an array per
+intermediate rotation (a 3×3 numpy product alone costs about a microsecond).
 
 - ``exp_so3``: Rodrigues, ``R = I + (sin θ/θ)[u]× θ + ((1 − cos θ)/θ²)([θu]×)²``, with Taylor
   coefficients for θ < 1e-4 rad.
@@ -37,6 +40,8 @@ __all__ = [
 ]
 
 FloatArray = npt.NDArray[np.float64]
+#: A 3×3 matrix as 9 Python floats in row-major order (the float kernels' currency).
+Mat3Flat = tuple[float, ...] | list[float]
 
 _SMALL_ANGLE_RAD = 1e-4
 
@@ -110,25 +115,116 @@ def quat_to_matrix(q: npt.ArrayLike) -> FloatArray:
     )
 
 
-def _matrix_to_quat_floats(R: FloatArray) -> tuple[float, float, float, float]:
-    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R.tolist()
+def _quat_flat(m: Mat3Flat) -> tuple[float, float, float, float]:
+    """Unit quaternion ``(w, x, y, z)``, ``w ≥ 0``, of a row-major rotation 9-tuple (Shepperd)."""
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = m
     tr = r00 + r11 + r22
+    # 4 w², 4 x², 4 y² or 4 z² (whichever is largest), clamped at 0 like max(·, 0.0) would be
     if tr >= r00 and tr >= r11 and tr >= r22:
-        s = 2.0 * math.sqrt(max(1.0 + tr, 0.0))
+        s2 = 1.0 + tr
+        s = 2.0 * math.sqrt(0.0 if s2 < 0.0 else s2)
         w, x, y, z = 0.25 * s, (r21 - r12) / s, (r02 - r20) / s, (r10 - r01) / s
     elif r00 >= r11 and r00 >= r22:
-        s = 2.0 * math.sqrt(max(1.0 + r00 - r11 - r22, 0.0))
+        s2 = 1.0 + r00 - r11 - r22
+        s = 2.0 * math.sqrt(0.0 if s2 < 0.0 else s2)
         w, x, y, z = (r21 - r12) / s, 0.25 * s, (r01 + r10) / s, (r02 + r20) / s
     elif r11 >= r22:
-        s = 2.0 * math.sqrt(max(1.0 + r11 - r00 - r22, 0.0))
+        s2 = 1.0 + r11 - r00 - r22
+        s = 2.0 * math.sqrt(0.0 if s2 < 0.0 else s2)
         w, x, y, z = (r02 - r20) / s, (r01 + r10) / s, 0.25 * s, (r12 + r21) / s
     else:
-        s = 2.0 * math.sqrt(max(1.0 + r22 - r00 - r11, 0.0))
+        s2 = 1.0 + r22 - r00 - r11
+        s = 2.0 * math.sqrt(0.0 if s2 < 0.0 else s2)
         w, x, y, z = (r10 - r01) / s, (r02 + r20) / s, (r12 + r21) / s, 0.25 * s
     if w < 0.0:
         w, x, y, z = -w, -x, -y, -z
     n = math.sqrt(w * w + x * x + y * y + z * z)
     return w / n, x / n, y / n, z / n
+
+
+def _flat(R: FloatArray) -> list[float]:
+    """The 9 floats of a (3, 3) array, row-major."""
+    out: list[float] = R.ravel().tolist()
+    return out
+
+
+def _mul_flat(a: Mat3Flat, b: Mat3Flat) -> Mat3Flat:
+    """``a b`` of two row-major 9-tuples."""
+    a0, a1, a2, a3, a4, a5, a6, a7, a8 = a
+    b0, b1, b2, b3, b4, b5, b6, b7, b8 = b
+    return (
+        a0 * b0 + a1 * b3 + a2 * b6,
+        a0 * b1 + a1 * b4 + a2 * b7,
+        a0 * b2 + a1 * b5 + a2 * b8,
+        a3 * b0 + a4 * b3 + a5 * b6,
+        a3 * b1 + a4 * b4 + a5 * b7,
+        a3 * b2 + a4 * b5 + a5 * b8,
+        a6 * b0 + a7 * b3 + a8 * b6,
+        a6 * b1 + a7 * b4 + a8 * b7,
+        a6 * b2 + a7 * b5 + a8 * b8,
+    )
+
+
+def _mul_abt_flat(a: Mat3Flat, b: Mat3Flat) -> Mat3Flat:
+    """``a bᵀ`` of two row-major 9-tuples."""
+    a0, a1, a2, a3, a4, a5, a6, a7, a8 = a
+    b0, b1, b2, b3, b4, b5, b6, b7, b8 = b
+    return (
+        a0 * b0 + a1 * b1 + a2 * b2,
+        a0 * b3 + a1 * b4 + a2 * b5,
+        a0 * b6 + a1 * b7 + a2 * b8,
+        a3 * b0 + a4 * b1 + a5 * b2,
+        a3 * b3 + a4 * b4 + a5 * b5,
+        a3 * b6 + a4 * b7 + a5 * b8,
+        a6 * b0 + a7 * b1 + a8 * b2,
+        a6 * b3 + a7 * b4 + a8 * b5,
+        a6 * b6 + a7 * b7 + a8 * b8,
+    )
+
+
+def _trace_abt_flat(a: Mat3Flat, b: Mat3Flat) -> float:
+    """``tr(a bᵀ)``, the sum of the elementwise products (for rotations: ``1 + 2 cos θ`` of ``a bᵀ``)."""
+    a0, a1, a2, a3, a4, a5, a6, a7, a8 = a
+    b0, b1, b2, b3, b4, b5, b6, b7, b8 = b
+    return a0 * b0 + a1 * b1 + a2 * b2 + a3 * b3 + a4 * b4 + a5 * b5 + a6 * b6 + a7 * b7 + a8 * b8
+
+
+def _exp_flat(x: float, y: float, z: float) -> Mat3Flat:
+    """Row-major 9-tuple of ``exp_so3((x, y, z))`` (Rodrigues); nine NaN for a non-finite input."""
+    t2 = x * x + y * y + z * z
+    if not math.isfinite(t2):
+        return (math.nan,) * 9
+    if t2 < _SMALL_ANGLE_RAD * _SMALL_ANGLE_RAD:
+        a = 1.0 - t2 / 6.0
+        b = 0.5 - t2 / 24.0
+    else:
+        t = math.sqrt(t2)
+        a = math.sin(t) / t
+        b = (1.0 - math.cos(t)) / t2
+    bxy, bxz, byz = b * x * y, b * x * z, b * y * z
+    return (
+        1.0 - b * (y * y + z * z),
+        bxy - a * z,
+        bxz + a * y,
+        bxy + a * z,
+        1.0 - b * (x * x + z * z),
+        byz - a * x,
+        bxz - a * y,
+        byz + a * x,
+        1.0 - b * (x * x + y * y),
+    )
+
+
+def _log_flat(m: Mat3Flat) -> tuple[float, float, float]:
+    """``log_so3`` of a row-major rotation 9-tuple: ``θu = 2 atan2(‖v‖, w) v/‖v‖`` from the quaternion."""
+    w, x, y, z = _quat_flat(m)
+    n = math.sqrt(x * x + y * y + z * z)
+    if n < 1e-12:
+        # θ = 2 atan2(n, w) ≈ 2 n / w (1 − n²/(3w²)); w ≈ 1 here.
+        f = 2.0 / w
+    else:
+        f = 2.0 * math.atan2(n, w) / n
+    return f * x, f * y, f * z
 
 
 def matrix_to_quat(R: npt.ArrayLike) -> FloatArray:
@@ -137,7 +233,7 @@ def matrix_to_quat(R: npt.ArrayLike) -> FloatArray:
     Shepperd's method (branch on the largest of the trace and the diagonal), so it is accurate
     for every rotation including angles near π; ``R`` is assumed orthonormal.
     """
-    return np.array(_matrix_to_quat_floats(_mat3(R, "R")))
+    return np.array(_quat_flat(_flat(_mat3(R, "R"))))
 
 
 def exp_so3(rotvec: npt.ArrayLike) -> FloatArray:
@@ -147,24 +243,7 @@ def exp_so3(rotvec: npt.ArrayLike) -> FloatArray:
     A non-finite ``rotvec`` gives an all-NaN matrix (no exception in the tick).
     """
     x, y, z = _vec(rotvec, 3, "rotvec").tolist()
-    t2 = x * x + y * y + z * z
-    if not math.isfinite(t2):
-        return np.full((3, 3), math.nan)
-    if t2 < _SMALL_ANGLE_RAD * _SMALL_ANGLE_RAD:
-        a = 1.0 - t2 / 6.0
-        b = 0.5 - t2 / 24.0
-    else:
-        t = math.sqrt(t2)
-        a = math.sin(t) / t
-        b = (1.0 - math.cos(t)) / t2
-    bxy, bxz, byz = b * x * y, b * x * z, b * y * z
-    return np.array(
-        [
-            [1.0 - b * (y * y + z * z), bxy - a * z, bxz + a * y],
-            [bxy + a * z, 1.0 - b * (x * x + z * z), byz - a * x],
-            [bxz - a * y, byz + a * x, 1.0 - b * (x * x + y * y)],
-        ]
-    )
+    return np.array(_exp_flat(x, y, z)).reshape(3, 3)
 
 
 def log_so3(R: npt.ArrayLike) -> FloatArray:
@@ -172,14 +251,7 @@ def log_so3(R: npt.ArrayLike) -> FloatArray:
 
     Inverse of :func:`exp_so3`. At exactly θ = π the sign of ``u`` is arbitrary (both are valid).
     """
-    w, x, y, z = _matrix_to_quat_floats(_mat3(R, "R"))
-    n = math.sqrt(x * x + y * y + z * z)
-    if n < 1e-12:
-        # θ = 2 atan2(n, w) ≈ 2 n / w (1 − n²/(3w²)); w ≈ 1 here.
-        f = 2.0 / w
-    else:
-        f = 2.0 * math.atan2(n, w) / n
-    return np.array([f * x, f * y, f * z])
+    return np.array(_log_flat(_flat(_mat3(R, "R"))))
 
 
 def wxyz_to_xyzw(q: npt.ArrayLike) -> FloatArray:
