@@ -50,7 +50,7 @@ WATCHDOG_S = 0.2  # realtime: controller silence after which the slave holds
 PUBLISH_EVERY_S = 0.004  # wall time between two snapshots while the loop runs on its own
 # Slave joint velocity limits of the Viper s850 (deg/s, ARTE parameters).
 QDOT_MAX = np.radians([250.0, 250.0, 250.0, 375.0, 375.0, 600.0])
-JOINT_MARGIN_RAD = np.radians(0.5)
+JOINT_MARGIN_RAD = float(np.radians(0.5))
 
 MOTION = (P.HandPose, P.HandWrench, P.Clutch, P.Gripper, P.Mode, P.Reset, P.TrialStart, P.TrialStop)
 
