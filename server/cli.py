@@ -60,10 +60,10 @@ def serve(args: argparse.Namespace) -> int:
     config = uvicorn.Config(app, host=args.host, port=args.api_port, log_level="warning", ws="websockets-sansio")
     server = uvicorn.Server(config)
     host_shown = "127.0.0.1" if args.host in ("0.0.0.0", "::") else args.host
-    q = f"?token={token}" if token else ""
     if ui is not None:
         ui.start()
-        print(f"teleop-console: page  http://{host_shown}:{args.ui_port}/{q}", flush=True)
+        hint = "  (the page asks for the token)" if token else ""
+        print(f"teleop-console: page  http://{host_shown}:{args.ui_port}/{hint}", flush=True)
     print(f"teleop-console: API   http://{host_shown}:{args.api_port}/  (websocket /ws/default)", flush=True)
     print(f"teleop-console: session 'default', scene {args.scene}, clock {args.clock}. Ctrl-C stops.", flush=True)
     try:

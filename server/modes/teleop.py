@@ -37,7 +37,9 @@ class TeleopMode(Mode):
         # scale 1: the virtual master's workspace covers the cell (server.session.default_master_params)
         self.coupling_params = coupling_params or coupling.CouplingParams(scale_translation=1.0, scale_rotation=1.0)
         base = constraint_params or constraints.ConstraintParams()
-        self.constraint_params = replace(base, q_min_rad=tuple(map(float, arm.q_min)), q_max_rad=tuple(map(float, arm.q_max)))
+        q_min = tuple(float(x) for x in arm.q_min)
+        q_max = tuple(float(x) for x in arm.q_max)
+        self.constraint_params = replace(base, q_min_rad=q_min, q_max_rad=q_max)  # type: ignore[arg-type]
         # B: translational N·s/m and rotational N·m·s/rad damping of eq. 19 (applied as −B v_m).
         self.B = np.array([damping_B[0]] * 3 + [damping_B[1]] * 3)
         self.anchor: coupling.CouplingAnchor | None = None

@@ -1,0 +1,53 @@
+"""webui.history: the 10 s ring buffer of H and force norms."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from webui.history import History
+
+
+def snap(t: float, H: float = 0.0, f: float = 0.0, f_c: float = 0.0) -> SimpleNamespace:
+    return SimpleNamespace(t=t, H=H, tau=np.array([f, 0, 0, 0, 0, 9.0]), tau_c=np.array([0, f_c, 0, 1.0, 0, 0]))
+
+
+def test_window_keeps_last_seconds_in_order() -> None:
+    h = History(window_s=1.0, capacity=64)
+    for k in range(200):  # wraps the ring several times
+        h.push(snap(0.01 * k, H=k, f=-2.0, f_c=3.0))
+    t, H, f, f_c = h.window()
+    assert np.all(np.diff(t) > 0)
+    assert t[-1] == pytest.approx(1.99) and t[0] >= 0.99 - 1e-12
+    assert H[-1] == 199
+    np.testing.assert_allclose(f, 2.0)  # norm of the force part only
+    np.testing.assert_allclose(f_c, 3.0)
+
+
+def test_repeated_time_ignored_and_reset_clears() -> None:
+    h = History(window_s=10.0)
+    assert h.push(snap(1.0)) and not h.push(snap(1.0))
+    h.push(snap(2.0))
+    assert len(h) == 2
+    h.push(snap(0.5))  # time went back: the scene was reset
+    assert len(h) == 1 and h.window()[0].tolist() == [0.5]
+
+
+def test_non_finite_sample_dropped() -> None:
+    h = History()
+    assert not h.push(snap(1.0, H=float("nan")))
+    assert len(h) == 0
+
+
+def test_resampled_on_a_fixed_grid_of_ages() -> None:
+    h = History(window_s=2.0)
+    age, H, f, f_c = h.resampled(n=5)
+    np.testing.assert_allclose(age, [-2.0, -1.5, -1.0, -0.5, 0.0])
+    assert not H.any() and not f.any() and not f_c.any()
+    for k in range(11):  # t = 10.0 .. 11.0, H = t
+        h.push(snap(10.0 + 0.1 * k, H=10.0 + 0.1 * k))
+    age, H, _, _ = h.resampled(n=5)
+    np.testing.assert_allclose(age, [-2.0, -1.5, -1.0, -0.5, 0.0])
+    np.testing.assert_allclose(H, [10.0, 10.0, 10.0, 10.5, 11.0])  # first value held before t = 10

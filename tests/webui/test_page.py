@@ -1,0 +1,212 @@
+"""The page end to end: a real Session and ConsoleUI, Debian's headless Chromium through Playwright.
+
+Run with ``pytest -m e2e tests/webui``. Writes ``docs/screenshot.png``.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from server import protocol as P
+from tests.webui.conftest import free_port
+from webui import ConsoleUI
+
+pytestmark = [pytest.mark.slow, pytest.mark.e2e]
+
+ROOT = Path(__file__).resolve().parents[2]
+SCREENSHOT = ROOT / "docs" / "screenshot.png"
+VIEWPORT = {"width": 1440, "height": 860}
+HAND_FAR_M = (0.85, 0.45, 0.85)  # far and high: romans_cell draws a large, mostly downward cue
+HAND_MID_M = (0.48, 0.0, 0.45)  # above the table, clear of the panels and the notifications
+
+
+def wait_until(pred: Any, timeout_s: float = 10.0, period_s: float = 0.05) -> bool:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(period_s)
+    return bool(pred())
+
+
+def open_page(browser: Any, url: str) -> Any:
+    page = browser.new_page(viewport=VIEWPORT)
+    page.goto(url)
+    page.wait_for_selector("canvas", timeout=30_000)
+    return page
+
+
+def status(page: Any, key: str) -> str:
+    return str(page.locator(f".status-{key}").first.inner_text(timeout=30_000))
+
+
+def close_notifications(page: Any) -> None:
+    page.evaluate("document.querySelectorAll('.mantine-Notification-closeButton').forEach(b => b.click())")
+
+
+def project(ui: ConsoleUI, page: Any, p_w: np.ndarray) -> tuple[float, float]:
+    """Page pixel of the world point ``p_w`` (m) seen from the page's initial camera (+z up)."""
+    cam = ui._server.initial_camera if ui._server is not None else None
+    assert cam is not None
+    pos, look = np.asarray(cam.position, dtype=float), np.asarray(cam.look_at, dtype=float)
+    fwd = (look - pos) / np.linalg.norm(look - pos)
+    right = np.cross(fwd, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    up = np.cross(right, fwd)
+    d = np.asarray(p_w, dtype=float) - pos
+    box = page.locator("canvas").first.bounding_box()
+    t = np.tan(cam.fov / 2.0)
+    ndc_x = (d @ right) / ((d @ fwd) * t * box["width"] / box["height"])
+    ndc_y = (d @ up) / ((d @ fwd) * t)
+    return box["x"] + (ndc_x + 1.0) / 2.0 * box["width"], box["y"] + (1.0 - ndc_y) / 2.0 * box["height"]
+
+
+def drag_gizmo_y(ui: ConsoleUI, page: Any, hand: np.ndarray, dy_m: float) -> None:
+    """Drag the hand gizmo's y arrow (world +y: the gripper's rest orientation keeps y) by dy_m."""
+    grip = hand + np.array([0.0, 0.11, 0.0])  # on the y arrow of a gizmo of scale 0.2
+    a, b = project(ui, page, grip), project(ui, page, grip + np.array([0.0, dy_m, 0.0]))
+    page.mouse.move(*a)
+    page.mouse.down()
+    for k in range(1, 11):
+        page.mouse.move(a[0] + (b[0] - a[0]) * k / 10, a[1] + (b[1] - a[1]) * k / 10)
+        time.sleep(0.05)
+    page.mouse.up()
+
+
+def move_hand(session: Any, target_m: tuple[float, float, float], duration_s: float = 1.2) -> None:
+    """Ramp the hand to ``target_m`` as the controlling page's gizmo would (its client id)."""
+    cid = session.snapshot().controller
+    start = np.array(session.snapshot().hand.position)
+    wxyz = tuple(float(v) for v in session.snapshot().hand.wxyz)
+    for a in np.linspace(0.0, 1.0, int(duration_s / 0.03)):
+        pos = tuple(float(v) for v in start + a * (np.array(target_m) - start))
+        session.handle(cid, P.HandPose(position=pos, wxyz=wxyz))
+        time.sleep(0.03)
+
+
+def settle(page: Any, seconds: float) -> None:
+    """Let SwiftShader catch up before a picture. Under its load the plots may not redraw
+    while the page is left alone; an input event and two animation frames make them."""
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        page.mouse.move(VIEWPORT["width"] // 2, VIEWPORT["height"] - 5)
+        page.evaluate("new Promise(r => requestAnimationFrame(() => requestAnimationFrame(r)))")
+        time.sleep(0.25)
+
+
+@pytest.fixture(scope="module")
+def console(manager: Any) -> Iterator[tuple[Any, ConsoleUI]]:
+    session = manager.create(scene="romans_cell", clock="realtime")
+    ui = ConsoleUI(session, port=free_port())
+    ui.start()
+    yield session, ui
+    ui.stop()
+
+
+def test_page_is_live_and_takes_control(console: tuple[Any, ConsoleUI], browser: Any) -> None:
+    session, ui = console
+    page = open_page(browser, ui.url)
+    try:
+        page.wait_for_selector(".sim-time", timeout=30_000)
+        assert page.locator("canvas").count() >= 1
+        t1 = status(page, "sim-time")
+        assert wait_until(lambda: status(page, "sim-time") != t1, 5.0), "sim time does not advance"
+        assert status(page, "control") == "nobody"
+
+        page.get_by_role("button", name="Take control").click()
+        assert wait_until(lambda: status(page, "control") == "you", 5.0)
+        cids = {tab.cid for tab in ui._tabs.values()}
+        assert session.snapshot().controller in cids
+        # The page keeps the 200 ms watchdog fed with pings while it holds control.
+        time.sleep(1.0)
+        assert not session.snapshot().watchdog_hold
+        assert status(page, "watchdog") == "ok"
+
+        # Drag the gizmo: the page sends the hand pose.
+        hand0 = np.array(session.snapshot().hand.position)
+        drag_gizmo_y(ui, page, hand0, 0.1)
+        assert wait_until(lambda: session.snapshot().hand.position[1] - hand0[1] > 0.05, 5.0), (
+            f"hand did not follow the drag: {hand0} -> {session.snapshot().hand.position}"
+        )
+
+        stats = ui.frame_stats()
+        print(f"\nwebui frame cost: {stats}")
+        assert stats["frames"] > 10 and stats["mean_ms"] < 30.0
+
+        # Move the hand (as the gizmo would, with the page's client id) far and high, where the
+        # arm nears a singularity: the cue pulls the handle back.
+        move_hand(session, HAND_FAR_M)
+        assert wait_until(lambda: np.linalg.norm(session.snapshot().tau_c[:3]) > 1.0, 5.0)
+
+        close_notifications(page)
+        settle(page, 2.5)
+        SCREENSHOT.parent.mkdir(parents=True, exist_ok=True)
+        page.screenshot(path=str(SCREENSHOT))
+        assert SCREENSHOT.stat().st_size > 20_000
+
+        page.get_by_role("button", name="Release control").click()
+        assert wait_until(lambda: session.snapshot().controller is None, 5.0)
+    finally:
+        page.close()
+
+
+def test_second_tab_sees_another_tab_and_gets_an_error(console: tuple[Any, ConsoleUI], browser: Any) -> None:
+    session, ui = console
+    first, second = open_page(browser, ui.url), open_page(browser, ui.url)
+    try:
+        first.wait_for_selector(".sim-time", timeout=30_000)
+        second.wait_for_selector(".sim-time", timeout=30_000)
+        first.get_by_role("button", name="Take control").click()
+        assert wait_until(lambda: status(first, "control") == "you", 5.0)
+        assert wait_until(lambda: status(second, "control") == "another tab", 5.0)
+        second.get_by_role("button", name="Take control").click()
+        second.get_by_text("control_taken").first.wait_for(timeout=10_000)  # the transient notification
+        assert status(first, "control") == "you"
+        # Dragging the gizmo in a tab that does not hold control moves nothing.
+        move_hand(session, HAND_MID_M)
+        close_notifications(second)
+        time.sleep(0.5)
+        hand0 = np.array(session.snapshot().hand.position)
+        drag_gizmo_y(ui, second, hand0, 0.1)
+        second.get_by_text("Take control to move the hand").first.wait_for(timeout=10_000)
+        np.testing.assert_allclose(session.snapshot().hand.position, hand0, atol=1e-9)
+    finally:
+        first.close()
+        second.close()
+    # Closing the tabs disconnects their session clients, which releases control.
+    assert wait_until(lambda: session.snapshot().controller is None, 5.0)
+
+
+def test_token_is_required(manager: Any, browser: Any) -> None:
+    session = manager.create(scene="romans_cell", clock="realtime")
+    ui = ConsoleUI(session, port=free_port(), token="s3cret-token")
+    ui.start()
+    page = open_page(browser, ui.url)
+    try:
+        dialog = page.get_by_role("dialog")
+        dialog.wait_for(timeout=30_000)
+        assert page.locator(".sim-time").count() == 0
+        field = dialog.locator("input").first
+        field.fill("wrong")
+        dialog.get_by_role("button", name="Enter").click()
+        page.get_by_text("Wrong token").first.wait_for(timeout=5_000)
+        assert page.locator(".sim-time").count() == 0
+        field.fill("s3cret-token")
+        dialog.get_by_role("button", name="Enter").click()
+        # (polled: the status is re-rendered 10 times a second, which can starve wait_for_selector)
+        assert wait_until(lambda: page.locator(".sim-time").count() > 0, 15.0)
+        # The token is remembered by the tab's browser: a reload goes straight in.
+        page.reload()
+        page.wait_for_selector("canvas", timeout=30_000)
+        assert wait_until(lambda: page.locator(".sim-time").count() > 0, 30.0)
+        assert page.get_by_role("dialog").count() == 0
+    finally:
+        page.close()
+        ui.stop()
+        manager.delete(session.id)

@@ -1,0 +1,853 @@
+"""The browser console: a viser page on one ``server.Session``.
+
+Wiring only (STYLE.md, lesson 9): snapshots in, batched viser updates out; operator input in,
+``server.protocol`` messages to ``session.handle`` out.
+
+Conventions (viser's and ours): world frame W, +z up, metres; quaternions (w, x, y, z);
+every pose set on a scene node is the world pose of that node (nodes hang under the root).
+
+What the page shows
+- the cell: one mesh node per visible MJCF geom (``webui.geoms``), moved every frame from
+  ``Snapshot.geom_xpos`` / ``geom_wxyz``; static geoms are placed once;
+- the operator's hand as a transform gizmo (one per browser tab); while this tab holds
+  control, dragging it sends ``HandPose`` and a ``Ping`` every 100 ms keeps the server's
+  200 ms watchdog fed; in the other tabs the gizmo follows ``Snapshot.hand``;
+- the virtual master handle M (large axes) and the slave TCP frame S (small axes), a grey
+  line from the hand to M (the hand-master spring), and one arrows node with the force parts
+  of the constraint cue tau_c (orange) and of the total feedback tau (blue), drawn from S and
+  from M at ``FORCE_SCALE_M_PER_N``;
+- per tab, on the right: the status (mode, clutch, who controls, e-stop, watchdog hold,
+  trial, loop health, sim time; an HTML table with coloured badges) and the controls (take /
+  release control, clutch, mode, e-stop, gripper, scene reset, trial); on the left: the four
+  bracelet vibration meters and plots of H and of |f|, |f_c| over the last 10 s.
+  Controls that the session accepts only from the controlling client are disabled in the
+  other tabs; the e-stop is always enabled (anyone may engage it). A refused command shows
+  the session's error code and message as a transient notification.
+
+Access token: viser 1.1 does not pass the page URL or its query string to the server (the
+websocket path arrives as ``/``), so ``?token=`` cannot be checked. When a token is set, a tab
+sees an empty scene and a modal asking for the token; the token is remembered in the tab's
+browser localStorage. Until then the tab gets no session client, no scene and no controls:
+with a token, the cell is drawn per tab (client-scoped nodes) instead of once for all.
+"""
+
+from __future__ import annotations
+
+import hmac
+import logging
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import viser
+import viser.uplot
+from pydantic import ValidationError
+
+from server import protocol
+from server.errors import ConsoleError, NotController
+
+from .geoms import GeomDrawing, drawings
+from .history import History
+
+__all__ = ["ConsoleUI", "FORCE_SCALE_M_PER_N", "mode_names"]
+
+log = logging.getLogger(__name__)
+
+FORCE_SCALE_M_PER_N = 0.01  # arrow length per newton of force, m/N
+FORCE_MIN_N = 0.05  # forces below this are not drawn, N
+PING_PERIOD_S = 0.1  # keep-alive period while a tab holds control (watchdog: 200 ms)
+SLOW_PERIOD_S = 0.1  # status text, plots: ~10 Hz
+POSE_EPS = 1e-6  # pose change below which a node is not re-sent (m, quaternion units)
+TOKEN_KEY = "haptic_console_token"
+PANEL_WIDTH_PX = 340
+CAMERA_OFFSET_M = (-1.1, -0.8, 1.0)  # initial camera position from the table centre, m
+
+TAU_C_RGB = (255, 140, 0)
+TAU_RGB = (30, 140, 255)
+SPRING_RGB = (150, 150, 150)
+
+
+# Plot scales, set once (viser 1.1's plot keeps its x window relative to the data's x span, and
+# under a starved browser a changing span or changed options make it drift; so the x data is a
+# fixed grid of ages, see History.resampled). y: at least [0, 1], growing with the data.
+_PLOT_SCALES: dict[str, Any] = {
+    "x": viser.uplot.Scale(time=False, auto=True),
+    "y": viser.uplot.Scale(
+        auto=True,
+        range={"min": {"pad": 0.1, "soft": 0.0, "mode": 2}, "max": {"pad": 0.1, "soft": 1.0, "mode": 2}},
+    ),
+}
+
+
+def mode_names() -> tuple[str, ...]:
+    """The session modes offered in the mode dropdown (``server.modes.MODE_NAMES``)."""
+    try:
+        from server.modes import MODE_NAMES
+    except ImportError:
+        return ("teleop",)
+    return tuple(MODE_NAMES) or ("teleop",)
+
+
+# --------------------------------------------------------------------------- the 3D cell
+
+
+class _CellView:
+    """The cell's geoms, the M and S frames, the spring line and the cue arrows, in one scope
+    (``server.scene`` for every tab, or ``client.scene`` for one tab)."""
+
+    def __init__(self, scene: viser.SceneApi, geoms: list[GeomDrawing], snap: Any) -> None:
+        self._nodes: list[Any] = []
+        dyn: list[int] = []
+        for d in geoms:
+            g = d.geom_id
+            node = scene.add_mesh_simple(
+                d.node_name,
+                vertices=d.vertices,
+                faces=d.faces,
+                color=d.color,
+                opacity=d.opacity,
+                flat_shading=d.flat_shading,
+                side="double" if d.kind == "plane" else "front",
+                cast_shadow=d.kind != "plane",
+                position=snap.geom_xpos[g],
+                wxyz=snap.geom_wxyz[g],
+            )
+            if d.kind == "plane":  # a grid on the floor gives the eye a scale
+                scene.add_grid(
+                    d.node_name + "/grid",
+                    width=float(2 * np.max(np.abs(d.vertices[:, 0]))),
+                    height=float(2 * np.max(np.abs(d.vertices[:, 1]))),
+                    cell_size=0.1,
+                    section_size=0.5,
+                    cell_color=(120, 124, 130),
+                    section_color=(95, 98, 104),
+                    position=(0.0, 0.0, 0.001),
+                )
+            if not d.static:
+                self._nodes.append(node)
+                dyn.append(g)
+        self._dyn = np.array(dyn, dtype=np.int64)
+        self._last_pos = np.asarray(snap.geom_xpos)[self._dyn].copy()
+        self._last_wxyz = np.asarray(snap.geom_wxyz)[self._dyn].copy()
+
+        self.master = scene.add_frame(
+            "/master",
+            axes_length=0.09,
+            axes_radius=0.006,
+            origin_radius=0.012,
+            position=snap.master.position,
+            wxyz=snap.master.wxyz,
+        )
+        self.slave = scene.add_frame(
+            "/slave",
+            axes_length=0.05,
+            axes_radius=0.003,
+            origin_radius=0.006,
+            origin_color=(255, 255, 255),
+            position=snap.slave.position,
+            wxyz=snap.slave.wxyz,
+        )
+        self.spring = scene.add_line_segments(
+            "/spring",
+            points=np.zeros((1, 2, 3)),
+            colors=SPRING_RGB,
+            thickness=2.0,
+            thickness_units="screen",
+            visible=False,
+        )
+        # Up to four arrows: tau_c and tau, each from S and from M.
+        colors = np.array([TAU_C_RGB, TAU_C_RGB, TAU_RGB, TAU_RGB], dtype=np.uint8)
+        self.arrows = scene.add_arrows(
+            "/cues",
+            points=np.zeros((4, 2, 3)),
+            colors=colors,
+            shaft_radius=0.003,
+            head_radius=0.008,
+            head_length=0.016,
+            visible=False,
+        )
+        self._arrows_visible = False
+        self._arrow_colors = colors
+
+    def update(self, snap: Any, hand_position: Any) -> int:
+        """Move what moved; returns the number of geom nodes re-sent."""
+        pos = np.asarray(snap.geom_xpos)[self._dyn]
+        wxyz = np.asarray(snap.geom_wxyz)[self._dyn]
+        moved = np.flatnonzero(
+            (np.abs(pos - self._last_pos).max(axis=1) > POSE_EPS)
+            | (np.abs(wxyz - self._last_wxyz).max(axis=1) > POSE_EPS)
+        )
+        for i in moved:
+            node = self._nodes[i]
+            node.position = pos[i]
+            node.wxyz = wxyz[i]
+        self._last_pos[moved] = pos[moved]
+        self._last_wxyz[moved] = wxyz[moved]
+
+        self.master.position = snap.master.position
+        self.master.wxyz = snap.master.wxyz
+        self.slave.position = snap.slave.position
+        self.slave.wxyz = snap.slave.wxyz
+
+        m = np.asarray(snap.master.position)
+        h = np.asarray(hand_position)
+        stretched = bool(np.linalg.norm(m - h) > 1e-3)
+        if stretched:
+            self.spring.points = np.array([[h, m]], dtype=np.float32)
+        if self.spring.visible != stretched:
+            self.spring.visible = stretched
+
+        # Arrows of the cues above FORCE_MIN_N only: a zero-length arrow would still draw its head.
+        s = np.asarray(snap.slave.position)
+        arrows = []
+        for wrench, rgb in ((snap.tau_c, TAU_C_RGB), (snap.tau, TAU_RGB)):
+            f = np.asarray(wrench[:3], dtype=np.float64)
+            if np.linalg.norm(f) > FORCE_MIN_N:
+                arrows += [((s, s + FORCE_SCALE_M_PER_N * f), rgb), ((m, m + FORCE_SCALE_M_PER_N * f), rgb)]
+        shown = bool(arrows)
+        if shown:
+            self.arrows.points = np.array([a for a, _ in arrows], dtype=np.float32)
+            colors = np.array([c for _, c in arrows], dtype=np.uint8)
+            if colors.shape != self._arrow_colors.shape or (colors != self._arrow_colors).any():
+                self.arrows.colors = colors
+                self._arrow_colors = colors
+        if self._arrows_visible != shown:
+            self.arrows.visible = shown
+            self._arrows_visible = shown
+        return len(moved)
+
+
+# --------------------------------------------------------------------------- one browser tab
+
+
+@dataclass
+class _Tab:
+    """The state and GUI handles of one connected, authorised browser tab."""
+
+    client: viser.ClientHandle
+    cid: str  # session client id
+    view: _CellView | None = None  # client-scoped cell (token mode only)
+    gizmo: Any = None
+    dragging: bool = False
+    holds_control: bool = False
+    took_control_at: float = 0.0
+    last_ping: float = 0.0
+    last_hint: float = 0.0
+    mode_user_set_at: float = 0.0
+    h: dict[str, Any] = field(default_factory=dict)  # GUI handles
+    last_status: str = ""
+    last_vib: np.ndarray = field(default_factory=lambda: np.full(4, -1.0))
+    flags: dict[str, Any] = field(default_factory=dict)  # last values pushed to the GUI
+    lock: threading.RLock = field(default_factory=threading.RLock)  # update thread vs callbacks
+
+
+class ConsoleUI:
+    """The viser page of one session (see the module docstring).
+
+    ``session`` provides ``connect``, ``disconnect``, ``handle``, ``snapshot``, ``clock``,
+    ``id`` and ``scene.mj_model`` (``server/session.py``). ``token``: if set, a tab must enter
+    it before it sees or controls anything.
+    """
+
+    def __init__(
+        self,
+        session: Any,
+        *,
+        host: str = "127.0.0.1",
+        port: int = 8080,
+        token: str | None = None,
+        rate_hz: float = 30.0,
+    ) -> None:
+        if not (1.0 <= rate_hz <= 120.0):
+            raise ValueError(f"rate_hz must be in [1, 120], got {rate_hz}")
+        if token is not None and not token:
+            raise ValueError("token must be a non-empty string or None")
+        self._session = session
+        self._host = host
+        self._port = port
+        self._token = token
+        self._period_s = 1.0 / rate_hz
+        self._geoms = drawings(session.scene.mj_model)
+        self._modes = mode_names()
+        self._history = History(window_s=10.0)
+        self._server: viser.ViserServer | None = None
+        self._shared: _CellView | None = None
+        self._tabs: dict[int, _Tab] = {}
+        self._gone: set[int] = set()  # viser clients that disconnected (an authorisation may lag)
+        self._pending: set[int] = set()  # viser clients being authorised
+        self._lock = threading.RLock()
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._frame_s: deque[float] = deque(maxlen=600)
+
+    # ----------------------------------------------------------------------- lifecycle
+
+    @property
+    def url(self) -> str:
+        """The page's address, e.g. ``http://127.0.0.1:8080/``."""
+        port = self._server.get_port() if self._server is not None else self._port
+        host = "127.0.0.1" if self._host in ("0.0.0.0", "") else self._host
+        return f"http://{host}:{port}/"
+
+    @property
+    def running(self) -> bool:
+        return self._server is not None
+
+    def start(self) -> None:
+        """Start the viser server, the 30 Hz update thread and the keep-alive thread."""
+        if self._server is not None:
+            return
+        self._stop.clear()
+        server = viser.ViserServer(host=self._host, port=self._port, verbose=False)
+        self._server = server
+        server.gui.set_panel_label("Haptic shared-control console")
+        server.gui.configure_theme(
+            control_width="large",
+            show_logo=False,
+            show_share_button=False,
+            brand_color=(40, 110, 170),
+        )
+        server.scene.set_up_direction("+z")
+        self._set_initial_camera(server)
+        snap = self._session.snapshot()
+        if self._token is None:
+            with server.atomic():
+                self._shared = _CellView(server.scene, self._geoms, snap)
+        server.on_client_connect(self._on_connect)
+        server.on_client_disconnect(self._on_disconnect)
+        for target, name in ((self._update_loop, "webui-update"), (self._ping_loop, "webui-ping")):
+            t = threading.Thread(target=target, name=name, daemon=True)
+            t.start()
+            self._threads.append(t)
+
+    def stop(self) -> None:
+        """Stop the threads, release the session clients, stop the server."""
+        self._stop.set()
+        for t in self._threads:
+            t.join(timeout=2.0)
+        self._threads.clear()
+        with self._lock:
+            tabs = list(self._tabs.values())
+            self._tabs.clear()
+        for tab in tabs:
+            self._safe(lambda tab=tab: self._session.disconnect(tab.cid))
+        if self._server is not None:
+            self._server.stop()
+            self._server = None
+        self._shared = None
+
+    def frame_stats(self) -> dict[str, float]:
+        """Compute time of the recent update frames: mean and p99 in ms, and the frame count."""
+        d = np.array(self._frame_s, dtype=np.float64)
+        if not len(d):
+            return {"frames": 0, "mean_ms": 0.0, "p99_ms": 0.0, "max_ms": 0.0}
+        return {
+            "frames": float(len(d)),
+            "mean_ms": float(d.mean() * 1e3),
+            "p99_ms": float(np.percentile(d, 99) * 1e3),
+            "max_ms": float(d.max() * 1e3),
+        }
+
+    def __enter__(self) -> ConsoleUI:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    # ----------------------------------------------------------------------- camera
+
+    def _set_initial_camera(self, server: viser.ViserServer) -> None:
+        """Look at the table from the operator's side: behind, beside (the bin's side, -y) and
+        above the gripper arm, aimed at the centre of the geom named ``table`` (or of the cell's
+        static geoms when there is none)."""
+        import mujoco
+
+        model = self._session.scene.mj_model
+        data = mujoco.MjData(model)
+        mujoco.mj_kinematics(model, data)
+        table = next((g for g in range(model.ngeom) if model.geom(g).name == "table"), -1)
+        if table >= 0:
+            look_at = np.array(data.geom_xpos[table])
+        else:
+            static = [d.geom_id for d in self._geoms if d.static and d.kind != "plane"]
+            look_at = np.mean(data.geom_xpos[static], axis=0) if static else np.zeros(3)
+        server.initial_camera.position = tuple(look_at + np.asarray(CAMERA_OFFSET_M))
+        server.initial_camera.look_at = tuple(look_at)
+        server.initial_camera.up = (0.0, 0.0, 1.0)
+
+    # ----------------------------------------------------------------------- clients
+
+    def _on_connect(self, client: viser.ClientHandle) -> None:
+        if self._token is None:
+            self._authorise(client)
+            return
+        try:
+            stored = client.local_storage.get_item(TOKEN_KEY, timeout=3.0)
+        except (RuntimeError, TimeoutError):
+            stored = None
+        if stored is not None and hmac.compare_digest(stored.encode(), self._token.encode()):
+            self._authorise(client)
+        else:
+            self._ask_token(client)
+
+    def _ask_token(self, client: viser.ClientHandle) -> None:
+        assert self._token is not None
+        with client.gui.add_modal("Access token required") as modal:
+            client.gui.add_markdown("This console is protected. Enter the access token printed by the server.")
+            text = client.gui.add_text("Token", "")
+            button = client.gui.add_button("Enter", icon=viser.Icon.LOCK_OPEN)
+
+        @button.on_click
+        def _(event: Any) -> None:
+            del event
+            given = text.value.strip()
+            if hmac.compare_digest(given.encode(), (self._token or "").encode()):
+                if modal.closed:  # a double click
+                    return
+                modal.close()
+                client.local_storage.set_item(TOKEN_KEY, given)
+                self._authorise(client)
+            else:
+                self._notify(client, "unauthorized", "Wrong token: ask whoever started the server.")
+
+    def _authorise(self, client: viser.ClientHandle) -> None:
+        """Give the tab a session client, its scene (token mode), gizmo and panel; once."""
+        vid = client.client_id
+        with self._lock:
+            if vid in self._tabs or vid in self._pending or vid in self._gone or self._stop.is_set():
+                return
+            self._pending.add(vid)
+        try:
+            cid = self._session.connect()
+            tab = _Tab(client=client, cid=cid)
+            snap = self._session.snapshot()
+            with client.atomic():
+                if self._token is not None:
+                    tab.view = _CellView(client.scene, self._geoms, snap)
+                self._build_gizmo(tab, snap)
+                self._build_panel(tab)
+            with self._lock:
+                if vid in self._gone or self._stop.is_set():  # left while being set up
+                    self._safe(lambda: self._session.disconnect(cid))
+                    return
+                self._tabs[vid] = tab
+        finally:
+            with self._lock:
+                self._pending.discard(vid)
+        self._refresh_slow(tab, snap)
+
+    def _on_disconnect(self, client: viser.ClientHandle) -> None:
+        with self._lock:
+            tab = self._tabs.pop(client.client_id, None)
+            self._gone.add(client.client_id)
+        if tab is not None:
+            self._safe(lambda: self._session.disconnect(tab.cid))
+
+    @staticmethod
+    def _safe(fn: Any) -> None:
+        try:
+            fn()
+        except Exception:  # noqa: BLE001 - teardown must go on
+            log.exception("webui: ignored error during teardown")
+
+    # ----------------------------------------------------------------------- sending
+
+    def _send(self, tab: _Tab, cls: type[protocol.ClientModel], *, quiet: bool = False, **fields: Any) -> bool:
+        """Build ``cls(**fields)`` (a ``server.protocol`` message) and pass it to
+        ``session.handle``; a refusal is shown in the tab as a transient notification."""
+        try:
+            try:
+                msg = cls(**fields)
+            except ValidationError as e:
+                raise protocol.errors_to_console_error(e, cls, cls.model_fields["type"].default) from None
+            self._session.handle(tab.cid, msg)
+        except ConsoleError as e:
+            if isinstance(e, NotController):
+                tab.holds_control = False
+            if not quiet:
+                self._notify(tab.client, e.code, e.message)
+            return False
+        except Exception as e:  # noqa: BLE001 - a bug in the server must not kill the page
+            log.exception("webui: session.handle failed")
+            if not quiet:
+                self._notify(tab.client, "internal", f"{type(e).__name__}: {e}")
+            return False
+        return True
+
+    @staticmethod
+    def _notify(client: viser.ClientHandle, title: str, body: str, color: Any = "red", seconds: float = 5.0) -> None:
+        try:
+            client.add_notification(title, body, color=color, auto_close_seconds=seconds, with_close_button=True)
+        except Exception:  # noqa: BLE001 - the tab may have just closed
+            log.debug("webui: notification to a closed tab dropped", exc_info=True)
+
+    def _controls(self, tab: _Tab, snap: Any) -> bool:
+        """Whether this tab holds control, from the snapshot and the local take/release."""
+        if snap.controller == tab.cid:
+            return True
+        # The snapshot may lag a just-granted take_control by a tick or a frame.
+        return tab.holds_control and time.monotonic() - tab.took_control_at < 0.5
+
+    # ----------------------------------------------------------------------- gizmo
+
+    def _build_gizmo(self, tab: _Tab, snap: Any) -> None:
+        gizmo = tab.client.scene.add_transform_controls(
+            "/hand",
+            scale=0.2,
+            line_width=3.0,
+            depth_test=False,
+            opacity=0.45,
+            position=snap.hand.position,
+            wxyz=snap.hand.wxyz,
+        )
+        tab.gizmo = gizmo
+
+        # async: runs on viser's event loop, so the start/update/end events of a drag arrive in
+        # order (a plain def runs in a thread pool, where an "update" may overtake the "end").
+        # session.handle only takes a lock and queues: it does not block the loop.
+        @gizmo.on_update
+        async def _(event: viser.TransformControlsEvent) -> None:
+            phase = getattr(event, "phase", "update")
+            tab.dragging = phase != "end"
+            snap_now = self._session.snapshot()
+            if not self._controls(tab, snap_now):
+                # On release, when the gizmo snaps back to the hand (a hint at "start" was seen
+                # to get lost while the browser is busy with the drag).
+                now = time.monotonic()
+                if phase == "end" and now - tab.last_hint > 3.0:
+                    tab.last_hint = now
+                    self._notify(tab.client, "not in control", "Take control to move the hand.", "yellow", 8.0)
+                return
+            ok = self._send(
+                tab,
+                protocol.HandPose,
+                quiet=phase == "update",
+                position=tuple(float(v) for v in gizmo.position),
+                wxyz=tuple(float(v) for v in gizmo.wxyz),
+            )
+            if ok:
+                tab.last_ping = time.monotonic()
+
+    # ----------------------------------------------------------------------- panel
+
+    def _build_panel(self, tab: _Tab) -> None:
+        gui = tab.client.gui
+        h = tab.h
+        h["status"] = gui.add_html("<div>connecting…</div>", order=0)
+
+        with gui.add_folder("Control", order=1):
+            h["take"] = gui.add_button("Take control", icon=viser.Icon.HAND_GRAB)
+            h["release"] = gui.add_button("Release control", icon=viser.Icon.HAND_OFF)
+            h["clutch"] = gui.add_checkbox(
+                "Clutch", False, hint="Engaged: the hand is decoupled, the slave holds still."
+            )
+            h["mode"] = gui.add_dropdown("Mode", self._modes, initial_value=self._modes[0])
+            h["estop"] = gui.add_button(
+                "EMERGENCY STOP",
+                color="red",
+                icon=viser.Icon.ALERT_OCTAGON,
+                hint="Toggle the emergency stop.",
+            )
+
+        with gui.add_folder("Gripper", order=2):
+            h["open"] = gui.add_button("Open gripper", icon=viser.Icon.ARROWS_HORIZONTAL)
+            h["close"] = gui.add_button("Close gripper", icon=viser.Icon.ARROWS_MINIMIZE)
+            h["width"] = gui.add_slider("Width (m)", min=0.0, max=0.10, step=0.001, initial_value=0.08)
+
+        with gui.add_folder("Scene & trial", order=3):
+            h["reset"] = gui.add_button("Reset scene", icon=viser.Icon.REFRESH)
+            h["task"] = gui.add_dropdown("Trial task", ("cube", "all"), initial_value="cube")
+            h["trial_start"] = gui.add_button("Start trial", icon=viser.Icon.PLAYER_PLAY)
+            h["trial_stop"] = gui.add_button("Stop trial", icon=viser.Icon.PLAYER_STOP)
+
+        # The cues (meters, plots) in their own panel on the left, the controls on the right.
+        gui.main_panel.dock_right()
+        gui.main_panel.set_width(PANEL_WIDTH_PX)
+        cues = gui.add_panel()
+        h["cues_panel"] = cues
+        with cues.add_tab("Cues", icon=viser.Icon.ACTIVITY):
+            with gui.add_folder("Vibration", order=1):
+                h["vib_label"], h["vib"] = [], []
+                for i in range(4):
+                    h["vib_label"].append(gui.add_html(self._vib_html(i, 0.0)))
+                    h["vib"].append(gui.add_progress_bar(0.0, color="teal"))
+
+            with gui.add_folder("Plots (last 10 s)", order=2):
+                age = np.linspace(-self._history.window_s, 0.0, 2)
+                h["plot_H"] = gui.add_uplot(
+                    (age, np.zeros(2)),
+                    (
+                        viser.uplot.Series(label="t − now (s)"),
+                        viser.uplot.Series(label="H", stroke="#c0392b", width=2),
+                    ),
+                    title="Constraint cost H",
+                    scales=_PLOT_SCALES,
+                    legend=viser.uplot.Legend(show=True),
+                    aspect=2.2,
+                )
+                h["plot_f"] = gui.add_uplot(
+                    (age, np.zeros(2), np.zeros(2)),
+                    (
+                        viser.uplot.Series(label="t − now (s)"),
+                        viser.uplot.Series(label="|f| total (N)", stroke="#1e8cff", width=2),
+                        viser.uplot.Series(label="|f_c| cue (N)", stroke="#ff8c00", width=2),
+                    ),
+                    title="Feedback force |τ| (force part)",
+                    scales=_PLOT_SCALES,
+                    legend=viser.uplot.Legend(show=True),
+                    aspect=2.2,
+                )
+        cues.dock_left()
+        cues.set_width(PANEL_WIDTH_PX)
+
+        # Callbacks: GUI events with ``client`` None come from programmatic sets: ignore them.
+        @h["take"].on_click
+        def _(event: Any) -> None:
+            if self._send(tab, protocol.TakeControl):
+                tab.holds_control = True
+                tab.took_control_at = time.monotonic()
+                tab.last_ping = 0.0
+                snap = self._session.snapshot()
+                tab.gizmo.position = snap.hand.position  # start from where the hand is
+                tab.gizmo.wxyz = snap.hand.wxyz
+                self._refresh_slow(tab, snap)
+
+        @h["release"].on_click
+        def _(event: Any) -> None:
+            tab.holds_control = False
+            self._send(tab, protocol.ReleaseControl)
+            self._refresh_slow(tab, self._session.snapshot())
+
+        @h["clutch"].on_update
+        def _(event: Any) -> None:
+            if event.client is None:
+                return
+            self._send(tab, protocol.Clutch, engaged=bool(h["clutch"].value))
+
+        @h["mode"].on_update
+        def _(event: Any) -> None:
+            if event.client is None:
+                return
+            tab.mode_user_set_at = time.monotonic()
+            self._send(tab, protocol.Mode, mode=str(h["mode"].value))
+
+        @h["estop"].on_click
+        def _(event: Any) -> None:
+            engaged = not bool(self._session.snapshot().estop)
+            self._send(tab, protocol.EStop, engaged=engaged)
+
+        @h["open"].on_click
+        def _(event: Any) -> None:
+            self._send(tab, protocol.Gripper, command="open")
+
+        @h["close"].on_click
+        def _(event: Any) -> None:
+            self._send(tab, protocol.Gripper, command="close")
+
+        @h["width"].on_update
+        def _(event: Any) -> None:
+            if event.client is None:
+                return
+            self._send(tab, protocol.Gripper, width_m=float(h["width"].value))
+
+        @h["reset"].on_click
+        def _(event: Any) -> None:
+            if self._send(tab, protocol.Reset):
+                self._history.clear()
+
+        @h["trial_start"].on_click
+        def _(event: Any) -> None:
+            self._send(tab, protocol.TrialStart, task=str(h["task"].value))
+
+        @h["trial_stop"].on_click
+        def _(event: Any) -> None:
+            self._send(tab, protocol.TrialStop)
+
+    @staticmethod
+    def _vib_html(i: int, x: float) -> str:
+        return (
+            f"<div class='vib-label' style='font-size:0.8em;display:flex;justify-content:space-between;"
+            f"margin:0 6px -4px 6px'><span>bracelet motor {i + 1}</span><b>{x:.2f}</b></div>"
+        )
+
+    def _status_html(self, tab: _Tab, snap: Any) -> str:
+        you = self._controls(tab, snap)
+        control = "you" if you else ("nobody" if snap.controller is None else "another tab")
+        tr = snap.trial
+        if tr.active:
+            trial = f"{tr.task} · {tr.elapsed_s:.1f} s" + (" · started" if tr.started else "")
+            if tr.grasped:
+                trial += f" · holding {', '.join(tr.grasped)}"
+            if tr.in_bin:
+                trial += f" · in bin {len(tr.in_bin)}"
+        else:
+            trial = "idle"
+        h = snap.health
+
+        def badge(text: str, bg: str, fg: str = "white") -> str:
+            return (
+                f"<span style='background:{bg};color:{fg};border-radius:4px;"
+                f"padding:1px 6px;font-weight:600'>{text}</span>"
+            )
+
+        rows = [
+            ("Mode", badge(snap.mode, "#2c6e9e")),
+            (
+                "Control",
+                badge(control, "#2e8b57" if you else ("#7f8c8d" if control == "nobody" else "#b9770e")),
+            ),
+            (
+                "Clutch",
+                badge("engaged · decoupled", "#b9770e") if snap.clutch else badge("released · coupled", "#2e8b57"),
+            ),
+            ("E-stop", badge("ENGAGED", "#c0392b") if snap.estop else badge("off", "#7f8c8d")),
+            ("Watchdog", badge("HOLD", "#c0392b") if snap.watchdog_hold else badge("ok", "#7f8c8d")),
+            ("Trial", trial),
+            ("Gripper", f"{snap.gripper_width_m * 100:.1f} cm"),
+            (
+                "Loop",
+                f"RTF {h.rtf:.2f} · tick p99 {h.tick_p99_s * 1e3:.2f} ms · {snap.clock}",
+            ),
+            ("Sim time", f"<span class='sim-time'>t = {snap.t:.2f} s</span>"),
+        ]
+        body = "".join(
+            f"<tr><td style='padding:1px 8px 1px 0;opacity:0.7'>{k}</td>"
+            f"<td class='status-{k.lower().replace(' ', '-')}'>{v}</td></tr>"
+            for k, v in rows
+        )
+        return f"<table style='font-size:0.9em;width:100%'>{body}</table>"
+
+    # ----------------------------------------------------------------------- per-frame updates
+
+    def _refresh_fast(self, tab: _Tab, snap: Any) -> None:
+        """Gizmo follow and vibration meters (every frame)."""
+        with tab.lock:
+            self._refresh_fast_locked(tab, snap)
+
+    def _refresh_fast_locked(self, tab: _Tab, snap: Any) -> None:
+        if tab.gizmo is not None and not tab.dragging:
+            if (
+                np.abs(np.asarray(tab.gizmo.position) - snap.hand.position).max() > POSE_EPS
+                or np.abs(np.asarray(tab.gizmo.wxyz) - snap.hand.wxyz).max() > POSE_EPS
+            ):
+                tab.gizmo.position = snap.hand.position
+                tab.gizmo.wxyz = snap.hand.wxyz
+        vib = np.clip(np.asarray(snap.vibration, dtype=np.float64), 0.0, 1.0)
+        if np.abs(vib - tab.last_vib).max() >= 0.01:
+            for i, x in enumerate(vib):
+                if abs(x - tab.last_vib[i]) >= 0.01:
+                    tab.h["vib"][i].value = float(round(100.0 * x, 1))
+                    tab.h["vib_label"][i].content = self._vib_html(i, float(x))
+            tab.last_vib = vib
+
+    def _refresh_slow(self, tab: _Tab, snap: Any) -> None:
+        """Status, enabled states, mode dropdown and plots (~10 Hz)."""
+        with tab.lock:
+            self._refresh_slow_locked(tab, snap)
+
+    def _refresh_slow_locked(self, tab: _Tab, snap: Any) -> None:
+        h = tab.h
+        if not h:
+            return
+        you = self._controls(tab, snap)
+        if snap.controller is not None and snap.controller != tab.cid:
+            tab.holds_control = False
+        status = self._status_html(tab, snap)
+        if status != tab.last_status:
+            h["status"].content = status
+            tab.last_status = status
+        flags = {
+            "you": you,
+            "estop": bool(snap.estop),
+            "clutch": bool(snap.clutch),
+            "mode": snap.mode,
+        }
+        old = tab.flags
+        tab.flags = flags
+        if old.get("you") != you:
+            h["take"].disabled = you
+            h["release"].disabled = not you
+            h["clutch"].disabled = not you
+            h["open"].disabled = not you
+            h["close"].disabled = not you
+            h["width"].disabled = not you
+            h["mode"].disabled = not you
+            h["reset"].disabled = not you
+            h["trial_start"].disabled = not you
+            h["trial_stop"].disabled = not you
+            if tab.gizmo is not None:
+                tab.gizmo.opacity = 1.0 if you else 0.45
+        if old.get("estop") != flags["estop"]:
+            h["estop"].label = "RELEASE E-STOP" if snap.estop else "EMERGENCY STOP"
+        if old.get("clutch") != flags["clutch"] and h["clutch"].value != snap.clutch:
+            h["clutch"].value = bool(snap.clutch)
+        if h["mode"].value != snap.mode and snap.mode in self._modes and time.monotonic() - tab.mode_user_set_at > 1.0:
+            h["mode"].value = snap.mode
+
+        age, H, f, f_c = self._history.resampled()
+        h["plot_H"].data = (age, H)
+        h["plot_f"].data = (age, f, f_c)
+
+    def _update_loop(self) -> None:
+        next_t = time.monotonic()
+        last_slow = 0.0
+        last_error, last_error_t = "", 0.0
+        while not self._stop.is_set():
+            snap = self._session.snapshot()
+            t0 = time.perf_counter()
+            try:
+                self._frame(snap, slow=time.monotonic() - last_slow >= SLOW_PERIOD_S)
+            except Exception as e:  # noqa: BLE001 - keep the page alive
+                key = f"{type(e).__name__}: {e}"
+                if key != last_error or time.monotonic() - last_error_t > 10.0:
+                    log.exception("webui: frame update failed")
+                    last_error, last_error_t = key, time.monotonic()
+            self._frame_s.append(time.perf_counter() - t0)
+            if time.monotonic() - last_slow >= SLOW_PERIOD_S:
+                last_slow = time.monotonic()
+            next_t += self._period_s
+            delay = next_t - time.monotonic()
+            if delay < -self._period_s:  # fell behind: do not try to catch up
+                next_t = time.monotonic()
+                delay = 0.0
+            self._stop.wait(max(0.0, delay))
+
+    def _frame(self, snap: Any, *, slow: bool) -> None:
+        server = self._server
+        if server is None:
+            return
+        self._history.push(snap)
+        with self._lock:
+            tabs = list(self._tabs.values())
+        controller_tab = next((t for t in tabs if t.cid == snap.controller), None)
+        hand = snap.hand.position
+        if controller_tab is not None and controller_tab.dragging:
+            hand = controller_tab.gizmo.position  # the live hand, ahead of the snapshot
+        if self._shared is not None:
+            with server.atomic():
+                self._shared.update(snap, hand)
+        live = server.get_clients()
+        for tab in tabs:
+            if tab.client.client_id not in live:  # closed, its disconnect callback not yet run
+                continue
+            with tab.client.atomic():
+                if tab.view is not None:
+                    tab.view.update(snap, hand)
+                self._refresh_fast(tab, snap)
+                if slow:
+                    self._refresh_slow(tab, snap)
+
+    def _ping_loop(self) -> None:
+        while not self._stop.wait(PING_PERIOD_S / 2):
+            now = time.monotonic()
+            with self._lock:
+                tabs = list(self._tabs.values())
+            snap = self._session.snapshot()
+            for tab in tabs:
+                if self._controls(tab, snap) and now - tab.last_ping >= PING_PERIOD_S:
+                    tab.last_ping = now
+                    self._send(tab, protocol.Ping, quiet=True)

@@ -1,0 +1,87 @@
+"""A ring buffer of the plotted signals, indexed by simulated time.
+
+Pure: fed with ``Snapshot``-like objects (``t`` in s, ``H``, ``tau`` and ``tau_c`` (6,) wrenches,
+N and N·m), it keeps the last ``window_s`` seconds of
+
+- ``H``: the constraint cost of the active mode (dimensionless);
+- ``f``: |tau[:3]|, the norm of the total feedback force on the master (N);
+- ``f_c``: |tau_c[:3]|, the norm of the constraint-cue force (N).
+
+A snapshot whose time is not newer than the last one is ignored; one older than the last by more
+than ``reset_tol_s`` (the scene was reset, time restarted) clears the buffer first.
+"""
+
+from __future__ import annotations
+
+import threading
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["History"]
+
+
+class History:
+    """Fixed-capacity ring buffer of (t, H, f, f_c); thread-safe."""
+
+    def __init__(self, *, window_s: float = 10.0, capacity: int = 2048, reset_tol_s: float = 1e-9):
+        if not (window_s > 0.0 and capacity >= 2):
+            raise ValueError(f"window_s must be > 0 and capacity >= 2, got {window_s}, {capacity}")
+        self.window_s = float(window_s)
+        self._reset_tol_s = reset_tol_s
+        self._buf = np.full((capacity, 4), np.nan)
+        self._n = 0  # samples ever written since the last clear
+        self._lock = threading.Lock()
+
+    def clear(self) -> None:
+        with self._lock:
+            self._n = 0
+
+    def __len__(self) -> int:
+        with self._lock:
+            return min(self._n, len(self._buf))
+
+    def push(self, snap: Any) -> bool:
+        """Add one sample from ``snap``; returns whether it was stored."""
+        t = float(snap.t)
+        tau = np.asarray(snap.tau, dtype=np.float64)
+        tau_c = np.asarray(snap.tau_c, dtype=np.float64)
+        row = (t, float(snap.H), float(np.linalg.norm(tau[:3])), float(np.linalg.norm(tau_c[:3])))
+        if not all(np.isfinite(row)):
+            return False
+        with self._lock:
+            if self._n:
+                last_t = self._buf[(self._n - 1) % len(self._buf), 0]
+                if t < last_t - self._reset_tol_s:
+                    self._n = 0
+                elif t <= last_t:
+                    return False
+            self._buf[self._n % len(self._buf)] = row
+            self._n += 1
+            return True
+
+    def window(self) -> tuple[NDArray[np.float64], ...]:
+        """(t, H, f, f_c), each (N,), oldest first, covering the last ``window_s`` seconds."""
+        with self._lock:
+            cap = len(self._buf)
+            if self._n <= cap:
+                rows = self._buf[: self._n].copy()
+            else:
+                i = self._n % cap
+                rows = np.concatenate([self._buf[i:], self._buf[:i]])
+        if len(rows):
+            rows = rows[rows[:, 0] >= rows[-1, 0] - self.window_s]
+        return tuple(np.ascontiguousarray(rows[:, k]) for k in range(4))
+
+    def resampled(self, n: int = 300) -> tuple[NDArray[np.float64], ...]:
+        """(age, H, f, f_c) on the fixed grid ``age = linspace(-window_s, 0, n)`` (s relative to
+        the newest sample), linearly interpolated; before the first sample the first value is
+        held, with no sample at all everything is 0. A fixed x grid keeps a scrolling plot's
+        x range constant."""
+        age = np.linspace(-self.window_s, 0.0, n)
+        t, *ys = self.window()
+        if not len(t):
+            return (age, *(np.zeros(n) for _ in ys))
+        rel = t - t[-1]
+        return (age, *(np.interp(age, rel, y) for y in ys))
