@@ -46,6 +46,7 @@ from server.modes import MODES, Mode, ModeOutput, TickInput
 from server.sim import Simulation
 from server.snapshot import Pose, Snapshot, TrialStatus, frozen_array
 
+H_BLOCK = 0.3  # cost above which the slave may not move further up H (block_deeper)
 WATCHDOG_S = 0.2  # realtime: controller silence after which the slave holds
 PUBLISH_EVERY_S = 0.004  # wall time between two snapshots while the loop runs on its own
 # Slave joint velocity limits of the Viper s850 (deg/s, ARTE parameters).
@@ -63,6 +64,24 @@ def default_master_params(p_s: np.ndarray, R_s: np.ndarray) -> master.MasterPara
         rest_orientation_wxyz=tuple(matrix_to_quat(R_s).tolist()),  # type: ignore[arg-type]
         max_tilt_rad=np.radians(150.0),
     )
+
+
+def block_deeper(qdot: np.ndarray, H: float, dH_dq: np.ndarray | None, H_block: float) -> np.ndarray:
+    """Slave-side safety: above ``H_block`` the slave may not move further up the cost H.
+
+    The component of ``q̇`` along ``∂H/∂q`` is removed when it would increase H (``g·q̇ > 0``);
+    motion that lowers H or keeps it level is untouched. The operator still feels the cue; this
+    only stops a hand that overpowers the device (the hand's 60 N beat the device's 30 N) from
+    driving the arm into a joint limit or through a singularity, where the cue direction flips
+    and the coupled loop chatters.
+    """
+    if dH_dq is None or H <= H_block:
+        return qdot
+    g2 = float(dH_dq @ dH_dq)
+    gq = float(dH_dq @ qdot)
+    if gq <= 0.0 or g2 <= 0.0 or not np.isfinite(g2):
+        return qdot
+    return qdot - (gq / g2) * dH_dq
 
 
 class SlowWorker:
@@ -135,6 +154,7 @@ class Session:
         self._controller: str | None = None
         self._last_cmd_wall = time.monotonic()
         self.meter = HealthMeter()
+        self.H_block = H_BLOCK
         self._loop: LoopThread | None = None
         self._slow: SlowWorker | None = SlowWorker(self.id) if clock == "realtime" else None
         self._last_publish = 0.0
@@ -362,6 +382,7 @@ class Session:
         # 3) slave: twist → joint velocities (damped least squares) → joint servo targets
         if not decoupled:
             qdot = dls.dls_joint_velocity(inp.J, out.v_s)
+            qdot = block_deeper(qdot, out.H, out.dH_dq, self.H_block)
             qdot = dls.limit_joint_velocity(
                 sim.q_des, qdot, sim.arm.q_min, sim.arm.q_max, DT, JOINT_MARGIN_RAD, QDOT_MAX
             )

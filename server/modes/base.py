@@ -54,6 +54,7 @@ class ModeOutput:
     H: float
     H_terms: dict[str, float]
     vibration: FloatArray  # (4,) bracelet levels 0..1
+    dH_dq: FloatArray | None = None  # (6,) gradient of H, for the slave-side safety block
     extras: dict[str, Any] = field(default_factory=dict)
 
 

@@ -64,4 +64,6 @@ class TeleopMode(Mode):
                 self.anchor = coupling.anchor(inp.p_m, inp.R_m, inp.p_s, inp.R_s)
             v_s = coupling.slave_twist(self.coupling_params, self.anchor, inp.p_m, inp.R_m, inp.v_m, inp.p_s, inp.R_s)
         self._was_decoupled = inp.decoupled
-        return ModeOutput(v_s=v_s, tau=tau, tau_c=tau_c, H=float(ev.H), H_terms=dict(ev.H_terms), vibration=vib)
+        return ModeOutput(
+            v_s=v_s, tau=tau, tau_c=tau_c, H=float(ev.H), H_terms=dict(ev.H_terms), vibration=vib, dH_dq=ev.dH_dq
+        )

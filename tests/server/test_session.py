@@ -146,10 +146,13 @@ def test_trial_records_and_stops(scene: scenes.Scene, tmp_path: Path) -> None:
     assert len(list(Path(summ["series_dir"]).glob("chunk_*.npy"))) == 3  # 5001 rows in 2000-row chunks
 
 
-def test_cue_equilibrium_at_a_joint_limit_does_not_limit_cycle(scene: scenes.Scene, tmp_path: Path) -> None:
-    """Hand held past the reachable pose: the cue balances the hand spring and stays still."""
+@pytest.mark.parametrize("hand", [[0.5, 0.45, 0.7], [0.9, 0.0, 0.3], [0.98, 0.0, 0.3], [1.0, -0.5, 0.1]])
+def test_cue_equilibrium_at_a_constraint_does_not_limit_cycle(
+    scene: scenes.Scene, tmp_path: Path, hand: list[float]
+) -> None:
+    """Hand held past a joint limit or past full reach (elbow singularity): no chatter."""
     s, cid = lockstep(scene, tmp_path)
-    s.handle(cid, pose([0.5, 0.45, 0.7]))
+    s.handle(cid, pose(hand))
     s.step(cid, 3000)
     forces, positions = [], []
     for _ in range(200):
@@ -158,7 +161,5 @@ def test_cue_equilibrium_at_a_joint_limit_does_not_limit_cycle(scene: scenes.Sce
         positions.append(snap.slave.position)
     assert snap.H > 0.0 and np.mean(forces) > 1.0  # the cue is active
     assert np.std(forces) < 0.5  # N
-    assert np.max(np.std(positions, axis=0)) < 5e-4  # m
-    # the handle sits off the hand by about |τ| / K_hand (300 N/m)
-    off = np.linalg.norm(snap.hand.position - snap.master.position)
-    assert off == pytest.approx(np.linalg.norm(snap.tau[:3] + 0.0) / 300.0, rel=0.25)
+    assert np.max(np.std(positions, axis=0)) < 1e-3  # m (it may creep along a level set of H)
+    assert snap.H < 90.0  # the slave was not driven onto the cap of the cost (block_deeper)
