@@ -17,6 +17,7 @@ of about one second) and the tick compute-time percentiles over the last 4,096 t
 
 from __future__ import annotations
 
+import os
 import sys
 import threading
 import time
@@ -35,6 +36,23 @@ SWITCH_INTERVAL_S = 0.0005
 def configure_interpreter() -> None:
     """Short GIL switch interval so that the tick thread is not starved by other threads."""
     sys.setswitchinterval(SWITCH_INTERVAL_S)
+
+
+REALTIME_NICE = -10
+
+
+def raise_thread_priority() -> bool:
+    """Give the calling (realtime tick) thread a higher CPU priority, where allowed (Linux, root).
+
+    On a 2-core machine a browser page in software WebGL keeps a core busy; without this, the
+    tick thread is preempted by the browser's renderer and the tick p99 grows (bench_loop.py).
+    Returns whether the priority was raised; failure is not an error (the loop still runs).
+    """
+    try:
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), REALTIME_NICE)
+    except (OSError, AttributeError):
+        return False
+    return True
 
 
 class HealthMeter:
@@ -112,6 +130,8 @@ class LoopThread:
         return self._thread.is_alive()
 
     def _run(self) -> None:
+        if self.clock == "realtime":
+            raise_thread_priority()
         try:
             if self.clock == "fast":
                 while not self._stop.is_set():
