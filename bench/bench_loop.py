@@ -94,24 +94,12 @@ def bench_realtime(manager: SessionManager, soak_s: float, with_page: bool) -> N
         from playwright.sync_api import sync_playwright
 
         from webui.console import ConsoleUI
+        from webui.headless import CHROMIUM, CHROMIUM_ARGS
 
         ui = ConsoleUI(s, port=free_port())
         ui.start()
         pw = sync_playwright().start()
-        browser = pw.chromium.launch(
-            executable_path="/usr/bin/chromium",
-            args=[
-                "--headless",
-                "--no-sandbox",
-                "--disable-gpu",
-                "--enable-unsafe-swiftshader",
-                "--disable-quic",
-                "--no-first-run",
-                "--disable-background-networking",
-                "--disable-component-update",
-                "--disable-sync",
-            ],
-        )
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
         page = browser.new_page(viewport={"width": 1280, "height": 800})
         page.goto(ui.url)
         page.wait_for_selector("canvas", timeout=30_000)

@@ -3,37 +3,19 @@
 from __future__ import annotations
 
 import shutil
-import socket
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
 
-CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--enable-unsafe-swiftshader",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-]
+from webui.headless import CHROMIUM, CHROMIUM_ARGS
 
 
 def pytest_configure(config: pytest.Config) -> None:
     # pyproject registers them; repeated here so that this folder also runs on its own.
     config.addinivalue_line("markers", "slow: slow end-to-end tests (real server, browser)")
     config.addinivalue_line("markers", "e2e: end-to-end tests over the real server or the real page")
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 @pytest.fixture(scope="module")

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from server import protocol as P
-from tests.webui.conftest import free_port
+from server.harness import free_port
 from webui import ConsoleUI
 
 pytestmark = [pytest.mark.slow, pytest.mark.e2e]
