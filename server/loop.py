@@ -44,10 +44,18 @@ REALTIME_NICE = -10
 def raise_thread_priority() -> bool:
     """Give the calling (realtime tick) thread a higher CPU priority, where allowed (Linux, root).
 
-    On a 2-core machine a browser page in software WebGL keeps a core busy; without this, the
-    tick thread is preempted by the browser's renderer and the tick p99 grows (bench_loop.py).
-    Returns whether the priority was raised; failure is not an error (the loop still runs).
+    First the round-robin real-time class (``SCHED_RR``, priority 5), else nice −10. On a 2-core
+    machine a browser page in software WebGL keeps a core busy; without this the tick thread is
+    preempted by the browser's renderer and the tick p99 grows to about 2 ms; with SCHED_RR it
+    stays under 1 ms (``bench/bench_loop.py``). The thread sleeps between ticks, and Linux's
+    real-time throttling caps it at 95 % of a core even if it were to spin. Returns whether the
+    priority was raised; failure is not an error (the loop still runs).
     """
+    try:
+        os.sched_setscheduler(threading.get_native_id(), os.SCHED_RR, os.sched_param(5))
+        return True
+    except (OSError, AttributeError):
+        pass
     try:
         os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), REALTIME_NICE)
     except (OSError, AttributeError):
