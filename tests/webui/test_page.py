@@ -1,10 +1,13 @@
 """The page end to end: a real Session and ConsoleUI, Debian's headless Chromium through Playwright.
 
-Run with ``pytest -m e2e tests/webui``. Writes ``docs/screenshot.png``.
+Run with ``pytest -m e2e tests/webui``. Writes a screenshot of the page to ``$CONSOLE_SCREENSHOT``
+(default: the pytest temporary folder; the README's ``docs/screenshot.png`` is made with
+``CONSOLE_SCREENSHOT=docs/screenshot.png pytest -m e2e tests/webui -k live``).
 """
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -19,8 +22,6 @@ from webui import ConsoleUI
 
 pytestmark = [pytest.mark.slow, pytest.mark.e2e]
 
-ROOT = Path(__file__).resolve().parents[2]
-SCREENSHOT = ROOT / "docs" / "screenshot.png"
 VIEWPORT = {"width": 1440, "height": 860}
 HAND_FAR_M = (0.85, 0.45, 0.85)  # far and high: romans_cell draws a large, mostly downward cue
 HAND_MID_M = (0.48, 0.0, 0.45)  # above the table, clear of the panels and the notifications
@@ -109,7 +110,7 @@ def console(manager: Any) -> Iterator[tuple[Any, ConsoleUI]]:
     ui.stop()
 
 
-def test_page_is_live_and_takes_control(console: tuple[Any, ConsoleUI], browser: Any) -> None:
+def test_page_is_live_and_takes_control(console: tuple[Any, ConsoleUI], browser: Any, tmp_path: Path) -> None:
     session, ui = console
     page = open_page(browser, ui.url)
     try:
@@ -146,9 +147,9 @@ def test_page_is_live_and_takes_control(console: tuple[Any, ConsoleUI], browser:
 
         close_notifications(page)
         settle(page, 2.5)
-        SCREENSHOT.parent.mkdir(parents=True, exist_ok=True)
-        page.screenshot(path=str(SCREENSHOT))
-        assert SCREENSHOT.stat().st_size > 20_000
+        shot = os.environ.get("CONSOLE_SCREENSHOT") or str(tmp_path / "screenshot.png")
+        page.screenshot(path=shot)
+        assert Path(shot).stat().st_size > 20_000
 
         page.get_by_role("button", name="Release control").click()
         assert wait_until(lambda: session.snapshot().controller is None, 5.0)
