@@ -17,7 +17,6 @@ clutched. The per-tick time series is streamed to disk in chunks of ``CHUNK_TICK
 from __future__ import annotations
 
 import json
-import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -116,8 +115,6 @@ class Trial:
         self.grasped: set[str] = set()
         self.lifted: set[str] = set()
         self.in_bin: set[str] = set()
-        self.ever_grasped: set[str] = set()
-        self.wall_start = time.time()
         self.writer = ChunkWriter(out_dir, list(COLUMNS)) if out_dir is not None else None
         self.out_dir = out_dir
 
@@ -146,7 +143,6 @@ class Trial:
             self.t_last_release = rec.t
         self.grasped = grasped & task_names
         self.lifted |= lifted & task_names
-        self.ever_grasped |= self.grasped
         self.in_bin = in_bin & task_names
         if self.writer is not None:
             row = np.concatenate(

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from control.rotations import matrix_to_quat, quat_to_matrix
+from control.rotations import exp_so3, log_so3, matrix_to_quat, quat_to_matrix
 from server.client import ConsoleConnection
 
 BIN_DROP = np.array([0.40, -0.58, 0.24])  # above the bin's centre (m, W)
@@ -53,8 +53,6 @@ class ScriptedOperator:
     def move(self, p: np.ndarray, R: np.ndarray | None = None, duration_s: float = 1.0) -> dict[str, Any]:
         p0, R0 = self.hand_p.copy(), self.hand_R.copy()
         R1 = R0 if R is None else R
-        from control.rotations import exp_so3, log_so3
-
         w = log_so3(R1 @ R0.T)
         steps = max(1, int(duration_s * 1000 / self.n))
         for k in range(1, steps + 1):

@@ -145,7 +145,6 @@ class Session:
         self.clock = clock
         self.seed = int(seed)
         self.data_dir = data_dir if data_dir is not None else Path(os.environ.get("TELEOP_CONSOLE_DATA", "runs"))
-        self.created_wall = time.time()
         self._lock = threading.RLock()  # guards the simulation state (ticks)
         self._ctl_lock = threading.Lock()  # guards control ownership
         self._inbox: deque[P.ClientMessage] = deque()
