@@ -51,6 +51,7 @@ from server.protocol import (
     validate_client_message,
 )
 from server.snapshot import Snapshot
+from server.tuning import table as tuning_table
 
 logger = logging.getLogger(__name__)
 
@@ -81,7 +82,16 @@ class SessionLike(Protocol):
 class SessionManagerLike(Protocol):
     """What the app uses of ``server.sessions.SessionManager``."""
 
-    def create(self, scene: str = ..., clock: str = ..., seed: int = ...) -> SessionLike: ...
+    def create(
+        self,
+        scene: str = ...,
+        clock: str = ...,
+        seed: int = ...,
+        *,
+        objects: tuple[str, ...] | None = ...,
+        mode: str | None = ...,
+        scan: bool | None = ...,
+    ) -> SessionLike: ...
     def get(self, session_id: str) -> SessionLike: ...
     def list(self) -> builtins.list[dict[str, Any]]: ...
     def delete(self, session_id: str) -> None: ...
@@ -244,7 +254,9 @@ class _Connection:
         self._send_lock = asyncio.Lock()
         self._sender: asyncio.Task[None] | None = None
         self._closed = False
-        self._trial_seq = session.snapshot().trial_seq
+        snap0 = session.snapshot()
+        self._trial_seq = snap0.trial_seq
+        self._grasps_seq = snap0.perception.seq if snap0.perception is not None else 0
 
     # --- sending ---------------------------------------------------------------------
 
@@ -277,7 +289,17 @@ class _Connection:
         msg["of"] = of
         await self.send(msg)
 
+    async def send_grasps(self, snap: Snapshot) -> None:
+        per = snap.perception
+        if per is not None:
+            self._grasps_seq = per.seq
+            await self.send(per.grasps_message())
+
     async def check_trial(self, snap: Snapshot) -> None:
+        """Send ``grasps`` if the candidates changed and ``trial`` if a trial ended."""
+        per = snap.perception
+        if per is not None and per.seq != self._grasps_seq:
+            await self.send_grasps(snap)
         if snap.trial_seq != self._trial_seq:
             self._trial_seq = snap.trial_seq
             await self.send({"type": "trial", "summary": snap.trial_summary or {}})
@@ -385,6 +407,7 @@ class _Connection:
             await self.send_state(session.snapshot(), "get_state")
         elif isinstance(msg, Subscribe):
             await self.send({"type": "ack", "of": "subscribe"})
+            await self.send_grasps(session.snapshot())
             self._subscribe(msg.rate_hz)
             if self.lockstep:
                 await self.send_state(session.snapshot(), None)
@@ -456,6 +479,12 @@ def create_app(
     @app.get("/health")
     async def health() -> dict[str, Any]:
         return {"status": "ok", "protocol": PROTOCOL_VERSION, "auth": token is not None}
+
+    @app.get("/tunables")
+    async def tunables(request: Request) -> list[dict[str, Any]]:
+        """Every live-tunable gain and threshold (``tune`` message): name, unit, range, default."""
+        authorize(request)
+        return tuning_table()
 
     @app.get("/scenes")
     async def scenes(request: Request) -> list[str]:

@@ -12,6 +12,7 @@ import argparse
 import os
 import sys
 from pathlib import Path
+from typing import Any
 
 import scenes
 from server.loop import CLOCKS
@@ -30,6 +31,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--headless", action="store_true", help="no viser page, API only")
     s.add_argument("--token", default=None, help="access token (env TELEOP_CONSOLE_TOKEN)")
     s.add_argument("--data-dir", type=Path, default=None, help="where trials are recorded (default ./runs)")
+    s.add_argument("--mode", default="teleop", help="initial mode (teleop, guided, fixed, ...)")
+    s.add_argument(
+        "--no-scan", action="store_true", help="do not scan the cell at start (a guided/fixed mode scans when chosen)"
+    )
     sub.add_parser("scenes", help="list the scenes")
     return p
 
@@ -50,7 +55,13 @@ def serve(args: argparse.Namespace) -> int:
         print(f"teleop-console: {e.message}", file=sys.stderr)
         return 2
     manager = SessionManager(data_dir=args.data_dir)
-    session = manager.create(args.scene, args.clock, args.seed, session_id="default")
+    try:
+        session = manager.create(args.scene, args.clock, args.seed, session_id="default", mode=args.mode)
+    except ConsoleError as e:
+        print(f"teleop-console: {e.message}", file=sys.stderr)
+        return 2
+    if not args.no_scan:
+        _scan_with_progress(session)
     ui = None
     if not args.headless:
         from webui.console import ConsoleUI
@@ -75,6 +86,34 @@ def serve(args: argparse.Namespace) -> int:
             ui.stop()
         manager.stop()
     return 0
+
+
+def _scan_with_progress(session: Any) -> None:
+    """Start the scan (seed 001 §3.1) and print its progress from a thread until it is done."""
+    import threading
+    import time
+
+    def report() -> None:
+        last = ""
+        while True:
+            st = session.perception_state
+            line = f"teleop-console: scan {st.status} {st.progress * 100:3.0f}%  {st.message}"
+            if line != last:
+                print(line, flush=True)
+                last = line
+            if st.status in ("ready", "failed"):
+                if st.status == "ready":
+                    rep = st.report
+                    print(
+                        f"teleop-console: scan done in {rep.get('total_s', 0.0):.1f} s "
+                        f"({'cache' if rep.get('from_cache') else 'computed'}), {rep.get('n_points', 0)} points",
+                        flush=True,
+                    )
+                return
+            time.sleep(0.25)
+
+    session.request_scan()
+    threading.Thread(target=report, name="scan-progress", daemon=True).start()
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -81,6 +81,7 @@ class ConsoleConnection:
         errors: ``error`` messages not yet consumed by a helper, oldest first.
         trials: every ``trial`` summary received (dicts), oldest first.
         last_state: the newest ``state`` message received, or None.
+        grasps: the newest ``grasps`` message (grasp candidates), or None.
     """
 
     def __init__(self, ws: ClientConnection, *, timeout: float = 10.0) -> None:
@@ -89,6 +90,7 @@ class ConsoleConnection:
         self.errors: list[dict[str, Any]] = []
         self.trials: list[dict[str, Any]] = []
         self.last_state: dict[str, Any] | None = None
+        self.grasps: dict[str, Any] | None = None  # the newest ``grasps`` message
         self._pending: deque[dict[str, Any]] = deque(maxlen=10_000)
         hello = self._read(timeout)
         if hello.get("type") == "error":
@@ -127,6 +129,8 @@ class ConsoleConnection:
             self.trials.append(msg.get("summary") or {})
         elif msg.get("type") == "state":
             self.last_state = msg
+        elif msg.get("type") == "grasps":
+            self.grasps = msg
         return msg
 
     def recv(self, timeout: float | None = None) -> dict[str, Any]:
@@ -156,7 +160,7 @@ class ConsoleConnection:
             kind = msg.get("type")
             if kind == "error":
                 self.errors.append(msg)
-            elif kind not in ("state", "trial"):
+            elif kind not in ("state", "trial", "grasps"):
                 self._pending.append(msg)
 
     def _request(self, msg: dict[str, Any], reply: str, timeout: float | None) -> dict[str, Any]:
@@ -230,11 +234,36 @@ class ConsoleConnection:
     def estop(self, engaged: bool = True, timeout: float | None = None) -> None:
         self._request({"type": "estop", "engaged": bool(engaged)}, "ack", timeout)
 
-    def reset(self, seed: int | None = None, timeout: float | None = None) -> None:
+    def reset(
+        self, seed: int | None = None, objects: Sequence[str] | None = None, timeout: float | None = None
+    ) -> None:
+        """Reset the cell; ``objects``: the objects on the table (the others leave the cell)."""
         msg: dict[str, Any] = {"type": "reset"}
         if seed is not None:
             msg["seed"] = int(seed)
+        if objects is not None:
+            msg["objects"] = [str(o) for o in objects]
         self._request(msg, "ack", timeout)
+
+    def select_object(self, name: str, timeout: float | None = None) -> None:
+        """Mode fixed: the object the approach axis points at."""
+        self._request({"type": "select_object", "object": name}, "ack", timeout)
+
+    def tune(self, params: dict[str, float | bool | str], timeout: float | None = None) -> None:
+        """Change gains/thresholds live (names and ranges: ``GET /tunables``)."""
+        self._request({"type": "tune", "params": dict(params)}, "ack", timeout)
+
+    def scan(self, timeout: float | None = None) -> None:
+        """Rescan the cell; the new candidates arrive as a ``grasps`` message (lockstep: after a step)."""
+        self._request({"type": "scan"}, "ack", 120.0 if timeout is None else timeout)
+
+    def wait_grasps(self, timeout: float = 120.0) -> dict[str, Any]:
+        """The newest ``grasps`` message with status ``ready`` (or ``failed``), waiting for it."""
+        if self.grasps is not None and self.grasps.get("status") in ("ready", "failed"):
+            return self.grasps
+        return self._wait(
+            lambda m: m.get("type") == "grasps" and m.get("status") in ("ready", "failed"), timeout, "grasps"
+        )
 
     def trial_start(self, task: str = "cube", timeout: float | None = None) -> None:
         self._request({"type": "trial_start", "task": task}, "ack", timeout)
@@ -352,11 +381,29 @@ class ConsoleClient:
         result: dict[str, Any] = self.request("GET", f"/sessions/{_quote(session_id)}")
         return result
 
-    def create_session(self, scene: str | None = None, clock: str = "lockstep", seed: int = 0) -> str:
-        """Create a session and return its id (``scene=None``: the server's default)."""
+    def create_session(
+        self,
+        scene: str | None = None,
+        clock: str = "lockstep",
+        seed: int = 0,
+        *,
+        objects: Sequence[str] | None = None,
+        mode: str | None = None,
+        scan: bool | None = None,
+    ) -> str:
+        """Create a session and return its id (``scene=None``: the server's default).
+
+        ``objects``: the objects on the table (default all); ``scan``: scan and detect grasps now.
+        """
         body: dict[str, Any] = {"clock": clock, "seed": int(seed)}
         if scene is not None:
             body["scene"] = scene
+        if objects is not None:
+            body["objects"] = [str(o) for o in objects]
+        if mode is not None:
+            body["mode"] = mode
+        if scan is not None:
+            body["scan"] = bool(scan)
         return str(self.request("POST", "/sessions", body)["id"])
 
     def delete_session(self, session_id: str) -> None:

@@ -64,6 +64,12 @@ class UnknownMode(ConsoleError):
     code = "unknown_mode"
 
 
+class UnknownObject(ConsoleError):
+    """An object name that is not in the session's cell."""
+
+    code = "unknown_object"
+
+
 class EStopEngaged(ConsoleError):
     """A motion command while the emergency stop is engaged."""
 

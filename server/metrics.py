@@ -94,10 +94,18 @@ def read_series(directory: Path) -> dict[str, FloatArray]:
 class Trial:
     """One running trial; fed every tick by the session."""
 
-    def __init__(self, scene: Scene, task: str, index: int, out_dir: Path | None, first: TickRecord) -> None:
+    def __init__(
+        self,
+        scene: Scene,
+        task: str,
+        index: int,
+        out_dir: Path | None,
+        first: TickRecord,
+        present: tuple[str, ...] | None = None,
+    ) -> None:
         if task not in TASKS:
             raise ValueError(f"unknown task {task!r}; tasks: {sorted(TASKS)}")
-        names = TASKS[task] or tuple(o.name for o in scene.objects)
+        names = TASKS[task] or (present if present is not None else tuple(o.name for o in scene.objects))
         self.task = task
         self.index = index
         self.objects = [scene.object(n) for n in names]

@@ -49,6 +49,7 @@ ERROR_CODES: dict[str, str] = {
     "unknown_session": "no session with this id",
     "unknown_scene": "no scene with this name",
     "unknown_mode": "no mode with this name",
+    "unknown_object": "no object with this name in the session's cell",
     "estop_engaged": "a motion command while the emergency stop is engaged",
     "rate_limited": "more than the allowed messages per second: the excess was dropped",
     "frame_too_large": "a websocket frame above the size limit: it was dropped",
@@ -64,6 +65,7 @@ ErrorCode = Literal[
     "unknown_session",
     "unknown_scene",
     "unknown_mode",
+    "unknown_object",
     "estop_engaged",
     "rate_limited",
     "frame_too_large",
@@ -82,6 +84,8 @@ RATE_MIN_HZ = 1.0
 RATE_MAX_HZ = 120.0
 STEP_MAX = 100_000
 SEED_MAX = 2**63 - 1
+NAME_MAX_LEN = 64
+TUNE_MAX_KEYS = 32
 
 
 # --------------------------------------------------------------------------------------
@@ -232,11 +236,46 @@ class EStop(ClientModel):
     engaged: bool = Field(description="true = stop engaged")
 
 
+ObjectName = Annotated[str, Field(min_length=1, max_length=NAME_MAX_LEN)]
+ObjectList = Annotated[tuple[ObjectName, ...], BeforeValidator(_as_tuple), Field(min_length=1, max_length=16)]
+
+
 class Reset(ClientModel):
-    """Reset the cell (objects, arms, master) with an optional new seed."""
+    """Reset the cell (objects, arms, master) with an optional new seed and object set."""
 
     type: Literal["reset"] = "reset"
     seed: int | None = Field(default=None, ge=0, le=SEED_MAX, description="random seed, integer in [0, 2^63 - 1]")
+    objects: ObjectList | None = Field(
+        default=None,
+        description="names of the objects on the table (the others leave the cell); default: the session's set",
+    )
+
+
+class SelectObject(ClientModel):
+    """Choose the object that mode ``fixed`` (SF) points the approach axis at."""
+
+    type: Literal["select_object"] = "select_object"
+    object: ObjectName = Field(description="object name, one of state.objects")
+
+
+TuneValue = float | bool | Annotated[str, Field(max_length=NAME_MAX_LEN)]
+
+
+class Tune(ClientModel):
+    """Change gains and thresholds live (``server/tuning.py`` lists the names, units and ranges)."""
+
+    type: Literal["tune"] = "tune"
+    params: dict[Annotated[str, Field(max_length=NAME_MAX_LEN)], TuneValue] = Field(
+        min_length=1,
+        max_length=TUNE_MAX_KEYS,
+        description="name -> value; see GET /tunables (e.g. rho_p_N, d0_m, theta0_rad, nu_c, B_lin_Ns_per_m)",
+    )
+
+
+class Scan(ClientModel):
+    """Scan the cell again and recompute the grasp candidates (``grasps`` follows)."""
+
+    type: Literal["scan"] = "scan"
 
 
 class TrialStart(ClientModel):
@@ -284,6 +323,9 @@ ClientMessage = Annotated[
         | Mode
         | EStop
         | Reset
+        | SelectObject
+        | Tune
+        | Scan
         | TrialStart
         | TrialStop
         | Subscribe
@@ -303,6 +345,9 @@ CLIENT_MESSAGES: tuple[type[ClientModel], ...] = (
     Mode,
     EStop,
     Reset,
+    SelectObject,
+    Tune,
+    Scan,
     TrialStart,
     TrialStop,
     Subscribe,
@@ -313,7 +358,19 @@ _BY_TYPE: dict[str, type[ClientModel]] = {m.model_fields["type"].default: m for 
 MESSAGE_TYPES: tuple[str, ...] = tuple(_BY_TYPE)
 #: Messages answered with ``ack{of: type}`` when the session accepted them.
 ACKED_TYPES: frozenset[str] = frozenset(
-    {"take_control", "release_control", "mode", "estop", "reset", "trial_start", "trial_stop", "subscribe"}
+    {
+        "take_control",
+        "release_control",
+        "mode",
+        "estop",
+        "reset",
+        "select_object",
+        "tune",
+        "scan",
+        "trial_start",
+        "trial_stop",
+        "subscribe",
+    }
 )
 
 _client_adapter: TypeAdapter[Any] = TypeAdapter(ClientMessage)
@@ -329,6 +386,11 @@ class CreateSessionRequest(BaseModel):
         default=None, description='"realtime", "fast" or "lockstep"'
     )
     seed: int | None = Field(default=None, ge=0, le=SEED_MAX, description="integer in [0, 2^63-1]")
+    objects: ObjectList | None = Field(default=None, description="objects on the table (default: all of the scene)")
+    mode: str | None = Field(default=None, description="initial mode (default teleop)")
+    scan: bool | None = Field(
+        default=None, description="scan the cell and compute grasp candidates now (default: when a mode needs them)"
+    )
 
 
 # --------------------------------------------------------------------------------------
@@ -561,6 +623,15 @@ class WireHealth(ServerModel):
     ticks_per_s: float = Field(description="ticks per wall-clock second")
 
 
+class WirePerception(ServerModel):
+    """Progress of the scan and grasp detection."""
+
+    status: Literal["none", "scanning", "detecting", "ready", "failed"]
+    progress: float = Field(description="0..1")
+    message: str
+    seq: int = Field(description="increments whenever the candidates change (a grasps message follows)")
+
+
 class State(ServerModel):
     """One snapshot of the session, as seen by the receiving client."""
 
@@ -593,7 +664,35 @@ class State(ServerModel):
     watchdog_hold: bool = Field(description="realtime: the controller was silent > 200 ms, the slave holds still")
     trial: WireTrial
     health: WireHealth
-    objects: dict[str, WirePose] = Field(description="world pose of each waste object")
+    objects: dict[str, WirePose] = Field(description="world pose of each waste object on the table")
+    tau_g: tuple[float, float, float, float, float, float] = Field(
+        description="grasp guidance wrench of mode guided (eq. 18) in W, N and N·m; zeros in other modes"
+    )
+    guide_index: int | None = Field(description="index in grasps.candidates of the guiding (closest) candidate")
+    selected_object: str | None = Field(description="mode fixed: the object the approach axis points at")
+    perception: WirePerception
+
+
+class WireGrasp(ServerModel):
+    position: tuple[float, float, float] = Field(description="TCP position at the grasp, m, W")
+    wxyz: tuple[float, float, float, float] = Field(
+        description="TCP orientation at the grasp (z = approach, x = closing), W"
+    )
+    score: float = Field(description="detector score, higher is better")
+    width_m: float = Field(description="object width between the fingers, m")
+    object: str | None = Field(description="the object the grasp is on, or null")
+
+
+class Grasps(ServerModel):
+    """The grasp candidates (seed 001 §3.1), sent on subscribe and whenever they change."""
+
+    type: Literal["grasps"] = "grasps"
+    seq: int
+    status: Literal["none", "scanning", "detecting", "ready", "failed"]
+    candidates: list[WireGrasp]
+    objects: dict[str, tuple[float, float, float]] = Field(
+        description="object centres estimated from the point cloud (what mode fixed points at), m, W"
+    )
 
 
 class TrialSummary(ServerModel):
@@ -626,6 +725,9 @@ class Ack(ServerModel):
         "mode",
         "estop",
         "reset",
+        "select_object",
+        "tune",
+        "scan",
         "trial_start",
         "trial_stop",
         "subscribe",
@@ -649,10 +751,10 @@ class Hello(ServerModel):
 
 
 ServerMessage = Annotated[
-    Hello | State | TrialSummary | Error | Pong | Ack,
+    Hello | State | Grasps | TrialSummary | Error | Pong | Ack,
     Field(discriminator="type"),
 ]
-SERVER_MESSAGES: tuple[type[ServerModel], ...] = (Hello, State, TrialSummary, Error, Pong, Ack)
+SERVER_MESSAGES: tuple[type[ServerModel], ...] = (Hello, State, Grasps, TrialSummary, Error, Pong, Ack)
 
 
 def export_json_schema() -> dict[str, Any]:

@@ -18,6 +18,7 @@ Thread safety: every public method may be called from any thread.
 from __future__ import annotations
 
 import itertools
+import logging
 import os
 import threading
 import time
@@ -32,20 +33,25 @@ import scenes
 from control import dls, master
 from control.rotations import matrix_to_quat, quat_to_matrix
 from server import protocol as P
+from server import tuning as tuning_mod
 from server.errors import (
     BadMessage,
+    ConsoleError,
     ControlTaken,
     EStopEngaged,
     NotController,
     UnknownMode,
+    UnknownObject,
     WrongClock,
 )
 from server.loop import CLOCKS, DT, HealthMeter, LoopThread
 from server.metrics import ObjectMonitor, TickRecord, Trial
 from server.modes import MODES, Mode, ModeOutput, TickInput
+from server.perceive import PerceptionRunner, PerceptionState
 from server.sim import Simulation
 from server.snapshot import Pose, Snapshot, TrialStatus, frozen_array
 
+logger = logging.getLogger(__name__)
 H_BLOCK = 0.3  # cost above which the slave may not move further up H (block_deeper)
 WATCHDOG_S = 0.2  # realtime: controller silence after which the slave holds
 PUBLISH_EVERY_S = 0.004  # wall time between two snapshots while the loop runs on its own
@@ -53,7 +59,20 @@ PUBLISH_EVERY_S = 0.004  # wall time between two snapshots while the loop runs o
 QDOT_MAX = np.radians([250.0, 250.0, 250.0, 375.0, 375.0, 600.0])
 JOINT_MARGIN_RAD = float(np.radians(0.5))
 
-MOTION = (P.HandPose, P.HandWrench, P.Clutch, P.Gripper, P.Mode, P.Reset, P.TrialStart, P.TrialStop)
+MOTION = (
+    P.HandPose,
+    P.HandWrench,
+    P.Clutch,
+    P.Gripper,
+    P.Mode,
+    P.Reset,
+    P.SelectObject,
+    P.Tune,
+    P.Scan,
+    P.TrialStart,
+    P.TrialStop,
+)
+PERCEPTION_CHECK_TICKS = 100  # every 0.1 s: drop the candidates of objects that moved
 
 
 def default_master_params(p_s: np.ndarray, R_s: np.ndarray) -> master.MasterParams:
@@ -135,6 +154,8 @@ class Session:
         session_id: str | None = None,
         data_dir: Path | None = None,
         mode: str = "teleop",
+        objects: tuple[str, ...] | None = None,
+        scan: bool = False,
     ) -> None:
         if clock not in CLOCKS:
             raise BadMessage(f"unknown clock {clock!r}; clocks: {', '.join(CLOCKS)}")
@@ -142,6 +163,7 @@ class Session:
             raise UnknownMode(f"unknown mode {mode!r}; modes: {', '.join(MODES)}")
         self.id = session_id or uuid.uuid4().hex[:8]
         self.scene = scene
+        self.present = self._check_objects(objects) if objects is not None else tuple(o.name for o in scene.objects)
         self.clock = clock
         self.seed = int(seed)
         self.data_dir = data_dir if data_dir is not None else Path(os.environ.get("TELEOP_CONSOLE_DATA", "runs"))
@@ -161,8 +183,13 @@ class Session:
         self._trial_seq = 0
         self._trial_summary: dict[str, Any] | None = None
         self.trial_summaries: list[dict[str, Any]] = []
-        self.sim = Simulation(scene, seed=self.seed)
+        self.sim = Simulation(scene, seed=self.seed, objects=self.present)
         self.monitor = ObjectMonitor(scene)
+        self.tuning: tuning_mod.Tuning = tuning_mod.defaults()
+        self._tuning_projected = dict(self.tuning)
+        self.perception = PerceptionRunner(scene)
+        self._scan_wanted = bool(scan)
+        self.selected_object: str | None = None
         self._mode_name = mode
         self._reset_state(self.seed)
 
@@ -242,6 +269,15 @@ class Session:
                 raise EStopEngaged("gripper command rejected: the emergency stop is engaged")
             if isinstance(msg, P.TrialStart) and msg.task not in ("cube", "all"):
                 raise BadMessage(f"unknown task {msg.task!r}; tasks: cube, all")
+            if isinstance(msg, P.TrialStart) and msg.task == "cube" and "wooden_cube" not in self.present:
+                raise BadMessage("task 'cube' needs the wooden_cube on the table (reset with it in objects)")
+            if isinstance(msg, P.Reset) and msg.objects is not None:
+                self._check_objects(msg.objects)
+            if isinstance(msg, P.SelectObject) and msg.object not in self.present:
+                raise UnknownObject(f"unknown object {msg.object!r}; objects on the table: {', '.join(self.present)}")
+            if isinstance(msg, P.Tune):
+                # against the tuning as it will be once the queued tunes are applied
+                self._tuning_projected = tuning_mod.validate(self._tuning_projected, dict(msg.params))
             self._last_cmd_wall = time.monotonic()
             self._inbox.append(msg)
 
@@ -271,11 +307,42 @@ class Session:
                 self._publish()
                 self._last_publish = now
 
+    def _check_objects(self, names: tuple[str, ...]) -> tuple[str, ...]:
+        known = [o.name for o in self.scene.objects]
+        bad = [n for n in names if n not in known]
+        if bad:
+            raise UnknownObject(f"unknown object(s) {', '.join(map(repr, bad))}; objects: {', '.join(known)}")
+        if len(set(names)) != len(names):
+            raise BadMessage("objects lists a name twice")
+        return tuple(n for n in known if n in names)  # scene order
+
+    # ------------------------------------------------------------------ perception
+    @property
+    def perception_state(self) -> PerceptionState:
+        return self.perception.state
+
+    def _needs_perception(self) -> bool:
+        return self._scan_wanted or getattr(self.mode, "needs_perception", False)
+
+    def request_scan(self) -> None:
+        """Scan now (in realtime on a worker thread; otherwise synchronously)."""
+        self._scan_wanted = True
+        with self._lock:
+            self.perception.run(self.sim.data, self.present, sync=self.clock != "realtime")
+            self._publish()
+
+    def _ensure_perception(self) -> None:
+        if self.perception.state.status == "none" and self._needs_perception():
+            self.perception.run(self.sim.data, self.present, sync=self.clock != "realtime")
+
     # ------------------------------------------------------------------ state
     def _reset_state(self, seed: int) -> None:
-        """Scene reset: home pose, objects laid by ``seed``; the mode and the e-stop are kept."""
-        self.sim.reset(seed)
+        """Scene reset: home pose, objects laid by ``seed``; the mode, tuning and e-stop are kept."""
+        self.sim.reset(seed, self.present)
         self.seed = seed
+        self.perception.clear()
+        if self.selected_object not in self.present:
+            self.selected_object = None
         p_s, R_s = self.sim.tcp_pose()
         self.master_params = default_master_params(p_s, R_s)
         self.master_state = master.MasterState(p=p_s.copy(), R=R_s.copy(), v=np.zeros(6))
@@ -288,6 +355,8 @@ class Session:
         self.tick = 0
         self.trial: Trial | None = None
         self.mode: Mode = MODES[self._mode_name](self.scene)
+        self.mode.tune(self.tuning)
+        self._ensure_perception()
         self._inp = self._tick_input(decoupled=True)
         self.mode.reset(self._inp)
         self._out: ModeOutput = self.mode.update(self._inp)
@@ -299,6 +368,13 @@ class Session:
         sim = self.sim
         p_s, R_s = sim.tcp_pose()
         ms = self.master_state
+        per = self.perception.state
+        target = None
+        if self.selected_object is not None:
+            target = per.object_centres.get(self.selected_object)
+            if target is None:  # not seen by the scan (yet): the object's pose as shown on the page
+                o = self.scene.object(self.selected_object)
+                target = np.mean(sim.data.geom_xpos[list(o.geom_ids)], axis=0)
         return TickInput(
             t=sim.t,
             dt=DT,
@@ -314,6 +390,9 @@ class Session:
             pin_model=sim.arm.model,
             pin_data=sim.pin_data,
             frame_id=sim.arm.tcp_frame_id,
+            grasp_p=per.grasp_p,
+            grasp_R=per.grasp_R,
+            target_p=target,
         )
 
     def _apply(self, msg: P.ClientMessage) -> None:
@@ -335,11 +414,29 @@ class Session:
             if msg.mode != self._mode_name:
                 self._mode_name = msg.mode
                 self.mode = MODES[msg.mode](self.scene)
+                self.mode.tune(self.tuning)
+                self._ensure_perception()
                 self.mode.reset(self._tick_input(decoupled=True))
         elif isinstance(msg, P.Reset):
             if self.trial is not None:
                 self._finish_trial("reset")
+            if msg.objects is not None:
+                self.present = self._check_objects(msg.objects)
             self._reset_state(self.seed if msg.seed is None else msg.seed)
+        elif isinstance(msg, P.SelectObject):
+            self.selected_object = msg.object
+            self.mode.reset(self._tick_input(decoupled=True))
+        elif isinstance(msg, P.Tune):
+            try:
+                self.tuning = tuning_mod.validate(self.tuning, dict(msg.params))
+            except ConsoleError:  # checked in handle(); cannot fail unless a bug: keep the old tuning
+                logger.exception("tune rejected at apply time")
+                return
+            self.mode.tune(self.tuning)
+        elif isinstance(msg, P.Scan):
+            self._scan_wanted = True
+            self.perception.clear()
+            self.perception.run(self.sim.data, self.present, sync=self.clock != "realtime")
         elif isinstance(msg, P.TrialStart):
             if self.trial is not None:
                 self._finish_trial("restarted")
@@ -388,6 +485,8 @@ class Session:
             sim.set_joint_target(sim.q_des + qdot * DT)
         sim.step()
         self.tick += 1
+        if self.tick % PERCEPTION_CHECK_TICKS == 0 and self.perception.state.grasp_object:
+            self.perception.drop_moved({n: sim.data.xpos[self.scene.object(n).body_id] for n in self.present})
         # 4) record
         if self.trial is not None:
             p_s, R_s = sim.tcp_pose()
@@ -428,7 +527,7 @@ class Session:
             dt=DT,
         )
         out_dir = self.data_dir / f"session_{self.id}" / f"trial_{self._trial_counter:03d}"
-        self.trial = Trial(self.scene, task, self._trial_counter, out_dir, first)
+        self.trial = Trial(self.scene, task, self._trial_counter, out_dir, first, present=self.present)
 
     def _finish_trial(self, reason: str) -> None:
         assert self.trial is not None
@@ -450,6 +549,8 @@ class Session:
         geom_xpos, geom_wxyz = sim.geom_poses()
         objects = {}
         for o in self.scene.objects:
+            if o.name not in self.present:
+                continue
             pos, quat = sim.object_pose(o.body_id)
             objects[o.name] = Pose(frozen_array(pos), frozen_array(quat))
         trial = self.trial
@@ -493,6 +594,10 @@ class Session:
             extras={"tau_h": self.tau_h.tolist(), "overruns": self.meter.overruns},
             trial_seq=self._trial_seq,
             trial_summary=self._trial_summary,
+            tau_g=frozen_array(out.tau_g if out.tau_g is not None else np.zeros(6)),
+            guide_index=out.guide_index,
+            selected_object=self.selected_object,
+            perception=self.perception.state,
         )
 
     def summary(self) -> dict[str, Any]:
@@ -510,4 +615,6 @@ class Session:
             "health": snap.health.to_wire(),
             "loop_alive": self._loop.alive if self._loop is not None else None,
             "trials": len(self.trial_summaries),
+            "objects": list(self.present),
+            "perception": self.perception.state.wire_status(),
         }

@@ -44,6 +44,9 @@ class SessionManager:
         seed: int = 0,
         *,
         session_id: str | None = None,
+        objects: tuple[str, ...] | None = None,
+        mode: str | None = None,
+        scan: bool | None = None,
     ) -> Session:
         if clock not in CLOCKS:
             raise BadMessage(f"unknown clock {clock!r}; clocks: {', '.join(CLOCKS)}")
@@ -55,7 +58,16 @@ class SessionManager:
                 raise BadMessage(f"too many sessions (at most {MAX_SESSIONS}); delete one first")
             if session_id is not None and session_id in self._sessions:
                 raise BadMessage(f"session {session_id!r} exists already")
-        s = Session(sc, clock=clock, seed=seed, session_id=session_id, data_dir=self.data_dir)
+        s = Session(
+            sc,
+            clock=clock,
+            seed=seed,
+            session_id=session_id,
+            data_dir=self.data_dir,
+            mode=mode or "teleop",
+            objects=tuple(objects) if objects is not None else None,
+            scan=bool(scan),
+        )
         with self._lock:
             self._sessions[s.id] = s
         if self._started:

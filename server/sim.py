@@ -17,12 +17,14 @@ import scenes
 from scenes import Scene
 
 FloatArray = NDArray[np.float64]
+PARK_XY = (-2.4, 2.4)  # m, on the floor, far from both arms and the scanned region
+PARK_Z = -0.7495  # the floor plane is at z = -0.75; object origins are on their bottom faces
 
 
 class Simulation:
     """One MuJoCo world of a scene; not thread-safe (the loop owns it)."""
 
-    def __init__(self, scene: Scene, seed: int = 0) -> None:
+    def __init__(self, scene: Scene, seed: int = 0, objects: tuple[str, ...] | None = None) -> None:
         self.scene = scene
         self.model = scene.mj_model
         self.data = mujoco.MjData(self.model)
@@ -34,14 +36,24 @@ class Simulation:
         body_name = [str(self.model.body(int(self.model.geom_bodyid[g])).name) for g in range(self.model.ngeom)]
         self.left_finger_geoms = frozenset(g for g in scene.finger_geom_ids if "left" in body_name[g])
         self.right_finger_geoms = frozenset(scene.finger_geom_ids) - self.left_finger_geoms
-        self.reset(seed)
+        self.reset(seed, objects)
 
     # -- state changes -------------------------------------------------------------------
-    def reset(self, seed: int = 0) -> None:
-        """Home keyframe; seed 0 keeps the authored object layout, any other seed re-lays it."""
+    def reset(self, seed: int = 0, objects: tuple[str, ...] | None = None) -> None:
+        """Home keyframe; seed 0 keeps the authored object layout, any other seed re-lays it.
+
+        ``objects``: the names of the objects on the table (default: all); the others are parked
+        on the floor outside the cell (``PARK_XY``), where nothing reaches or scans them.
+        """
         mujoco.mj_resetDataKeyframe(self.model, self.data, self.scene.home_key_id)
         if seed:
             scenes.relayout(self.scene, self.data, seed)
+        present = set(objects) if objects is not None else {o.name for o in self.scene.objects}
+        for k, o in enumerate(self.scene.objects):
+            if o.name not in present:
+                x, y = PARK_XY[0], PARK_XY[1] - 0.35 * k
+                self.data.qpos[o.qpos_adr : o.qpos_adr + 7] = [x, y, PARK_Z, 1.0, 0.0, 0.0, 0.0]
+                self.data.qvel[o.dof_adr : o.dof_adr + 6] = 0.0
         self.q_des = np.array(self.data.qpos[self.arm.qpos_adr], dtype=float)
         self.gripper_target_m = float(sum(self.data.qpos[self.scene.finger_qpos_adr]))
         self.data.ctrl[self.arm.actuator_ids] = self.q_des

@@ -111,6 +111,11 @@ class Snapshot:
     # a sender sends a ``trial`` message whenever ``trial_seq`` changed since its last look.
     trial_seq: int = 0
     trial_summary: dict[str, Any] | None = field(default=None, repr=False)
+    tau_g: FloatArray = field(default_factory=lambda: frozen_array(np.zeros(6)))  # (6,) guidance part of tau
+    guide_index: int | None = None  # the guiding grasp candidate (mode guided)
+    selected_object: str | None = None  # mode fixed: the object pointed at
+    # The session's perception (cloud, candidates); a sender sends ``grasps`` when its seq changed.
+    perception: Any = field(default=None, repr=False)
 
     def state_message(self, client_id: str | None = None) -> dict[str, Any]:
         """The wire ``state`` message (docs/protocol.md); ``controller`` is from ``client_id``'s view."""
@@ -138,4 +143,10 @@ class Snapshot:
             "trial": self.trial.to_wire(),
             "health": self.health.to_wire(),
             "objects": {k: v.to_wire() for k, v in self.objects.items()},
+            "tau_g": self.tau_g.tolist(),
+            "guide_index": self.guide_index,
+            "selected_object": self.selected_object,
+            "perception": self.perception.wire_status()
+            if self.perception is not None
+            else {"status": "none", "progress": 0.0, "message": "", "seq": 0},
         }

@@ -67,7 +67,11 @@ CAMERA_OFFSET_M = (-1.1, -0.8, 1.0)  # initial camera position from the table ce
 
 TAU_C_RGB = (255, 140, 0)
 TAU_RGB = (30, 140, 255)
+TAU_G_RGB = (40, 200, 90)
 SPRING_RGB = (150, 150, 150)
+GRASP_RGB = (40, 90, 255)  # grasp candidates (seed 001 Fig. 4: blue)
+GUIDE_RGB = (230, 30, 30)  # the candidate that drives the guidance (red)
+CLOUD_POINT_M = 0.004
 
 
 # Plot scales, set once (viser 1.1's plot keeps its x window relative to the data's x span, and
@@ -98,9 +102,22 @@ class _CellView:
     """The cell's geoms, the M and S frames, the spring line and the cue arrows, in one scope
     (``server.scene`` for every tab, or ``client.scene`` for one tab)."""
 
-    def __init__(self, scene: viser.SceneApi, geoms: list[GeomDrawing], snap: Any) -> None:
+    def __init__(
+        self,
+        scene: viser.SceneApi,
+        geoms: list[GeomDrawing],
+        snap: Any,
+        geom_object: dict[int, str] | None = None,
+        on_object_click: Any = None,
+    ) -> None:
         self._nodes: list[Any] = []
+        self._object_nodes: dict[str, list[Any]] = {}
+        self._present: frozenset[str] = frozenset()
+        self.show_guidance = True
+        self.show_grasps = True
+        self.show_cloud = True
         dyn: list[int] = []
+        geom_object = geom_object or {}
         for d in geoms:
             g = d.geom_id
             node = scene.add_mesh_simple(
@@ -129,6 +146,15 @@ class _CellView:
             if not d.static:
                 self._nodes.append(node)
                 dyn.append(g)
+            name = geom_object.get(g)
+            if name is not None:
+                self._object_nodes.setdefault(name, []).append(node)
+                if on_object_click is not None:
+
+                    def clicked(event: Any, name: str = name) -> None:
+                        on_object_click(event, name)
+
+                    node.on_click(clicked)
         self._dyn = np.array(dyn, dtype=np.int64)
         self._last_pos = np.asarray(snap.geom_xpos)[self._dyn].copy()
         self._last_wxyz = np.asarray(snap.geom_wxyz)[self._dyn].copy()
@@ -158,7 +184,27 @@ class _CellView:
             thickness_units="screen",
             visible=False,
         )
-        # Up to four arrows: tau_c and tau, each from S and from M.
+        # The merged point cloud of the scan and the grasp candidates as gripper outlines.
+        self.cloud = scene.add_point_cloud(
+            "/perception/cloud",
+            points=np.zeros((1, 3), np.float32),
+            colors=(90, 90, 90),
+            point_size=CLOUD_POINT_M,
+            point_shape="circle",
+            visible=False,
+        )
+        self.grasps = scene.add_line_segments(
+            "/perception/grasps",
+            points=np.zeros((1, 2, 3), np.float32),
+            colors=GRASP_RGB,
+            thickness=3.0,
+            thickness_units="screen",
+            visible=False,
+        )
+        self._perception_seq = -1
+        self._guide: int | None = None
+        self._n_grasps = 0
+        # Up to six arrows: tau_c, tau_g and tau, each from S and from M.
         colors = np.array([TAU_C_RGB, TAU_C_RGB, TAU_RGB, TAU_RGB], dtype=np.uint8)
         self.arrows = scene.add_arrows(
             "/cues",
@@ -172,8 +218,49 @@ class _CellView:
         self._arrows_visible = False
         self._arrow_colors = colors
 
+    def _update_perception(self, snap: Any) -> None:
+        per = snap.perception
+        if per is None:
+            return
+        if per.seq != self._perception_seq:
+            self._perception_seq = per.seq
+            pts = np.asarray(per.points, dtype=np.float32)
+            if len(pts):
+                z = pts[:, 2]
+                t = np.clip((z - 0.0) / 0.12, 0.0, 1.0)[:, None]  # height: table grey -> object amber
+                rgb = (1 - t) * np.array([120, 125, 135]) + t * np.array([250, 190, 60])
+                self.cloud.points = pts
+                self.cloud.colors = rgb.astype(np.uint8)
+            self._n_grasps = len(per.grasp_p)
+            if self._n_grasps:
+                self.grasps.points = grasp_outlines(per.grasp_p, per.grasp_R, per.widths_m)
+            self._guide = -2  # force a recolour
+        if self.cloud.visible != (self.show_cloud and len(per.points) > 0):
+            self.cloud.visible = self.show_cloud and len(per.points) > 0
+        guide = snap.guide_index if self.show_guidance else None
+        if self._n_grasps and guide != self._guide:
+            self._guide = guide
+            colors = np.tile(np.array(GRASP_RGB, np.uint8), (self._n_grasps * OUTLINE_SEGMENTS, 1))
+            if guide is not None and 0 <= guide < self._n_grasps:
+                colors[guide * OUTLINE_SEGMENTS : (guide + 1) * OUTLINE_SEGMENTS] = GUIDE_RGB
+            self.grasps.colors = np.repeat(colors[:, None, :], 2, axis=1)
+        shown = self.show_grasps and self._n_grasps > 0
+        if self.grasps.visible != shown:
+            self.grasps.visible = shown
+
+    def _update_objects(self, snap: Any) -> None:
+        present = frozenset(snap.objects)
+        if present == self._present:
+            return
+        self._present = present
+        for name, nodes in self._object_nodes.items():
+            for n in nodes:
+                n.visible = name in present
+
     def update(self, snap: Any, hand_position: Any) -> int:
         """Move what moved; returns the number of geom nodes re-sent."""
+        self._update_objects(snap)
+        self._update_perception(snap)
         pos = np.asarray(snap.geom_xpos)[self._dyn]
         wxyz = np.asarray(snap.geom_wxyz)[self._dyn]
         moved = np.flatnonzero(
@@ -203,7 +290,10 @@ class _CellView:
         # Arrows of the cues above FORCE_MIN_N only: a zero-length arrow would still draw its head.
         s = np.asarray(snap.slave.position)
         arrows = []
-        for wrench, rgb in ((snap.tau_c, TAU_C_RGB), (snap.tau, TAU_RGB)):
+        cues = [(snap.tau_c, TAU_C_RGB), (snap.tau, TAU_RGB)]
+        if self.show_guidance:
+            cues.insert(1, (snap.tau_g, TAU_G_RGB))
+        for wrench, rgb in cues:
             f = np.asarray(wrench[:3], dtype=np.float64)
             if np.linalg.norm(f) > FORCE_MIN_N:
                 arrows += [((s, s + FORCE_SCALE_M_PER_N * f), rgb), ((m, m + FORCE_SCALE_M_PER_N * f), rgb)]
@@ -218,6 +308,29 @@ class _CellView:
             self.arrows.visible = shown
             self._arrows_visible = shown
         return len(moved)
+
+
+OUTLINE_SEGMENTS = 4
+
+
+def grasp_outlines(P: Any, R: Any, widths: Any) -> np.ndarray:
+    """Parallel-jaw outlines (palm bar, two fingers, stem) at each grasp: (4N, 2, 3) float32.
+
+    TCP frame: x = closing direction, z = approach; the fingertips are 2 cm past the TCP.
+    """
+    P = np.asarray(P, dtype=np.float64).reshape(-1, 3)
+    R = np.asarray(R, dtype=np.float64).reshape(-1, 3, 3)
+    a = np.asarray(widths, dtype=np.float64).reshape(-1) / 2 + 0.008
+    n = len(P)
+    local = np.zeros((n, OUTLINE_SEGMENTS, 2, 3))
+    local[:, 0, 0] = np.stack([-a, 0 * a, np.full(n, -0.05)], axis=1)  # palm bar
+    local[:, 0, 1] = np.stack([a, 0 * a, np.full(n, -0.05)], axis=1)
+    local[:, 1, 0], local[:, 1, 1] = local[:, 0, 0], local[:, 0, 0] + [0, 0, 0.07]  # left finger
+    local[:, 2, 0], local[:, 2, 1] = local[:, 0, 1], local[:, 0, 1] + [0, 0, 0.07]  # right finger
+    local[:, 3, 0] = [0, 0, -0.05]  # stem toward the wrist
+    local[:, 3, 1] = [0, 0, -0.09]
+    world = np.einsum("nij,nsej->nsei", R, local) + P[:, None, None, :]
+    return world.reshape(-1, 2, 3).astype(np.float32)
 
 
 # --------------------------------------------------------------------------- one browser tab
@@ -271,6 +384,8 @@ class ConsoleUI:
         self._token = token
         self._period_s = 1.0 / rate_hz
         self._geoms = drawings(session.scene.mj_model)
+        self._geom_object = {g: o.name for o in session.scene.objects for g in o.geom_ids}
+        self._object_names = tuple(o.name for o in session.scene.objects)
         self._modes = mode_names()
         self._history = History(window_s=10.0)
         self._server: viser.ViserServer | None = None
@@ -315,7 +430,7 @@ class ConsoleUI:
         snap = self._session.snapshot()
         if self._token is None:
             with server.atomic():
-                self._shared = _CellView(server.scene, self._geoms, snap)
+                self._shared = _CellView(server.scene, self._geoms, snap, self._geom_object, self._on_object_click)
         server.on_client_connect(self._on_connect)
         server.on_client_disconnect(self._on_disconnect)
         for target, name in ((self._update_loop, "webui-update"), (self._ping_loop, "webui-ping")):
@@ -427,7 +542,7 @@ class ConsoleUI:
             snap = self._session.snapshot()
             with client.atomic():
                 if self._token is not None:
-                    tab.view = _CellView(client.scene, self._geoms, snap)
+                    tab.view = _CellView(client.scene, self._geoms, snap, self._geom_object, self._on_object_click)
                 self._build_gizmo(tab, snap)
                 self._build_panel(tab)
             with self._lock:
@@ -439,6 +554,23 @@ class ConsoleUI:
             with self._lock:
                 self._pending.discard(vid)
         self._refresh_slow(tab, snap)
+
+    def _on_object_click(self, event: Any, name: str) -> None:
+        """A click on an object selects it as the target of mode fixed (seed 001 §4.3.1.2)."""
+        client = getattr(event, "client", None)
+        if client is None:
+            return
+        with self._lock:
+            tab = self._tabs.get(client.client_id)
+        if tab is None:
+            return
+        if self._send(tab, protocol.SelectObject, object=name):
+            self._notify(tab.client, "target", f"{name} selected (mode fixed points at it)", "blue", 3.0)
+            if "target" in tab.h and name in tab.h["target"].options:
+                tab.h["target"].value = name
+
+    def _views(self, tab: _Tab) -> list[_CellView]:
+        return [v for v in (tab.view, self._shared) if v is not None]
 
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
         with self._lock:
@@ -564,6 +696,25 @@ class ConsoleUI:
             h["trial_start"] = gui.add_button("Start trial", icon=viser.Icon.PLAYER_PLAY)
             h["trial_stop"] = gui.add_button("Stop trial", icon=viser.Icon.PLAYER_STOP)
 
+        with gui.add_folder("Grasps & guidance", order=4):
+            h["scan"] = gui.add_button("Rescan the cell", icon=viser.Icon.SCAN)
+            h["target"] = gui.add_dropdown(
+                "Target (fixed)",
+                ("—", *self._object_names),
+                initial_value="—",
+                hint="The object mode fixed points the approach axis at (or click the object).",
+            )
+            h["show_guidance"] = gui.add_checkbox(
+                "Show guidance",
+                True,
+                hint="The τ_g arrow and the red guiding candidate (off: as in the paper's study).",
+            )
+            h["show_grasps"] = gui.add_checkbox("Show candidates", True)
+            h["show_cloud"] = gui.add_checkbox("Show point cloud", True)
+
+        with gui.add_folder("Tuning", order=5, expand_by_default=False):
+            self._build_tuning(tab)
+
         # The cues (meters, plots) in their own panel on the left, the controls on the right.
         gui.main_panel.dock_right()
         gui.main_panel.set_width(PANEL_WIDTH_PX)
@@ -590,11 +741,12 @@ class ConsoleUI:
                     aspect=2.2,
                 )
                 h["plot_f"] = gui.add_uplot(
-                    (age, np.zeros(2), np.zeros(2)),
+                    (age, np.zeros(2), np.zeros(2), np.zeros(2)),
                     (
                         viser.uplot.Series(label="t − now (s)"),
                         viser.uplot.Series(label="|f| total (N)", stroke="#1e8cff", width=2),
                         viser.uplot.Series(label="|f_c| cue (N)", stroke="#ff8c00", width=2),
+                        viser.uplot.Series(label="|f_g| guidance (N)", stroke="#28c85a", width=2),
                     ),
                     title="Feedback force |τ| (force part)",
                     scales=_PLOT_SCALES,
@@ -667,6 +819,76 @@ class ConsoleUI:
         def _(event: Any) -> None:
             self._send(tab, protocol.TrialStop)
 
+        @h["scan"].on_click
+        def _(event: Any) -> None:
+            self._send(tab, protocol.Scan)
+
+        @h["target"].on_update
+        def _(event: Any) -> None:
+            if event.client is None or h["target"].value == "—":
+                return
+            self._send(tab, protocol.SelectObject, object=str(h["target"].value))
+
+        for key, attr in (
+            ("show_guidance", "show_guidance"),
+            ("show_grasps", "show_grasps"),
+            ("show_cloud", "show_cloud"),
+        ):
+
+            def toggle(event: Any, key: str = key, attr: str = attr) -> None:
+                if event.client is None:
+                    return
+                for view in self._views(tab):
+                    setattr(view, attr, bool(h[key].value))
+
+            h[key].on_update(toggle)
+
+    # GUI value <-> tunable value (SI); degrees and millimetres on the page are easier to read.
+    _TUNE_GUI: tuple[tuple[str, str, float, float, float, float], ...] = (
+        # name, label, gui min, gui max, step, gui units per SI unit
+        ("rho_p_N", "ρ_p peak force (N)", 0.0, 20.0, 0.1, 1.0),
+        ("rho_theta_Nm", "ρ_θ peak torque (N·m)", 0.0, 2.0, 0.01, 1.0),
+        ("d0_m", "d0 (mm)", 0.1, 50.0, 0.1, 1e3),
+        ("dmax_m", "d_max (mm)", 5.0, 300.0, 1.0, 1e3),
+        ("theta0_rad", "θ0 (deg)", 0.1, 45.0, 0.1, 180.0 / np.pi),
+        ("theta_max_rad", "θ_max (deg)", 1.0, 180.0, 1.0, 180.0 / np.pi),
+        ("mu_m_per_rad", "μ (m/rad)", 0.0, 0.5, 0.005, 1.0),
+        ("nu_c", "ν_c constraint gain", 0.001, 0.5, 0.001, 1.0),
+        ("nu_v", "ν_v vibration gain (1/N)", 0.001, 1.0, 0.001, 1.0),
+        ("B_lin_Ns_per_m", "B linear (N·s/m)", 0.0, 100.0, 0.5, 1.0),
+        ("B_rot_Nms_per_rad", "B angular (N·m·s/rad)", 0.0, 2.0, 0.01, 1.0),
+        ("k_sf_per_s", "k SF gain (1/s)", 0.0, 10.0, 0.1, 1.0),
+    )
+
+    def _build_tuning(self, tab: _Tab) -> None:
+        from server.tuning import TUNABLES
+
+        gui = tab.client.gui
+        tuning = getattr(self._session, "tuning", None) or {}
+        sliders: dict[str, Any] = {}
+        for name, label, lo, hi, step, k in self._TUNE_GUI:
+            value = float(tuning.get(name, TUNABLES[name].default)) * k
+            sliders[name] = gui.add_slider(label, min=lo, max=hi, step=step, initial_value=min(max(value, lo), hi))
+        for name, label in (("guidance_variant", "Guidance eq. 13-14"), ("vibration_mode", "Vibration")):
+            t = TUNABLES[name]
+            sliders[name] = gui.add_dropdown(label, t.choices, initial_value=str(tuning.get(name, t.default)))
+        sliders["guidance_fade"] = gui.add_checkbox(
+            "Fade near a candidate (eq. 18)", bool(tuning.get("guidance_fade", True))
+        )
+        tab.h["tune"] = sliders
+        scale = {name: k for name, _l, _a, _b, _s, k in self._TUNE_GUI}
+
+        for name, handle in sliders.items():
+
+            def changed(event: Any, name: str = name, handle: Any = handle) -> None:
+                if event.client is None:
+                    return
+                v = handle.value
+                value: Any = float(v) / scale[name] if name in scale else v
+                self._send(tab, protocol.Tune, params={name: value})
+
+            handle.on_update(changed)
+
     @staticmethod
     def _vib_html(i: int, x: float) -> str:
         return (
@@ -707,6 +929,7 @@ class ConsoleUI:
             ("E-stop", badge("ENGAGED", "#c0392b") if snap.estop else badge("off", "#7f8c8d")),
             ("Watchdog", badge("HOLD", "#c0392b") if snap.watchdog_hold else badge("ok", "#7f8c8d")),
             ("Trial", trial),
+            ("Scan", self._perception_text(snap)),
             ("Gripper", f"{snap.gripper_width_m * 100:.1f} cm"),
             (
                 "Loop",
@@ -720,6 +943,22 @@ class ConsoleUI:
             for k, v in rows
         )
         return f"<table style='font-size:0.9em;width:100%'>{body}</table>"
+
+    @staticmethod
+    def _perception_text(snap: Any) -> str:
+        per = snap.perception
+        if per is None or per.status == "none":
+            return "not scanned (a guided/fixed mode or Rescan starts it)"
+        if per.status in ("scanning", "detecting"):
+            return f"{per.status} {per.progress * 100:.0f}% · {per.message}"
+        if per.status == "failed":
+            return f"<span style='color:#c0392b'>failed: {per.message}</span>"
+        text = f"{len(per.grasp_p)} candidates"
+        if snap.guide_index is not None:
+            text += f" · guiding #{snap.guide_index} |f_g| {float(np.linalg.norm(snap.tau_g[:3])):.1f} N"
+        if snap.selected_object:
+            text += f" · target {snap.selected_object}"
+        return text
 
     # ----------------------------------------------------------------------- per-frame updates
 
@@ -779,6 +1018,10 @@ class ConsoleUI:
             h["reset"].disabled = not you
             h["trial_start"].disabled = not you
             h["trial_stop"].disabled = not you
+            h["scan"].disabled = not you
+            h["target"].disabled = not you
+            for handle in h.get("tune", {}).values():
+                handle.disabled = not you
             if tab.gizmo is not None:
                 tab.gizmo.opacity = 1.0 if you else 0.45
         if old.get("estop") != flags["estop"]:
@@ -788,9 +1031,9 @@ class ConsoleUI:
         if h["mode"].value != snap.mode and snap.mode in self._modes and time.monotonic() - tab.mode_user_set_at > 1.0:
             h["mode"].value = snap.mode
 
-        age, H, f, f_c = self._history.resampled()
+        age, H, f, f_c, f_g = self._history.resampled()
         h["plot_H"].data = (age, H)
-        h["plot_f"].data = (age, f, f_c)
+        h["plot_f"].data = (age, f, f_c, f_g)
 
     def _update_loop(self) -> None:
         next_t = time.monotonic()

@@ -12,6 +12,7 @@ Frames: every twist and wrench here is in the world frame W, ordered [linear; an
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
@@ -22,6 +23,10 @@ from numpy.typing import NDArray
 from scenes import Scene
 
 FloatArray = NDArray[np.float64]
+_EMPTY_P = np.zeros((0, 3))
+_EMPTY_R = np.zeros((0, 3, 3))
+_EMPTY_P.setflags(write=False)
+_EMPTY_R.setflags(write=False)
 
 
 @dataclass(frozen=True)
@@ -42,6 +47,10 @@ class TickInput:
     pin_model: pin.Model
     pin_data: pin.Data  # scratch data of the gripper arm (kinematics already at q)
     frame_id: int  # TCP frame of the gripper arm
+    # Perception (seed 001 §3.1): grasp candidates and the selected object's estimated centre.
+    grasp_p: FloatArray = field(default_factory=lambda: _EMPTY_P)  # (N, 3) TCP positions at the grasps
+    grasp_R: FloatArray = field(default_factory=lambda: _EMPTY_R)  # (N, 3, 3) TCP orientations at the grasps
+    target_p: FloatArray | None = None  # (3,) centre of the selected object (mode fixed), or None
 
 
 @dataclass(frozen=True)
@@ -55,6 +64,8 @@ class ModeOutput:
     H_terms: dict[str, float]
     vibration: FloatArray  # (4,) bracelet levels 0..1
     dH_dq: FloatArray | None = None  # (6,) gradient of H, for the slave-side safety block
+    tau_g: FloatArray | None = None  # (6,) grasp guidance part of tau (mode guided)
+    guide_index: int | None = None  # index of the guiding candidate in TickInput.grasp_p
     extras: dict[str, Any] = field(default_factory=dict)
 
 
@@ -79,12 +90,8 @@ class Mode(ABC):
     def slow_update(self, inp: TickInput) -> None:  # noqa: B027 - optional hook
         """Slow work every ``slow_every_n_ticks`` ticks (default: none)."""
 
-    def tune(self, params: dict[str, float]) -> None:
-        """Live parameter changes (later modes); the default mode has none."""
-        if params:
-            from server.errors import BadMessage
-
-            raise BadMessage(f"mode {self.name!r} has no tunable parameters; got {sorted(params)}")
+    def tune(self, tuning: Mapping[str, Any]) -> None:  # noqa: B027 - optional hook
+        """Apply the session's validated tuning (``server.tuning``); a mode reads the names it uses."""
 
 
 ZERO6 = np.zeros(6)

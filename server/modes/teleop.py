@@ -11,7 +11,9 @@ with H the joint-limit + singularity cost of eq. 4-6 (``control.constraints``).
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
 
@@ -44,6 +46,18 @@ class TeleopMode(Mode):
         self.B = np.array([damping_B[0]] * 3 + [damping_B[1]] * 3)
         self.anchor: coupling.CouplingAnchor | None = None
         self._was_decoupled = True
+
+    def tune(self, tuning: Mapping[str, Any]) -> None:
+        """ν_c, ν_v, the vibration pattern and B (``server.tuning``)."""
+        self.constraint_params = replace(
+            self.constraint_params,
+            nu_c=float(tuning.get("nu_c", self.constraint_params.nu_c)),
+            nu_v=float(tuning.get("nu_v", self.constraint_params.nu_v)),
+            vibration_mode=tuning.get("vibration_mode", self.constraint_params.vibration_mode),
+        )
+        B_lin = float(tuning.get("B_lin_Ns_per_m", self.B[0]))
+        B_rot = float(tuning.get("B_rot_Nms_per_rad", self.B[3]))
+        self.B = np.array([B_lin] * 3 + [B_rot] * 3)
 
     def reset(self, inp: TickInput) -> None:
         self.anchor = coupling.anchor(inp.p_m, inp.R_m, inp.p_s, inp.R_s)

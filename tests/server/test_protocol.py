@@ -26,12 +26,15 @@ from server.protocol import (
     Ping,
     ReleaseControl,
     Reset,
+    Scan,
+    SelectObject,
     State,
     Step,
     Subscribe,
     TakeControl,
     TrialStart,
     TrialStop,
+    Tune,
     parse_client_message,
 )
 from server.snapshot import Health, Pose, Snapshot, TrialStatus
@@ -71,6 +74,10 @@ GOOD = [
     ({"type": "step", "n": 1}, Step),
     ({"type": "step", "n": 100000}, Step),
     ({"type": "get_state"}, GetState),
+    ({"type": "reset", "objects": ["wooden_cube"]}, Reset),
+    ({"type": "select_object", "object": "wooden_cube"}, SelectObject),
+    ({"type": "tune", "params": {"rho_p_N": 3, "guidance_variant": "continuous", "guidance_fade": False}}, Tune),
+    ({"type": "scan"}, Scan),
 ]
 
 
@@ -100,6 +107,17 @@ def test_models_accept_lists_and_numpy_from_python() -> None:
 
 
 BAD = [
+    # the issue-3 messages
+    ('{"type": "tune", "params": {}}', "bad_message"),
+    ('{"type": "tune", "params": {"rho_p_N": NaN}}', "bad_message"),
+    ('{"type": "tune", "params": {"rho_p_N": [1]}}', "bad_message"),
+    ('{"type": "tune"}', "bad_message"),
+    ('{"type": "select_object"}', "bad_message"),
+    ('{"type": "select_object", "object": ""}', "bad_message"),
+    ('{"type": "select_object", "object": 3}', "bad_message"),
+    ('{"type": "reset", "objects": []}', "bad_message"),
+    ('{"type": "reset", "objects": "wooden_cube"}', "bad_message"),
+    ('{"type": "scan", "now": true}', "bad_message"),
     # malformed JSON / not an object / type
     ("{", "bad_message"),
     ("", "bad_message"),
@@ -217,13 +235,24 @@ def test_error_code_table_is_complete() -> None:
 
 
 def test_create_session_request() -> None:
-    assert protocol.parse_create_request(b"").model_dump() == {"scene": None, "clock": None, "seed": None}
+    assert protocol.parse_create_request(b"").model_dump() == {
+        "scene": None,
+        "clock": None,
+        "seed": None,
+        "objects": None,
+        "mode": None,
+        "scan": None,
+    }
     req = protocol.parse_create_request(b'{"scene": "romans_cell", "clock": "fast", "seed": 3}')
     assert (req.scene, req.clock, req.seed) == ("romans_cell", "fast", 3)
+    req = protocol.parse_create_request(b'{"objects": ["wooden_cube"], "mode": "guided", "scan": true}')
+    assert (req.objects, req.mode, req.scan) == (("wooden_cube",), "guided", True)
     for body, code in [
         (b'{"sceen": "x"}', "bad_message"),
         (b'{"clock": "slow"}', "out_of_range"),
         (b'{"seed": -2}', "out_of_range"),
+        (b'{"objects": []}', "bad_message"),
+        (b'{"scan": 1}', "bad_message"),
         (b"[]", "bad_message"),
     ]:
         with pytest.raises(errors.ConsoleError) as info:

@@ -1,0 +1,316 @@
+"""The session's perception: scan the cell, detect grasps, label them, publish the result.
+
+Seed 001 §3.1: at the start of a task the gripper arm's wrist RGB-D camera scans the cell
+(``perception.scan``), grasp candidates are detected on the merged cloud and filtered
+(``perception.grasps``), and the same cloud is shown to the operator. This module runs that
+pipeline for one session and publishes an immutable :class:`PerceptionState`:
+
+- ``run(data, sync=True)`` computes it at once (``lockstep``/``fast``: deterministic, the tick
+  that applies the request takes the time); ``sync=False`` runs it on a worker thread
+  (``realtime``: the loop keeps ticking, guidance starts when the candidates are ready).
+- Object centres (what mode ``fixed`` points at) are estimated from the cloud: the non-table
+  points are clustered (DBSCAN) and each cluster's box centre, from the table up to its top,
+  is the object's centre. Clusters are named after the nearest object of the cell, the way an
+  operator names what he sees; only the name comes from the simulation.
+- ``drop_moved(positions)``: once an object has been moved (picked, pushed) its candidates
+  are stale; they are removed and ``seq`` increments (a real cell would rescan; ``scan``
+  does).
+
+Both results are cached on disk by ``perception.scan`` (keyed by the scene's content and the
+object layout); the grasp set is cached here under the scan's key.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+import threading
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import mujoco
+import numpy as np
+from numpy.typing import NDArray
+
+from control.rotations import matrix_to_quat
+from scenes import Scene
+
+logger = logging.getLogger(__name__)
+FloatArray = NDArray[np.float64]
+
+DISPLAY_POINTS_MAX = 40_000
+MOVED_M = 0.02  # an object displaced this far from its scanned pose has stale candidates
+GRASP_CACHE_VERSION = "1"
+
+
+def _ro(a: Any, dtype: Any = np.float64) -> NDArray[Any]:
+    out = np.array(a, dtype=dtype, copy=True)
+    out.setflags(write=False)
+    return out
+
+
+@dataclass(frozen=True)
+class PerceptionState:
+    """What the session knows from its scan (immutable; arrays read-only)."""
+
+    seq: int = 0
+    status: str = "none"  # none | scanning | detecting | ready | failed
+    progress: float = 0.0
+    message: str = ""
+    points: NDArray[np.float32] = field(default_factory=lambda: np.zeros((0, 3), np.float32), repr=False)
+    grasp_p: FloatArray = field(default_factory=lambda: np.zeros((0, 3)), repr=False)  # (N, 3)
+    grasp_R: FloatArray = field(default_factory=lambda: np.zeros((0, 3, 3)), repr=False)  # (N, 3, 3)
+    scores: FloatArray = field(default_factory=lambda: np.zeros(0), repr=False)
+    widths_m: FloatArray = field(default_factory=lambda: np.zeros(0), repr=False)
+    grasp_object: tuple[str | None, ...] = ()
+    object_centres: dict[str, FloatArray] = field(default_factory=dict)
+    scanned_positions: dict[str, FloatArray] = field(default_factory=dict, repr=False)
+    report: dict[str, Any] = field(default_factory=dict, repr=False)
+
+    def grasps_message(self) -> dict[str, Any]:
+        """The wire ``grasps`` message (docs/protocol.md)."""
+        cands = [
+            {
+                "position": self.grasp_p[i].tolist(),
+                "wxyz": matrix_to_quat(self.grasp_R[i]).tolist(),
+                "score": float(self.scores[i]),
+                "width_m": float(self.widths_m[i]),
+                "object": self.grasp_object[i],
+            }
+            for i in range(len(self.grasp_p))
+        ]
+        return {
+            "type": "grasps",
+            "seq": self.seq,
+            "status": self.status,
+            "candidates": cands,
+            "objects": {k: v.tolist() for k, v in self.object_centres.items()},
+        }
+
+    def wire_status(self) -> dict[str, Any]:
+        return {"status": self.status, "progress": self.progress, "message": self.message, "seq": self.seq}
+
+
+def cache_dir() -> Path:
+    env = os.environ.get("TELEOP_CONSOLE_CACHE")
+    return Path(env) if env else Path.home() / ".cache" / "teleop-console"
+
+
+def _object_positions(scene: Scene, data: mujoco.MjData, present: tuple[str, ...]) -> dict[str, FloatArray]:
+    return {o.name: _ro(data.xpos[o.body_id]) for o in scene.objects if o.name in present}
+
+
+def estimate_objects(
+    points: FloatArray, scene: Scene, data: mujoco.MjData, present: tuple[str, ...]
+) -> tuple[dict[str, FloatArray], NDArray[np.int_], list[str]]:
+    """Cluster the non-table points; return centres by object name, point labels and cluster names.
+
+    A cluster's centre is the middle of its axis-aligned box, from the table plane z = 0 to its
+    highest point. Label −1: table or noise.
+    """
+    import open3d as o3d
+
+    above = points[:, 2] > 0.004
+    labels = np.full(len(points), -1, dtype=int)
+    names: list[str] = []
+    centres: dict[str, FloatArray] = {}
+    if not np.any(above):
+        return centres, labels, names
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points[above]))
+    lab = np.asarray(pc.cluster_dbscan(eps=0.012, min_points=15, print_progress=False))
+    labels[above] = lab
+    truth = {o.name: np.mean(data.geom_xpos[list(o.geom_ids)], axis=0) for o in scene.objects if o.name in present}
+    for k in range(int(lab.max()) + 1 if len(lab) else 0):
+        pts = points[labels == k]
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        c = np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, hi[2] / 2])
+        best = min(truth, key=lambda n: float(np.linalg.norm(truth[n][:2] - c[:2])), default=None)
+        name = best if best is not None and np.linalg.norm(truth[best][:2] - c[:2]) < 0.10 else f"cluster_{k}"
+        names.append(name)
+        if name in centres:  # two clusters of one object (occlusion): merge their boxes
+            name = f"{name}#{k}"
+        centres[name] = _ro(c)
+    return centres, labels, names
+
+
+class PerceptionRunner:
+    """Runs scan + grasps for one session; publishes :class:`PerceptionState` in ``self.state``."""
+
+    def __init__(self, scene: Scene) -> None:
+        self.scene = scene
+        self.state = PerceptionState()
+        self._seq = 0
+        self._lock = threading.Lock()
+        self._thread: threading.Thread | None = None
+        self._generation = 0
+
+    # ---------------------------------------------------------------- public
+    def clear(self) -> None:
+        """Forget the result (the layout changed); a running worker's result is discarded."""
+        with self._lock:
+            self._generation += 1
+            self._seq += 1
+            self.state = PerceptionState(seq=self._seq)
+
+    def run(self, data: mujoco.MjData, present: tuple[str, ...], *, sync: bool) -> None:
+        """Scan the layout in ``data`` (copied) and detect grasps, at once or on a worker."""
+        snap = mujoco.MjData(self.scene.mj_model)
+        snap.qpos[:] = data.qpos
+        snap.qvel[:] = 0.0
+        mujoco.mj_forward(self.scene.mj_model, snap)
+        with self._lock:
+            self._generation += 1
+            gen = self._generation
+        if sync:
+            self._work(snap, present, gen)
+            return
+        t = threading.Thread(target=self._work, args=(snap, present, gen), name="perception", daemon=True)
+        self._thread = t
+        t.start()
+
+    def wait(self, timeout: float | None = None) -> None:
+        t = self._thread
+        if t is not None:
+            t.join(timeout)
+
+    @property
+    def busy(self) -> bool:
+        return self.state.status in ("scanning", "detecting")
+
+    def drop_moved(self, positions: dict[str, FloatArray]) -> bool:
+        """Remove the candidates of objects moved since the scan; True if anything changed."""
+        st = self.state
+        if st.status != "ready" or not st.grasp_object:
+            return False
+        moved = {
+            n
+            for n, p0 in st.scanned_positions.items()
+            if n in positions and float(np.linalg.norm(positions[n] - p0)) > MOVED_M
+        }
+        keep = [i for i, o in enumerate(st.grasp_object) if o not in moved]
+        if len(keep) == len(st.grasp_object):
+            return False
+        with self._lock:
+            if self.state is not st:
+                return False
+            self._seq += 1
+            idx = np.array(keep, dtype=int)
+            self.state = replace(
+                st,
+                seq=self._seq,
+                grasp_p=_ro(st.grasp_p[idx].reshape(-1, 3)),
+                grasp_R=_ro(st.grasp_R[idx].reshape(-1, 3, 3)),
+                scores=_ro(st.scores[idx]),
+                widths_m=_ro(st.widths_m[idx]),
+                grasp_object=tuple(st.grasp_object[i] for i in keep),
+                scanned_positions={n: p for n, p in st.scanned_positions.items() if n not in moved},
+                message=f"{len(keep)} candidates ({', '.join(sorted(moved))} moved)",
+            )
+        return True
+
+    # ---------------------------------------------------------------- work
+    def _publish(self, gen: int, **kw: Any) -> None:
+        with self._lock:
+            if gen != self._generation:
+                return
+            self._seq += 1
+            self.state = replace(self.state, seq=self._seq, **kw)
+
+    def _work(self, data: mujoco.MjData, present: tuple[str, ...], gen: int) -> None:
+        from perception import grasps as G
+        from perception import scan as S
+
+        t0 = time.perf_counter()
+        self._publish(gen, status="scanning", progress=0.0, message="scanning the cell")
+
+        def progress(i: int, n: int, msg: str) -> None:
+            self._publish(gen, status="scanning", progress=0.8 * i / max(n, 1), message=msg)
+
+        try:
+            res = S.scan(self.scene, data, progress=progress)
+            points = np.asarray(res.points, dtype=float)
+            normals = np.asarray(res.normals, dtype=float)
+            self._publish(gen, status="detecting", progress=0.85, message=f"{len(points)} points; detecting grasps")
+            gs = self._grasps_cached(res.cache_key, points, normals, G)
+            centres, labels, cluster_names = estimate_objects(points, self.scene, data, present)
+            grasp_object = self._label_grasps(gs.positions, gs.rotations, points, labels, cluster_names)
+            rng = np.random.default_rng(0)
+            shown = points if len(points) <= DISPLAY_POINTS_MAX else points[rng.choice(len(points), DISPLAY_POINTS_MAX)]
+            report = {
+                "scan_s": res.duration_s,
+                "from_cache": bool(res.from_cache),
+                "n_points": len(points),
+                "registration_error": dict(res.registration_error),
+                "views": [
+                    {"index": v.index, "fitness": float(v.fitness), "inlier_rmse_m": float(v.inlier_rmse_m)}
+                    for v in res.views
+                ],
+                "total_s": time.perf_counter() - t0,
+            }
+            self._publish(
+                gen,
+                status="ready",
+                progress=1.0,
+                message=f"{len(gs.positions)} grasp candidates on {len(set(grasp_object) - {None})} objects",
+                points=_ro(shown, np.float32),
+                grasp_p=_ro(gs.positions.reshape(-1, 3)),
+                grasp_R=_ro(gs.rotations.reshape(-1, 3, 3)),
+                scores=_ro(gs.scores),
+                widths_m=_ro(gs.widths_m),
+                grasp_object=tuple(grasp_object),
+                object_centres=centres,
+                scanned_positions=_object_positions(self.scene, data, present),
+                report=report,
+            )
+            logger.info("perception ready in %.1f s: %s", report["total_s"], self.state.message)
+        except Exception as e:  # a failed scan must not kill the session: report it
+            logger.exception("perception failed")
+            self._publish(gen, status="failed", progress=0.0, message=f"{type(e).__name__}: {e}")
+
+    def _grasps_cached(self, scan_key: str, points: FloatArray, normals: FloatArray, G: Any) -> Any:
+        key = hashlib.sha1(f"{scan_key}:{GRASP_CACHE_VERSION}:{G.__name__}".encode()).hexdigest()[:20]
+        path = cache_dir() / "grasps" / f"{key}.npz"
+        if path.exists():
+            try:
+                z = np.load(path, allow_pickle=False)
+                return _Loaded(z["positions"], z["rotations"], z["scores"], z["widths_m"])
+            except Exception:  # a corrupt cache file: recompute
+                logger.warning("ignoring unreadable grasp cache %s", path)
+        gs = G.grasp_candidates(points, normals, self.scene)
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_suffix(".tmp.npz")
+            np.savez(tmp, positions=gs.positions, rotations=gs.rotations, scores=gs.scores, widths_m=gs.widths_m)
+            os.replace(tmp, path)
+        except OSError:
+            logger.warning("cannot write the grasp cache %s", path)
+        return gs
+
+    @staticmethod
+    def _label_grasps(
+        P: FloatArray, R: FloatArray, points: FloatArray, labels: NDArray[np.int_], names: list[str]
+    ) -> list[str | None]:
+        from scipy.spatial import cKDTree
+
+        out: list[str | None] = []
+        mask = labels >= 0
+        if not np.any(mask) or len(P) == 0:
+            return [None] * len(P)
+        tree = cKDTree(points[mask])
+        lab = labels[mask]
+        for p, Rm in zip(P, R, strict=True):
+            centre = p + Rm[:, 2] * 0.01  # between the fingers, a little past the TCP
+            d, i = tree.query(centre)
+            out.append(names[lab[i]] if d < 0.05 else None)
+        return out
+
+
+@dataclass(frozen=True)
+class _Loaded:
+    positions: FloatArray
+    rotations: FloatArray
+    scores: FloatArray
+    widths_m: FloatArray
