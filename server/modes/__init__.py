@@ -7,9 +7,11 @@ protocol checks ``mode`` messages against it). Later modes register here.
 from __future__ import annotations
 
 from server.modes.base import Mode, ModeOutput, TickInput
+from server.modes.fixed import FixedMode
+from server.modes.guided import GuidedMode
 from server.modes.teleop import TeleopMode
 
-MODES: dict[str, type[Mode]] = {TeleopMode.name: TeleopMode}
+MODES: dict[str, type[Mode]] = {m.name: m for m in (TeleopMode, FixedMode, GuidedMode)}
 MODE_NAMES: tuple[str, ...] = tuple(MODES)
 
-__all__ = ["MODES", "MODE_NAMES", "Mode", "ModeOutput", "TickInput", "TeleopMode"]
+__all__ = ["MODES", "MODE_NAMES", "Mode", "ModeOutput", "TickInput", "TeleopMode", "FixedMode", "GuidedMode"]

@@ -1,0 +1,60 @@
+"""Mode ``guided``: condition SH of seed 001 (§3, §4.3.1.3), the paper's proposed approach.
+
+The operator commands all six DoF through the coupling of eq. 3 (as in ``teleop``) and feels,
+besides the constraint cues, the multi-target "magnetic" guidance toward the grasp candidates
+(``control.guidance``, eq. 11-18)::
+
+    τ = τ_c + τ_g − B v_m        (eq. 2, damping sign as in docs/conventions.md)
+
+Guidance is kinesthetic only; the vibration levels come from τ_c alone (§3.2). The guidance
+is off while the master is decoupled (clutch, e-stop, watchdog, nobody in control): the slave
+does not follow the handle then, so a pull toward a grasp would only drag the handle away.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+
+from control import guidance
+from server.modes.base import ModeOutput, TickInput
+from server.modes.teleop import TeleopMode
+
+_KEYS = {
+    "rho_p_N": "rho_p_N",
+    "rho_theta_Nm": "rho_theta_Nm",
+    "d0_m": "d0_m",
+    "dmax_m": "dmax_m",
+    "theta0_rad": "theta0_rad",
+    "theta_max_rad": "theta_max_rad",
+    "mu_m_per_rad": "mu_m_per_rad",
+    "guidance_variant": "variant",
+    "guidance_fade": "fade",
+}
+
+
+class GuidedMode(TeleopMode):
+    name = "guided"
+    seed_ref = "seed 001 §3.2, eq. 2, 3, 4-18"
+    needs_perception = True
+
+    def __init__(self, scene: Any, **kw: Any) -> None:
+        super().__init__(scene, **kw)
+        self.guidance_params = guidance.GuidanceParams()
+
+    def tune(self, tuning: Mapping[str, Any]) -> None:
+        super().tune(tuning)
+        changes = {field: tuning[key] for key, field in _KEYS.items() if key in tuning}
+        self.guidance_params = replace(self.guidance_params, **changes)
+
+    def update(self, inp: TickInput) -> ModeOutput:
+        out = super().update(inp)
+        if inp.decoupled or len(inp.grasp_p) == 0:
+            return replace(out, tau_g=np.zeros(6), guide_index=None)
+        g = guidance.guidance_wrench(self.guidance_params, inp.p_s, inp.R_s, inp.grasp_p, inp.grasp_R)
+        tau_g = np.asarray(g.tau_g, dtype=float)
+        closest = int(g.closest)
+        return replace(out, tau=out.tau + tau_g, tau_g=tau_g, guide_index=closest if closest >= 0 else None)
