@@ -252,17 +252,11 @@ def load(name: str = "romans_cell") -> Scene:
     )
 
 
-def relayout(scene: Scene, data: mujoco.MjData, seed: int) -> None:
-    """Lay the objects at random non-overlapping poses on the table (deterministic in ``seed``).
-
-    Positions are drawn uniformly in the spec's ``layout_region`` (chosen inside the gripper
-    arm's top-down reach), yaw uniformly; a draw is kept only if its bounding circle keeps 2 cm
-    from every object already laid. Writes qpos of the free joints and zeroes their velocities;
-    call ``mj_forward`` afterwards.
-    """
-    rng = np.random.default_rng(seed)
+def _draw_layout(scene: Scene, rng: np.random.Generator) -> list[tuple[FloatArray, float]] | None:
+    """One try at laying every object (origin (2,), yaw); None if an object found no free place."""
     x0, x1, y0, y1 = scene.spec.layout_region
     placed: list[tuple[np.ndarray, float]] = []
+    poses: list[tuple[FloatArray, float]] = []
     for obj in scene.objects:
         for _ in range(1000):
             yaw = rng.uniform(-np.pi, np.pi)
@@ -275,9 +269,30 @@ def relayout(scene: Scene, data: mujoco.MjData, seed: int) -> None:
             r = obj.footprint_radius_m - float(np.linalg.norm(centre_b)) * 0.5
             if all(np.linalg.norm(centre_w - pc) > r + rc + 0.02 for pc, rc in placed):
                 placed.append((centre_w, r))
+                poses.append((origin, float(yaw)))
                 break
-        else:  # pragma: no cover - the region is large enough for the four objects
-            raise RuntimeError("could not lay the objects without overlap")
+        else:
+            return None
+    return poses
+
+
+def relayout(scene: Scene, data: mujoco.MjData, seed: int) -> None:
+    """Lay the objects at random non-overlapping poses on the table (deterministic in ``seed``).
+
+    Positions are drawn uniformly in the spec's ``layout_region`` (chosen inside the gripper
+    arm's top-down reach), yaw uniformly; a draw is kept only if its bounding circle keeps 2 cm
+    from every object already laid. Writes qpos of the free joints and zeroes their velocities;
+    call ``mj_forward`` afterwards.
+    """
+    poses = None
+    for attempt in range(50):  # attempt 0 is the historical layout of ``seed``; a dead end re-draws
+        rng = np.random.default_rng(seed if attempt == 0 else [seed, attempt])
+        poses = _draw_layout(scene, rng)
+        if poses is not None:
+            break
+    if poses is None:  # pragma: no cover - the region is large enough for the four objects
+        raise RuntimeError("could not lay the objects without overlap")
+    for obj, (origin, yaw) in zip(scene.objects, poses, strict=True):
         adr = obj.qpos_adr
         data.qpos[adr : adr + 3] = [origin[0], origin[1], 0.0005]
         data.qpos[adr + 3 : adr + 7] = [np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]

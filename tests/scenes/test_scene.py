@@ -85,7 +85,7 @@ def test_every_scene_steps_1000_ticks_without_nan(name: str) -> None:
 
 
 def test_seed_relays_objects_without_overlap(scene: scenes.Scene) -> None:
-    for seed in (1, 2, 3):
+    for seed in (1, 2, 3, 59):  # 59: the first draw of this seed dead-ends, the layout re-draws
         sim = Simulation(scene, seed=seed)
         sim2 = Simulation(scene, seed=seed)
         centres = np.array([sim.data.xipos[o.body_id][:2] for o in scene.objects])
@@ -101,6 +101,12 @@ def test_seed_relays_objects_without_overlap(scene: scenes.Scene) -> None:
         Simulation(scene, seed=1).data.xipos[scene.objects[0].body_id],
         Simulation(scene, seed=2).data.xipos[scene.objects[0].body_id],
     )
+
+
+def test_every_seed_gives_a_layout(scene: scenes.Scene) -> None:
+    data = scene.make_data()
+    for seed in range(1, 400):
+        scenes.relayout(scene, data, seed)  # raises if a layout cannot be drawn
 
 
 def test_objects_rest_without_drift_for_60_s(scene: scenes.Scene) -> None:
