@@ -47,7 +47,7 @@ import numpy as np
 import numpy.typing as npt
 
 from control.errors import ParameterError, ShapeError
-from control.rotations import _exp_flat, _flat, _log_flat, _mul_abt_flat, _mul_flat
+from control.rotations import _exp_flat, _flat, _log_flat, _mul_abt_flat, _mul_flat, exp_so3, log_so3
 
 __all__ = ["CouplingAnchor", "CouplingParams", "anchor", "clutch_update", "slave_twist"]
 
@@ -123,6 +123,22 @@ def clutch_update(
     if engaged_before and not engaged_now:
         return anchor(p_m, R_m, p_s, R_s)
     return current
+
+
+def desired_slave_pose(
+    params: CouplingParams, anchor: CouplingAnchor, p_m: npt.ArrayLike, R_m: npt.ArrayLike
+) -> tuple[FloatArray, FloatArray]:
+    """The slave pose the coupling commands (seed 001, eq. 3): ``(p_sd (3,), R_sd (3, 3))`` in W.
+
+    ``p_sd = p_s0 + s_t (p_m − p_m0)``, ``R_sd = exp_so3(s_r log_so3(R_m R_m0ᵀ)) R_s0``: the pose
+    that :func:`slave_twist` drives the slave to (its tracking error is ``p_sd − p_s``, ``e_R``).
+    """
+    pm = _check("p_m", p_m, (3,))
+    Rm = _check("R_m", R_m, (3, 3))
+    delta = Rm @ anchor.R_m0.T
+    if params.scale_rotation != 1.0:
+        delta = exp_so3(params.scale_rotation * log_so3(delta))
+    return anchor.p_s0 + params.scale_translation * (pm - anchor.p_m0), delta @ anchor.R_s0
 
 
 def slave_twist(

@@ -307,6 +307,17 @@ class Session:
                 self._publish()
                 self._last_publish = now
 
+    def _nearest_object(self) -> str | None:
+        """The object on the table nearest to the gripper (horizontally), or None."""
+        p_s, _ = self.sim.tcp_pose()
+        best, best_d = None, np.inf
+        for n in self.present:
+            o = self.scene.object(n)
+            d = float(np.linalg.norm(self.sim.data.xpos[o.body_id][:2] - p_s[:2]))
+            if d < best_d:
+                best, best_d = n, d
+        return best
+
     def _check_objects(self, names: tuple[str, ...]) -> tuple[str, ...]:
         known = [o.name for o in self.scene.objects]
         bad = [n for n in names if n not in known]
@@ -356,6 +367,8 @@ class Session:
         self.trial: Trial | None = None
         self.mode: Mode = MODES[self._mode_name](self.scene)
         self.mode.tune(self.tuning)
+        if self._mode_name == "fixed" and self.selected_object is None:
+            self.selected_object = self._nearest_object()
         self._ensure_perception()
         self._inp = self._tick_input(decoupled=True)
         self.mode.reset(self._inp)
@@ -416,6 +429,8 @@ class Session:
                 self.mode = MODES[msg.mode](self.scene)
                 self.mode.tune(self.tuning)
                 self._ensure_perception()
+                if msg.mode == "fixed" and self.selected_object is None:
+                    self.selected_object = self._nearest_object()
                 self.mode.reset(self._tick_input(decoupled=True))
         elif isinstance(msg, P.Reset):
             if self.trial is not None:

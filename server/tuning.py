@@ -71,6 +71,12 @@ TUNABLES: dict[str, Tunable] = {
             doc="eq. 13-14 as written (small steps at d0, θ0) or the continuous variant",
         ),
         Tunable("guidance_fade", True, doc="fade the non-closest candidates near the closest one (eq. 18)"),
+        Tunable(
+            "guidance_pose",
+            "commanded",
+            choices=("commanded", "measured"),
+            doc="gripper pose the guidance is computed at: commanded by the coupling (no servo lag) or measured",
+        ),
         # seed 001 §3.2.2, eq. 9-10 and eq. 2/19 (every mode)
         Tunable("nu_c", 0.05, 1e-6, 1.0, unit="N per unit of (∂H/∂q J†)ᵀ", doc="constraint cue gain ν_c (eq. 9)"),
         Tunable("nu_v", 0.05, 1e-6, 10.0, unit="1/N", doc="vibration gain ν_v (eq. 10)"),

@@ -869,7 +869,11 @@ class ConsoleUI:
         for name, label, lo, hi, step, k in self._TUNE_GUI:
             value = float(tuning.get(name, TUNABLES[name].default)) * k
             sliders[name] = gui.add_slider(label, min=lo, max=hi, step=step, initial_value=min(max(value, lo), hi))
-        for name, label in (("guidance_variant", "Guidance eq. 13-14"), ("vibration_mode", "Vibration")):
+        for name, label in (
+            ("guidance_variant", "Guidance eq. 13-14"),
+            ("guidance_pose", "Guidance at pose"),
+            ("vibration_mode", "Vibration"),
+        ):
             t = TUNABLES[name]
             sliders[name] = gui.add_dropdown(label, t.choices, initial_value=str(tuning.get(name, t.default)))
         sliders["guidance_fade"] = gui.add_checkbox(

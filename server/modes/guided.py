@@ -6,9 +6,16 @@ besides the constraint cues, the multi-target "magnetic" guidance toward the gra
 
     τ = τ_c + τ_g − B v_m        (eq. 2, damping sign as in docs/conventions.md)
 
-Guidance is kinesthetic only; the vibration levels come from τ_c alone (§3.2). The guidance
-is off while the master is decoupled (clutch, e-stop, watchdog, nobody in control): the slave
-does not follow the handle then, so a pull toward a grasp would only drag the handle away.
+Guidance is kinesthetic only; the vibration levels come from τ_c alone (§3.2).
+
+The guidance is computed at the gripper pose the coupling commands (eq. 3,
+``control.coupling.desired_slave_pose``), not at the measured ``x_s`` (``guidance_pose =
+"measured"`` gives the paper's choice): the two agree once the slave has caught up (about
+10 ms), but the servo lag inside the guidance loop, with the light virtual master (0.5 kg) and
+the 800 N/m slope of eq. 11 inside d0, made a 5 Hz limit cycle at the default B = 20 N·s/m
+(docs/conventions.md). The guidance is off while the master is decoupled (clutch, e-stop,
+watchdog, nobody in control): the slave does not follow the handle then, so a pull toward a
+grasp would only drag the handle away.
 """
 
 from __future__ import annotations
@@ -19,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from control import guidance
+from control import coupling, guidance
 from server.modes.base import ModeOutput, TickInput
 from server.modes.teleop import TeleopMode
 
@@ -44,17 +51,22 @@ class GuidedMode(TeleopMode):
     def __init__(self, scene: Any, **kw: Any) -> None:
         super().__init__(scene, **kw)
         self.guidance_params = guidance.GuidanceParams()
+        self.guide_on = "command"
 
     def tune(self, tuning: Mapping[str, Any]) -> None:
         super().tune(tuning)
         changes = {field: tuning[key] for key, field in _KEYS.items() if key in tuning}
+        self.guide_on = str(tuning.get("guidance_pose", self.guide_on))
         self.guidance_params = replace(self.guidance_params, **changes)
 
     def update(self, inp: TickInput) -> ModeOutput:
         out = super().update(inp)
         if inp.decoupled or len(inp.grasp_p) == 0:
             return replace(out, tau_g=np.zeros(6), guide_index=None)
-        g = guidance.guidance_wrench(self.guidance_params, inp.p_s, inp.R_s, inp.grasp_p, inp.grasp_R)
+        p_x, R_x = inp.p_s, inp.R_s
+        if self.guide_on == "command" and self.anchor is not None:
+            p_x, R_x = coupling.desired_slave_pose(self.coupling_params, self.anchor, inp.p_m, inp.R_m)
+        g = guidance.guidance_wrench(self.guidance_params, p_x, R_x, inp.grasp_p, inp.grasp_R)
         tau_g = np.asarray(g.tau_g, dtype=float)
         closest = int(g.closest)
         return replace(out, tau=out.tau + tau_g, tau_g=tau_g, guide_index=closest if closest >= 0 else None)

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from control.coupling import CouplingParams, anchor, clutch_update, slave_twist
+from control.coupling import CouplingParams, anchor, clutch_update, desired_slave_pose, slave_twist
 from control.errors import ParameterError, ShapeError
 from control.rotations import exp_so3, log_so3
 
@@ -134,3 +134,15 @@ def test_validation() -> None:
     anc = anchor(P_M0, R_M0, P_S0, R_S0)
     with pytest.raises(ShapeError, match="v_m"):
         slave_twist(CouplingParams(), anc, P_M0, R_M0, np.zeros(3), P_S0, R_S0)
+
+
+@pytest.mark.parametrize(("s_t", "s_r"), [(1.0, 1.0), (2.0, 0.5)])
+def test_desired_pose_is_where_the_twist_has_no_error(s_t: float, s_r: float) -> None:
+    rng = np.random.default_rng(3)
+    params = CouplingParams(scale_translation=s_t, scale_rotation=s_r)
+    a = anchor(rng.normal(size=3), exp_so3(rng.normal(size=3)), rng.normal(size=3), exp_so3(rng.normal(size=3)))
+    p_m, R_m, v_m = rng.normal(size=3), exp_so3(rng.normal(size=3)), rng.normal(size=6)
+    p_sd, R_sd = desired_slave_pose(params, a, p_m, R_m)
+    v = slave_twist(params, a, p_m, R_m, v_m, p_sd, R_sd)
+    np.testing.assert_allclose(v, np.r_[s_t * v_m[:3], s_r * v_m[3:]], atol=1e-9)  # feed-forward only
+    np.testing.assert_allclose(R_sd @ R_sd.T, np.eye(3), atol=1e-12)

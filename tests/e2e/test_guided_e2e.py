@@ -12,7 +12,7 @@ import json
 import numpy as np
 import pytest
 
-from control.rotations import quat_to_matrix
+from control.rotations import log_so3, quat_to_matrix
 from server.client import ConsoleClient
 
 pytestmark = [pytest.mark.e2e, pytest.mark.slow]
@@ -33,11 +33,17 @@ def test_passive_hand_is_drawn_onto_a_candidate(api_url: str) -> None:
         assert "wooden_cube" in named
         conn.take_control()
         conn.mode("guided")
-        # the cube's best candidate
-        cube = max((c for c in cands if c["object"] == "wooden_cube"), key=lambda c: c["score"])
-        index = cands.index(cube)
-        p_g = np.array(cube["position"])
-        R_g = quat_to_matrix(np.array(cube["wxyz"]))
+        # the candidate farthest (eq. 16) from every other: candidates that differ by a tilt of
+        # the hand on one object attract each other's basins (eq. 15 sums them all)
+        P_all = np.array([c["position"] for c in cands])
+        R_all = np.array([quat_to_matrix(np.array(c["wxyz"])) for c in cands])
+        D = np.linalg.norm(P_all[:, None] - P_all[None], axis=2) + 0.05 * np.array(
+            [[np.linalg.norm(log_so3(Ra.T @ Rb)) for Rb in R_all] for Ra in R_all]
+        )
+        np.fill_diagonal(D, np.inf)
+        index = int(np.argmax(D.min(axis=1)))
+        cube = cands[index]
+        p_g, R_g = P_all[index], R_all[index]
         start = p_g - 0.05 * R_g[:, 2]  # 5 cm back along the approach axis
         conn.gripper(command="open")
         # reach the start pose in a few segments (the hand is the desired pose, scale 1)
@@ -59,6 +65,7 @@ def test_passive_hand_is_drawn_onto_a_candidate(api_url: str) -> None:
             dist.append(float(np.linalg.norm(p_s - p_g)))
             seen_guide |= st["guide_index"] == index and np.linalg.norm(st["tau_g"][:3]) > 0.1
         assert seen_guide, "the guidance never pulled toward the chosen candidate"
+        assert st["guide_index"] == index
         assert dist[-1] < D0_M, f"ended {dist[-1] * 1e3:.1f} mm from the candidate (path {dist[::10]})"
         assert dist[-1] < 0.25 * dist[0]
     client.delete_session(sid)
