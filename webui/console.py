@@ -71,7 +71,7 @@ TAU_G_RGB = (40, 200, 90)
 SPRING_RGB = (150, 150, 150)
 GRASP_RGB = (40, 90, 255)  # grasp candidates (seed 001 Fig. 4: blue)
 GUIDE_RGB = (230, 30, 30)  # the candidate that drives the guidance (red)
-CLOUD_POINT_M = 0.004
+CLOUD_POINT_M = 0.0025
 
 
 # Plot scales, set once (viser 1.1's plot keeps its x window relative to the data's x span, and
@@ -227,8 +227,8 @@ class _CellView:
             pts = np.asarray(per.points, dtype=np.float32)
             if len(pts):
                 z = pts[:, 2]
-                t = np.clip((z - 0.0) / 0.12, 0.0, 1.0)[:, None]  # height: table grey -> object amber
-                rgb = (1 - t) * np.array([120, 125, 135]) + t * np.array([250, 190, 60])
+                t = np.clip((z - 0.003) / 0.06, 0.0, 1.0)[:, None]  # height: table slate -> object amber
+                rgb = (1 - t) * np.array([95, 105, 120]) + t * np.array([255, 185, 40])
                 self.cloud.points = pts
                 self.cloud.colors = rgb.astype(np.uint8)
             self._n_grasps = len(per.grasp_p)

@@ -213,3 +213,63 @@ def test_token_is_required(manager: Any, browser: Any) -> None:
         page.close()
         ui.stop()
         manager.delete(session.id)
+
+
+def _changed_pixels(a: Path, b: Path, box: dict[str, float]) -> int:
+    """Pixels inside ``box`` (the 3D canvas) that differ clearly between two screenshots."""
+    from PIL import Image
+
+    x0, y0 = int(box["x"]), int(box["y"])
+    x1, y1 = x0 + int(box["width"]), y0 + int(box["height"])
+    ia = np.asarray(Image.open(a).convert("RGB"), dtype=int)[y0:y1, x0:x1]
+    ib = np.asarray(Image.open(b).convert("RGB"), dtype=int)[y0:y1, x0:x1]
+    return int((np.abs(ia - ib).max(axis=2) > 60).sum())
+
+
+def test_guided_page_draws_cloud_and_candidates(manager: Any, browser: Any, tmp_path: Path) -> None:
+    """Mode guided on the page: the scanned cloud, the candidates (blue), the guiding one (red)."""
+    session = manager.create(scene="romans_cell", clock="realtime", mode="guided")
+    assert wait_until(lambda: session.perception_state.status == "ready", 120.0), session.perception_state
+    per = session.perception_state
+    assert len(per.grasp_p) >= 4 and len(per.points) > 1000
+    ui = ConsoleUI(session, port=free_port())
+    ui.start()
+    page = open_page(browser, ui.url)
+    try:
+        page.wait_for_selector(".sim-time", timeout=30_000)
+        assert wait_until(lambda: "candidates" in status(page, "scan"), 10.0), status(page, "scan")
+        page.get_by_role("button", name="Take control").click()
+        assert wait_until(lambda: status(page, "control") == "you", 5.0)
+        # bring the gripper 2 cm above the cube's best candidate: it starts guiding
+        i = max((k for k, o in enumerate(per.grasp_object) if o == "wooden_cube"), key=lambda k: per.scores[k])
+        target = per.grasp_p[i] - 0.02 * per.grasp_R[i][:, 2]
+        cid = next(iter(ui._tabs.values())).cid
+        from control.rotations import matrix_to_quat
+
+        q = tuple(float(v) for v in matrix_to_quat(per.grasp_R[i]))
+        start = np.array(session.snapshot().hand.position)
+        for k in range(1, 31):
+            p = start + (target - start) * k / 30
+            session.handle(cid, P.HandPose(type="hand_pose", position=tuple(p), wxyz=q))
+            time.sleep(0.05)
+        assert wait_until(lambda: session.snapshot().guide_index is not None, 10.0)
+        assert wait_until(lambda: "guiding" in status(page, "scan"), 10.0), status(page, "scan")
+        close_notifications(page)
+        settle(page, 2.5)
+        shot = Path(os.environ.get("CONSOLE_SCREENSHOT_GUIDED") or str(tmp_path / "guided.png"))
+        page.screenshot(path=str(shot))
+        # hide the candidates and the cloud from the page: the picture must change where they were
+        for label in ("Show candidates", "Show point cloud"):
+            page.get_by_role("checkbox", name=label).click()
+        assert wait_until(lambda: ui._shared is not None and not ui._shared.grasps.visible, 5.0)
+        settle(page, 2.0)
+        bare = tmp_path / "guided_hidden.png"
+        page.screenshot(path=str(bare))
+        box = page.locator("canvas").first.bounding_box()
+        changed = _changed_pixels(shot, bare, box)
+        print(f"\npixels changed by hiding candidates and cloud: {changed}")
+        assert changed > 2000, "hiding the candidates and the cloud changed (almost) nothing on the page"
+    finally:
+        page.close()
+        ui.stop()
+        manager.delete(session.id)
