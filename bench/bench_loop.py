@@ -1,8 +1,9 @@
-"""Loop benchmarks for mode ``teleop`` (issue 2 targets). Prints its figures; asserts nothing.
+"""Loop benchmarks (issues 2-4 targets). Prints its figures; asserts nothing.
 
     python bench/bench_loop.py               # everything, realtime soak of 60 s, memory after it
     python bench/bench_loop.py --soak-s 600  # the 10-minute memory-growth run
     python bench/bench_loop.py --only fast,rtt
+    python bench/bench_loop.py --only fast --modes teleop,guided,fixed   # mode cost ratios
 
 Figures:
 - ``fast``: ticks per second of a fast-clock session (the loop thread alone), median of 5 runs
@@ -45,24 +46,53 @@ def hand_at(t: float) -> list[float]:
     return [0.5 + 0.08 * math.sin(t), 0.08 * math.cos(0.7 * t), 0.45 + 0.05 * math.sin(1.3 * t)]
 
 
-def bench_fast(manager: SessionManager) -> None:
-    s = manager.create(clock="fast")
+NEAR = False  # --near: the hand at a grasp candidate, the guidance evaluated every tick
+
+
+def hand_near(s: object, r: int) -> list[float]:
+    """A point 3 cm above a grasp candidate (inside d_max: every tick evaluates eq. 11-18)."""
+    per = s.perception_state  # type: ignore[attr-defined]
+    if not len(per.grasp_p):
+        return hand_at(r)
+    i = r % len(per.grasp_p)
+    return (per.grasp_p[i] - 0.03 * per.grasp_R[i][:, 2]).tolist()
+
+
+def _fast_run(manager: SessionManager, mode: str, seconds: float, r: int) -> tuple[float, float]:
+    """One fast-clock run: (ticks per second, median tick compute time in s)."""
+    s = manager.create(clock="fast", mode=mode)
     cid = s.connect()
     s.handle(cid, P.TakeControl(type="take_control"))
-    rates = []
-    for r in range(6):
-        s.handle(cid, P.HandPose(type="hand_pose", position=hand_at(r), wxyz=DOWN))
-        t0, n0 = time.perf_counter(), s.snapshot().tick
-        time.sleep(3.0)
-        t1, n1 = time.perf_counter(), s.snapshot().tick
-        if r:  # the first run warms up
-            rates.append((n1 - n0) / (t1 - t0))
-    h = s.snapshot().health
+    s.handle(cid, P.HandPose(type="hand_pose", position=hand_near(s, r) if NEAR else hand_at(r), wxyz=DOWN))
+    time.sleep(0.5)  # warm up
+    t0, n0 = time.perf_counter(), s.snapshot().tick
+    time.sleep(seconds)
+    t1, n1 = time.perf_counter(), s.snapshot().tick
+    p50 = s.snapshot().health.tick_p50_s
     manager.delete(s.id)
-    print(
-        f"fast: ticks/s median {statistics.median(rates):,.0f} (runs: {', '.join(f'{x:,.0f}' for x in rates)}); "
-        f"tick compute p50 {h.tick_p50_s * 1e6:.0f} µs p99 {h.tick_p99_s * 1e6:.0f} µs"
-    )
+    return (n1 - n0) / (t1 - t0), p50
+
+
+def bench_fast(manager: SessionManager, modes: list[str], runs: int = 5, seconds: float = 2.0) -> dict[str, float]:
+    """Ticks/s per mode, the modes interleaved run by run so that load changes hit them alike."""
+    rates: dict[str, list[float]] = {m: [] for m in modes}
+    p50s: dict[str, list[float]] = {m: [] for m in modes}
+    for m in modes:  # the first scan of a guided/fixed session is not part of the figure
+        manager.delete(manager.create(clock="lockstep", mode=m).id)
+    for r in range(runs):
+        for m in modes:
+            rate, p50 = _fast_run(manager, m, seconds, r)
+            rates[m].append(rate)
+            p50s[m].append(p50)
+    out = {}
+    for m in modes:
+        med = statistics.median(rates[m])
+        out[m] = med
+        print(
+            f"fast [{m}]: ticks/s median {med:,.0f} (runs: {', '.join(f'{x:,.0f}' for x in rates[m])}); "
+            f"tick compute p50 median {statistics.median(p50s[m]) * 1e6:.0f} µs"
+        )
+    return out
 
 
 def bench_rtt(url: str) -> None:
@@ -148,7 +178,11 @@ def main() -> None:
     ap.add_argument("--soak-s", type=float, default=60.0)
     ap.add_argument("--only", default="fast,rtt,realtime")
     ap.add_argument("--no-page", action="store_true", help="realtime run without the browser page")
+    ap.add_argument("--modes", default="teleop", help="modes of the fast run, e.g. teleop,guided,fixed")
+    ap.add_argument("--near", action="store_true", help="fast runs with the hand 3 cm from a grasp candidate")
     args = ap.parse_args()
+    global NEAR
+    NEAR = args.near
     which = set(args.only.split(","))
     configure_interpreter()
     with tempfile.TemporaryDirectory() as tmp:
@@ -156,7 +190,12 @@ def main() -> None:
         with serve_in_thread(manager) as url:
             print(f"RSS with the API server up: {psutil.Process().memory_info().rss / 2**20:.0f} MB")
             if "fast" in which:
-                bench_fast(manager)
+                rates = bench_fast(manager, args.modes.split(","))
+                base = rates.get("teleop")
+                if base:
+                    for m, r in rates.items():
+                        if m != "teleop":
+                            print(f"fast [{m}] / [teleop]: {r / base:.2f} (targets: guided ≥ 0.80, integral ≥ 0.25)")
             if "rtt" in which:
                 bench_rtt(url)
             if "realtime" in which:

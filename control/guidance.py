@@ -317,6 +317,19 @@ def guidance_wrench(
     _finite("R_s", Rs)
     _finite("P", Pa)
     _finite("R", Ra)
+    return guidance_wrench_trusted(params, ps, Rs, Pa, Ra)
+
+
+def guidance_wrench_trusted(
+    params: GuidanceParams, ps: FloatArray, Rs: FloatArray, Pa: FloatArray, Ra: FloatArray
+) -> GuidanceResult:
+    """:func:`guidance_wrench` without the input checks, for a 1 kHz loop.
+
+    The caller guarantees float64 arrays of shapes (3,), (3, 3), (N, 3), (N, 3, 3), finite
+    (the console validates the candidates once when they are detected and the gripper pose comes
+    from the kinematics). Same result as :func:`guidance_wrench`.
+    """
+    n = Pa.shape[0]
     if n == 0:
         empty = np.zeros(0)
         return GuidanceResult(np.zeros(6), -1, empty, empty, empty.copy(), np.zeros((0, 6)), empty.copy())

@@ -15,7 +15,8 @@ The guidance is computed at the gripper pose the coupling commands (eq. 3,
 the 800 N/m slope of eq. 11 inside d0, made a 5 Hz limit cycle at the default B = 20 N·s/m
 (docs/conventions.md). The guidance is off while the master is decoupled (clutch, e-stop,
 watchdog, nobody in control): the slave does not follow the handle then, so a pull toward a
-grasp would only drag the handle away.
+grasp would only drag the handle away. ``guide_index`` is the closest candidate of eq. 17 while
+some candidate is within ``d_max`` (so that it exerts a pull), else None.
 """
 
 from __future__ import annotations
@@ -60,13 +61,33 @@ class GuidedMode(TeleopMode):
         self.guidance_params = replace(self.guidance_params, **changes)
 
     def update(self, inp: TickInput) -> ModeOutput:
-        out = super().update(inp)
-        if inp.decoupled or len(inp.grasp_p) == 0:
-            return replace(out, tau_g=np.zeros(6), guide_index=None)
-        p_x, R_x = inp.p_s, inp.R_s
-        if self.guide_on == "command" and self.anchor is not None:
-            p_x, R_x = coupling.desired_slave_pose(self.coupling_params, self.anchor, inp.p_m, inp.R_m)
-        g = guidance.guidance_wrench(self.guidance_params, p_x, R_x, inp.grasp_p, inp.grasp_R)
-        tau_g = np.asarray(g.tau_g, dtype=float)
-        closest = int(g.closest)
-        return replace(out, tau=out.tau + tau_g, tau_g=tau_g, guide_index=closest if closest >= 0 else None)
+        v_s, tau, tau_c, ev, vib = self._parts(inp)
+        tau_g = _ZERO6
+        guide: int | None = None
+        if not inp.decoupled and len(inp.grasp_p):
+            p_x, R_x = inp.p_s, inp.R_s
+            if self.guide_on == "command" and self.anchor is not None:
+                p_x, R_x = coupling.desired_slave_pose(self.coupling_params, self.anchor, inp.p_m, inp.R_m)
+            # Every τ_i is zero beyond d_max (eq. 11, 13): skip the full evaluation then (exact).
+            diff = inp.grasp_p - p_x
+            d2_min = float(np.einsum("ij,ij->i", diff, diff).min())
+            if d2_min < self.guidance_params.dmax_m**2:
+                g = guidance.guidance_wrench_trusted(self.guidance_params, p_x, R_x, inp.grasp_p, inp.grasp_R)
+                tau_g = g.tau_g
+                tau = tau + tau_g
+                guide = g.closest if g.closest >= 0 else None
+        return ModeOutput(
+            v_s=v_s,
+            tau=tau,
+            tau_c=tau_c,
+            H=float(ev.H),
+            H_terms=dict(ev.H_terms),
+            vibration=vib,
+            dH_dq=ev.dH_dq,
+            tau_g=tau_g,
+            guide_index=guide,
+        )
+
+
+_ZERO6 = np.zeros(6)
+_ZERO6.setflags(write=False)

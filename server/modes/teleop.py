@@ -64,6 +64,13 @@ class TeleopMode(Mode):
         self._was_decoupled = inp.decoupled
 
     def update(self, inp: TickInput) -> ModeOutput:
+        v_s, tau, tau_c, ev, vib = self._parts(inp)
+        return ModeOutput(
+            v_s=v_s, tau=tau, tau_c=tau_c, H=float(ev.H), H_terms=dict(ev.H_terms), vibration=vib, dH_dq=ev.dH_dq
+        )
+
+    def _parts(self, inp: TickInput) -> tuple[Any, Any, Any, Any, Any]:
+        """(v_s, τ = τ_c − B v_m, τ_c, the constraint evaluation, vibration levels)."""
         ev = constraints.constraint_cost(
             self.constraint_params, inp.pin_model, inp.pin_data, inp.q, inp.frame_id, kinematics_ready=True, J=inp.J
         )
@@ -78,6 +85,4 @@ class TeleopMode(Mode):
                 self.anchor = coupling.anchor(inp.p_m, inp.R_m, inp.p_s, inp.R_s)
             v_s = coupling.slave_twist(self.coupling_params, self.anchor, inp.p_m, inp.R_m, inp.v_m, inp.p_s, inp.R_s)
         self._was_decoupled = inp.decoupled
-        return ModeOutput(
-            v_s=v_s, tau=tau, tau_c=tau_c, H=float(ev.H), H_terms=dict(ev.H_terms), vibration=vib, dH_dq=ev.dH_dq
-        )
+        return v_s, tau, tau_c, ev, vib

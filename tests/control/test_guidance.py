@@ -481,3 +481,20 @@ def test_many_candidates_match_a_loop() -> None:
         np.testing.assert_allclose(res.tau_i[i], single.tau_g, atol=1e-15)
         rv = log_so3(R_S.T @ R[i])
         assert res.theta[i] == pytest.approx(np.linalg.norm(rv), abs=1e-12)
+
+
+def test_trusted_entry_gives_the_same_result() -> None:
+    from control.guidance import guidance_wrench_trusted
+
+    rng = np.random.default_rng(11)
+    from control.rotations import exp_so3
+
+    P = rng.normal(scale=0.03, size=(7, 3))
+    R = np.array([exp_so3(rng.normal(scale=0.5, size=3)) for _ in range(7)])
+    p_s, R_s = rng.normal(scale=0.02, size=3), exp_so3(rng.normal(scale=0.3, size=3))
+    for variant in ("paper", "continuous"):
+        params = GuidanceParams(variant=variant)
+        a = guidance_wrench(params, p_s, R_s, P, R)
+        b = guidance_wrench_trusted(params, p_s, R_s, P, R)
+        np.testing.assert_array_equal(a.tau_g, b.tau_g)
+        assert a.closest == b.closest
