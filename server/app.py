@@ -257,6 +257,7 @@ class _Connection:
         snap0 = session.snapshot()
         self._trial_seq = snap0.trial_seq
         self._grasps_seq = snap0.perception.seq if snap0.perception is not None else 0
+        self._plan_key: str | None = None
 
     # --- sending ---------------------------------------------------------------------
 
@@ -296,10 +297,14 @@ class _Connection:
             await self.send(per.grasps_message())
 
     async def check_trial(self, snap: Snapshot) -> None:
-        """Send ``grasps`` if the candidates changed and ``trial`` if a trial ended."""
+        """Send ``grasps`` / ``plan`` if they changed and ``trial`` if a trial ended."""
         per = snap.perception
         if per is not None and per.seq != self._grasps_seq:
             await self.send_grasps(snap)
+        plan = snap.plan
+        if plan is not None and plan.get("key") != self._plan_key:
+            self._plan_key = plan.get("key")
+            await self.send(plan)
         if snap.trial_seq != self._trial_seq:
             self._trial_seq = snap.trial_seq
             await self.send({"type": "trial", "summary": snap.trial_summary or {}})

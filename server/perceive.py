@@ -220,8 +220,8 @@ class PerceptionRunner:
             self.state = replace(self.state, seq=self._seq, **kw)
 
     def _work(self, data: mujoco.MjData, present: tuple[str, ...], gen: int) -> None:
-        from perception import grasps as G
-        from perception import scan as S
+        import perception.grasps as G
+        import perception.scan as S
 
         t0 = time.perf_counter()
         self._publish(gen, status="scanning", progress=0.0, message="scanning the cell")

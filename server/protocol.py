@@ -272,6 +272,12 @@ class Tune(ClientModel):
     )
 
 
+class PlanReset(ClientModel):
+    """Mode integral: plan a new approach trajectory from the gripper's pose (seed 000 §III)."""
+
+    type: Literal["plan_reset"] = "plan_reset"
+
+
 class Scan(ClientModel):
     """Scan the cell again and recompute the grasp candidates (``grasps`` follows)."""
 
@@ -326,6 +332,7 @@ ClientMessage = Annotated[
         | SelectObject
         | Tune
         | Scan
+        | PlanReset
         | TrialStart
         | TrialStop
         | Subscribe
@@ -348,6 +355,7 @@ CLIENT_MESSAGES: tuple[type[ClientModel], ...] = (
     SelectObject,
     Tune,
     Scan,
+    PlanReset,
     TrialStart,
     TrialStop,
     Subscribe,
@@ -367,6 +375,7 @@ ACKED_TYPES: frozenset[str] = frozenset(
         "select_object",
         "tune",
         "scan",
+        "plan_reset",
         "trial_start",
         "trial_stop",
         "subscribe",
@@ -671,6 +680,13 @@ class State(ServerModel):
     guide_index: int | None = Field(description="index in grasps.candidates of the guiding (closest) candidate")
     selected_object: str | None = Field(description="mode fixed: the object the approach axis points at")
     perception: WirePerception
+    camera: dict[str, Any] | None = Field(
+        description="camera arm (seed 000 §III-E): target object, both in the image margin, visible at the last refresh"
+    )
+    mode_state: dict[str, Any] = Field(
+        description="mode-specific values: fixed: lambda (4,), alignment_rad, distance_m; integral: lambda (3,), "
+        "lambda_u, f (3,), u, plan_seq"
+    )
 
 
 class WireGrasp(ServerModel):
@@ -693,6 +709,22 @@ class Grasps(ServerModel):
     objects: dict[str, tuple[float, float, float]] = Field(
         description="object centres estimated from the point cloud (what mode fixed points at), m, W"
     )
+
+
+class Plan(ServerModel):
+    """Mode integral: the planned approach trajectory (seed 000 Fig. 6), sent when it changes."""
+
+    model_config = ConfigDict(extra="allow")
+    type: Literal["plan"] = "plan"
+    key: str = Field(description="plan id and correction number; changes with every new plan or correction")
+    evaluated: bool = Field(description="the corrector has run on this plan (else H is zeros)")
+    u: float = Field(description="current trajectory parameter u in [0, 1]")
+    samples: dict[str, list[list[float]]] = Field(description="positions (S, 3) m and wxyz (S, 4) of u in [u, 1]")
+    H: list[float] = Field(description="cost H = H_JL + H_S at each sample (seed 000 eq. 18)")
+    H_terms: dict[str, list[float]] = Field(description="joint_limits and singularity per sample")
+    control_points: dict[str, list[list[float]]] = Field(description="positions (n, 3) and wxyz (n, 4)")
+    initial: list[list[float]] = Field(description="the initial plan's positions (S, 3)")
+    final_pose: WirePose = Field(description="the pre-grasp pose at u = 1")
 
 
 class TrialSummary(ServerModel):
@@ -728,6 +760,7 @@ class Ack(ServerModel):
         "select_object",
         "tune",
         "scan",
+        "plan_reset",
         "trial_start",
         "trial_stop",
         "subscribe",
@@ -751,10 +784,10 @@ class Hello(ServerModel):
 
 
 ServerMessage = Annotated[
-    Hello | State | Grasps | TrialSummary | Error | Pong | Ack,
+    Hello | State | Grasps | Plan | TrialSummary | Error | Pong | Ack,
     Field(discriminator="type"),
 ]
-SERVER_MESSAGES: tuple[type[ServerModel], ...] = (Hello, State, Grasps, TrialSummary, Error, Pong, Ack)
+SERVER_MESSAGES: tuple[type[ServerModel], ...] = (Hello, State, Grasps, Plan, TrialSummary, Error, Pong, Ack)
 
 
 def export_json_schema() -> dict[str, Any]:

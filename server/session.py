@@ -32,6 +32,7 @@ import numpy as np
 import scenes
 from control import dls, master
 from control.rotations import matrix_to_quat, quat_to_matrix
+from server import camera_arm as camera_arm_mod
 from server import protocol as P
 from server import tuning as tuning_mod
 from server.errors import (
@@ -69,6 +70,7 @@ MOTION = (
     P.SelectObject,
     P.Tune,
     P.Scan,
+    P.PlanReset,
     P.TrialStart,
     P.TrialStop,
 )
@@ -188,9 +190,11 @@ class Session:
         self.tuning: tuning_mod.Tuning = tuning_mod.defaults()
         self._tuning_projected = dict(self.tuning)
         self.perception = PerceptionRunner(scene)
+        self.camera_arm = camera_arm_mod.CameraArm(scene, seed=self.seed)
         self._scan_wanted = bool(scan)
         self.selected_object: str | None = None
         self._mode_name = mode
+        self._plan_cache: tuple[Any, dict[str, Any]] | None = None
         self._reset_state(self.seed)
 
     # ------------------------------------------------------------------ lifecycle
@@ -275,6 +279,8 @@ class Session:
                 self._check_objects(msg.objects)
             if isinstance(msg, P.SelectObject) and msg.object not in self.present:
                 raise UnknownObject(f"unknown object {msg.object!r}; objects on the table: {', '.join(self.present)}")
+            if isinstance(msg, P.PlanReset) and not hasattr(self.mode, "plan_reset"):
+                raise BadMessage(f"plan_reset needs mode integral; the mode is {self._mode_name!r}")
             if isinstance(msg, P.Tune):
                 # against the tuning as it will be once the queued tunes are applied
                 self._tuning_projected = tuning_mod.validate(self._tuning_projected, dict(msg.params))
@@ -352,6 +358,7 @@ class Session:
         self.sim.reset(seed, self.present)
         self.seed = seed
         self.perception.clear()
+        self.camera_arm.reset(self.sim.data)
         if self.selected_object not in self.present:
             self.selected_object = None
         p_s, R_s = self.sim.tcp_pose()
@@ -367,7 +374,7 @@ class Session:
         self.trial: Trial | None = None
         self.mode: Mode = MODES[self._mode_name](self.scene)
         self.mode.tune(self.tuning)
-        if self._mode_name == "fixed" and self.selected_object is None:
+        if self._mode_name in ("fixed", "integral") and self.selected_object is None:
             self.selected_object = self._nearest_object()
         self._ensure_perception()
         self._inp = self._tick_input(decoupled=True)
@@ -383,7 +390,10 @@ class Session:
         ms = self.master_state
         per = self.perception.state
         target = None
-        if self.selected_object is not None:
+        if self.selected_object is not None and self._mode_name == "integral":
+            # seed 000 §IV: the planner works with the camera arm's estimates (30 Hz, noisy)
+            target = self.camera_arm.estimate(self.selected_object)
+        if self.selected_object is not None and target is None:
             target = per.object_centres.get(self.selected_object)
             if target is None:  # not seen by the scan (yet): the object's pose as shown on the page
                 o = self.scene.object(self.selected_object)
@@ -429,7 +439,7 @@ class Session:
                 self.mode = MODES[msg.mode](self.scene)
                 self.mode.tune(self.tuning)
                 self._ensure_perception()
-                if msg.mode == "fixed" and self.selected_object is None:
+                if msg.mode in ("fixed", "integral") and self.selected_object is None:
                     self.selected_object = self._nearest_object()
                 self.mode.reset(self._tick_input(decoupled=True))
         elif isinstance(msg, P.Reset):
@@ -448,6 +458,10 @@ class Session:
                 logger.exception("tune rejected at apply time")
                 return
             self.mode.tune(self.tuning)
+        elif isinstance(msg, P.PlanReset):
+            plan_reset = getattr(self.mode, "plan_reset", None)
+            if plan_reset is not None:
+                plan_reset(self._tick_input(decoupled=True))
         elif isinstance(msg, P.Scan):
             self._scan_wanted = True
             self.perception.clear()
@@ -500,6 +514,10 @@ class Session:
             sim.set_joint_target(sim.q_des + qdot * DT)
         sim.step()
         self.tick += 1
+        if self.tick % camera_arm_mod.EVERY_N_TICKS == 0:
+            target = self.selected_object or self._nearest_object()
+            prior = camera_arm_mod.tcp_prior(sim.arm.model, sim.pin_data, sim.arm.tcp_frame_id)
+            self.camera_arm.update(sim.t, sim.data, target, prior, DT * camera_arm_mod.EVERY_N_TICKS)
         if self.tick % PERCEPTION_CHECK_TICKS == 0 and self.perception.state.grasp_object:
             self.perception.drop_moved({n: sim.data.xpos[self.scene.object(n).body_id] for n in self.present})
         # 4) record
@@ -606,7 +624,14 @@ class Session:
             geom_xpos=frozen_array(geom_xpos),
             geom_wxyz=frozen_array(geom_wxyz),
             objects=objects,
-            extras={"tau_h": self.tau_h.tolist(), "overruns": self.meter.overruns},
+            extras={
+                "tau_h": self.tau_h.tolist(),
+                "overruns": self.meter.overruns,
+                "camera": self.camera_arm.status(),
+                "mode": self._out.extras,
+            },
+            qpos=frozen_array(sim.data.qpos),
+            plan=self._plan_message(),
             trial_seq=self._trial_seq,
             trial_summary=self._trial_summary,
             tau_g=frozen_array(out.tau_g if out.tau_g is not None else np.zeros(6)),
@@ -614,6 +639,19 @@ class Session:
             selected_object=self.selected_object,
             perception=self.perception.state,
         )
+
+    def _plan_message(self) -> dict[str, Any] | None:
+        """Mode integral's ``plan`` message, rebuilt only when the plan or its correction changed."""
+        ex = self._out.extras
+        if "plan_id" not in ex or not hasattr(self.mode, "plan_message"):
+            self._plan_cache = None
+            return None
+        key = (ex["plan_id"], ex.get("plan_seq"))
+        if self._plan_cache is None or self._plan_cache[0] != key:
+            msg = self.mode.plan_message()
+            msg["key"] = f"{key[0]}:{key[1]}"
+            self._plan_cache = (key, msg)
+        return self._plan_cache[1]
 
     def summary(self) -> dict[str, Any]:
         snap = self._snapshot

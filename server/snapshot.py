@@ -116,6 +116,8 @@ class Snapshot:
     selected_object: str | None = None  # mode fixed: the object pointed at
     # The session's perception (cloud, candidates); a sender sends ``grasps`` when its seq changed.
     perception: Any = field(default=None, repr=False)
+    qpos: FloatArray | None = field(default=None, repr=False)  # the whole MuJoCo qpos (camera image)
+    plan: dict[str, Any] | None = field(default=None, repr=False)  # mode integral's plan message
 
     def state_message(self, client_id: str | None = None) -> dict[str, Any]:
         """The wire ``state`` message (docs/protocol.md); ``controller`` is from ``client_id``'s view."""
@@ -146,6 +148,8 @@ class Snapshot:
             "tau_g": self.tau_g.tolist(),
             "guide_index": self.guide_index,
             "selected_object": self.selected_object,
+            "camera": self.extras.get("camera"),
+            "mode_state": self.extras.get("mode") or {},
             "perception": self.perception.wire_status()
             if self.perception is not None
             else {"status": "none", "progress": 0.0, "message": "", "seq": 0},

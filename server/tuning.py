@@ -85,6 +85,12 @@ TUNABLES: dict[str, Tunable] = {
         Tunable("B_rot_Nms_per_rad", 0.2, 0.0, 5.0, unit="N·m·s/rad", doc="rotational damping B (eq. 2)"),
         # seed 001 §4.3.1.2, eq. 23 (mode fixed)
         Tunable("k_sf_per_s", 2.0, 0.0, 20.0, unit="1/s", doc="gain k of the SF primary task (eq. 23)"),
+        # seed 000 (mode integral)
+        Tunable("integral_k_tau_N", 100.0, 0.0, 1000.0, unit="N per (m/s)", doc="integral cue gain K_τ (eq. 16)"),
+        Tunable("integral_k_u_per_s", 0.3, 0.01, 2.0, unit="1/s per rad", doc="u̇ = k_u λ_u (motion along the plan)"),
+        Tunable("integral_K_lambda_per_s", 1.0, 0.05, 10.0, unit="1/s", doc="λ1,2 = K_λ y_M (eq. 14)"),
+        Tunable("integral_pregrasp_distance_m", 0.15, 0.05, 0.4, unit="m", doc="distance of the final pre-grasp pose"),
+        Tunable("integral_q_th_rad", 0.349, 0.05, 0.8, unit="rad", doc="joint-limit threshold q_th of H_JL (§IV)"),
     )
 }
 

@@ -60,6 +60,8 @@ FORCE_SCALE_M_PER_N = 0.01  # arrow length per newton of force, m/N
 FORCE_MIN_N = 0.05  # forces below this are not drawn, N
 PING_PERIOD_S = 0.1  # keep-alive period while a tab holds control (watchdog: 200 ms)
 SLOW_PERIOD_S = 0.1  # status text, plots: ~10 Hz
+CAMERA_PERIOD_S = 0.1  # the camera arm's image: 10 Hz
+CAMERA_SIZE = (320, 240)
 POSE_EPS = 1e-6  # pose change below which a node is not re-sent (m, quaternion units)
 TOKEN_KEY = "haptic_console_token"
 PANEL_WIDTH_PX = 340
@@ -397,6 +399,10 @@ class ConsoleUI:
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
         self._frame_s: deque[float] = deque(maxlen=600)
+        self._camera: Any = None  # perception.camera.CameraImageSource, made in the update thread
+        self._camera_failed = False
+        self._camera_t = 0.0
+        self.camera_frames = 0
 
     # ----------------------------------------------------------------------- lifecycle
 
@@ -453,6 +459,9 @@ class ConsoleUI:
             self._server.stop()
             self._server = None
         self._shared = None
+        if self._camera is not None:
+            self._safe(self._camera.close)
+            self._camera = None
 
     def frame_stats(self) -> dict[str, float]:
         """Compute time of the recent update frames: mean and p99 in ms, and the frame count."""
@@ -753,6 +762,11 @@ class ConsoleUI:
                     legend=viser.uplot.Legend(show=True),
                     aspect=2.2,
                 )
+        with cues.add_tab("Camera", icon=viser.Icon.CAMERA):
+            h["camera"] = gui.add_image(
+                np.zeros((CAMERA_SIZE[1], CAMERA_SIZE[0], 3), np.uint8), label="camera arm (a2_camera)", format="jpeg"
+            )
+            h["camera_info"] = gui.add_html("<div style='font-size:0.8em'>camera: starting…</div>")
         cues.dock_left()
         cues.set_width(PANEL_WIDTH_PX)
 
@@ -1077,6 +1091,7 @@ class ConsoleUI:
         if self._shared is not None:
             with server.atomic():
                 self._shared.update(snap, hand)
+        image = self._camera_image(snap, bool(tabs))
         live = server.get_clients()
         for tab in tabs:
             if tab.client.client_id not in live:  # closed, its disconnect callback not yet run
@@ -1087,6 +1102,32 @@ class ConsoleUI:
                 self._refresh_fast(tab, snap)
                 if slow:
                     self._refresh_slow(tab, snap)
+                if image is not None and "camera" in tab.h:
+                    tab.h["camera"].image = image
+                    cam = snap.extras.get("camera") or {}
+                    tab.h["camera_info"].content = (
+                        f"<div style='font-size:0.8em'>{self._camera.backend} · target {cam.get('target')} · "
+                        f"{'both in view' if cam.get('in_view') else 'recentring'}</div>"
+                    )
+
+    def _camera_image(self, snap: Any, wanted: bool) -> Any:
+        """Arm 2's camera image at 10 Hz (MuJoCo EGL, or the projected drawing without GL)."""
+        now = time.monotonic()
+        if not wanted or self._camera_failed or snap.qpos is None or now - self._camera_t < CAMERA_PERIOD_S:
+            return None
+        self._camera_t = now
+        try:
+            if self._camera is None:
+                from perception.camera import CameraImageSource
+
+                self._camera = CameraImageSource(self._session.scene, *CAMERA_SIZE)
+            img = self._camera.render_qpos(np.asarray(snap.qpos))
+        except Exception:  # noqa: BLE001 - no camera image is no reason to stop the page
+            log.exception("webui: camera image unavailable")
+            self._camera_failed = True
+            return None
+        self.camera_frames += 1
+        return img
 
     def _ping_loop(self) -> None:
         while not self._stop.wait(PING_PERIOD_S / 2):

@@ -9,9 +9,20 @@ from __future__ import annotations
 from server.modes.base import Mode, ModeOutput, TickInput
 from server.modes.fixed import FixedMode
 from server.modes.guided import GuidedMode
+from server.modes.integral import IntegralMode
 from server.modes.teleop import TeleopMode
 
-MODES: dict[str, type[Mode]] = {m.name: m for m in (TeleopMode, FixedMode, GuidedMode)}
+MODES: dict[str, type[Mode]] = {m.name: m for m in (TeleopMode, FixedMode, GuidedMode, IntegralMode)}
 MODE_NAMES: tuple[str, ...] = tuple(MODES)
 
-__all__ = ["MODES", "MODE_NAMES", "Mode", "ModeOutput", "TickInput", "TeleopMode", "FixedMode", "GuidedMode"]
+__all__ = [
+    "MODES",
+    "MODE_NAMES",
+    "Mode",
+    "ModeOutput",
+    "TickInput",
+    "TeleopMode",
+    "FixedMode",
+    "GuidedMode",
+    "IntegralMode",
+]

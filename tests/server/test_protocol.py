@@ -25,6 +25,7 @@ from server.protocol import (
     Mode,
     Ping,
     ReleaseControl,
+    PlanReset,
     Reset,
     Scan,
     SelectObject,
@@ -78,6 +79,7 @@ GOOD = [
     ({"type": "select_object", "object": "wooden_cube"}, SelectObject),
     ({"type": "tune", "params": {"rho_p_N": 3, "guidance_variant": "continuous", "guidance_fade": False}}, Tune),
     ({"type": "scan"}, Scan),
+    ({"type": "plan_reset"}, PlanReset),
 ]
 
 

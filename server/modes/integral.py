@@ -1,0 +1,460 @@
+"""Mode ``integral``: planning-based shared control with integral haptic cues (seed 000, §III-IV).
+
+The gripper follows a planned trajectory (``control.integral``: B-spline positions, quaternion
+spline orientations) from its pose when the mode starts to a pre-grasp pose at
+``pregrasp_distance_m`` from the selected object (``inp.target_p``; with no object selected, the
+plan aims at a point 20 cm ahead of the gripper along its approach axis, and
+``extras["target"] == "ahead"``). The operator reshapes the part of the trajectory not yet
+travelled and moves along it; an autonomous corrector (100 Hz, :meth:`IntegralMode.slow_update`)
+bends the future trajectory away from joint limits and singularities, and the operator feels
+the corrections as integral cues rendered through PSPM.
+
+Master axes (seed 000 §IV: three DoF for λ, one for λ_u, two blocked)
+----------------------------------------------------------------------
+``y_M = p_m − p_rest`` (m, world; ``p_rest`` = the handle position at :meth:`reset`) and
+``θ = log(R_m R_restᵀ)`` (rad, world):
+
+- ``λ = K_λ dz(y_M)`` (eq. 14): handle along world **x** → ``λ₁`` (orbit of the free control
+  points over the sphere about the object, ``m₁``: toward +x for a gripper above the object),
+  **y** → ``λ₂`` (orbit ``m₂``, toward +y from above), **z** → ``λ₃`` (roll about the line of sight
+  ``m₃``); ``dz`` a 5 mm dead zone. Units: λ₁, λ₂ m/s, λ₃ rad/s.
+- rotation of the handle about world **z** (``θ_z``) → ``λ_u = dz(θ_z)`` (0.05 rad dead zone),
+  ``u̇ = k_u λ_u``: turn counter-clockwise (seen from above) to move forward along the
+  trajectory, clockwise to move back.
+- rotation about world **x** and **y**: blocked by a stiff spring-damper toward the rest
+  orientation (12 N·m/rad, 0.6 N·m·s/rad, as in mode ``fixed``).
+
+Feedback on the master (N, N·m, world)::
+
+    τ[:3] = K_M (ψ̄ − y_M) − B_M ẏ_M − B_lin ṗ_m        PSPM spring carrying the cue f (eq. 15-17)
+    τ[3:] = −K_b P_xy θ − B_b P_xy ω_m − K_u θ_z e_z − B_u ω_z e_z − B_rot ω_m
+
+``ψ̄`` is the PSPM-modulated set position of ``ψ_d = K_M⁻¹ f`` (``control.pspm.pspm_update`` every
+tick), ``f`` the latest corrector's cue (0 while decoupled). ``tau_c`` reports the rendered cue
+part ``[K_M ψ̄; 0]``. No vibration (seed 000 has none).
+
+Slave: ``v_s = [γ'(u) u̇ + k_p (γ(u) − p_s); Ω(u) u̇ + k_r log(R(η(u)) R_sᵀ)]`` (feed-forward along the
+trajectory plus a proportional pose error). Only control points after the current knot span ever
+move, so ``γ(u)``, ``η(u)`` never jump. While decoupled: ``λ = 0``, ``λ_u = 0``, ``v_s = 0``.
+
+Threads: the tick (:meth:`update`) owns the trajectory (an immutable ``control.integral.Trajectory``
+replaced every tick); :meth:`slow_update` reads it, runs ``control.integral.corrector_step`` and
+swaps in an immutable ``CorrectorResult`` (dropped if the plan changed meanwhile). The tick
+integrates the result's control-point velocities ``Π`` (zero-order hold) together with the
+human's (eq. 3-5) and never waits for the corrector.
+
+Tunables read by :meth:`IntegralMode.tune` (others are ignored): ``B_lin_Ns_per_m``,
+``B_rot_Nms_per_rad`` (shared), ``integral_k_tau_N`` (cue gain k_τ), ``integral_k_u_per_s``,
+``integral_k_A_pos_m2_per_s``, ``integral_k_A_rot_rad2_per_s``, ``integral_K_lambda_per_s`` (K_λ
+of λ₁, λ₂), ``integral_K_roll_rad_per_s_per_m`` (K_λ of λ₃), ``integral_pregrasp_distance_m`` (next
+plan), ``integral_q_th_rad``, ``integral_k_JL_per_rad2``, ``integral_eps_m3``, ``integral_k_S_m3``.
+An out-of-range value keeps the previous one (listed in ``tune_errors``).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from control import constraints, integral, pspm
+from control.errors import ParameterError
+from control.rotations import log_so3, quat_to_matrix
+from scenes import Scene
+from server.modes.base import Mode, ModeOutput, TickInput
+
+
+@dataclass(frozen=True)
+class IntegralModeParams:
+    """Master mapping, device springs and slave tracking of mode ``integral`` (units in the names).
+
+    ``K_lambda`` (3,) > 0: ``λ = K_λ y_M`` (1/s, 1/s, rad/(s·m)); ``dead_zone_m`` ≥ 0;
+    ``lambda_u_dead_zone_rad`` ≥ 0; ``K_u_Nm_per_rad``, ``B_u_Nms_per_rad`` ≥ 0: centring spring
+    of the λ_u axis; ``K_block_Nm_per_rad``, ``B_block_Nms_per_rad`` ≥ 0: the blocked axes;
+    ``k_track_pos_per_s``, ``k_track_rot_per_s`` ≥ 0: slave pose-error gains; ``ahead_m`` > 0: the
+    target distance when no object is selected; ``max_hold_s`` > 0: a corrector result older than
+    this (a stalled worker in realtime) no longer moves the control points nor the cue.
+    """
+
+    K_lambda: tuple[float, float, float] = (1.0, 1.0, 5.0)
+    dead_zone_m: float = 0.005
+    lambda_u_dead_zone_rad: float = 0.05
+    K_u_Nm_per_rad: float = 1.0
+    B_u_Nms_per_rad: float = 0.05
+    K_block_Nm_per_rad: float = 12.0
+    B_block_Nms_per_rad: float = 0.6
+    k_track_pos_per_s: float = 5.0
+    k_track_rot_per_s: float = 5.0
+    ahead_m: float = 0.2
+    max_hold_s: float = 0.1
+
+    def __post_init__(self) -> None:
+        K = tuple(float(k) for k in self.K_lambda)
+        if len(K) != 3 or not all(math.isfinite(k) and k > 0.0 for k in K):
+            raise ParameterError(f"K_lambda must be 3 finite floats > 0, got {self.K_lambda!r}")
+        object.__setattr__(self, "K_lambda", K)
+        for name in (
+            "dead_zone_m",
+            "lambda_u_dead_zone_rad",
+            "K_u_Nm_per_rad",
+            "B_u_Nms_per_rad",
+            "K_block_Nm_per_rad",
+            "B_block_Nms_per_rad",
+            "k_track_pos_per_s",
+            "k_track_rot_per_s",
+        ):
+            v = float(getattr(self, name))
+            if not (math.isfinite(v) and v >= 0.0):
+                raise ParameterError(f"{name} must be finite and >= 0, got {getattr(self, name)!r}")
+            object.__setattr__(self, name, v)
+        for name in ("ahead_m", "max_hold_s"):
+            v = float(getattr(self, name))
+            if not (math.isfinite(v) and v > 0.0):
+                raise ParameterError(f"{name} must be finite and > 0, got {getattr(self, name)!r}")
+            object.__setattr__(self, name, v)
+
+
+@dataclass(frozen=True, eq=False)
+class _Plan:
+    """What a plan was made from (immutable): id, object point, source, initial samples, final pose."""
+
+    plan_id: int
+    p_object: np.ndarray  # (3,) m
+    target: str  # "object" or "ahead"
+    initial_positions: np.ndarray  # (S, 3) m: γ_0 at S uniform u in [0, 1]
+
+
+def _dz(x: float, width: float) -> float:
+    """Continuous dead zone ``sign(x) max(|x| − width, 0)``."""
+    if x > width:
+        return x - width
+    if x < -width:
+        return x + width
+    return 0.0
+
+
+_TUNE_PARAMS = {
+    "integral_k_tau_N": "k_tau_N",
+    "integral_k_u_per_s": "k_u_per_s",
+    "integral_k_A_pos_m2_per_s": "k_A_pos_m2_per_s",
+    "integral_k_A_rot_rad2_per_s": "k_A_rot_rad2_per_s",
+    "integral_pregrasp_distance_m": "pregrasp_distance_m",
+}
+_TUNE_COST = {
+    "integral_q_th_rad": "q_th_rad",
+    "integral_k_JL_per_rad2": "k_JL_per_rad2",
+    "integral_eps_m3": "eps_m3",
+    "integral_k_S_m3": "k_S_m3",
+}
+
+
+class IntegralMode(Mode):
+    """Seed 000's shared control with integral cues (module docstring for the axes and the feedback)."""
+
+    name = "integral"
+    seed_ref = "seed 000 §III-A..D, eq. 1-18, §IV"
+    slow_every_n_ticks = 10  # the corrector at 100 Hz
+    needs_perception = False
+
+    def __init__(
+        self,
+        scene: Scene,
+        *,
+        params: integral.IntegralParams | None = None,
+        cost_params: integral.IntegralCostParams | None = None,
+        mode_params: IntegralModeParams | None = None,
+        pspm_params: pspm.PspmParams | None = None,
+    ) -> None:
+        super().__init__(scene)
+        arm = scene.gripper_arm
+        self.params = params or integral.IntegralParams()
+        base = cost_params or integral.IntegralCostParams()
+        self.cost_params = replace(
+            base,
+            q_min_rad=tuple(float(x) for x in arm.q_min),  # type: ignore[arg-type]
+            q_max_rad=tuple(float(x) for x in arm.q_max),  # type: ignore[arg-type]
+        )
+        self.mode_params = mode_params or IntegralModeParams()
+        self.pspm_params = pspm_params or pspm.PspmParams(K_M_N_per_m=(60.0, 60.0, 60.0), B_M_Ns_per_m=(5.0, 5.0, 5.0))
+        if self.pspm_params.n_axes != 3:
+            raise ParameterError(f"pspm_params must have 3 axes (the λ axes), got {self.pspm_params.n_axes}")
+        self._K_M_f = self.pspm_params.K_M_N_per_m
+        self._B_M_f = self.pspm_params.B_M_Ns_per_m
+        self.kin = integral.ArmKinematics.from_model(arm.model, arm.tcp_frame_id)
+        self.B = np.array([20.0] * 3 + [0.2] * 3)
+        self.tune_errors: list[str] = []
+        self._table = integral.ReferenceTable(self.params.spline)
+        self._plan_ids = itertools.count(1)
+        self._seqs = itertools.count(1)
+        self._p_rest = np.zeros(3)
+        self._R_rest = np.eye(3)
+        self._pspm = pspm.PspmState.initial(self.pspm_params)
+        self._plan: _Plan | None = None
+        self._traj: integral.Trajectory | None = None
+        self._result: integral.CorrectorResult | None = None
+        self._result_active = False  # the held result has a non-zero Π
+        self._result_seen: integral.CorrectorResult | None = None
+
+    # ------------------------------------------------------------------ configuration
+    def tune(self, tuning: Mapping[str, Any]) -> None:
+        """Read the names listed in the module docstring; ignore the others."""
+        self.B = np.array(
+            [float(tuning.get("B_lin_Ns_per_m", self.B[0]))] * 3
+            + [float(tuning.get("B_rot_Nms_per_rad", self.B[3]))] * 3
+        )
+        for key, fld in _TUNE_PARAMS.items():
+            if key in tuning:
+                try:
+                    changes: dict[str, Any] = {fld: float(tuning[key])}
+                    self.params = replace(self.params, **changes)
+                except (ParameterError, TypeError, ValueError) as exc:
+                    self.tune_errors.append(f"{key}: {exc}")
+        for key, fld in _TUNE_COST.items():
+            if key in tuning:
+                try:
+                    cost_changes: dict[str, Any] = {fld: float(tuning[key])}
+                    self.cost_params = replace(self.cost_params, **cost_changes)
+                except (ParameterError, TypeError, ValueError) as exc:
+                    self.tune_errors.append(f"{key}: {exc}")
+        K = list(self.mode_params.K_lambda)
+        if "integral_K_lambda_per_s" in tuning:
+            K[0] = K[1] = float(tuning["integral_K_lambda_per_s"])
+        if "integral_K_roll_rad_per_s_per_m" in tuning:
+            K[2] = float(tuning["integral_K_roll_rad_per_s_per_m"])
+        try:
+            self.mode_params = replace(self.mode_params, K_lambda=(K[0], K[1], K[2]))
+        except (ParameterError, TypeError, ValueError) as exc:
+            self.tune_errors.append(f"K_lambda: {exc}")
+        del self.tune_errors[:-20]  # the latest 20
+
+    # ------------------------------------------------------------------ planning
+    def reset(self, inp: TickInput) -> None:
+        """Rest point of the master = its pose now; a new plan from the gripper's pose (:meth:`plan_reset`)."""
+        self._p_rest = np.array(inp.p_m, dtype=float)
+        self._R_rest = np.array(inp.R_m, dtype=float)
+        self._pspm = pspm.PspmState.initial(self.pspm_params)
+        self.plan_reset(inp)
+
+    def plan_reset(self, inp: TickInput) -> None:
+        """Re-plan from the current gripper pose toward the pre-grasp pose of ``inp.target_p`` (or 20 cm ahead)."""
+        prm = self.params
+        p_s = np.array(inp.p_s, dtype=float)
+        R_s = np.array(inp.R_s, dtype=float)
+        if inp.target_p is None:
+            p_obj = p_s + self.mode_params.ahead_m * R_s[:, 2]
+            target = "ahead"
+        else:
+            p_obj = np.array(inp.target_p, dtype=float)
+            target = "object"
+        p_f, R_f = integral.pregrasp_pose(p_s, R_s, p_obj, prm.pregrasp_distance_m)
+        plan_id = next(self._plan_ids)
+        traj = integral.initial_plan(prm, p_s, R_s, p_f, R_f, plan_id=plan_id)
+        initial, _, _ = integral.sample_trajectory(traj, np.linspace(0.0, 1.0, prm.n_samples))
+        p_obj.setflags(write=False)
+        initial.setflags(write=False)
+        self._plan = _Plan(plan_id=plan_id, p_object=p_obj, target=target, initial_positions=initial)
+        self._traj = traj
+        # The first corrector run (IK by continuation, a few ms) is the next slow_update's: off the
+        # tick in realtime; until then the plan has no cost and no correction.
+        self._result = None
+
+    # ------------------------------------------------------------------ slow loop (corrector, 100 Hz)
+    def slow_update(self, inp: TickInput) -> None:
+        """One corrector run on the latest trajectory; swaps in the new immutable result.
+
+        Runs on a worker thread in realtime: reads ``self._traj`` / ``self._plan`` / ``self._result``
+        once each and writes only ``self._result``; never touches ``inp.pin_data``.
+        """
+        traj, plan, prev = self._traj, self._plan, self._result
+        if traj is None or plan is None or plan.plan_id != traj.plan_id:
+            return
+        warm = prev if prev is not None and prev.plan_id == traj.plan_id else None
+        res = integral.corrector_step(
+            self.params,
+            self.cost_params,
+            self.kin,
+            traj,
+            plan.p_object,
+            np.asarray(inp.q, dtype=float),
+            warm=warm,
+            seq=next(self._seqs),
+            stamp_s=float(inp.t),
+        )
+        current = self._traj
+        if current is not None and current.plan_id == res.plan_id:
+            self._result = res
+
+    # ------------------------------------------------------------------ tick
+    def update(self, inp: TickInput) -> ModeOutput:
+        traj, plan = self._traj, self._plan
+        if traj is None or plan is None:
+            self.reset(inp)
+            traj, plan = self._traj, self._plan
+            assert traj is not None and plan is not None
+        res = self._result
+        if res is not None and (res.plan_id != traj.plan_id or inp.t - res.stamp_s > self.mode_params.max_hold_s):
+            res = None  # another plan's, or stale (the worker stalled): hold nothing
+        if res is not self._result_seen:
+            self._result_seen = res
+            self._result_active = res is not None and bool(np.any(res.Pi))
+        prm, mp = self.params, self.mode_params
+        dt = float(inp.dt)
+        # master: λ (eq. 14) from the handle displacement, λ_u from its turn about z_W
+        pm = inp.p_m.tolist()
+        pr = self._p_rest.tolist()
+        y = [pm[0] - pr[0], pm[1] - pr[1], pm[2] - pr[2]]
+        theta = log_so3(inp.R_m @ self._R_rest.T)
+        tx, ty, tz = theta.tolist()
+        K = mp.K_lambda
+        if inp.decoupled:
+            lam = [0.0, 0.0, 0.0]
+            lam_u = 0.0
+        else:
+            lam = [K[i] * _dz(y[i], mp.dead_zone_m) for i in range(3)]
+            lam_u = _dz(tz, mp.lambda_u_dead_zone_rad)
+        # u (forward/backward), then the control points after the span of both u's (eq. 3-6)
+        u_old = traj.u
+        u_new = integral.advance_u(u_old, lam_u, prm.k_u_per_s, dt)
+        spline = traj.spline
+        first = integral.first_free(spline, max(u_old, u_new))
+        n = spline.n_control_points
+        human = first < n and (lam[0] != 0.0 or lam[1] != 0.0 or lam[2] != 0.0)
+        auto = first < n and self._result_active and res is not None
+        if human or auto:
+            xA = res.xdot_A if auto and res is not None else None
+            wA = res.omega_A if auto and res is not None else None
+            traj = integral.tick_step(prm, traj, first, lam, plan.p_object, xA, wA, dt)
+        traj = traj._replace(u=u_new)
+        self._traj = traj
+        # slave: track γ(u), η(u)
+        ref = integral.reference(self._table, traj.X, traj.P, u_new)
+        if inp.decoupled:
+            v_s = np.zeros(6)
+        else:
+            u_dot = (u_new - u_old) / dt
+            ex, ey, ez = log_so3(quat_to_matrix(ref.wxyz) @ inp.R_s.T).tolist()
+            rx, ry, rz = ref.p.tolist()
+            sx, sy, sz = inp.p_s.tolist()
+            dx, dy, dz = ref.dp_du.tolist()
+            ox, oy, oz = ref.omega_du.tolist()
+            kp, kr = mp.k_track_pos_per_s, mp.k_track_rot_per_s
+            v_s = np.array(
+                (
+                    dx * u_dot + kp * (rx - sx),
+                    dy * u_dot + kp * (ry - sy),
+                    dz * u_dot + kp * (rz - sz),
+                    ox * u_dot + kr * ex,
+                    oy * u_dot + kr * ey,
+                    oz * u_dot + kr * ez,
+                )
+            )
+        # this mode's cost at the current q (seed 000 §IV)
+        det, ddet = constraints.det_jacobian_and_gradient(inp.pin_model, inp.pin_data, inp.q, inp.frame_id)
+        H_JL, H_S, dH_dq = integral.tick_cost(self.cost_params, inp.q, det, ddet)
+        # master feedback: PSPM spring with the integral cue on the λ axes (eq. 15-17)
+        if res is None or inp.decoupled:
+            f = [0.0, 0.0, 0.0]
+        else:
+            f = res.f.tolist()
+        K_M, B_M = self._K_M_f, self._B_M_f
+        psi_d = np.array((f[0] / K_M[0], f[1] / K_M[1], f[2] / K_M[2]))
+        vx, vy, vz, wx, wy, wz = inp.v_m.tolist()
+        self._pspm, F = pspm.pspm_update(self.pspm_params, self._pspm, psi_d, np.array(y), inp.v_m[:3], dt)
+        Fx, Fy, Fz = F.tolist()
+        bl, br = float(self.B[0]), float(self.B[3])
+        kb, bb = mp.K_block_Nm_per_rad, mp.B_block_Nms_per_rad
+        tau = np.array(
+            (
+                Fx - (B_M[0] + bl) * vx,
+                Fy - (B_M[1] + bl) * vy,
+                Fz - (B_M[2] + bl) * vz,
+                -kb * tx - (bb + br) * wx,
+                -kb * ty - (bb + br) * wy,
+                -mp.K_u_Nm_per_rad * tz - (mp.B_u_Nms_per_rad + br) * wz,
+            )
+        )
+        p0, p1, p2 = self._pspm.psi.tolist()
+        tau_c = np.array((K_M[0] * p0, K_M[1] * p1, K_M[2] * p2, 0.0, 0.0, 0.0))
+        return ModeOutput(
+            v_s=v_s,
+            tau=tau,
+            tau_c=tau_c,
+            H=H_JL + H_S,
+            H_terms={"joint_limits": H_JL, "singularity": H_S},
+            vibration=np.zeros(4),
+            dH_dq=dH_dq,
+            extras={
+                "lambda": lam,
+                "lambda_u": lam_u,
+                "f": f,
+                "u": u_new,
+                "plan_seq": res.seq if res is not None else 0,
+                "plan_id": plan.plan_id,
+                "target": plan.target,
+            },
+        )
+
+    # ------------------------------------------------------------------ wire
+    def plan_message(self) -> dict[str, Any]:
+        """The latest corrector result as a ``plan`` message (JSON-ready lists; world frame, m, wxyz).
+
+        ``samples`` (S) of the future trajectory ``u ∈ [u_run, 1]`` with the cost ``H`` and its
+        terms per sample; ``control_points`` (n) as the run saw them; ``initial``: the initial
+        plan's positions at S uniform u; ``final_pose``: the trajectory's end ``(x_{n−1}, p_{n−1})``.
+        """
+        res, plan, traj = self._result, self._plan, self._traj
+        if plan is None or traj is None:
+            return {"type": "plan", "seq": 0, "evaluated": False}
+        if res is None or res.plan_id != plan.plan_id:  # not corrected yet: the samples, no cost
+            return self._unevaluated_message(plan, traj)
+        P_last = res.P[-1]
+        wxyz_last = (-P_last if P_last[0] < 0.0 else P_last).tolist()
+        return {
+            "type": "plan",
+            "evaluated": True,
+            "seq": res.seq,
+            "plan_id": res.plan_id,
+            "u": res.u,
+            "first_free": res.first_free,
+            "target": plan.target,
+            "object": plan.p_object.tolist(),
+            "u_samples": res.u_samples.tolist(),
+            "samples": {"positions": res.positions.tolist(), "wxyz": res.wxyz.tolist()},
+            "H": res.H.tolist(),
+            "H_terms": {"joint_limits": res.H_JL.tolist(), "singularity": res.H_S.tolist()},
+            "ik_ok": res.ik_ok.tolist(),
+            "control_points": {"positions": res.X.tolist(), "wxyz": res.P.tolist()},
+            "initial": plan.initial_positions.tolist(),
+            "final_pose": {"position": res.X[-1].tolist(), "wxyz": wxyz_last},
+            "f": res.f.tolist(),
+        }
+
+    def _unevaluated_message(self, plan: _Plan, traj: integral.Trajectory) -> dict[str, Any]:
+        S = self.params.n_samples
+        us = np.linspace(traj.u, 1.0, S)
+        pos, wxyz, _ = integral.sample_trajectory(traj, us)
+        P_last = traj.P[-1]
+        zeros = [0.0] * S
+        return {
+            "type": "plan",
+            "evaluated": False,
+            "seq": 0,
+            "plan_id": plan.plan_id,
+            "u": traj.u,
+            "first_free": integral.first_free(traj.spline, traj.u),
+            "target": plan.target,
+            "object": plan.p_object.tolist(),
+            "u_samples": us.tolist(),
+            "samples": {"positions": pos.tolist(), "wxyz": wxyz.tolist()},
+            "H": zeros,
+            "H_terms": {"joint_limits": zeros, "singularity": zeros},
+            "ik_ok": [False] * S,
+            "control_points": {"positions": traj.X.tolist(), "wxyz": traj.P.tolist()},
+            "initial": plan.initial_positions.tolist(),
+            "final_pose": {"position": traj.X[-1].tolist(), "wxyz": (-P_last if P_last[0] < 0.0 else P_last).tolist()},
+            "f": [0.0, 0.0, 0.0],
+        }
