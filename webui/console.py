@@ -203,6 +203,43 @@ class _CellView:
             thickness_units="screen",
             visible=False,
         )
+        # Mode integral's plan (seed 000 Fig. 6): initial (cyan), current coloured by H, frames
+        # along it, control points, final pre-grasp pose (yellow sphere).
+        self.plan_initial = scene.add_line_segments(
+            "/plan/initial",
+            points=np.zeros((1, 2, 3), np.float32),
+            colors=PLAN_INITIAL_RGB,
+            thickness=2.0,
+            thickness_units="screen",
+            visible=False,
+        )
+        self.plan_current = scene.add_line_segments(
+            "/plan/current",
+            points=np.zeros((1, 2, 3), np.float32),
+            colors=(40, 200, 90),
+            thickness=5.0,
+            thickness_units="screen",
+            visible=False,
+        )
+        self.plan_frames = scene.add_line_segments(
+            "/plan/frames",
+            points=np.zeros((1, 2, 3), np.float32),
+            colors=(200, 200, 200),
+            thickness=2.0,
+            thickness_units="screen",
+            visible=False,
+        )
+        self.plan_control = scene.add_point_cloud(
+            "/plan/control_points",
+            points=np.zeros((1, 3), np.float32),
+            colors=(235, 235, 235),
+            point_size=0.014,
+            point_shape="circle",
+            visible=False,
+        )
+        self.plan_final = scene.add_icosphere("/plan/final", radius=0.015, color=(250, 210, 30), visible=False)
+        self._plan_key: str | None = None
+        self._plan_drawn_at = 0.0
         self._perception_seq = -1
         self._guide: int | None = None
         self._n_grasps = 0
@@ -250,6 +287,45 @@ class _CellView:
         if self.grasps.visible != shown:
             self.grasps.visible = shown
 
+    def _update_plan(self, snap: Any) -> None:
+        plan = getattr(snap, "plan", None)
+        nodes = (self.plan_initial, self.plan_current, self.plan_frames, self.plan_control, self.plan_final)
+        if plan is None or "samples" not in plan:
+            if self._plan_key is not None:
+                self._plan_key = None
+                for n in nodes:
+                    n.visible = False
+            return
+        now = time.monotonic()
+        if plan.get("key") == self._plan_key or now - self._plan_drawn_at < PLAN_PERIOD_S:
+            return
+        self._plan_key = plan.get("key")
+        self._plan_drawn_at = now
+        pos = np.asarray(plan["samples"]["positions"], dtype=np.float32).reshape(-1, 3)
+        wxyz = np.asarray(plan["samples"]["wxyz"], dtype=np.float64).reshape(-1, 4)
+        H = np.asarray(plan.get("H") or np.zeros(len(pos)), dtype=np.float64)
+        init = np.asarray(plan.get("initial") or [], dtype=np.float32).reshape(-1, 3)
+        if len(pos) >= 2:
+            self.plan_current.points = np.stack([pos[:-1], pos[1:]], axis=1)
+            t = np.clip(np.maximum(H[:-1], H[1:]) / PLAN_H_RED, 0.0, 1.0)[:, None]
+            rgb = ((1 - t) * np.array(PLAN_OK_RGB) + t * np.array(PLAN_BAD_RGB)).astype(np.uint8)
+            self.plan_current.colors = np.repeat(rgb[:, None, :], 2, axis=1)
+            k = np.arange(0, len(pos), max(1, len(pos) // 8))
+            frames = plan_frames(pos[k], wxyz[k], PLAN_FRAME_M)
+            self.plan_frames.points = frames
+            self.plan_frames.colors = np.tile(
+                np.repeat(np.array([(230, 60, 60), (60, 200, 60), (60, 110, 240)], np.uint8)[:, None], 2, axis=1),
+                (len(k), 1, 1),
+            )
+        if len(init) >= 2:
+            self.plan_initial.points = np.stack([init[:-1], init[1:]], axis=1)
+        cps = np.asarray(plan["control_points"]["positions"], dtype=np.float32).reshape(-1, 3)
+        self.plan_control.points = cps
+        self.plan_final.position = tuple(plan["final_pose"]["position"])
+        for n in nodes:
+            if not n.visible:
+                n.visible = True
+
     def _update_objects(self, snap: Any) -> None:
         present = frozenset(snap.objects)
         if present == self._present:
@@ -263,6 +339,7 @@ class _CellView:
         """Move what moved; returns the number of geom nodes re-sent."""
         self._update_objects(snap)
         self._update_perception(snap)
+        self._update_plan(snap)
         pos = np.asarray(snap.geom_xpos)[self._dyn]
         wxyz = np.asarray(snap.geom_wxyz)[self._dyn]
         moved = np.flatnonzero(
@@ -313,6 +390,23 @@ class _CellView:
 
 
 OUTLINE_SEGMENTS = 4
+PLAN_INITIAL_RGB = (0, 220, 230)  # seed 000 Fig. 6: the initial trajectory in cyan
+PLAN_OK_RGB = (40, 200, 90)
+PLAN_BAD_RGB = (230, 30, 30)
+PLAN_H_RED = 1.0  # cost H at which the plan is drawn fully red
+PLAN_FRAME_M = 0.03
+PLAN_PERIOD_S = 0.2  # the corrector updates the plan at 100 Hz; the page redraws it at 5 Hz
+
+
+def plan_frames(P: Any, wxyz: Any, length: float) -> np.ndarray:
+    """Orientation frames (x red, y green, z blue) at the samples: (3K, 2, 3) float32."""
+    from control.rotations import quat_to_matrix
+
+    out = []
+    for p, q in zip(np.asarray(P, dtype=np.float64), np.asarray(wxyz, dtype=np.float64), strict=True):
+        R = quat_to_matrix(q / np.linalg.norm(q))
+        out += [(p, p + length * R[:, a]) for a in range(3)]
+    return np.array(out, dtype=np.float32).reshape(-1, 2, 3)
 
 
 def grasp_outlines(P: Any, R: Any, widths: Any) -> np.ndarray:
@@ -948,6 +1042,7 @@ class ConsoleUI:
             ("Watchdog", badge("HOLD", "#c0392b") if snap.watchdog_hold else badge("ok", "#7f8c8d")),
             ("Trial", trial),
             ("Scan", self._perception_text(snap)),
+            *([("Plan", self._plan_text(snap))] if getattr(snap, "plan", None) else []),
             ("Gripper", f"{snap.gripper_width_m * 100:.1f} cm"),
             (
                 "Loop",
@@ -961,6 +1056,17 @@ class ConsoleUI:
             for k, v in rows
         )
         return f"<table style='font-size:0.9em;width:100%'>{body}</table>"
+
+    @staticmethod
+    def _plan_text(snap: Any) -> str:
+        plan, ms = snap.plan, snap.extras.get("mode") or {}
+        H = max(plan.get("H") or [0.0])
+        lam = ms.get("lambda") or [0.0, 0.0, 0.0]
+        f = ms.get("f") or [0.0, 0.0, 0.0]
+        return (
+            f"u {float(ms.get('u', 0.0)):.2f} · λ ({', '.join(f'{x:+.2f}' for x in lam)}) · "
+            f"|f| {float(np.linalg.norm(f)):.1f} N · future H max {H:.2f}"
+        )
 
     @staticmethod
     def _perception_text(snap: Any) -> str:

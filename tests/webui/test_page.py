@@ -273,3 +273,28 @@ def test_guided_page_draws_cloud_and_candidates(manager: Any, browser: Any, tmp_
         page.close()
         ui.stop()
         manager.delete(session.id)
+
+
+def test_integral_page_draws_the_plan(manager: Any, browser: Any, tmp_path: Path) -> None:
+    """Mode integral on the page: the planned trajectory, its control points and final pose."""
+    session = manager.create(scene="romans_cell", clock="realtime", mode="integral")
+    ui = ConsoleUI(session, port=free_port())
+    ui.start()
+    page = open_page(browser, ui.url)
+    try:
+        page.wait_for_selector(".sim-time", timeout=30_000)
+        assert wait_until(lambda: session.snapshot().plan is not None, 10.0)
+        assert wait_until(lambda: ui._shared is not None and ui._shared.plan_current.visible, 10.0)
+        page.get_by_role("button", name="Take control").click()
+        assert wait_until(lambda: status(page, "control") == "you", 5.0)
+        assert wait_until(lambda: "future H" in status(page, "plan"), 10.0)
+        move_hand(session, tuple(np.array(session.snapshot().hand.position) + [0.06, 0.0, 0.0]))
+        close_notifications(page)
+        settle(page, 2.5)
+        shot = os.environ.get("CONSOLE_SCREENSHOT_INTEGRAL") or str(tmp_path / "integral.png")
+        page.screenshot(path=shot)
+        assert Path(shot).stat().st_size > 20_000
+    finally:
+        page.close()
+        ui.stop()
+        manager.delete(session.id)
