@@ -927,11 +927,33 @@ def register_views(
     t_pre = time.perf_counter() - t
     c = poses[:, :3, 3] if centres is None else np.asarray(centres, dtype=float)
     out, per_view, edges, tried, timings = _register(clouds, poses, params, c, reference, progress)
+    out, rejected = _reject_implausible(out, poses, params)
+    timings = {**timings, "rejected_views": float(rejected)}
     box = tuple(crop_box_m) if crop_box_m is not None else (-math.inf, math.inf) * 3
     t = time.perf_counter()
     points, normals = _merge([cl.fine for cl in clouds], out, box, params.voxel_m)
     timings = {"preprocess": t_pre, **timings, "merge": time.perf_counter() - t}
     return Registration(out, points, normals, per_view[:, 0], per_view[:, 1], per_view[:, 2], edges, tried, timings)
+
+
+def _reject_implausible(out: FloatArray, poses: FloatArray, params: ScanParams) -> tuple[FloatArray, int]:
+    """Keep the believed pose of a view whose registered pose moved implausibly far from it.
+
+    The calibration error is about ``calib_sigma`` per view; a correction beyond 2.5 σ (at least
+    8 mm / 2°) means ICP slid (a scene that is mostly one plane does not fix motion along it:
+    seen on a one-object layout, 71 mm / 15.6° off). Such a view falls back to its kinematic pose.
+    """
+    lim_t = max(2.5 * params.calib_sigma_m, 0.008)
+    lim_r = max(2.5 * params.calib_sigma_rad, math.radians(2.0))
+    out = out.copy()
+    rejected = 0
+    for i in range(len(out)):
+        D = np.linalg.inv(poses[i]) @ out[i]
+        ang = math.acos(max(-1.0, min(1.0, (float(np.trace(D[:3, :3])) - 1.0) / 2.0)))
+        if float(np.linalg.norm(D[:3, 3])) > lim_t or ang > lim_r:
+            out[i] = poses[i]
+            rejected += 1
+    return out, rejected
 
 
 def _merge(
@@ -1322,6 +1344,8 @@ def _scan(
     timings["preprocess"] = t_pre
 
     poses, per_view, edges, tried, reg_t = _register(clouds, T_bel, params, centres, None, report)
+    poses, rejected = _reject_implausible(poses, T_bel, params)
+    reg_t = {**reg_t, "rejected_views": float(rejected)}
     timings.update(reg_t)
     report(f"pose graph: {len(edges)}/{tried} edges")
 

@@ -12,8 +12,8 @@ pipeline for one session and publishes an immutable :class:`PerceptionState`:
   points are clustered (DBSCAN) and each cluster's box centre, from the table up to its top,
   is the object's centre. Clusters are named after the nearest object of the cell, the way an
   operator names what he sees; only the name comes from the simulation.
-- ``drop_moved(positions)``: once an object has been moved (picked, pushed) its candidates
-  are stale; they are removed and ``seq`` increments (a real cell would rescan; ``scan``
+- ``drop_moved(positions, held)``: once an object is held or has been moved (picked,
+  pushed) its candidates are stale; they are removed and ``seq`` increments (a real cell would rescan; ``scan``
   does).
 
 Both results are cached on disk by ``perception.scan`` (keyed by the scene's content and the
@@ -42,8 +42,11 @@ logger = logging.getLogger(__name__)
 FloatArray = NDArray[np.float64]
 
 DISPLAY_POINTS_MAX = 40_000
+FIXTURE_MARGIN_M = 0.02  # points this close to a fixed fixture of the cell (the bin) are not objects
+OBJECT_MIN_POINTS = 40
+OBJECT_MIN_HEIGHT_M = 0.008
 MOVED_M = 0.02  # an object displaced this far from its scanned pose has stale candidates
-GRASP_CACHE_VERSION = "1"
+GRASP_CACHE_VERSION = "2"  # bump when the detector or the fixture mask changes
 
 
 def _ro(a: Any, dtype: Any = np.float64) -> NDArray[Any]:
@@ -103,6 +106,24 @@ def _object_positions(scene: Scene, data: mujoco.MjData, present: tuple[str, ...
     return {o.name: _ro(data.xpos[o.body_id]) for o in scene.objects if o.name in present}
 
 
+def fixture_mask(scene: Scene, data: mujoco.MjData, points: FloatArray) -> NDArray[np.bool_]:
+    """True for points on the cell's fixed fixtures (the bin's geoms, by their boxes + a margin).
+
+    The bin is part of the cell, known from the scene description like the table; a real cell's
+    grasp planner masks it the same way (GPD would otherwise propose grasps on its walls).
+    """
+    m = scene.mj_model
+    mask = np.zeros(len(points), dtype=bool)
+    for g in range(m.ngeom):
+        if int(m.geom_bodyid[g]) != scene.bin_body_id:
+            continue
+        R = np.asarray(data.geom_xmat[g]).reshape(3, 3)
+        local = (points - data.geom_xpos[g]) @ R
+        half = np.asarray(m.geom_size[g][:3]) + FIXTURE_MARGIN_M
+        mask |= np.all(np.abs(local) <= half, axis=1)
+    return mask
+
+
 def estimate_objects(
     points: FloatArray, scene: Scene, data: mujoco.MjData, present: tuple[str, ...]
 ) -> tuple[dict[str, FloatArray], NDArray[np.int_], list[str]]:
@@ -126,6 +147,10 @@ def estimate_objects(
     for k in range(int(lab.max()) + 1 if len(lab) else 0):
         pts = points[labels == k]
         lo, hi = pts.min(axis=0), pts.max(axis=0)
+        if len(pts) < OBJECT_MIN_POINTS or hi[2] < OBJECT_MIN_HEIGHT_M:  # table noise, not an object
+            labels[labels == k] = -1
+            names.append("")
+            continue
         c = np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, hi[2] / 2])
         best = min(truth, key=lambda n: float(np.linalg.norm(truth[n][:2] - c[:2])), default=None)
         name = best if best is not None and np.linalg.norm(truth[best][:2] - c[:2]) < 0.10 else f"cluster_{k}"
@@ -180,8 +205,8 @@ class PerceptionRunner:
     def busy(self) -> bool:
         return self.state.status in ("scanning", "detecting")
 
-    def drop_moved(self, positions: dict[str, FloatArray]) -> bool:
-        """Remove the candidates of objects moved since the scan; True if anything changed."""
+    def drop_moved(self, positions: dict[str, FloatArray], held: set[str] | None = None) -> bool:
+        """Remove the candidates of objects moved since the scan or held; True if anything changed."""
         st = self.state
         if st.status != "ready" or not st.grasp_object:
             return False
@@ -189,7 +214,7 @@ class PerceptionRunner:
             n
             for n, p0 in st.scanned_positions.items()
             if n in positions and float(np.linalg.norm(positions[n] - p0)) > MOVED_M
-        }
+        } | (set(held) if held else set())
         keep = [i for i, o in enumerate(st.grasp_object) if o not in moved]
         if len(keep) == len(st.grasp_object):
             return False
@@ -231,8 +256,9 @@ class PerceptionRunner:
 
         try:
             res = S.scan(self.scene, data, progress=progress)
-            points = np.asarray(res.points, dtype=float)
-            normals = np.asarray(res.normals, dtype=float)
+            keep = ~fixture_mask(self.scene, data, np.asarray(res.points, dtype=float))
+            points = np.asarray(res.points, dtype=float)[keep]
+            normals = np.asarray(res.normals, dtype=float)[keep]
             self._publish(gen, status="detecting", progress=0.85, message=f"{len(points)} points; detecting grasps")
             gs = self._grasps_cached(res.cache_key, points, normals, G)
             centres, labels, cluster_names = estimate_objects(points, self.scene, data, present)
@@ -271,7 +297,7 @@ class PerceptionRunner:
             self._publish(gen, status="failed", progress=0.0, message=f"{type(e).__name__}: {e}")
 
     def _grasps_cached(self, scan_key: str, points: FloatArray, normals: FloatArray, G: Any) -> Any:
-        key = hashlib.sha1(f"{scan_key}:{GRASP_CACHE_VERSION}:{G.__name__}".encode()).hexdigest()[:20]
+        key = hashlib.sha1(f"{scan_key}:{GRASP_CACHE_VERSION}:{len(points)}".encode()).hexdigest()[:20]
         path = cache_dir() / "grasps" / f"{key}.npz"
         if path.exists():
             try:

@@ -382,6 +382,7 @@ class Session:
         self._out: ModeOutput = self.mode.update(self._inp)
         self.tau_prev = self._out.tau
         self._hold = False
+        self._holding = False
         self._publish()
 
     def _tick_input(self, decoupled: bool) -> TickInput:
@@ -416,6 +417,7 @@ class Session:
             grasp_p=per.grasp_p,
             grasp_R=per.grasp_R,
             target_p=target,
+            holding=getattr(self, "_holding", False),
         )
 
     def _apply(self, msg: P.ClientMessage) -> None:
@@ -518,8 +520,13 @@ class Session:
             target = self.selected_object or self._nearest_object()
             prior = camera_arm_mod.tcp_prior(sim.arm.model, sim.pin_data, sim.arm.tcp_frame_id)
             self.camera_arm.update(sim.t, sim.data, target, prior, DT * camera_arm_mod.EVERY_N_TICKS)
-        if self.tick % PERCEPTION_CHECK_TICKS == 0 and self.perception.state.grasp_object:
-            self.perception.drop_moved({n: sim.data.xpos[self.scene.object(n).body_id] for n in self.present})
+        if self.tick % PERCEPTION_CHECK_TICKS == 0:
+            held = self.monitor.observe(sim)[0]
+            self._holding = bool(held)
+            if self.perception.state.grasp_object:
+                self.perception.drop_moved(
+                    {n: sim.data.xpos[self.scene.object(n).body_id] for n in self.present}, held=held
+                )
         # 4) record
         if self.trial is not None:
             p_s, R_s = sim.tcp_pose()

@@ -51,6 +51,7 @@ class TickInput:
     grasp_p: FloatArray = field(default_factory=lambda: _EMPTY_P)  # (N, 3) TCP positions at the grasps
     grasp_R: FloatArray = field(default_factory=lambda: _EMPTY_R)  # (N, 3, 3) TCP orientations at the grasps
     target_p: FloatArray | None = None  # (3,) centre of the selected object (mode fixed), or None
+    holding: bool = False  # the gripper holds an object (both fingers on it; checked every 0.1 s)
 
 
 @dataclass(frozen=True)

@@ -15,8 +15,10 @@ The guidance is computed at the gripper pose the coupling commands (eq. 3,
 the 800 N/m slope of eq. 11 inside d0, made a 5 Hz limit cycle at the default B = 20 N·s/m
 (docs/conventions.md). The guidance is off while the master is decoupled (clutch, e-stop,
 watchdog, nobody in control): the slave does not follow the handle then, so a pull toward a
-grasp would only drag the handle away. ``guide_index`` is the closest candidate of eq. 17 while
-some candidate is within ``d_max`` (so that it exerts a pull), else None.
+grasp would only drag the handle away; and while the gripper holds an object (the guidance is
+for the approach; pulls toward other grasps would only disturb the transport). ``guide_index``
+is the closest candidate of eq. 17 while some candidate is within ``d_max`` (so that it exerts
+a pull), else None.
 """
 
 from __future__ import annotations
@@ -64,7 +66,7 @@ class GuidedMode(TeleopMode):
         v_s, tau, tau_c, ev, vib = self._parts(inp)
         tau_g = _ZERO6
         guide: int | None = None
-        if not inp.decoupled and len(inp.grasp_p):
+        if not inp.decoupled and not inp.holding and len(inp.grasp_p):
             p_x, R_x = inp.p_s, inp.R_s
             if self.guide_on == "command" and self.anchor is not None:
                 p_x, R_x = coupling.desired_slave_pose(self.coupling_params, self.anchor, inp.p_m, inp.R_m)
