@@ -1086,6 +1086,31 @@ def _accumulate(integrals: FloatArray, f: int, dt: float, rates: FloatArray) -> 
     return out
 
 
+MAX_NEIGHBOUR_ROTATION_RAD = math.radians(150.0)
+_COS_HALF_MAX = math.cos(MAX_NEIGHBOUR_ROTATION_RAD / 2.0)
+
+
+def _guard_neighbours(P_old: FloatArray, P_new: FloatArray, first: int) -> FloatArray:
+    """Keep consecutive control rotations below 150° apart and their signs aligned (in place).
+
+    The cumulative quaternion spline takes the shorter arc between neighbours
+    (``control.quatspline.prepare_control_quaternions`` flips ``p_i`` when ``p_{i−1}·p_i < 0``):
+    when two neighbours drift to 180° apart that choice flips and the orientation curve jumps
+    (seen: 0.23° of one control point turned η(0.95) by 152° and drove the IK beyond a joint
+    limit). So a control point whose update would take it beyond 150° from its predecessor keeps
+    its previous rotation, and each stored quaternion is sign-aligned with its predecessor (the
+    same rotation), so the flip never toggles.
+    """
+    for i in range(max(first, 1), len(P_new)):
+        d = float(P_new[i - 1] @ P_new[i])
+        if abs(d) < _COS_HALF_MAX:
+            P_new[i] = P_old[i]
+            d = float(P_new[i - 1] @ P_new[i])
+        if d < 0.0:
+            P_new[i] = -P_new[i]
+    return P_new
+
+
 def merge_step(
     traj: Trajectory,
     first: int,
@@ -1117,6 +1142,7 @@ def merge_step(
     P = traj.P.copy()
     q = _qmul(_exp_half(wA * dt), _qmul(_exp_half(wH * dt), P[f:]))
     P[f:] = q / np.sqrt(np.einsum("ij,ij->i", q, q))[:, None]
+    P = _guard_neighbours(traj.P, P, f)
 
     return traj._replace(
         X=_readonly(X),
@@ -1201,9 +1227,13 @@ def tick_step(
         out[f:] = rows
         return _readonly(out)
 
+    P_all = traj.P.copy()
+    P_all[f:] = P_new
+    P_all = _guard_neighbours(traj.P, P_all, f)
+    P_all.setflags(write=False)
     return traj._replace(
         X=put(traj.X, X_new),
-        P=put(traj.P, P_new),
+        P=P_all,
         integrals=_readonly(_accumulate(traj.integrals, f, dt, np.array((vH_rows, vA, wH_rows, wA)))),
     )
 

@@ -82,6 +82,8 @@ class ConsoleConnection:
         trials: every ``trial`` summary received (dicts), oldest first.
         last_state: the newest ``state`` message received, or None.
         grasps: the newest ``grasps`` message (grasp candidates), or None.
+        plan: the newest ``plan`` message (mode integral's trajectory), or None; ``plans`` keeps
+            the last 1,000 (clear it to collect new ones).
     """
 
     def __init__(self, ws: ClientConnection, *, timeout: float = 10.0) -> None:
@@ -91,6 +93,8 @@ class ConsoleConnection:
         self.trials: list[dict[str, Any]] = []
         self.last_state: dict[str, Any] | None = None
         self.grasps: dict[str, Any] | None = None  # the newest ``grasps`` message
+        self.plan: dict[str, Any] | None = None  # the newest ``plan`` message (mode integral)
+        self.plans: deque[dict[str, Any]] = deque(maxlen=1000)  # recent ones, oldest first
         self._pending: deque[dict[str, Any]] = deque(maxlen=10_000)
         hello = self._read(timeout)
         if hello.get("type") == "error":
@@ -131,6 +135,9 @@ class ConsoleConnection:
             self.last_state = msg
         elif msg.get("type") == "grasps":
             self.grasps = msg
+        elif msg.get("type") == "plan":
+            self.plan = msg
+            self.plans.append(msg)
         return msg
 
     def recv(self, timeout: float | None = None) -> dict[str, Any]:
@@ -160,7 +167,7 @@ class ConsoleConnection:
             kind = msg.get("type")
             if kind == "error":
                 self.errors.append(msg)
-            elif kind not in ("state", "trial", "grasps"):
+            elif kind not in ("state", "trial", "grasps", "plan"):
                 self._pending.append(msg)
 
     def _request(self, msg: dict[str, Any], reply: str, timeout: float | None) -> dict[str, Any]:
@@ -252,6 +259,10 @@ class ConsoleConnection:
     def tune(self, params: dict[str, float | bool | str], timeout: float | None = None) -> None:
         """Change gains/thresholds live (names and ranges: ``GET /tunables``)."""
         self._request({"type": "tune", "params": dict(params)}, "ack", timeout)
+
+    def plan_reset(self, timeout: float | None = None) -> None:
+        """Mode integral: plan a new approach trajectory from the gripper's pose (a ``plan`` follows)."""
+        self._request({"type": "plan_reset"}, "ack", timeout)
 
     def scan(self, timeout: float | None = None) -> None:
         """Rescan the cell; the new candidates arrive as a ``grasps`` message (lockstep: after a step)."""

@@ -517,3 +517,22 @@ def test_shapes_are_checked() -> None:
     with pytest.raises(ShapeError):
         itg.motion_directions(np.zeros(3), np.zeros(3))
     assert matrix_to_quat(np.eye(3)).shape == (4,)
+
+
+def test_neighbouring_control_rotations_stay_below_150_degrees() -> None:
+    """A rotation of the last control point toward 180° from its neighbour stops at 150°, and the
+    stored signs stay aligned, so the shorter-arc choice of the quaternion spline never flips."""
+    p0, R0 = _pose(Q_REST)
+    traj = itg.initial_plan(PRM, p0, R0, p0 + np.array([0.1, 0.0, -0.1]), R0)
+    n = PRM.spline.n_control_points
+    zeros = np.zeros((n, 3))
+    w = zeros.copy()
+    w[-1] = [0.0, 0.0, 2.0]  # rad/s about z for the last control point only
+    for _ in range(2000):  # 2 s: would turn it by 115° per second, 229° in all
+        traj = itg.merge_step(traj, n - 1, zeros, w, zeros, zeros, 1e-3)
+        d = float(traj.P[-2] @ traj.P[-1])
+        assert d >= math.cos(math.radians(150.0) / 2) - 1e-9
+    angle = 2 * math.degrees(math.acos(min(1.0, float(traj.P[-2] @ traj.P[-1]))))
+    assert 140.0 < angle <= 150.0 + 1e-6
+    eta = qs.orientation(traj.spline, traj.P, np.linspace(0.9, 1.0, 50))
+    assert np.all(np.isfinite(eta))
