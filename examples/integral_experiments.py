@@ -145,11 +145,9 @@ class Operator:
         return self.rows[-1]
 
     def _take(self, st: dict[str, Any]) -> None:
-        while self.conn._pending:  # noqa: SLF001 - plan messages wait in the client's queue
-            msg = self.conn._pending.popleft()  # noqa: SLF001
-            if msg.get("type") == "plan":
-                self.plan = msg
-                self.plans_seen += 1
+        while self.conn.plans:  # the client keeps the plan messages it received
+            self.plan = self.conn.plans.popleft()
+            self.plans_seen += 1
         ms = st["mode_state"]
         plan = self.plan
         self.rows.append(
