@@ -801,8 +801,11 @@ class ConsoleUI:
 
         with gui.add_folder("Grasps & guidance", order=4):
             h["scan"] = gui.add_button("Rescan the cell", icon=viser.Icon.SCAN)
+            h["replan"] = gui.add_button(
+                "Re-plan (integral)", icon=viser.Icon.ROUTE, hint="Mode integral: a new plan from the gripper's pose."
+            )
             h["target"] = gui.add_dropdown(
-                "Target (fixed)",
+                "Target object",
                 ("—", *self._object_names),
                 initial_value="—",
                 hint="The object mode fixed points the approach axis at (or click the object).",
@@ -930,6 +933,10 @@ class ConsoleUI:
         @h["scan"].on_click
         def _(event: Any) -> None:
             self._send(tab, protocol.Scan)
+
+        @h["replan"].on_click
+        def _(event: Any) -> None:
+            self._send(tab, protocol.PlanReset)
 
         @h["target"].on_update
         def _(event: Any) -> None:
@@ -1143,6 +1150,7 @@ class ConsoleUI:
             h["trial_start"].disabled = not you
             h["trial_stop"].disabled = not you
             h["scan"].disabled = not you
+            h["replan"].disabled = not you
             h["target"].disabled = not you
             for handle in h.get("tune", {}).values():
                 handle.disabled = not you
