@@ -97,6 +97,19 @@ class PerceptionState:
         return {"status": self.status, "progress": self.progress, "message": self.message, "seq": self.seq}
 
 
+def grasp_params() -> Any:
+    """The detector's parameters; ``$TELEOP_GRASP_MAX_TILT_DEG`` limits the approach tilt from
+    straight down (default 45°; used by the study ablation in docs/studies.md)."""
+    import perception.grasps as G
+
+    tilt = os.environ.get("TELEOP_GRASP_MAX_TILT_DEG")
+    if tilt:
+        import math
+
+        return G.GraspParams(max_approach_tilt_rad=math.radians(float(tilt)))
+    return G.GraspParams()
+
+
 def cache_dir() -> Path:
     env = os.environ.get("TELEOP_CONSOLE_CACHE")
     return Path(env) if env else Path.home() / ".cache" / "teleop-console"
@@ -297,7 +310,8 @@ class PerceptionRunner:
             self._publish(gen, status="failed", progress=0.0, message=f"{type(e).__name__}: {e}")
 
     def _grasps_cached(self, scan_key: str, points: FloatArray, normals: FloatArray, G: Any) -> Any:
-        key = hashlib.sha1(f"{scan_key}:{GRASP_CACHE_VERSION}:{len(points)}".encode()).hexdigest()[:20]
+        params = grasp_params()
+        key = hashlib.sha1(f"{scan_key}:{GRASP_CACHE_VERSION}:{len(points)}:{params!r}".encode()).hexdigest()[:20]
         path = cache_dir() / "grasps" / f"{key}.npz"
         if path.exists():
             try:
@@ -305,7 +319,7 @@ class PerceptionRunner:
                 return _Loaded(z["positions"], z["rotations"], z["scores"], z["widths_m"])
             except Exception:  # a corrupt cache file: recompute
                 logger.warning("ignoring unreadable grasp cache %s", path)
-        gs = G.grasp_candidates(points, normals, self.scene)
+        gs = G.grasp_candidates(points, normals, self.scene, params)
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
             tmp = path.with_suffix(".tmp.npz")
