@@ -28,5 +28,11 @@ Frames: ``W`` fixed world, ``M`` master handle, ``S`` slave end-effector (grippe
 Modules: :mod:`~control.rotations` (SO(3) helpers), :mod:`~control.master` (virtual haptic
 master, eq. 1), :mod:`~control.coupling` (master/slave coupling and clutch, eq. 3),
 :mod:`~control.constraints` (joint-limit and singularity cues, eq. 4-10),
-:mod:`~control.dls` (damped least squares and joint-velocity limits).
+:mod:`~control.dls` (damped least squares and joint-velocity limits), :mod:`~control.ik`
+(inverse kinematics), :mod:`~control.guidance` (multi-target grasp guidance, seed 001 eq. 11-18),
+:mod:`~control.shared_fixed` (condition SF, seed 001 eq. 20-25), :mod:`~control.bspline` and
+:mod:`~control.quatspline` (position and quaternion B-splines, seed 000 eq. 1-2, App. A-B),
+:mod:`~control.integral` (trajectory editing, corrector and integral cues, seed 000 eq. 3-18),
+:mod:`~control.pspm` (passive set-position modulation, seed 000 eq. 15-17),
+:mod:`~control.ibvs` (camera-arm visual servoing, seed 000 §III-E).
 """
