@@ -98,7 +98,7 @@ def _scan_with_progress(session: Any) -> None:
         while True:
             st = session.perception_state
             line = f"teleop-console: scan {st.status} {st.progress * 100:3.0f}%  {st.message}"
-            if line != last:
+            if line != last and st.status != "none":
                 print(line, flush=True)
                 last = line
             if st.status in ("ready", "failed"):
