@@ -1,13 +1,14 @@
 #!/usr/bin/env bash
 # Sets up everything the console needs on a fresh Debian machine with Python 3.11 and pip:
-# the Debian packages (libusb for open3d; chromium for the page tests with --test), a venv in
+# the Debian packages (libusb for open3d, Mesa EGL for the camera image; chromium for the page
+# tests with --test), a venv in
 # .venv and the project installed into it in editable mode. Idempotent and quick when done.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 want_test=0
 [ "${1:-}" = "--test" ] && want_test=1
 
-debs=(libusb-1.0-0)
+debs=(libusb-1.0-0 libegl1 libegl-mesa0 libgl1-mesa-dri)  # open3d; EGL rendering of the camera arm
 [ "$want_test" = 1 ] && debs+=(chromium)
 missing=()
 for p in "${debs[@]}"; do dpkg -s "$p" >/dev/null 2>&1 || missing+=("$p"); done

@@ -143,8 +143,8 @@ def test_auto_backend_on_this_machine_and_speed() -> None:
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_mujoco_and_projected_images_agree(seed: int) -> None:
     gl = _gl_source(320, 240)
-    if gl.backend == "projected":
-        pytest.skip(f"no OpenGL backend here: {gl.fallback_reason}")
+    # The test command installs Mesa's EGL (scripts/setup.sh), so a missing backend is a failure.
+    assert gl.backend != "projected", f"no OpenGL backend (run bash scripts/setup.sh --test): {gl.fallback_reason}"
     scene = _scene()
     data = _data_at(scene, _random_q(np.random.default_rng(seed)) if seed else None)
     proj = cam.CameraImageSource(scene, 320, 240, backend="projected")
