@@ -20,7 +20,7 @@ import json
 import math
 import sys
 from collections.abc import Callable, Iterator
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, get_args
 
 from pydantic import (
     AfterValidator,
@@ -365,22 +365,21 @@ CLIENT_MESSAGES: tuple[type[ClientModel], ...] = (
 _BY_TYPE: dict[str, type[ClientModel]] = {m.model_fields["type"].default: m for m in CLIENT_MESSAGES}
 MESSAGE_TYPES: tuple[str, ...] = tuple(_BY_TYPE)
 #: Messages answered with ``ack{of: type}`` when the session accepted them.
-ACKED_TYPES: frozenset[str] = frozenset(
-    {
-        "take_control",
-        "release_control",
-        "mode",
-        "estop",
-        "reset",
-        "select_object",
-        "tune",
-        "scan",
-        "plan_reset",
-        "trial_start",
-        "trial_stop",
-        "subscribe",
-    }
-)
+AckedType = Literal[
+    "take_control",
+    "release_control",
+    "mode",
+    "estop",
+    "reset",
+    "select_object",
+    "tune",
+    "scan",
+    "plan_reset",
+    "trial_start",
+    "trial_stop",
+    "subscribe",
+]
+ACKED_TYPES: frozenset[str] = frozenset(get_args(AckedType))
 
 _client_adapter: TypeAdapter[Any] = TypeAdapter(ClientMessage)
 
@@ -751,20 +750,7 @@ class Ack(ServerModel):
     """The session accepted a control message (see ACKED_TYPES)."""
 
     type: Literal["ack"] = "ack"
-    of: Literal[
-        "take_control",
-        "release_control",
-        "mode",
-        "estop",
-        "reset",
-        "select_object",
-        "tune",
-        "scan",
-        "plan_reset",
-        "trial_start",
-        "trial_stop",
-        "subscribe",
-    ]
+    of: AckedType
 
 
 class Limits(ServerModel):
