@@ -100,6 +100,18 @@ def mode_names() -> tuple[str, ...]:
 # --------------------------------------------------------------------------- the 3D cell
 
 
+def _hidden_lines(scene: viser.SceneApi, name: str, colors: Any, thickness_px: float) -> Any:
+    """An empty, hidden line-segments node (screen-space thickness); filled when shown."""
+    return scene.add_line_segments(
+        name,
+        points=np.zeros((1, 2, 3), np.float32),
+        colors=colors,
+        thickness=thickness_px,
+        thickness_units="screen",
+        visible=False,
+    )
+
+
 class _CellView:
     """The cell's geoms, the M and S frames, the spring line and the cue arrows, in one scope
     (``server.scene`` for every tab, or ``client.scene`` for one tab)."""
@@ -178,14 +190,7 @@ class _CellView:
             position=snap.slave.position,
             wxyz=snap.slave.wxyz,
         )
-        self.spring = scene.add_line_segments(
-            "/spring",
-            points=np.zeros((1, 2, 3)),
-            colors=SPRING_RGB,
-            thickness=2.0,
-            thickness_units="screen",
-            visible=False,
-        )
+        self.spring = _hidden_lines(scene, "/spring", SPRING_RGB, 2.0)
         # The merged point cloud of the scan and the grasp candidates as gripper outlines.
         self.cloud = scene.add_point_cloud(
             "/perception/cloud",
@@ -195,40 +200,12 @@ class _CellView:
             point_shape="circle",
             visible=False,
         )
-        self.grasps = scene.add_line_segments(
-            "/perception/grasps",
-            points=np.zeros((1, 2, 3), np.float32),
-            colors=GRASP_RGB,
-            thickness=3.0,
-            thickness_units="screen",
-            visible=False,
-        )
+        self.grasps = _hidden_lines(scene, "/perception/grasps", GRASP_RGB, 3.0)
         # Mode integral's plan (seed 000 Fig. 6): initial (cyan), current coloured by H, frames
         # along it, control points, final pre-grasp pose (yellow sphere).
-        self.plan_initial = scene.add_line_segments(
-            "/plan/initial",
-            points=np.zeros((1, 2, 3), np.float32),
-            colors=PLAN_INITIAL_RGB,
-            thickness=2.0,
-            thickness_units="screen",
-            visible=False,
-        )
-        self.plan_current = scene.add_line_segments(
-            "/plan/current",
-            points=np.zeros((1, 2, 3), np.float32),
-            colors=(40, 200, 90),
-            thickness=5.0,
-            thickness_units="screen",
-            visible=False,
-        )
-        self.plan_frames = scene.add_line_segments(
-            "/plan/frames",
-            points=np.zeros((1, 2, 3), np.float32),
-            colors=(200, 200, 200),
-            thickness=2.0,
-            thickness_units="screen",
-            visible=False,
-        )
+        self.plan_initial = _hidden_lines(scene, "/plan/initial", PLAN_INITIAL_RGB, 2.0)
+        self.plan_current = _hidden_lines(scene, "/plan/current", (40, 200, 90), 5.0)
+        self.plan_frames = _hidden_lines(scene, "/plan/frames", (200, 200, 200), 2.0)
         self.plan_control = scene.add_point_cloud(
             "/plan/control_points",
             points=np.zeros((1, 3), np.float32),
