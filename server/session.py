@@ -357,6 +357,7 @@ class Session:
         """Scene reset: home pose, objects laid by ``seed``; the mode, tuning and e-stop are kept."""
         self.sim.reset(seed, self.present)
         self.seed = seed
+        self._holding = False  # the gripper holds an object (updated every PERCEPTION_CHECK_TICKS)
         self.perception.clear()
         self.camera_arm.reset(self.sim.data)
         if self.selected_object not in self.present:
@@ -382,7 +383,6 @@ class Session:
         self._out: ModeOutput = self.mode.update(self._inp)
         self.tau_prev = self._out.tau
         self._hold = False
-        self._holding = False
         self._publish()
 
     def _tick_input(self, decoupled: bool) -> TickInput:
@@ -417,7 +417,7 @@ class Session:
             grasp_p=per.grasp_p,
             grasp_R=per.grasp_R,
             target_p=target,
-            holding=getattr(self, "_holding", False),
+            holding=self._holding,
         )
 
     def _apply(self, msg: P.ClientMessage) -> None:
