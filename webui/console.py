@@ -60,7 +60,7 @@ FORCE_SCALE_M_PER_N = 0.01  # arrow length per newton of force, m/N
 FORCE_MIN_N = 0.05  # forces below this are not drawn, N
 PING_PERIOD_S = 0.1  # keep-alive period while a tab holds control (watchdog: 200 ms)
 SLOW_PERIOD_S = 0.1  # status text, plots: ~10 Hz
-CAMERA_PERIOD_S = 0.1  # the camera arm's image: 10 Hz
+CAMERA_PERIOD_S = 0.1  # the camera arm's image: 10 Hz to the controlling tab, 2 Hz to watchers
 CAMERA_SIZE = (320, 240)
 POSE_EPS = 1e-6  # pose change below which a node is not re-sent (m, quaternion units)
 TOKEN_KEY = "haptic_console_token"
@@ -1193,7 +1193,10 @@ class ConsoleUI:
                 self._refresh_fast(tab, snap)
                 if slow:
                     self._refresh_slow(tab, snap)
-                if image is not None and "camera" in tab.h:
+                # 10 Hz to the tab in control; tabs that only watch get every 5th image (2 Hz),
+                # so that several open tabs do not each decode and upload 10 images a second
+                watcher = tab.cid != snap.controller
+                if image is not None and "camera" in tab.h and not (watcher and self.camera_frames % 5):
                     tab.h["camera"].image = image
                     cam = snap.extras.get("camera") or {}
                     tab.h["camera_info"].content = (
