@@ -679,6 +679,16 @@ class PoseEstimate(NamedTuple):
     xy: FloatArray
 
 
+class TrackerState(NamedTuple):
+    """A :class:`Tracker`'s mutable state: its noise generator, sample clock and held estimates."""
+
+    rng: dict[str, Any]
+    k: int
+    next_t: float
+    last_refresh_s: float
+    estimates: dict[str, PoseEstimate]
+
+
 _NAN3 = np.full(3, np.nan)
 _NAN4 = np.full(4, np.nan)
 
@@ -730,6 +740,24 @@ class Tracker:
     @property
     def names(self) -> tuple[str, ...]:
         return tuple(self._targets)
+
+    def state(self) -> TrackerState:
+        """Everything :meth:`update` changes (picklable): a job carries it in and out."""
+        return TrackerState(
+            rng=dict(self._rng.bit_generator.state),
+            k=self._k,
+            next_t=self._next_t,
+            last_refresh_s=self.last_refresh_s,
+            estimates=dict(self.estimates),
+        )
+
+    def restore(self, state: TrackerState) -> None:
+        """Continue from ``state`` (of a tracker of the same scene and parameters)."""
+        self._rng.bit_generator.state = state.rng
+        self._k = state.k
+        self._next_t = state.next_t
+        self.last_refresh_s = state.last_refresh_s
+        self.estimates = dict(state.estimates)
 
     def update(self, t: float, data: mujoco.MjData) -> dict[str, PoseEstimate]:
         """The estimates at time ``t`` (s); refreshes from ``data`` at most every ``1/rate_hz``."""

@@ -30,6 +30,7 @@ from starlette.concurrency import run_in_threadpool
 from starlette.websockets import WebSocketDisconnect
 
 from server.errors import (
+    CellCrashed,
     ConsoleError,
     FrameTooLarge,
     RateLimited,
@@ -77,6 +78,8 @@ class SessionLike(Protocol):
     def step(self, client_id: str, n: int) -> Snapshot: ...
     def snapshot(self) -> Snapshot: ...
     def summary(self) -> dict[str, Any]: ...
+    def add_listener(self, fn: Any) -> None: ...
+    def remove_listener(self, fn: Any) -> None: ...
 
 
 class SessionManagerLike(Protocol):
@@ -258,6 +261,25 @@ class _Connection:
         self._trial_seq = snap0.trial_seq
         self._grasps_seq = snap0.perception.seq if snap0.perception is not None else 0
         self._plan_key: str | None = None
+        self._loop = asyncio.get_running_loop()
+        session.add_listener(self._on_session_event)
+
+    def _on_session_event(self, event: str, payload: Any) -> None:
+        """Session events (any thread): a crashed cell is reported to this client at once."""
+        if event != "crashed" or self._closed:
+            return
+        text = str(payload).strip().splitlines()
+        err = CellCrashed(
+            f"session {self.session.id!r}: the cell process crashed ({text[-1] if text else 'it ended'}); "
+            "send reset to start a fresh one"
+        )
+
+        def report() -> None:
+            task = asyncio.ensure_future(self.send_error(err))
+            task.add_done_callback(lambda t: t.exception() if not t.cancelled() else None)
+
+        with contextlib.suppress(RuntimeError):  # the event loop is closed: the server is going away
+            self._loop.call_soon_threadsafe(report)
 
     # --- sending ---------------------------------------------------------------------
 
@@ -366,6 +388,7 @@ class _Connection:
             return
         finally:
             self._stop_sender()
+            self.session.remove_listener(self._on_session_event)
 
     async def _on_frame(self, raw: str | bytes) -> None:
         if not self._bucket.take():

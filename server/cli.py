@@ -1,7 +1,8 @@
 """``teleop-console``: the composition root, the one module that imports both server and webui.
 
 ``teleop-console serve [--scene NAME] [--host 127.0.0.1] [--ui-port 8080] [--api-port 8000]
-[--clock realtime|fast|lockstep] [--headless] [--token T] [--seed N]`` creates the session
+[--clock realtime|fast|lockstep] [--headless] [--token T] [--seed N] [--max-sessions N]
+[--idle-timeout-s S]`` creates the session
 ``default`` and serves the API (uvicorn) and, unless ``--headless``, the viser page.
 Binding to anything but loopback needs a token (``--token`` or ``TELEOP_CONSOLE_TOKEN``).
 """
@@ -16,6 +17,7 @@ from typing import Any
 
 import scenes
 from server.loop import CLOCKS
+from server.sessions import IDLE_TIMEOUT_S, SESSIONS_PER_CORE, SessionManager, default_max_sessions
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -35,6 +37,18 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument(
         "--no-scan", action="store_true", help="do not scan the cell at start (a guided/fixed mode scans when chosen)"
     )
+    s.add_argument(
+        "--max-sessions",
+        type=int,
+        default=None,
+        help=f"most sessions at once (default {SESSIONS_PER_CORE} per core: {default_max_sessions()} here)",
+    )
+    s.add_argument(
+        "--idle-timeout-s",
+        type=float,
+        default=IDLE_TIMEOUT_S,
+        help="close a session (not 'default') with no client for this long; its trial ends as abandoned",
+    )
     sub.add_parser("scenes", help="list the scenes")
     return p
 
@@ -44,7 +58,6 @@ def serve(args: argparse.Namespace) -> int:
 
     from server.app import create_app, require_token_for_host
     from server.errors import ConsoleError
-    from server.sessions import SessionManager
 
     if args.scene not in scenes.names():
         print(f"teleop-console: unknown scene {args.scene!r}; scenes: {', '.join(scenes.names())}", file=sys.stderr)
@@ -54,7 +67,13 @@ def serve(args: argparse.Namespace) -> int:
     except ConsoleError as e:
         print(f"teleop-console: {e.message}", file=sys.stderr)
         return 2
-    manager = SessionManager(data_dir=args.data_dir)
+    if args.max_sessions is not None and args.max_sessions < 1:
+        print("teleop-console: --max-sessions must be at least 1", file=sys.stderr)
+        return 2
+    if not args.idle_timeout_s > 0:
+        print("teleop-console: --idle-timeout-s must be > 0", file=sys.stderr)
+        return 2
+    manager = SessionManager(data_dir=args.data_dir, max_sessions=args.max_sessions, idle_timeout_s=args.idle_timeout_s)
     try:
         session = manager.create(args.scene, args.clock, args.seed, session_id="default", mode=args.mode)
     except ConsoleError as e:

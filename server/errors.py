@@ -86,3 +86,19 @@ class FrameTooLarge(ConsoleError):
 
 class Unauthorized(ConsoleError):
     code = "unauthorized"
+
+
+class CellCrashed(ConsoleError):
+    """The session's cell process died; ``reset`` starts a fresh one."""
+
+    code = "cell_crashed"
+
+
+class SessionClosing(ConsoleError):
+    """A command to a session that is being closed."""
+
+    code = "session_closing"
+
+
+class TooManySessions(BadMessage):
+    """Creating a session beyond ``--max-sessions`` (wire code ``bad_message``, as before)."""

@@ -1,27 +1,27 @@
-"""The real-time loop: clocks, pacing and self-measured health.
+"""Clocks and the loop's self-measured health.
 
-One tick is 1 ms of simulated time (``DT``). A session has one clock:
+One tick is 1 ms of simulated time (``DT``). A session has one clock, run by the cell's process
+(``server/cell_host.py``):
 
-- ``realtime``: a thread paces ticks to the wall clock (catching up in bursts after a late
-  wake-up; more than ``MAX_LAG_TICKS`` behind, it re-synchronises and counts an overrun);
-- ``fast``: a thread runs ticks back to back, as fast as they compute;
-- ``lockstep``: no thread; the simulation advances only on ``Session.step(n)``.
+- ``realtime``: the tick thread paces each tick to its due time on the wall clock (more than
+  ``MAX_LAG_TICKS`` behind, it re-synchronises and counts an overrun);
+- ``fast``: ticks back to back, as fast as they compute;
+- ``lockstep``: the cell advances only on ``step(n)``.
 
-Python's GIL is shared with viser and uvicorn: the console sets ``sys.setswitchinterval`` to
-``SWITCH_INTERVAL_S`` so that the tick thread gets the interpreter back within 0.5 ms
-(``bench/bench_loop.py`` measures the effect on tick percentiles).
+Health (:class:`HealthMeter`), two figures per tick:
 
-Health (:class:`HealthMeter`): real-time factor (simulated over wall time, over a sliding window
-of about one second) and the tick compute-time percentiles over the last 4,096 ticks.
+- *compute*: tick start to end;
+- *lateness*: tick start minus its due time (realtime; 0 otherwise).
+
+Both are kept over the last 4,096 ticks (the page's live figures) and as histograms over every
+tick of the run (10 µs bins up to 100 ms), so that benchmarks report exact whole-run percentiles
+and the number of ticks late by more than 2 ms. The real-time factor is simulated over wall time
+over a sliding window of about one second, and over the whole run.
 """
 
 from __future__ import annotations
 
-import os
-import sys
-import threading
 import time
-from collections.abc import Callable
 
 import numpy as np
 
@@ -30,41 +30,21 @@ from server.snapshot import Health
 DT = 0.001  # s, one tick
 CLOCKS = ("realtime", "fast", "lockstep")
 MAX_LAG_TICKS = 200
-SWITCH_INTERVAL_S = 0.0005
+BIN_S = 1e-5
+N_BINS = 10_000  # 100 ms; longer ticks count in the last bin
+LATE_S = 0.002
 
 
-def configure_interpreter() -> None:
-    """Short GIL switch interval so that the tick thread is not starved by other threads."""
-    sys.setswitchinterval(SWITCH_INTERVAL_S)
-
-
-REALTIME_NICE = -10
-
-
-def raise_thread_priority() -> bool:
-    """Give the calling (realtime tick) thread a higher CPU priority, where allowed (Linux, root).
-
-    First the round-robin real-time class (``SCHED_RR``, priority 5), else nice −10. On a 2-core
-    machine a browser page in software WebGL keeps a core busy; without this the tick thread is
-    preempted by the browser's renderer and the tick p99 grows to about 2 ms; with SCHED_RR it
-    stays under 1 ms (``bench/bench_loop.py``). The thread sleeps between ticks, and Linux's
-    real-time throttling caps it at 95 % of a core even if it were to spin. Returns whether the
-    priority was raised; failure is not an error (the loop still runs).
-    """
-    try:
-        os.sched_setscheduler(threading.get_native_id(), os.SCHED_RR, os.sched_param(5))
-        return True
-    except (OSError, AttributeError):
-        pass
-    try:
-        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), REALTIME_NICE)
-    except (OSError, AttributeError):
-        return False
-    return True
+def _percentile(hist: np.ndarray, q: float) -> float:
+    n = int(hist.sum())
+    if n == 0:
+        return 0.0
+    k = int(np.searchsorted(np.cumsum(hist), q / 100.0 * n, side="left"))
+    return (k + 1) * BIN_S
 
 
 class HealthMeter:
-    """Tick durations and real-time factor, measured by the loop itself."""
+    """Tick compute time, lateness and real-time factor, measured by the loop itself."""
 
     def __init__(self, size: int = 4096) -> None:
         self.durations = np.zeros(size)
@@ -75,17 +55,40 @@ class HealthMeter:
         self.ticks_per_s = 0.0
         self._win_ticks = 0
         self.overruns = 0
+        self.compute_hist = np.zeros(N_BINS, dtype=np.int64)
+        self.late_hist = np.zeros(N_BINS, dtype=np.int64)
+        self.compute_max_s = 0.0
+        self.late_max_s = 0.0
+        self.late_2ms = 0
+        self._run_wall0: float | None = None
+        self._run_sim0 = 0.0
+        self._run_wall = 0.0
+        self._run_sim = 0.0
         self._cached = Health()
         self._cached_at = 0
 
-    def record(self, duration_s: float) -> None:
+    def record(self, duration_s: float, late_s: float = 0.0) -> None:
         self.durations[self.n % len(self.durations)] = duration_s
         self.n += 1
         self._win_ticks += 1
+        self.compute_hist[min(int(duration_s / BIN_S), N_BINS - 1)] += 1
+        if duration_s > self.compute_max_s:
+            self.compute_max_s = duration_s
+        if late_s > 0.0:
+            self.late_hist[min(int(late_s / BIN_S), N_BINS - 1)] += 1
+            if late_s > self.late_max_s:
+                self.late_max_s = late_s
+            if late_s > LATE_S:
+                self.late_2ms += 1
+        else:
+            self.late_hist[0] += 1
 
     def window(self, sim_t: float) -> None:
         """Update the real-time factor once at least 1 s of wall time has passed."""
         now = time.perf_counter()
+        if self._run_wall0 is None:
+            self._run_wall0, self._run_sim0 = now, sim_t
+        self._run_wall, self._run_sim = now - self._run_wall0, sim_t - self._run_sim0
         dw = now - self._win_wall
         if dw >= 1.0:
             self.rtf = (sim_t - self._win_sim) / dw
@@ -93,7 +96,27 @@ class HealthMeter:
             self._win_wall, self._win_sim, self._win_ticks = now, sim_t, 0
 
     def reset_window(self, sim_t: float) -> None:
+        """Start the windows afresh (after a pause): paused time does not count against the RTF."""
         self._win_wall, self._win_sim, self._win_ticks = time.perf_counter(), sim_t, 0
+        if self._run_wall0 is not None:
+            self._run_wall0 = time.perf_counter() - self._run_wall
+            self._run_sim0 = sim_t - self._run_sim
+
+    def run_stats(self) -> dict[str, float]:
+        """Whole-run figures (ms): compute and lateness p50/p99/max, late ticks, RTF, overruns."""
+        return {
+            "ticks": float(self.compute_hist.sum()),
+            "compute_p50_ms": _percentile(self.compute_hist, 50) * 1e3,
+            "compute_p99_ms": _percentile(self.compute_hist, 99) * 1e3,
+            "compute_max_ms": self.compute_max_s * 1e3,
+            "late_p50_ms": _percentile(self.late_hist, 50) * 1e3,
+            "late_p99_ms": _percentile(self.late_hist, 99) * 1e3,
+            "late_max_ms": self.late_max_s * 1e3,
+            "late_over_2ms": float(self.late_2ms),
+            "rtf_run": self._run_sim / self._run_wall if self._run_wall > 0 else 0.0,
+            "wall_s": self._run_wall,
+            "overruns": float(self.overruns),
+        }
 
     def health(self) -> Health:
         if self.n == 0:
@@ -102,69 +125,12 @@ class HealthMeter:
             k = min(self.n, len(self.durations))
             p50, p99 = np.percentile(self.durations[:k], [50, 99])
             self._cached = Health(
-                rtf=self.rtf, tick_p50_s=float(p50), tick_p99_s=float(p99), ticks_per_s=self.ticks_per_s
+                rtf=self.rtf,
+                tick_p50_s=float(p50),
+                tick_p99_s=float(p99),
+                ticks_per_s=self.ticks_per_s,
+                late_p99_s=_percentile(self.late_hist, 99),
+                run=self.run_stats(),
             )
             self._cached_at = self.n
         return self._cached
-
-
-class LoopThread:
-    """Runs ``tick_batch`` on its own thread, paced by ``clock`` (``realtime`` or ``fast``).
-
-    ``tick_batch(n)`` must run ``n`` ticks and return; the thread calls it with the number of
-    ticks due (realtime) or a small fixed batch (fast), and sleeps between due ticks.
-    """
-
-    def __init__(self, clock: str, tick_batch: Callable[[int], None], meter: HealthMeter, name: str) -> None:
-        if clock not in ("realtime", "fast"):
-            raise ValueError(f"LoopThread clock must be 'realtime' or 'fast', got {clock!r}")
-        self.clock = clock
-        self.tick_batch = tick_batch
-        self.meter = meter
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name=f"loop-{name}", daemon=True)
-        self.error: BaseException | None = None
-
-    def start(self) -> None:
-        self._thread.start()
-
-    def stop(self, timeout: float = 2.0) -> None:
-        self._stop.set()
-        if self._thread.is_alive():
-            self._thread.join(timeout)
-
-    @property
-    def alive(self) -> bool:
-        return self._thread.is_alive()
-
-    def _run(self) -> None:
-        if self.clock == "realtime":
-            raise_thread_priority()
-        try:
-            if self.clock == "fast":
-                while not self._stop.is_set():
-                    self.tick_batch(20)
-                    time.sleep(0)  # let other threads take the GIL between batches
-            else:
-                self._run_realtime()
-        except BaseException as e:  # pragma: no cover - surfaced through Session.summary()
-            self.error = e
-            raise
-
-    def _run_realtime(self) -> None:
-        t0 = time.perf_counter()
-        done = 0
-        while not self._stop.is_set():
-            due = int((time.perf_counter() - t0) / DT) + 1 - done
-            if due > MAX_LAG_TICKS:
-                self.meter.overruns += 1
-                t0 = time.perf_counter()
-                done = 0
-                due = 1
-            if due > 0:
-                self.tick_batch(due)
-                done += due
-            wake = t0 + done * DT
-            delay = wake - time.perf_counter()
-            if delay > 0:
-                time.sleep(delay)

@@ -25,7 +25,6 @@ from __future__ import annotations
 import hashlib
 import logging
 import os
-import threading
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -174,178 +173,216 @@ def estimate_objects(
     return centres, labels, names
 
 
-class PerceptionRunner:
-    """Runs scan + grasps for one session; publishes :class:`PerceptionState` in ``self.state``."""
+def moved_objects(
+    scanned_positions: dict[str, FloatArray], positions: dict[str, FloatArray], held: frozenset[str]
+) -> frozenset[str]:
+    """The objects moved more than ``MOVED_M`` since the scan, or held (the moved-object check job)."""
+    moved = {
+        n
+        for n, p0 in scanned_positions.items()
+        if n in positions and float(np.linalg.norm(positions[n] - p0)) > MOVED_M
+    }
+    return frozenset(moved | set(held))
 
-    def __init__(self, scene: Scene) -> None:
+
+def scan_job(scene_name: str, qpos: FloatArray, present: tuple[str, ...], *, progress: Any) -> dict[str, Any]:
+    """Scan the layout ``qpos`` and detect grasps (the perception job); the fields of a ready state.
+
+    ``progress((status, fraction, message))`` reports the stages.
+    """
+    import perception.grasps as G
+    import perception.scan as S
+    from server.jobs import scene as job_scene
+
+    scene = job_scene(scene_name)
+    data = mujoco.MjData(scene.mj_model)
+    data.qpos[:] = qpos
+    mujoco.mj_forward(scene.mj_model, data)
+    t0 = time.perf_counter()
+    progress(("scanning", 0.0, "scanning the cell"))
+
+    def step(i: int, n: int, msg: str) -> None:
+        progress(("scanning", 0.8 * i / max(n, 1), msg))
+
+    res = S.scan(scene, data, progress=step)
+    keep = ~fixture_mask(scene, data, np.asarray(res.points, dtype=float))
+    points = np.asarray(res.points, dtype=float)[keep]
+    normals = np.asarray(res.normals, dtype=float)[keep]
+    progress(("detecting", 0.85, f"{len(points)} points; detecting grasps"))
+    gs = _grasps_cached(scene, res.cache_key, points, normals, G)
+    centres, labels, cluster_names = estimate_objects(points, scene, data, present)
+    grasp_object = _label_grasps(gs.positions, gs.rotations, points, labels, cluster_names)
+    rng = np.random.default_rng(0)
+    shown = points if len(points) <= DISPLAY_POINTS_MAX else points[rng.choice(len(points), DISPLAY_POINTS_MAX)]
+    report = {
+        "scan_s": res.duration_s,
+        "from_cache": bool(res.from_cache),
+        "n_points": len(points),
+        "registration_error": dict(res.registration_error),
+        "views": [
+            {"index": v.index, "fitness": float(v.fitness), "inlier_rmse_m": float(v.inlier_rmse_m)} for v in res.views
+        ],
+        "total_s": time.perf_counter() - t0,
+    }
+    return {
+        "status": "ready",
+        "progress": 1.0,
+        "message": f"{len(gs.positions)} grasp candidates on {len(set(grasp_object) - {None})} objects",
+        "points": _ro(shown, np.float32),
+        "grasp_p": _ro(gs.positions.reshape(-1, 3)),
+        "grasp_R": _ro(gs.rotations.reshape(-1, 3, 3)),
+        "scores": _ro(gs.scores),
+        "widths_m": _ro(gs.widths_m),
+        "grasp_object": tuple(grasp_object),
+        "object_centres": centres,
+        "scanned_positions": _object_positions(scene, data, present),
+        "report": report,
+    }
+
+
+class PerceptionRunner:
+    """Runs scan + grasps for one cell as jobs; publishes :class:`PerceptionState` in ``self.state``.
+
+    Single-threaded: the cell's tick calls every method, and job results arrive on the tick.
+    """
+
+    def __init__(self, scene: Scene, jobs: Any) -> None:
         self.scene = scene
+        self.jobs = jobs
         self.state = PerceptionState()
         self._seq = 0
-        self._lock = threading.Lock()
-        self._thread: threading.Thread | None = None
         self._generation = 0
 
     # ---------------------------------------------------------------- public
     def clear(self) -> None:
-        """Forget the result (the layout changed); a running worker's result is discarded."""
-        with self._lock:
-            self._generation += 1
-            self._seq += 1
-            self.state = PerceptionState(seq=self._seq)
+        """Forget the result (the layout changed); a running job's result is discarded."""
+        self._generation += 1
+        self._seq += 1
+        self.state = PerceptionState(seq=self._seq)
+        self.jobs.forget("scan")
+        self.jobs.forget("moved")
 
-    def run(self, data: mujoco.MjData, present: tuple[str, ...], *, sync: bool) -> None:
-        """Scan the layout in ``data`` (copied) and detect grasps, at once or on a worker."""
-        snap = mujoco.MjData(self.scene.mj_model)
-        snap.qpos[:] = data.qpos
-        snap.qvel[:] = 0.0
-        mujoco.mj_forward(self.scene.mj_model, snap)
-        with self._lock:
-            self._generation += 1
-            gen = self._generation
-        if sync:
-            self._work(snap, present, gen)
-            return
-        t = threading.Thread(target=self._work, args=(snap, present, gen), name="perception", daemon=True)
-        self._thread = t
-        t.start()
+    def run(self, data: mujoco.MjData, present: tuple[str, ...]) -> None:
+        """Scan the layout in ``data`` and detect grasps (a job: synchronous outside realtime)."""
+        from server.jobs import Job
 
-    def wait(self, timeout: float | None = None) -> None:
-        t = self._thread
-        if t is not None:
-            t.join(timeout)
+        self._generation += 1
+        gen = self._generation
+        self.jobs.forget("scan")
+        self._publish(gen, status="scanning", progress=0.0, message="scanning the cell")
+        job = Job("scan", scan_job, (self.scene.name, np.array(data.qpos, dtype=float), tuple(present)), progress=True)
+        self.jobs.submit(
+            job,
+            lambda res: self._on_result(gen, res),
+            lambda p: self._publish(gen, status=p[0], progress=p[1], message=p[2]),
+        )
 
     @property
     def busy(self) -> bool:
         return self.state.status in ("scanning", "detecting")
 
-    def drop_moved(self, positions: dict[str, FloatArray], held: set[str] | None = None) -> bool:
-        """Remove the candidates of objects moved since the scan or held; True if anything changed."""
+    def check_moved(self, positions: dict[str, FloatArray], held: set[str] | None = None) -> None:
+        """Submit the moved-object check (:func:`moved_objects`); its result drops their candidates."""
+        from server.jobs import Job
+
         st = self.state
         if st.status != "ready" or not st.grasp_object:
+            return
+        job = Job(
+            "moved",
+            moved_objects,
+            (st.scanned_positions, {n: np.array(p, dtype=float) for n, p in positions.items()}, frozenset(held or ())),
+        )
+        self.jobs.submit(job, lambda moved: self.drop(st, moved))
+
+    def drop(self, st: PerceptionState, moved: Any) -> bool:
+        """Remove the candidates of ``moved`` objects from ``st`` if it is still the current state."""
+        if not isinstance(moved, frozenset) or self.state is not st or not moved:
             return False
-        moved = {
-            n
-            for n, p0 in st.scanned_positions.items()
-            if n in positions and float(np.linalg.norm(positions[n] - p0)) > MOVED_M
-        } | (set(held) if held else set())
         keep = [i for i, o in enumerate(st.grasp_object) if o not in moved]
         if len(keep) == len(st.grasp_object):
             return False
-        with self._lock:
-            if self.state is not st:
-                return False
-            self._seq += 1
-            idx = np.array(keep, dtype=int)
-            self.state = replace(
-                st,
-                seq=self._seq,
-                grasp_p=_ro(st.grasp_p[idx].reshape(-1, 3)),
-                grasp_R=_ro(st.grasp_R[idx].reshape(-1, 3, 3)),
-                scores=_ro(st.scores[idx]),
-                widths_m=_ro(st.widths_m[idx]),
-                grasp_object=tuple(st.grasp_object[i] for i in keep),
-                scanned_positions={n: p for n, p in st.scanned_positions.items() if n not in moved},
-                message=f"{len(keep)} candidates ({', '.join(sorted(moved))} moved)",
-            )
+        self._seq += 1
+        idx = np.array(keep, dtype=int)
+        self.state = replace(
+            st,
+            seq=self._seq,
+            grasp_p=_ro(st.grasp_p[idx].reshape(-1, 3)),
+            grasp_R=_ro(st.grasp_R[idx].reshape(-1, 3, 3)),
+            scores=_ro(st.scores[idx]),
+            widths_m=_ro(st.widths_m[idx]),
+            grasp_object=tuple(st.grasp_object[i] for i in keep),
+            scanned_positions={n: p for n, p in st.scanned_positions.items() if n not in moved},
+            message=f"{len(keep)} candidates ({', '.join(sorted(moved))} moved)",
+        )
         return True
+
+    def drop_moved(self, positions: dict[str, FloatArray], held: set[str] | None = None) -> bool:
+        """Synchronous :meth:`check_moved` (tests): True if anything changed."""
+        st = self.state
+        if st.status != "ready" or not st.grasp_object:
+            return False
+        return self.drop(st, moved_objects(st.scanned_positions, positions, frozenset(held or ())))
 
     # ---------------------------------------------------------------- work
     def _publish(self, gen: int, **kw: Any) -> None:
-        with self._lock:
-            if gen != self._generation:
-                return
-            self._seq += 1
-            self.state = replace(self.state, seq=self._seq, **kw)
+        if gen != self._generation:
+            return
+        self._seq += 1
+        self.state = replace(self.state, seq=self._seq, **kw)
 
-    def _work(self, data: mujoco.MjData, present: tuple[str, ...], gen: int) -> None:
-        import perception.grasps as G
-        import perception.scan as S
+    def _on_progress(self, gen: int, p: tuple[str, float, str]) -> None:
+        self._publish(gen, status=p[0], progress=p[1], message=p[2])
 
-        t0 = time.perf_counter()
-        self._publish(gen, status="scanning", progress=0.0, message="scanning the cell")
+    def _on_result(self, gen: int, res: Any) -> None:
+        from server.jobs import JobFailed
 
-        def progress(i: int, n: int, msg: str) -> None:
-            self._publish(gen, status="scanning", progress=0.8 * i / max(n, 1), message=msg)
+        if isinstance(res, JobFailed):  # a failed scan must not kill the session: report it
+            logger.error("perception failed: %s", res.message)
+            self._publish(gen, status="failed", progress=0.0, message=res.message)
+            return
+        self._publish(gen, **res)
+        if gen == self._generation:
+            logger.info("perception ready in %.1f s: %s", res["report"]["total_s"], self.state.message)
 
+
+def _grasps_cached(scene: Scene, scan_key: str, points: FloatArray, normals: FloatArray, G: Any) -> Any:
+    params = grasp_params()
+    key = hashlib.sha1(f"{scan_key}:{GRASP_CACHE_VERSION}:{len(points)}:{params!r}".encode()).hexdigest()[:20]
+    path = cache_dir() / "grasps" / f"{key}.npz"
+    if path.exists():
         try:
-            res = S.scan(self.scene, data, progress=progress)
-            keep = ~fixture_mask(self.scene, data, np.asarray(res.points, dtype=float))
-            points = np.asarray(res.points, dtype=float)[keep]
-            normals = np.asarray(res.normals, dtype=float)[keep]
-            self._publish(gen, status="detecting", progress=0.85, message=f"{len(points)} points; detecting grasps")
-            gs = self._grasps_cached(res.cache_key, points, normals, G)
-            centres, labels, cluster_names = estimate_objects(points, self.scene, data, present)
-            grasp_object = self._label_grasps(gs.positions, gs.rotations, points, labels, cluster_names)
-            rng = np.random.default_rng(0)
-            shown = points if len(points) <= DISPLAY_POINTS_MAX else points[rng.choice(len(points), DISPLAY_POINTS_MAX)]
-            report = {
-                "scan_s": res.duration_s,
-                "from_cache": bool(res.from_cache),
-                "n_points": len(points),
-                "registration_error": dict(res.registration_error),
-                "views": [
-                    {"index": v.index, "fitness": float(v.fitness), "inlier_rmse_m": float(v.inlier_rmse_m)}
-                    for v in res.views
-                ],
-                "total_s": time.perf_counter() - t0,
-            }
-            self._publish(
-                gen,
-                status="ready",
-                progress=1.0,
-                message=f"{len(gs.positions)} grasp candidates on {len(set(grasp_object) - {None})} objects",
-                points=_ro(shown, np.float32),
-                grasp_p=_ro(gs.positions.reshape(-1, 3)),
-                grasp_R=_ro(gs.rotations.reshape(-1, 3, 3)),
-                scores=_ro(gs.scores),
-                widths_m=_ro(gs.widths_m),
-                grasp_object=tuple(grasp_object),
-                object_centres=centres,
-                scanned_positions=_object_positions(self.scene, data, present),
-                report=report,
-            )
-            logger.info("perception ready in %.1f s: %s", report["total_s"], self.state.message)
-        except Exception as e:  # a failed scan must not kill the session: report it
-            logger.exception("perception failed")
-            self._publish(gen, status="failed", progress=0.0, message=f"{type(e).__name__}: {e}")
+            z = np.load(path, allow_pickle=False)
+            return _Loaded(z["positions"], z["rotations"], z["scores"], z["widths_m"])
+        except Exception:  # a corrupt cache file: recompute
+            logger.warning("ignoring unreadable grasp cache %s", path)
+    gs = G.grasp_candidates(points, normals, scene, params)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".tmp.npz")
+        np.savez(tmp, positions=gs.positions, rotations=gs.rotations, scores=gs.scores, widths_m=gs.widths_m)
+        os.replace(tmp, path)
+    except OSError:
+        logger.warning("cannot write the grasp cache %s", path)
+    return gs
 
-    def _grasps_cached(self, scan_key: str, points: FloatArray, normals: FloatArray, G: Any) -> Any:
-        params = grasp_params()
-        key = hashlib.sha1(f"{scan_key}:{GRASP_CACHE_VERSION}:{len(points)}:{params!r}".encode()).hexdigest()[:20]
-        path = cache_dir() / "grasps" / f"{key}.npz"
-        if path.exists():
-            try:
-                z = np.load(path, allow_pickle=False)
-                return _Loaded(z["positions"], z["rotations"], z["scores"], z["widths_m"])
-            except Exception:  # a corrupt cache file: recompute
-                logger.warning("ignoring unreadable grasp cache %s", path)
-        gs = G.grasp_candidates(points, normals, self.scene, params)
-        try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = path.with_suffix(".tmp.npz")
-            np.savez(tmp, positions=gs.positions, rotations=gs.rotations, scores=gs.scores, widths_m=gs.widths_m)
-            os.replace(tmp, path)
-        except OSError:
-            logger.warning("cannot write the grasp cache %s", path)
-        return gs
 
-    @staticmethod
-    def _label_grasps(
-        P: FloatArray, R: FloatArray, points: FloatArray, labels: NDArray[np.int_], names: list[str]
-    ) -> list[str | None]:
-        from scipy.spatial import cKDTree
+def _label_grasps(
+    P: FloatArray, R: FloatArray, points: FloatArray, labels: NDArray[np.int_], names: list[str]
+) -> list[str | None]:
+    from scipy.spatial import cKDTree
 
-        out: list[str | None] = []
-        mask = labels >= 0
-        if not np.any(mask) or len(P) == 0:
-            return [None] * len(P)
-        tree = cKDTree(points[mask])
-        lab = labels[mask]
-        for p, Rm in zip(P, R, strict=True):
-            centre = p + Rm[:, 2] * 0.01  # between the fingers, a little past the TCP
-            d, i = tree.query(centre)
-            out.append(names[lab[i]] if d < 0.05 else None)
-        return out
+    out: list[str | None] = []
+    mask = labels >= 0
+    if not np.any(mask) or len(P) == 0:
+        return [None] * len(P)
+    tree = cKDTree(points[mask])
+    lab = labels[mask]
+    for p, Rm in zip(P, R, strict=True):
+        centre = p + Rm[:, 2] * 0.01  # between the fingers, a little past the TCP
+        d, i = tree.query(centre)
+        out.append(names[lab[i]] if d < 0.05 else None)
+    return out
 
 
 @dataclass(frozen=True)

@@ -54,6 +54,8 @@ ERROR_CODES: dict[str, str] = {
     "rate_limited": "more than the allowed messages per second: the excess was dropped",
     "frame_too_large": "a websocket frame above the size limit: it was dropped",
     "unauthorized": "missing or wrong token, or a refused cross-origin request",
+    "cell_crashed": "the session's cell process died; reset starts a fresh one",
+    "session_closing": "the session is being closed",
     "internal": "a server bug; the message says what failed",
 }
 ErrorCode = Literal[
@@ -70,6 +72,8 @@ ErrorCode = Literal[
     "rate_limited",
     "frame_too_large",
     "unauthorized",
+    "cell_crashed",
+    "session_closing",
     "internal",
 ]
 
@@ -629,6 +633,9 @@ class WireHealth(ServerModel):
     tick_p50_ms: float = Field(description="median tick compute time, ms")
     tick_p99_ms: float = Field(description="99th percentile tick compute time, ms")
     ticks_per_s: float = Field(description="ticks per wall-clock second")
+    late_p99_ms: float = Field(
+        default=0.0, description="99th percentile tick lateness (tick start minus its due time) over the run, ms"
+    )
 
 
 class WirePerception(ServerModel):

@@ -61,19 +61,23 @@ class TrialStatus:
 
 @dataclass(frozen=True)
 class Health:
-    """Loop health: real-time factor and tick compute-time percentiles (s)."""
+    """Loop health: real-time factor, tick compute-time percentiles (s) over the last 4,096 ticks,
+    lateness p99 and the whole-run figures of ``server.loop.HealthMeter.run_stats`` (``run``)."""
 
     rtf: float = 0.0
     tick_p50_s: float = 0.0
     tick_p99_s: float = 0.0
     ticks_per_s: float = 0.0
+    late_p99_s: float = 0.0
+    run: dict[str, float] = field(default_factory=dict)
 
-    def to_wire(self) -> dict[str, float]:
+    def to_wire(self) -> dict[str, Any]:
         return {
             "rtf": self.rtf,
             "tick_p50_ms": self.tick_p50_s * 1e3,
             "tick_p99_ms": self.tick_p99_s * 1e3,
             "ticks_per_s": self.ticks_per_s,
+            "late_p99_ms": self.late_p99_s * 1e3,
         }
 
 

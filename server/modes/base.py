@@ -1,10 +1,19 @@
 """The mode interface: one Mode turns master state into a slave command and the next feedback.
 
-A mode is called once per 1 ms tick by the session with a :class:`TickInput` and returns a
-:class:`ModeOutput`. It may only call ``control/`` functions for its maths. Slow work (trajectory
-correctors, camera control, learning updates) goes in :meth:`Mode.slow_update`, which the loop
-calls every ``slow_every_n_ticks`` ticks: synchronously in ``fast`` and ``lockstep`` (so that a
-seed and a command sequence give the same states) and on a worker in ``realtime``.
+A mode is called once per 1 ms tick by the cell (``server/cell.py``) with a :class:`TickInput`
+and returns a :class:`ModeOutput`. It may only call ``control/`` functions for its maths.
+
+Slow work (trajectory correctors, learning updates) is a job: every ``slow_every_n_ticks`` ticks
+the cell asks :meth:`Mode.slow_job` for a picklable :class:`server.jobs.Job` (a module-level
+function of its inputs), runs it (synchronously in ``fast`` and ``lockstep``, so that a seed and a
+command sequence give the same states; in a worker process in ``realtime``) and hands the result
+to :meth:`Mode.apply_job` on the tick; the mode drops a result that is stale by its own token.
+
+Everything the host (cell, session, page) needs to know about a mode is declared here, so that no
+host code names a mode: whether it needs the scan (``needs_perception``), where its target object's
+centre comes from (``target_source``), whether it picks the nearest object when none is selected
+(``selects_object``), whether it has a plan (``has_plan``: :meth:`plan_reset`, :meth:`plan_key`,
+:meth:`plan_message`), and what the page draws for it (``drawings``).
 
 Frames: every twist and wrench here is in the world frame W, ordered [linear; angular].
 """
@@ -14,13 +23,22 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar, Literal
 
 import numpy as np
 import pinocchio as pin
 from numpy.typing import NDArray
 
 from scenes import Scene
+
+if TYPE_CHECKING:
+    from server.jobs import Job
+
+TargetSource = Literal["none", "perception", "camera"]
+"""Where ``TickInput.target_p`` comes from: nowhere (None), the scan's object centres, or the
+camera arm's 30 Hz estimates (falling back to the scan's, then to the object's drawn pose)."""
+Drawing = Literal["grasps", "plan"]
+"""What the page draws for a mode: the grasp candidates and cloud, the planned trajectory."""
 
 FloatArray = NDArray[np.float64]
 _EMPTY_P = np.zeros((0, 3))
@@ -52,6 +70,7 @@ class TickInput:
     grasp_R: FloatArray = field(default_factory=lambda: _EMPTY_R)  # (N, 3, 3) TCP orientations at the grasps
     target_p: FloatArray | None = None  # (3,) centre of the selected object (mode fixed), or None
     holding: bool = False  # the gripper holds an object (both fingers on it; checked every 0.1 s)
+    scene_name: str = ""  # the scene, by name, for slow-work jobs (``server.jobs.scene``)
 
 
 @dataclass(frozen=True)
@@ -76,6 +95,11 @@ class Mode(ABC):
     name: ClassVar[str]
     seed_ref: ClassVar[str] = ""
     slow_every_n_ticks: ClassVar[int] = 0  # 0: no slow work
+    needs_perception: ClassVar[bool] = False  # the cell scans when the mode starts
+    target_source: ClassVar[TargetSource] = "none"
+    selects_object: ClassVar[bool] = False  # select the object nearest the gripper when none is
+    has_plan: ClassVar[bool] = False  # plan_reset / plan_key / plan_message are meaningful
+    drawings: ClassVar[frozenset[Drawing]] = frozenset()
 
     def __init__(self, scene: Scene) -> None:
         self.scene = scene
@@ -88,8 +112,24 @@ class Mode(ABC):
     def update(self, inp: TickInput) -> ModeOutput:
         """One tick."""
 
-    def slow_update(self, inp: TickInput) -> None:  # noqa: B027 - optional hook
-        """Slow work every ``slow_every_n_ticks`` ticks (default: none)."""
+    def slow_job(self, inp: TickInput) -> Job | None:
+        """The slow-work job due at this tick, or None (default: none)."""
+        return None
+
+    def apply_job(self, result: Any) -> None:  # noqa: B027 - optional hook
+        """Take a slow-work result on the tick (a ``server.jobs.JobFailed`` if the job raised)."""
+
+    def plan_reset(self, inp: TickInput) -> None:
+        """Re-plan from the current state (modes with ``has_plan``)."""
+        raise NotImplementedError(f"mode {self.name!r} has no plan")
+
+    def plan_key(self, out: ModeOutput) -> str | None:
+        """An id of the current plan and its correction (changes when :meth:`plan_message` would)."""
+        return None
+
+    def plan_message(self) -> dict[str, Any] | None:
+        """The wire ``plan`` message of the current plan (docs/protocol.md), or None."""
+        return None
 
     def tune(self, tuning: Mapping[str, Any]) -> None:  # noqa: B027 - optional hook
         """Apply the session's validated tuning (``server.tuning``); a mode reads the names it uses."""

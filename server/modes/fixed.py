@@ -38,6 +38,9 @@ class FixedMode(Mode):
     name = "fixed"
     seed_ref = "seed 001 §4.3.1.2, eq. 20-25; eq. 4-10"
     needs_perception = True
+    target_source = "perception"
+    selects_object = True
+    drawings = frozenset({"grasps"})
 
     def __init__(self, scene: Any) -> None:
         super().__init__(scene)

@@ -50,6 +50,7 @@ class GuidedMode(TeleopMode):
     name = "guided"
     seed_ref = "seed 001 §3.2, eq. 2, 3, 4-18"
     needs_perception = True
+    drawings = frozenset({"grasps"})
 
     def __init__(self, scene: Any, **kw: Any) -> None:
         super().__init__(scene, **kw)

@@ -37,9 +37,10 @@ Slave: ``v_s = [γ'(u) u̇ + k_p (γ(u) − p_s); Ω(u) u̇ + k_r log(R(η(u)) R
 trajectory plus a proportional pose error). Only control points after the current knot span ever
 move, so ``γ(u)``, ``η(u)`` never jump. While decoupled: ``λ = 0``, ``λ_u = 0``, ``v_s = 0``.
 
-Threads: the tick (:meth:`update`) owns the trajectory (an immutable ``control.integral.Trajectory``
-replaced every tick); :meth:`slow_update` reads it, runs ``control.integral.corrector_step`` and
-swaps in an immutable ``CorrectorResult`` (dropped if the plan changed meanwhile). The tick
+Slow work: the tick (:meth:`update`) owns the trajectory (an immutable ``control.integral.Trajectory``
+replaced every tick); :meth:`slow_job` hands it to :func:`corrector_job` (``control.integral.
+corrector_step``, in a worker process in realtime) and :meth:`apply_job` swaps in the immutable
+``CorrectorResult`` it returns (dropped if the plan changed meanwhile). The tick
 integrates the result's control-point velocities ``Π`` (zero-order hold) together with the
 human's (eq. 3-5) and never waits for the corrector.
 
@@ -65,6 +66,7 @@ from control import constraints, integral, pspm
 from control.errors import ParameterError
 from control.rotations import log_so3, quat_to_matrix
 from scenes import Scene
+from server.jobs import Job
 from server.modes.base import Mode, ModeOutput, TickInput
 
 
@@ -159,6 +161,10 @@ class IntegralMode(Mode):
     seed_ref = "seed 000 §III-A..D, eq. 1-18, §IV"
     slow_every_n_ticks = 10  # the corrector at 100 Hz
     needs_perception = False
+    target_source = "camera"
+    selects_object = True
+    has_plan = True
+    drawings = frozenset({"plan"})
 
     def __init__(
         self,
@@ -263,30 +269,32 @@ class IntegralMode(Mode):
         self._result = None
 
     # ------------------------------------------------------------------ slow loop (corrector, 100 Hz)
-    def slow_update(self, inp: TickInput) -> None:
-        """One corrector run on the latest trajectory; swaps in the new immutable result.
-
-        Runs on a worker thread in realtime: reads ``self._traj`` / ``self._plan`` / ``self._result``
-        once each and writes only ``self._result``; never touches ``inp.pin_data``.
-        """
+    def slow_job(self, inp: TickInput) -> Job | None:
+        """One corrector run on the latest trajectory (:func:`corrector_job`), or None without a plan."""
         traj, plan, prev = self._traj, self._plan, self._result
         if traj is None or plan is None or plan.plan_id != traj.plan_id:
-            return
+            return None
         warm = prev if prev is not None and prev.plan_id == traj.plan_id else None
-        res = integral.corrector_step(
+        args = (
             self.params,
             self.cost_params,
             self.kin,
             traj,
             plan.p_object,
             np.asarray(inp.q, dtype=float),
-            warm=warm,
-            seq=next(self._seqs),
-            stamp_s=float(inp.t),
+            warm,
+            next(self._seqs),
+            float(inp.t),
         )
+        return Job("corrector", corrector_job, args)
+
+    def apply_job(self, result: Any) -> None:
+        """Swap in a corrector result if it belongs to the current plan (else it is stale: dropped)."""
+        if not isinstance(result, integral.CorrectorResult):
+            return  # JobFailed: keep the last result (it goes stale after max_hold_s)
         current = self._traj
-        if current is not None and current.plan_id == res.plan_id:
-            self._result = res
+        if current is not None and current.plan_id == result.plan_id:
+            self._result = result
 
     # ------------------------------------------------------------------ tick
     def update(self, inp: TickInput) -> ModeOutput:
@@ -399,6 +407,12 @@ class IntegralMode(Mode):
         )
 
     # ------------------------------------------------------------------ wire
+    def plan_key(self, out: ModeOutput) -> str | None:
+        ex = out.extras
+        if "plan_id" not in ex:
+            return None
+        return f"{ex['plan_id']}:{ex.get('plan_seq')}"
+
     def plan_message(self) -> dict[str, Any]:
         """The latest corrector result as a ``plan`` message (JSON-ready lists; world frame, m, wxyz).
 
@@ -458,3 +472,18 @@ class IntegralMode(Mode):
             "final_pose": {"position": traj.X[-1].tolist(), "wxyz": (-P_last if P_last[0] < 0.0 else P_last).tolist()},
             "f": [0.0, 0.0, 0.0],
         }
+
+
+def corrector_job(
+    params: integral.IntegralParams,
+    cost_params: integral.IntegralCostParams,
+    kin: integral.ArmKinematics,
+    traj: integral.Trajectory,
+    p_object: np.ndarray,
+    q: np.ndarray,
+    warm: integral.CorrectorResult | None,
+    seq: int,
+    stamp_s: float,
+) -> integral.CorrectorResult:
+    """The slow-work job of mode integral: one corrector run (seed 000 eq. 9-12, 18)."""
+    return integral.corrector_step(params, cost_params, kin, traj, p_object, q, warm=warm, seq=seq, stamp_s=stamp_s)

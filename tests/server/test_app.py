@@ -79,6 +79,7 @@ class FakeSession:
         self._lock = threading.Lock()
         self._snap = dataclasses.replace(_BASE, clock=clock)
         self._pending_trial_stop = False
+        self.listeners: list[Any] = []
 
     def connect(self) -> str:
         with self._lock:
@@ -130,6 +131,12 @@ class FakeSession:
 
     def summary(self) -> dict[str, Any]:
         return {"id": self.id, "clock": self.clock, "tick": self._snap.tick}
+
+    def add_listener(self, fn: Any) -> None:
+        self.listeners.append(fn)
+
+    def remove_listener(self, fn: Any) -> None:
+        self.listeners.remove(fn)
 
 
 class FakeManager:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import threading
+import os
 import time
 from pathlib import Path
 from typing import Any, ClassVar
@@ -11,8 +11,11 @@ import numpy as np
 import pytest
 
 import scenes
+from server import cell as cell_module
+from server import procs
 from server import protocol as P
-from server import session as session_module
+from server.cell import Cell, CellSpec
+from server.jobs import Job, JobRunner, worker_main
 from server.modes import TeleopMode, TickInput
 from server.operator import ScriptedOperator
 from server.session import Session
@@ -66,33 +69,63 @@ def test_cube_stays_in_the_gripper_when_lifted(scene: scenes.Scene, tmp_path: Pa
     assert state["trial"]["active"] is False
 
 
+def _count_job(t: float) -> tuple[float, int]:
+    return t, os.getpid()
+
+
+def _slow_job(seconds: float) -> int:
+    time.sleep(seconds)
+    return os.getpid()
+
+
 class CountingMode(TeleopMode):
     name = "counting"
     slow_every_n_ticks: ClassVar[int] = 10
 
     def __init__(self, scene: scenes.Scene) -> None:
         super().__init__(scene)
-        self.calls: list[tuple[float, str]] = []
+        self.calls: list[tuple[float, int]] = []
 
-    def slow_update(self, inp: TickInput) -> None:
-        self.calls.append((inp.t, threading.current_thread().name))
+    def slow_job(self, inp: TickInput) -> Job | None:
+        return Job("count", _count_job, (inp.t,))
+
+    def apply_job(self, result: Any) -> None:
+        self.calls.append(result)
 
 
-def test_slow_work_is_synchronous_in_lockstep_and_on_a_worker_in_realtime(
+def test_slow_work_is_synchronous_at_fixed_ticks_outside_realtime(
     scene: scenes.Scene, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    monkeypatch.setitem(session_module.MODES, "counting", CountingMode)
-    s = Session(scene, clock="lockstep", data_dir=tmp_path, mode="counting")
-    s.step(None, 100)
-    mode = s.mode
+    monkeypatch.setitem(cell_module.MODES, "counting", CountingMode)
+    cell = Cell(scene, CellSpec(scene=scene.name, clock="lockstep", data_dir=tmp_path, mode="counting"))
+    cell.run(100)
+    mode = cell.mode
     assert isinstance(mode, CountingMode)
-    assert len(mode.calls) == 10 and all(name == threading.current_thread().name for _, name in mode.calls)
-    rt = Session(scene, clock="realtime", data_dir=tmp_path, mode="counting")
-    rt.start()
+    # at ticks 0, 10, ..., 90 (t = 0.000, 0.010, ...), in this process, applied in the same tick
+    assert [round(t, 6) for t, _ in mode.calls] == [round(0.01 * k, 6) for k in range(10)]
+    assert {pid for _, pid in mode.calls} == {os.getpid()}
+
+
+def test_realtime_jobs_run_in_a_worker_process_one_per_kind() -> None:
+    ctx = procs.context()
+    a, b = ctx.Pipe(duplex=True)
+    worker = ctx.Process(target=worker_main, args=(b,), daemon=True)
+    worker.start()
+    b.close()
     try:
-        time.sleep(0.5)
+        runner = JobRunner(a)
+        got: list[Any] = []
+        assert runner.submit(Job("slow", _slow_job, (0.3,)), got.append)
+        assert not runner.submit(Job("slow", _slow_job, (0.0,)), got.append)  # one in flight per kind
+        assert runner.submit(Job("other", _count_job, (1.0,)), got.append)  # another kind runs beside it
+        deadline = time.monotonic() + 30.0
+        while len(got) < 2 and time.monotonic() < deadline:
+            runner.poll()
+            time.sleep(0.005)
+        assert got[0] == (1.0, worker.pid)  # the quick one first: kinds do not wait for each other
+        assert got[1] == worker.pid != os.getpid()
+        assert runner.skipped == 1
     finally:
-        rt.close()
-    calls = rt.mode.calls  # type: ignore[attr-defined]
-    assert len(calls) > 5
-    assert {name for _, name in calls} == {f"slow-{rt.id}"}
+        a.close()
+        worker.join(10.0)
+    assert worker.exitcode == 0  # the worker ends when its pipe closes

@@ -30,6 +30,13 @@ def scene() -> scenes.Scene:
     return scenes.load("romans_cell")
 
 
+def run_slow(mode: IntegralMode, inp: TickInput) -> None:
+    """The cell's synchronous slow work: the mode's job, run here, its result applied."""
+    job = mode.slow_job(inp)
+    if job is not None:
+        mode.apply_job(job.fn(*job.args))
+
+
 class Rig:
     """A gripper arm at ``q`` (integrated from the mode's twist), a scripted master, the mode."""
 
@@ -78,7 +85,7 @@ class Rig:
         inp = self.inp(self.p_rest + dp, R_m, np.zeros(6), decoupled)
         out = self.mode.update(inp)
         if slow and self.tick % self.mode.slow_every_n_ticks == 0:
-            self.mode.slow_update(inp)
+            run_slow(self.mode, inp)
         if not decoupled:
             self.q = self.q + dls.dls_joint_velocity(inp.J, out.v_s) * inp.dt
         self.t += inp.dt
@@ -114,7 +121,7 @@ def test_push_toward_a_joint_limit_gives_an_opposing_cue_before_the_limit(scene:
         if first_warning is None and _future_H(mode) > 0.0 and np.any(out.extras["f"]):
             first_warning = k
             assert out.extras["f"][0] < 0.0  # from the first warning on, against the push
-    passive.slow_update(rig_passive.inp(rig_passive.p_rest, rig_passive.R_rest, np.zeros(6)))
+    run_slow(passive, rig_passive.inp(rig_passive.p_rest, rig_passive.R_rest, np.zeros(6)))
     assert first_warning is not None and first_warning < 2100
     f = np.array(out.extras["f"])
     assert f[0] < -0.5  # the cue pushes the handle back along −x, against λ₁
@@ -206,7 +213,7 @@ def test_stale_corrector_results_are_dropped(scene: scenes.Scene) -> None:
     mode = IntegralMode(scene)
     rig = Rig(scene, mode)
     inp = rig.inp(rig.p_rest, rig.R_rest, np.zeros(6))
-    mode.slow_update(inp)
+    run_slow(mode, inp)
     old = mode._result  # noqa: SLF001
     mode.plan_reset(inp)  # re-plan while the "worker" holds the old result
     mode._result = old  # noqa: SLF001 - a late worker swap of the previous plan's result
@@ -233,11 +240,9 @@ def test_tune_reads_its_names_and_ignores_the_others(scene: scenes.Scene) -> Non
     assert mode.params.k_tau_N == 42.0 and mode.tune_errors
 
 
-def test_lockstep_session_smoke(scene: scenes.Scene, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    import server.modes as modes
+def test_lockstep_session_smoke(scene: scenes.Scene, tmp_path: Path) -> None:
+    """Across the process boundary: the same commands give the same states and plans."""
     from server.session import Session
-
-    monkeypatch.setitem(modes.MODES, "integral", IntegralMode)
 
     def run() -> tuple[dict, dict, np.ndarray]:
         s = Session(scene, clock="lockstep", data_dir=tmp_path, mode="integral")
@@ -249,10 +254,10 @@ def test_lockstep_session_smoke(scene: scenes.Scene, tmp_path: Path, monkeypatch
         w, a, b, c = (float(v) for v in hand.wxyz)
         s.handle(cid, P.HandPose(type="hand_pose", position=(x, y, z), wxyz=(w, a, b, c)))
         snap = s.step(cid, 600)
-        assert isinstance(s.mode, IntegralMode)
-        out = s._out  # noqa: SLF001 - the mode's last output
+        s.close()
+        assert snap.mode == "integral" and snap.plan is not None
         assert math.isfinite(snap.H) and np.isfinite(snap.tau).all()
-        return dict(out.extras), s.mode.plan_message(), np.asarray(snap.slave.position)
+        return dict(snap.extras["mode"]), dict(snap.plan), np.asarray(snap.slave.position)
 
     extras, msg, p = run()
     # the session selects the nearest object for mode integral

@@ -15,7 +15,7 @@ import scenes
 from control.rotations import exp_so3, log_so3, matrix_to_quat
 from server import protocol as P
 from server.perceive import PerceptionState
-from server.session import Session
+from tests.server.cellrig import LocalCell
 
 
 @pytest.fixture(scope="module")
@@ -31,8 +31,8 @@ def _ro(a: np.ndarray) -> np.ndarray:
 
 def session_with_candidates(
     scene: scenes.Scene, tmp_path: Path, mode: str, P_g: np.ndarray, R_g: np.ndarray
-) -> tuple[Session, str]:
-    s = Session(scene, clock="lockstep", data_dir=tmp_path)
+) -> tuple[LocalCell, str]:
+    s = LocalCell(scene, tmp_path)
     s.perception.run = lambda *a, **k: None  # type: ignore[method-assign]  # no scan in these tests
     s.perception.state = PerceptionState(
         seq=1,
@@ -43,15 +43,14 @@ def session_with_candidates(
         widths_m=_ro(np.full(len(P_g), 0.04)),
         grasp_object=("wooden_cube",) * len(P_g),
     )
-    cid = s.connect()
-    s.handle(cid, P.TakeControl(type="take_control"))
+    cid = "c1"
     s.handle(cid, P.Mode(type="mode", mode=mode))
     s.step(cid, 1)
     return s, cid
 
 
 def test_guided_pulls_toward_the_nearby_candidate(scene: scenes.Scene, tmp_path: Path) -> None:
-    s0 = Session(scene, clock="lockstep", data_dir=tmp_path)
+    s0 = LocalCell(scene, tmp_path)
     p_s, R_s = s0.sim.tcp_pose()
     target = p_s + np.array([0.03, 0.0, -0.02])  # 3.6 cm away, same orientation
     far = p_s + np.array([0.0, 0.3, 0.0])  # beyond d_max
@@ -75,7 +74,7 @@ def test_guided_pulls_toward_the_nearby_candidate(scene: scenes.Scene, tmp_path:
 
 
 def test_guided_passive_hand_converges_onto_the_candidate(scene: scenes.Scene, tmp_path: Path) -> None:
-    s0 = Session(scene, clock="lockstep", data_dir=tmp_path)
+    s0 = LocalCell(scene, tmp_path)
     p_s, R_s = s0.sim.tcp_pose()
     R_g = exp_so3(np.array([0.0, 0.0, 0.15])) @ R_s  # 8.6° about z_W
     p_g = p_s + np.array([0.02, -0.03, -0.02])

@@ -13,6 +13,7 @@ from server import protocol as P
 from server import tuning
 from server.errors import BadMessage, OutOfRange, UnknownObject
 from server.session import Session
+from tests.server.cellrig import LocalCell
 
 
 @pytest.fixture(scope="module")
@@ -43,7 +44,7 @@ def test_tuning_table_defaults_are_valid() -> None:
 
 
 def test_tune_applies_to_the_mode(scene: scenes.Scene, tmp_path: Path) -> None:
-    s, cid = lockstep(scene, tmp_path)
+    s, cid = LocalCell(scene, tmp_path), "c1"  # looks inside the cell: in-process
     s.handle(cid, tune(nu_c=0.2, B_lin_Ns_per_m=35.0, vibration_mode="directional"))
     s.step(cid, 1)
     assert s.tuning["nu_c"] == 0.2
@@ -99,8 +100,9 @@ def test_object_subset_parks_the_others(scene: scenes.Scene, tmp_path: Path) -> 
     s, cid = lockstep(scene, tmp_path, objects=("wooden_cube",))
     snap = s.step(cid, 200)
     assert list(snap.objects) == ["wooden_cube"]
+    assert snap.qpos is not None
     for o in scene.objects:
-        z = float(s.sim.data.xpos[o.body_id][2])
+        z = float(snap.qpos[o.qpos_adr + 2])  # the free joint's z: the body origin
         assert (z > -0.01) == (o.name == "wooden_cube"), (o.name, z)
     s.handle(cid, P.Reset(type="reset", objects=("wooden_cube", "l_shape_small")))
     snap = s.step(cid, 200)
@@ -125,7 +127,7 @@ def test_object_names_are_checked(scene: scenes.Scene, tmp_path: Path) -> None:
 
 
 def test_trial_all_counts_only_the_objects_on_the_table(scene: scenes.Scene, tmp_path: Path) -> None:
-    s, cid = lockstep(scene, tmp_path, objects=("wooden_cube", "cardboard_container"))
+    s, cid = LocalCell(scene, tmp_path, objects=("wooden_cube", "cardboard_container")), "c1"
     s.handle(cid, P.TrialStart(type="trial_start", task="all"))
     s.step(cid, 1)
     assert s.trial is not None

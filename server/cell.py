@@ -1,0 +1,556 @@
+"""The cell: the tick pipeline of one session (simulation, master, mode, camera arm, trials).
+
+The cell takes validated commands and turns them, one 1 ms tick at a time, into snapshots and
+events. It never sees a client, a socket or a wall clock (``server/cell_host.py`` runs it in its
+own process and paces it; ``server/session.py`` is the client-facing side). Tests may drive one
+in-process.
+
+Inputs (``submit``), applied in order at the start of the next tick:
+
+- the motion and scene messages of ``server.protocol`` (``hand_pose``, ``hand_wrench``,
+  ``clutch``, ``gripper``, ``estop``, ``mode``, ``reset``, ``select_object``, ``scan``,
+  ``plan_reset``, ``trial_start``, ``trial_stop``), already validated by the session;
+- :class:`SetControlled` (someone holds control), :class:`SetWatchdog` (the controller went
+  silent: hold the slave) and :class:`SetTuning` (a whole validated tuning), which the session
+  derives from its clients.
+
+Every input is one the tick consumes, so a seed and a sequence of inputs give the same states.
+Slow work goes through the cell's :class:`server.jobs.JobRunner` (synchronous in ``fast`` and
+``lockstep``).
+
+Outputs: :meth:`publish` builds the immutable :class:`server.snapshot.Snapshot`; ``events`` lists
+what changed rarely and is too large for every snapshot (a new perception state, a new plan
+message, a finished trial), for the host to forward.
+
+One tick (``shared/DESIGN.md``): apply the inbox; hand model → τ_h; integrate the master with the
+last tick's feedback; the mode turns master state into a slave twist and the next feedback; DLS →
+joint targets; MuJoCo step; slow-work jobs due at this tick; record.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import scenes
+from control import dls, master
+from control.rotations import matrix_to_quat, quat_to_matrix
+from server import camera_arm as camera_arm_mod
+from server import protocol as P
+from server import tuning as tuning_mod
+from server.jobs import JobRunner, register_scene
+from server.loop import DT, HealthMeter
+from server.metrics import ObjectMonitor, TickRecord, Trial
+from server.modes import MODES, Mode, ModeOutput, TickInput
+from server.perceive import PerceptionRunner
+from server.sim import Simulation
+from server.snapshot import Pose, Snapshot, TrialStatus, frozen_array
+
+logger = logging.getLogger(__name__)
+H_BLOCK = 0.3  # cost above which the slave may not move further up H (block_deeper)
+# Slave joint velocity limits of the Viper s850 (deg/s, ARTE parameters).
+QDOT_MAX = np.radians([250.0, 250.0, 250.0, 375.0, 375.0, 600.0])
+JOINT_MARGIN_RAD = float(np.radians(0.5))
+PERCEPTION_CHECK_TICKS = 100  # every 0.1 s: drop the candidates of objects that moved
+TASK_OBJECTS = {"cube": ("wooden_cube",), "all": None}
+
+
+@dataclass(frozen=True)
+class SetControlled:
+    """Someone holds control (False: nobody; the master is decoupled)."""
+
+    controlled: bool
+
+
+@dataclass(frozen=True)
+class SetWatchdog:
+    """The controller has been silent past the watchdog (realtime): hold the slave."""
+
+    hold: bool
+
+
+@dataclass(frozen=True)
+class SetTuning:
+    """The session's whole validated tuning (``server.tuning``)."""
+
+    tuning: dict[str, Any]
+
+
+CellCommand = (
+    P.HandPose
+    | P.HandWrench
+    | P.Clutch
+    | P.Gripper
+    | P.EStop
+    | P.Mode
+    | P.Reset
+    | P.SelectObject
+    | P.Scan
+    | P.PlanReset
+    | P.TrialStart
+    | P.TrialStop
+    | SetControlled
+    | SetWatchdog
+    | SetTuning
+)
+
+
+@dataclass(frozen=True)
+class CellSpec:
+    """Everything a cell is built from (picklable: it crosses into the cell process)."""
+
+    scene: str
+    clock: str = "realtime"
+    seed: int = 0
+    session_id: str = "cell"
+    data_dir: Path | None = None
+    mode: str = "teleop"
+    objects: tuple[str, ...] | None = None
+    scan: bool = False
+    tuning: dict[str, Any] = field(default_factory=dict)
+    estop: bool = False
+    first_trial_index: int = 0  # trials already recorded by this session (a restarted cell goes on counting)
+
+
+def default_master_params(p_s: np.ndarray, R_s: np.ndarray) -> master.MasterParams:
+    """The virtual master's workspace covers the cell at scale 1 (table, objects and bin)."""
+    return master.MasterParams(
+        workspace_center_m=(0.55, -0.15, 0.32),
+        workspace_half_extents_m=(0.45, 0.62, 0.42),
+        rest_orientation_wxyz=tuple(matrix_to_quat(R_s).tolist()),  # type: ignore[arg-type]
+        max_tilt_rad=np.radians(150.0),
+    )
+
+
+def block_deeper(qdot: np.ndarray, H: float, dH_dq: np.ndarray | None, H_block: float) -> np.ndarray:
+    """Slave-side safety: above ``H_block`` the slave may not move further up the cost H.
+
+    The component of ``q̇`` along ``∂H/∂q`` is removed when it would increase H (``g·q̇ > 0``);
+    motion that lowers H or keeps it level is untouched. The operator still feels the cue; this
+    only stops a hand that overpowers the device (the hand's 60 N beat the device's 30 N) from
+    driving the arm into a joint limit or through a singularity, where the cue direction flips
+    and the coupled loop chatters.
+    """
+    if dH_dq is None or H <= H_block:
+        return qdot
+    g2 = float(dH_dq @ dH_dq)
+    gq = float(dH_dq @ qdot)
+    if gq <= 0.0 or g2 <= 0.0 or not np.isfinite(g2):
+        return qdot
+    return qdot - (gq / g2) * dH_dq
+
+
+class Cell:
+    """One simulated cell with its master, mode, camera arm, perception and trials (single-threaded)."""
+
+    def __init__(self, scene: scenes.Scene, spec: CellSpec, jobs: JobRunner | None = None) -> None:
+        register_scene(scene)
+        self.scene = scene
+        self.spec = spec
+        self.id = spec.session_id
+        self.clock = spec.clock
+        self.seed = int(spec.seed)
+        self.present = spec.objects if spec.objects is not None else tuple(o.name for o in scene.objects)
+        self.data_dir = (
+            spec.data_dir if spec.data_dir is not None else Path(os.environ.get("TELEOP_CONSOLE_DATA", "runs"))
+        )
+        self.jobs = jobs if jobs is not None else JobRunner()
+        self._inbox: deque[Any] = deque()
+        self.meter = HealthMeter()
+        self.H_block = H_BLOCK
+        self.events: list[tuple[str, Any]] = []
+        self._trial_counter = spec.first_trial_index
+        self._trial_seq = 0
+        self._trial_summary: dict[str, Any] | None = None
+        self.trial_summaries: list[dict[str, Any]] = []
+        self.sim = Simulation(scene, seed=self.seed, objects=self.present)
+        self.monitor = ObjectMonitor(scene)
+        self.tuning: tuning_mod.Tuning = dict(spec.tuning) if spec.tuning else tuning_mod.defaults()
+        self.perception = PerceptionRunner(scene, self.jobs)
+        self.camera_arm = camera_arm_mod.CameraArm(scene, self.jobs, seed=self.seed)
+        self._scan_wanted = bool(spec.scan)
+        self.selected_object: str | None = None
+        self._mode_name = spec.mode
+        self._controlled = False
+        self._hold = False
+        self._estop = bool(spec.estop)
+        self._perception_seq = -1
+        self._plan_key: str | None = None
+        self._plan_msg: dict[str, Any] | None = None
+        self._reset_state(self.seed)
+
+    # ------------------------------------------------------------------ inputs
+    def submit(self, cmd: Any) -> None:
+        """Queue a validated command for the next tick."""
+        self._inbox.append(cmd)
+
+    def run(self, n: int) -> Snapshot:
+        """Advance ``n`` ticks and return the snapshot after the last (in-process use and lockstep)."""
+        for _ in range(n):
+            self.tick()
+        return self.publish()
+
+    @property
+    def mode(self) -> Mode:
+        return self._mode
+
+    @property
+    def mode_name(self) -> str:
+        return self._mode_name
+
+    def close(self, reason: str = "session_closed") -> None:
+        if self.trial is not None:
+            self._finish_trial(reason)
+
+    def _nearest_object(self) -> str | None:
+        """The object on the table nearest to the gripper (horizontally), or None."""
+        p_s, _ = self.sim.tcp_pose()
+        best, best_d = None, np.inf
+        for n in self.present:
+            o = self.scene.object(n)
+            d = float(np.linalg.norm(self.sim.data.xpos[o.body_id][:2] - p_s[:2]))
+            if d < best_d:
+                best, best_d = n, d
+        return best
+
+    # ------------------------------------------------------------------ perception
+    def _needs_perception(self) -> bool:
+        return self._scan_wanted or self._mode.needs_perception
+
+    def _ensure_perception(self) -> None:
+        if self.perception.state.status == "none" and self._needs_perception():
+            self.perception.run(self.sim.data, self.present)
+
+    # ------------------------------------------------------------------ state
+    def _new_mode(self, name: str) -> None:
+        self._mode_name = name
+        self._mode = MODES[name](self.scene)
+        self._mode.tune(self.tuning)
+        self._ensure_perception()
+        if self._mode.selects_object and self.selected_object is None:
+            self.selected_object = self._nearest_object()
+
+    def _reset_state(self, seed: int) -> None:
+        """Scene reset: home pose, objects laid by ``seed``; the mode, tuning and e-stop are kept."""
+        self.sim.reset(seed, self.present)
+        self.seed = seed
+        self._holding = False  # the gripper holds an object (updated every PERCEPTION_CHECK_TICKS)
+        self.perception.clear()
+        self.camera_arm.reset(self.sim.data)
+        if self.selected_object not in self.present:
+            self.selected_object = None
+        p_s, R_s = self.sim.tcp_pose()
+        self.master_params = default_master_params(p_s, R_s)
+        self.master_state = master.MasterState(p=p_s.copy(), R=R_s.copy(), v=np.zeros(6))
+        self.hand_p, self.hand_R = p_s.copy(), R_s.copy()
+        self.hand_wrench_override: np.ndarray | None = None
+        self.tau_h = np.zeros(6)
+        self.tau_prev = np.zeros(6)
+        self._clutch = False
+        self.tick_count = 0
+        self.trial: Trial | None = None
+        self._new_mode(self._mode_name)
+        self._inp = self._tick_input(decoupled=True)
+        self._mode.reset(self._inp)
+        self._out: ModeOutput = self._mode.update(self._inp)
+        self.tau_prev = self._out.tau
+        self.publish()
+
+    def _target(self) -> np.ndarray | None:
+        """The selected object's centre, from where the mode takes it (``Mode.target_source``)."""
+        name = self.selected_object
+        source = self._mode.target_source
+        if name is None or source == "none":
+            return None
+        if source == "camera":  # seed 000 §IV: the planner works with the camera arm's estimates (30 Hz, noisy)
+            est = self.camera_arm.estimate(name)
+            if est is not None:
+                return est
+        target = self.perception.state.object_centres.get(name)
+        if target is None:  # not seen by the scan (yet): the object's pose as shown on the page
+            o = self.scene.object(name)
+            target = np.mean(self.sim.data.geom_xpos[list(o.geom_ids)], axis=0)
+        return target
+
+    def _tick_input(self, decoupled: bool) -> TickInput:
+        sim = self.sim
+        p_s, R_s = sim.tcp_pose()
+        ms = self.master_state
+        per = self.perception.state
+        return TickInput(
+            t=sim.t,
+            dt=DT,
+            q=sim.q,
+            p_s=p_s,
+            R_s=R_s,
+            J=sim.tcp_jacobian(),
+            p_m=ms.p,
+            R_m=ms.R,
+            v_m=ms.v,
+            R_hand=self.hand_R,
+            decoupled=decoupled,
+            pin_model=sim.arm.model,
+            pin_data=sim.pin_data,
+            frame_id=sim.arm.tcp_frame_id,
+            grasp_p=per.grasp_p,
+            grasp_R=per.grasp_R,
+            target_p=self._target(),
+            holding=self._holding,
+            scene_name=self.scene.name,
+        )
+
+    def _apply(self, msg: Any) -> None:
+        if isinstance(msg, P.HandPose):
+            self.hand_p = np.array(msg.position, dtype=float)
+            self.hand_R = quat_to_matrix(np.asarray(msg.wxyz, dtype=float) / np.linalg.norm(msg.wxyz))
+            self.hand_wrench_override = None
+        elif isinstance(msg, P.HandWrench):
+            self.hand_wrench_override = np.array([*msg.force, *msg.torque], dtype=float)
+        elif isinstance(msg, SetControlled):
+            self._controlled = bool(msg.controlled)
+        elif isinstance(msg, SetWatchdog):
+            self._hold = bool(msg.hold)
+        elif isinstance(msg, SetTuning):
+            self.tuning = dict(msg.tuning)
+            self._mode.tune(self.tuning)
+        elif isinstance(msg, P.Clutch):
+            self._clutch = bool(msg.engaged)
+        elif isinstance(msg, P.Gripper):
+            if not self._estop:
+                w = msg.width_m if msg.width_m is not None else (0.0 if msg.command == "close" else 1.0)
+                self.sim.set_gripper_width(w)
+        elif isinstance(msg, P.EStop):
+            self._estop = bool(msg.engaged)
+        elif isinstance(msg, P.Mode):
+            if msg.mode != self._mode_name and msg.mode in MODES:
+                self._new_mode(msg.mode)
+                self._mode.reset(self._tick_input(decoupled=True))
+        elif isinstance(msg, P.Reset):
+            if self.trial is not None:
+                self._finish_trial("reset")
+            if msg.objects is not None:
+                self.present = tuple(o.name for o in self.scene.objects if o.name in msg.objects)
+            self._reset_state(self.seed if msg.seed is None else msg.seed)
+        elif isinstance(msg, P.SelectObject):
+            if msg.object in self.present:
+                self.selected_object = msg.object
+                self._mode.reset(self._tick_input(decoupled=True))
+        elif isinstance(msg, P.PlanReset):
+            if self._mode.has_plan:
+                self._mode.plan_reset(self._tick_input(decoupled=True))
+        elif isinstance(msg, P.Scan):
+            self._scan_wanted = True
+            self.perception.clear()
+            self.perception.run(self.sim.data, self.present)
+        elif isinstance(msg, P.TrialStart):
+            if self.trial is not None:
+                self._finish_trial("restarted")
+            self._start_trial(msg.task)
+        elif isinstance(msg, P.TrialStop):
+            if self.trial is not None:
+                self._finish_trial("stopped")
+        else:
+            logger.error("cell %s: unknown command %r ignored", self.id, type(msg).__name__)
+
+    def tick(self) -> None:
+        """One 1 ms tick (module docstring)."""
+        self.jobs.poll()
+        while self._inbox:
+            self._apply(self._inbox.popleft())
+        sim = self.sim
+        decoupled = self._clutch or self._estop or self._hold or not self._controlled
+        # 1) the master: hand → τ_h, integrate with last tick's feedback
+        if self.hand_wrench_override is not None:
+            tau_h = self.hand_wrench_override
+        else:
+            tau_h = master.hand_wrench(self.master_params, self.master_state, self.hand_p, self.hand_R)
+        self.tau_h = tau_h
+        self.master_state = master.step(self.master_params, self.master_state, self.tau_prev, tau_h, DT)
+        # 2) the mode: slave twist and next feedback
+        inp = self._tick_input(decoupled)
+        mode = self._mode
+        out = mode.update(inp)
+        n_slow = mode.slow_every_n_ticks
+        if n_slow and self.tick_count % n_slow == 0:
+            job = mode.slow_job(inp)
+            if job is not None:
+                self.jobs.submit(job, mode.apply_job)
+        self._inp, self._out = inp, out
+        self.tau_prev = out.tau
+        # 3) slave: twist → joint velocities (damped least squares) → joint servo targets
+        if not decoupled:
+            qdot = dls.dls_joint_velocity(inp.J, out.v_s)
+            qdot = block_deeper(qdot, out.H, out.dH_dq, self.H_block)
+            qdot = dls.limit_joint_velocity(
+                sim.q_des, qdot, sim.arm.q_min, sim.arm.q_max, DT, JOINT_MARGIN_RAD, QDOT_MAX
+            )
+            sim.set_joint_target(sim.q_des + qdot * DT)
+        sim.step()
+        self.tick_count += 1
+        if self.tick_count % camera_arm_mod.EVERY_N_TICKS == 0:
+            target = self.selected_object or self._nearest_object()
+            prior = camera_arm_mod.tcp_prior(sim.arm.model, sim.pin_data, sim.arm.tcp_frame_id)
+            self.camera_arm.update(sim.t, sim.data, target, prior, DT * camera_arm_mod.EVERY_N_TICKS)
+        observed: tuple[set[str], set[str], set[str]] | None = None
+        if self.tick_count % PERCEPTION_CHECK_TICKS == 0:
+            observed = self.monitor.observe(sim)
+            held = observed[0]
+            self._holding = bool(held)
+            if self.perception.state.grasp_object:
+                self.perception.check_moved(
+                    {n: sim.data.xpos[self.scene.object(n).body_id] for n in self.present}, held=held
+                )
+        # 4) record
+        if self.trial is not None:
+            p_s, R_s = sim.tcp_pose()
+            grasped, lifted, in_bin = observed if observed is not None else self.monitor.observe(sim)
+            rec = TickRecord(
+                t=sim.t,
+                p_s=p_s,
+                R_s=R_s,
+                q=sim.q,
+                p_m=self.master_state.p,
+                f_h=tau_h[:3],
+                tau=out.tau,
+                H=out.H,
+                gripper_width_m=sim.gripper_width_m,
+                clutch=self._clutch,
+                dt=DT,
+            )
+            self.trial.update(rec, grasped, lifted, in_bin)
+            if self.trial.success:
+                self._finish_trial("success")
+
+    # ------------------------------------------------------------------ trials
+    def _start_trial(self, task: str) -> None:
+        if task == "cube" and "wooden_cube" not in self.present:
+            logger.error("cell %s: trial 'cube' without the cube ignored", self.id)
+            return
+        self._trial_counter += 1
+        p_s, R_s = self.sim.tcp_pose()
+        first = TickRecord(
+            t=self.sim.t,
+            p_s=p_s,
+            R_s=R_s,
+            q=self.sim.q,
+            p_m=self.master_state.p,
+            f_h=self.tau_h[:3],
+            tau=self.tau_prev,
+            H=self._out.H,
+            gripper_width_m=self.sim.gripper_width_m,
+            clutch=self._clutch,
+            dt=DT,
+        )
+        out_dir = self.data_dir / f"session_{self.id}" / f"trial_{self._trial_counter:03d}"
+        self.trial = Trial(self.scene, task, self._trial_counter, out_dir, first, present=self.present)
+
+    def _finish_trial(self, reason: str) -> None:
+        assert self.trial is not None
+        summary = self.trial.finish(self.sim.t, reason)
+        summary["session"] = self.id
+        summary["mode"] = self._mode_name
+        summary["seed"] = self.seed
+        self.trial = None
+        self.trial_summaries.append(summary)
+        self._trial_summary = summary
+        self._trial_seq += 1
+        self.events.append(("trial", summary))
+
+    # ------------------------------------------------------------------ snapshots
+    def publish(self) -> Snapshot:
+        """Build the snapshot of now (``self.snapshot``) and queue events for what changed."""
+        sim = self.sim
+        p_s, R_s = sim.tcp_pose()
+        out = self._out
+        ms = self.master_state
+        geom_xpos, geom_wxyz = sim.geom_poses()
+        objects = {}
+        for o in self.scene.objects:
+            if o.name not in self.present:
+                continue
+            pos, quat = sim.object_pose(o.body_id)
+            objects[o.name] = Pose(frozen_array(pos), frozen_array(quat))
+        trial = self.trial
+        if trial is not None:
+            status = TrialStatus(
+                active=True,
+                task=trial.task,
+                elapsed_s=trial.elapsed(sim.t),
+                started=trial.t_motion is not None,
+                grasped=tuple(sorted(trial.grasped)),
+                in_bin=tuple(sorted(trial.in_bin)),
+            )
+        else:
+            status = TrialStatus()
+        per = self.perception.state
+        if per.seq != self._perception_seq:
+            self._perception_seq = per.seq
+            self.events.append(("perception", per))
+        plan = self._plan_message()
+        self.snapshot = Snapshot(
+            tick=self.tick_count,
+            t=sim.t,
+            clock=self.clock,
+            mode=self._mode_name,
+            q=frozen_array(sim.q),
+            slave=Pose(frozen_array(p_s), frozen_array(matrix_to_quat(R_s))),
+            master=Pose(frozen_array(ms.p), frozen_array(matrix_to_quat(ms.R))),
+            hand=Pose(frozen_array(self.hand_p), frozen_array(matrix_to_quat(self.hand_R))),
+            H=float(out.H),
+            H_terms=dict(out.H_terms),
+            tau_c=frozen_array(out.tau_c),
+            tau=frozen_array(
+                master.saturate_wrench(out.tau, self.master_params.max_force_N, self.master_params.max_torque_Nm)
+            ),
+            vibration=frozen_array(out.vibration),
+            gripper_width_m=sim.gripper_width_m,
+            clutch=self._clutch,
+            estop=self._estop,
+            controller=None,
+            watchdog_hold=self._hold,
+            trial=status,
+            health=self.meter.health(),
+            geom_xpos=frozen_array(geom_xpos),
+            geom_wxyz=frozen_array(geom_wxyz),
+            objects=objects,
+            extras={
+                "tau_h": self.tau_h.tolist(),
+                "overruns": self.meter.overruns,
+                "camera": self.camera_arm.status(),
+                "mode": self._out.extras,
+            },
+            qpos=frozen_array(sim.data.qpos),
+            plan=plan,
+            trial_seq=self._trial_seq,
+            trial_summary=self._trial_summary,
+            tau_g=frozen_array(out.tau_g if out.tau_g is not None else np.zeros(6)),
+            guide_index=out.guide_index,
+            selected_object=self.selected_object,
+            perception=per,
+        )
+        return self.snapshot
+
+    def _plan_message(self) -> dict[str, Any] | None:
+        """The mode's ``plan`` message, rebuilt (and queued as an event) only when its key changed."""
+        key = self._mode.plan_key(self._out)
+        if key is None:
+            self._plan_key, self._plan_msg = None, None
+            return None
+        if key != self._plan_key or self._plan_msg is None:
+            msg = self._mode.plan_message()
+            if msg is None:
+                return None
+            msg["key"] = key
+            self._plan_key, self._plan_msg = key, msg
+            self.events.append(("plan", msg))
+        return self._plan_msg
+
+    def take_events(self) -> list[tuple[str, Any]]:
+        ev, self.events = self.events, []
+        return ev

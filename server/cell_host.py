@@ -1,0 +1,434 @@
+"""The cell in its own process: the tick thread, its clock, commands in, snapshots out.
+
+:class:`CellProcess` (the session's side) starts a cell process (and, in ``realtime``, its
+slow-work worker process, ``server.jobs``) from the fork server (``server.procs``):
+
+- **commands in**: one socket (``multiprocessing.Pipe``); the tick thread drains it at the start
+  of every tick (``realtime``, ``fast``) or blocks on it (``lockstep``);
+- **snapshots out**: the shared :class:`server.shm.SnapshotBuffer` (a seqlock double buffer, never
+  torn, never blocking the tick), written every ``PUBLISH_EVERY_TICKS`` ticks (realtime) or
+  ``PUBLISH_EVERY_S`` of wall time (fast) and after every ``step`` (lockstep);
+- **events out**: the same socket back: a new perception state or plan message (too large for
+  every snapshot), finished trials, ``step`` replies, and ``crashed`` with the traceback when a
+  tick raises. The tick thread only puts events on a queue; a sender thread in the normal
+  scheduling class writes them (lockstep replies too, after the events they follow).
+
+The tick thread is the only busy thread of the cell process and the only one in the real-time
+class (``SCHED_RR`` where allowed); the sender thread drops it explicitly. The cell exits on its
+command socket's EOF (the session or the whole console died) and with its parent (``PDEATHSIG``).
+
+Parent → cell messages: ``("cmd", command)`` (queued for the next tick), ``("step", n, token)``
+(lockstep), ``("now", command, token)`` (apply at once and publish, e.g. a scan in lockstep),
+``("run", bool)`` (run or pause the clock), ``("stop", reason)``. Cell → parent:
+``("ready", info)``, ``("stepped" | "synced", token)``, ``("perception" | "plan" | "trial", payload)``,
+``("crashed", text)``, ``("stopped", None)``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import gc
+import inspect
+import itertools
+import logging
+import os
+import queue
+import sys
+import threading
+import time
+import traceback
+import weakref
+from collections.abc import Callable
+from multiprocessing import reduction
+from multiprocessing.connection import Connection
+from typing import Any
+
+from server import procs
+from server.cell import Cell, CellSpec
+from server.jobs import JobRunner, worker_main
+from server.jobs import scene as job_scene
+from server.loop import DT, MAX_LAG_TICKS
+from server.shm import DEFAULT_SLOT_BYTES, SnapshotBuffer
+from server.snapshot import Snapshot
+
+logger = logging.getLogger(__name__)
+PUBLISH_EVERY_TICKS = 4  # realtime: 250 snapshots/s
+PUBLISH_EVERY_S = 0.004  # fast: at most 250 snapshots/s of wall time
+START_TIMEOUT_S = 120.0
+STOP_TIMEOUT_S = 5.0
+
+
+class CellGone(RuntimeError):
+    """The cell process is not running (it crashed or was stopped)."""
+
+
+# ====================================================================== the cell's process
+
+
+class _Host:
+    """Runs one :class:`Cell` on its clock inside the cell process."""
+
+    def __init__(self, cell: Cell, conn: Connection, buf: SnapshotBuffer) -> None:
+        self.cell = cell
+        self.conn = conn
+        self.buf = buf
+        self.clock = cell.clock
+        self.running = False
+        self.stopping: str | None = None
+        self._out: queue.SimpleQueue[tuple[str, Any] | None] = queue.SimpleQueue()
+        self._send_lock = threading.Lock()
+        self._sender = threading.Thread(target=self._send_loop, name="cell-events", daemon=True)
+        self._resync = True
+
+    # ---------------------------------------------------------------- events
+    def _send_loop(self) -> None:
+        procs.drop_thread_priority()
+        while True:
+            msg = self._out.get()
+            if msg is None:
+                return
+            try:
+                with self._send_lock:
+                    self.conn.send(msg)
+            except (OSError, ValueError):
+                return  # the session went away: the tick thread notices on its next read
+
+    def emit(self, kind: str, payload: Any) -> None:
+        self._out.put((kind, payload))
+
+    def publish(self) -> None:
+        snap = self.cell.publish()
+        self.buf.write(dataclasses.replace(snap, perception=None, plan=None))
+        for kind, payload in self.cell.take_events():
+            self.emit(kind, payload)
+
+    # ---------------------------------------------------------------- commands
+    def _handle(self, msg: tuple[Any, ...]) -> None:
+        kind = msg[0]
+        if kind == "cmd":
+            self.cell.submit(msg[1])
+        elif kind == "step":
+            _, n, token = msg
+            meter = self.cell.meter
+            for _ in range(n):
+                t0 = time.perf_counter()
+                self.cell.tick()
+                meter.record(time.perf_counter() - t0)
+            self.publish()
+            self.emit("stepped", token)
+        elif kind == "now":
+            _, cmd, token = msg
+            self.cell.submit(cmd)
+            while self.cell._inbox:
+                self.cell._apply(self.cell._inbox.popleft())
+            self.publish()
+            self.emit("synced", token)
+        elif kind == "run":
+            if bool(msg[1]) != self.running:
+                self.running = bool(msg[1])
+                self._resync = True
+        elif kind == "stop":
+            self.stopping = str(msg[1])
+        else:
+            logger.error("cell %s: unknown host message %r", self.cell.id, kind)
+
+    def _drain(self, block_s: float = 0.0) -> None:
+        conn = self.conn
+        if not conn.poll(block_s):
+            return
+        while True:
+            self._handle(conn.recv())
+            if self.stopping is not None or not conn.poll():
+                return
+
+    # ---------------------------------------------------------------- clocks
+    def run(self) -> None:
+        self._sender.start()
+        self.publish()
+        policy = procs.raise_thread_priority() if self.clock == "realtime" else "normal"
+        self.emit("ready", {"pid": os.getpid(), "policy": policy})
+        gc.freeze()  # the scene and the models: never scanned again by the collector
+        try:
+            if self.clock == "lockstep":
+                while self.stopping is None:
+                    self._drain(block_s=None)  # type: ignore[arg-type]
+            elif self.clock == "fast":
+                self._run_fast()
+            else:
+                self._run_realtime()
+        except (EOFError, OSError):
+            os._exit(0)  # the session is gone: nobody to report to
+        except BaseException:
+            self._crash()
+            raise
+        self.cell.close(self.stopping or "session_closed")
+        self.publish()
+        self.emit("stopped", None)
+        self._out.put(None)
+        self._sender.join(2.0)
+
+    def _run_fast(self) -> None:
+        cell, meter = self.cell, self.cell.meter
+        last_pub = 0.0
+        while self.stopping is None:
+            if not self.running:
+                self.publish()
+                self._drain(block_s=0.1)
+                continue
+            if self._resync:
+                meter.reset_window(cell.sim.t)
+                self._resync = False
+            self._drain()
+            t0 = time.perf_counter()
+            cell.tick()
+            if t0 - last_pub >= PUBLISH_EVERY_S:
+                self.publish()
+                meter.window(cell.sim.t)
+                last_pub = t0
+            meter.record(time.perf_counter() - t0)
+
+    def _run_realtime(self) -> None:
+        cell, meter = self.cell, self.cell.meter
+        perf, sleep = time.perf_counter, time.sleep
+        t0, k = perf(), 0
+        while self.stopping is None:
+            if not self.running:
+                self.publish()
+                self._drain(block_s=0.1)
+                continue
+            if self._resync:
+                t0, k = perf(), 0
+                meter.reset_window(cell.sim.t)
+                self._resync = False
+            due = t0 + k * DT
+            delay = due - perf()
+            if delay > 0.0:
+                sleep(delay)
+            start = perf()
+            late = start - due
+            if late > MAX_LAG_TICKS * DT:  # far behind (a stop of the machine): re-synchronise
+                meter.overruns += 1
+                t0, k, late = start, 0, 0.0
+            self._drain()
+            cell.tick()
+            k += 1
+            if cell.tick_count % PUBLISH_EVERY_TICKS == 0:
+                self.publish()
+                meter.window(cell.sim.t)
+            meter.record(perf() - start, late)
+
+    def _crash(self) -> None:
+        text = traceback.format_exc()
+        logger.error("cell %s crashed:\n%s", self.cell.id, text)
+        try:
+            self.cell.close("interrupted")
+            for kind, payload in self.cell.take_events():
+                self.emit(kind, payload)
+        except Exception:  # noqa: BLE001 - crashing already; keep what was recorded
+            logger.exception("cell %s: closing the trial after the crash failed", self.cell.id)
+        self.emit("crashed", text)
+        self._out.put(None)
+        self._sender.join(2.0)
+
+
+def cell_main(conn: Connection, spec: CellSpec, job_conn: Connection | None, slot_bytes: int) -> None:
+    """Entry point of a cell process."""
+    procs.die_with_parent()
+    logging.basicConfig(level=logging.WARNING, format=f"cell {spec.session_id}: %(levelname)s %(name)s: %(message)s")
+    fd = reduction.recv_handle(conn)
+    buf = SnapshotBuffer(fd, slot_bytes)
+    try:
+        cell = Cell(job_scene(spec.scene), spec, JobRunner(job_conn))
+    except BaseException:
+        conn.send(("crashed", traceback.format_exc()))
+        raise
+    _Host(cell, conn, buf).run()
+    sys.exit(0)
+
+
+# ====================================================================== the session's side
+
+
+class CellProcess:
+    """A running cell process as the session sees it: send commands, read snapshots, get events.
+
+    ``on_event(kind, payload)`` is called on the reader thread, in order, for ``perception``,
+    ``plan``, ``trial`` and, once, ``crashed`` (payload: the traceback, or how the process ended).
+    """
+
+    def __init__(
+        self,
+        spec: CellSpec,
+        on_event: Callable[[str, Any], None],
+        *,
+        slot_bytes: int = DEFAULT_SLOT_BYTES,
+    ) -> None:
+        ctx = procs.context()
+        self.spec = spec
+        # a bound method is held weakly: a session that nobody references can be collected (and stop us)
+        self._on_event_ref: Callable[[], Callable[[str, Any], None] | None] = (
+            weakref.WeakMethod(on_event) if inspect.ismethod(on_event) else (lambda: on_event)  # type: ignore[arg-type]
+        )
+        self.buf = SnapshotBuffer.create(slot_bytes)
+        self._conn, child = ctx.Pipe(duplex=True)
+        self._send_lock = threading.Lock()
+        self._tokens = itertools.count(1)
+        self._waiters: dict[int, threading.Event] = {}
+        self._ready = threading.Event()
+        self._stopped = threading.Event()
+        self._stopping = False
+        self.alive = False
+        self.info: dict[str, Any] = {}
+        self.crash_text: str | None = None
+        job_cell: Connection | None = None
+        self.worker: Any = None
+        if spec.clock == "realtime":
+            job_cell, job_worker = ctx.Pipe(duplex=True)
+            self.worker = ctx.Process(  # type: ignore[attr-defined]
+                target=worker_main, args=(job_worker,), daemon=True, name=f"jobs-{spec.session_id}"
+            )
+        self.proc = ctx.Process(  # type: ignore[attr-defined]
+            target=cell_main, args=(child, spec, job_cell, slot_bytes), daemon=True, name=f"cell-{spec.session_id}"
+        )
+        self.proc.start()
+        child.close()
+        if self.worker is not None:
+            self.worker.start()
+            job_worker.close()
+            assert job_cell is not None
+            job_cell.close()
+        self.alive = True
+        reduction.send_handle(self._conn, self.buf.fd, self.proc.pid)
+        self._cache: tuple[int, Snapshot] | None = None
+        self._reader = threading.Thread(target=self._read, name=f"cell-reader-{spec.session_id}", daemon=True)
+        self._reader.start()
+        if not self._ready.wait(START_TIMEOUT_S) or not self.alive:
+            self.stop("start_failed")
+            raise CellGone(f"cell {spec.session_id} did not start: {self.crash_text or 'timed out'}")
+
+    @property
+    def pid(self) -> int:
+        return int(self.proc.pid)
+
+    @property
+    def worker_pid(self) -> int | None:
+        return int(self.worker.pid) if self.worker is not None else None
+
+    # ---------------------------------------------------------------- sending
+    def send(self, msg: tuple[Any, ...]) -> None:
+        if not self.alive:
+            raise CellGone(f"cell {self.spec.session_id} is not running")
+        try:
+            with self._send_lock:
+                self._conn.send(msg)
+        except (OSError, ValueError) as e:
+            raise CellGone(f"cell {self.spec.session_id} is not running ({type(e).__name__})") from None
+
+    def _request(self, msg_head: tuple[Any, ...]) -> None:
+        token = next(self._tokens)
+        ev = threading.Event()
+        self._waiters[token] = ev
+        try:
+            self.send((*msg_head, token))
+            while not ev.wait(0.5):
+                if not self.alive:
+                    break
+        finally:
+            self._waiters.pop(token, None)
+        if not self.alive and not ev.is_set():
+            raise CellGone(f"cell {self.spec.session_id} ended during the request")
+
+    def step(self, n: int) -> None:
+        """Lockstep: advance ``n`` ticks; returns once the snapshot after the last is published."""
+        self._request(("step", int(n)))
+
+    def now(self, cmd: Any) -> None:
+        """Apply ``cmd`` at once (outside a tick) and wait until the cell has published."""
+        self._request(("now", cmd))
+
+    def set_running(self, running: bool) -> None:
+        self.send(("run", bool(running)))
+
+    # ---------------------------------------------------------------- reading
+    def snapshot(self) -> Snapshot:
+        """The cell's latest snapshot (cached until the cell publishes a new one)."""
+        v = self.buf.version()
+        cached = self._cache
+        if cached is not None and cached[0] == v:
+            return cached[1]
+        got = self.buf.read()
+        if got is None:
+            raise CellGone(f"cell {self.spec.session_id} has not published yet")
+        self._cache = (got[0], got[1])
+        return got[1]
+
+    def _read(self) -> None:
+        conn = self._conn
+        while True:
+            try:
+                kind, payload = conn.recv()
+            except (EOFError, OSError):
+                break
+            except Exception:  # an unpicklable event: a bug; keep reading
+                logger.exception("cell %s: unreadable event", self.spec.session_id)
+                continue
+            if kind in ("stepped", "synced"):
+                ev = self._waiters.get(payload)
+                if ev is not None:
+                    ev.set()
+            elif kind == "ready":
+                self.info = dict(payload)
+                self._ready.set()
+            elif kind == "stopped":
+                self._stopped.set()
+            elif kind == "crashed":
+                self.crash_text = str(payload)
+            else:
+                self._emit(kind, payload)
+        self.alive = False
+        self._ready.set()
+        for ev in list(self._waiters.values()):
+            ev.set()
+        if not self._stopping and not procs.exiting():
+            self.proc.join(1.0)
+            code = self.proc.exitcode
+            self._emit("crashed", self.crash_text or f"the cell process ended (exit code {code})")
+
+    def _emit(self, kind: str, payload: Any) -> None:
+        fn = self._on_event_ref()
+        if fn is None:
+            return
+        try:
+            fn(kind, payload)
+        except Exception:  # noqa: BLE001 - the reader must survive its listeners
+            logger.exception("cell %s: event %s handler failed", self.spec.session_id, kind)
+
+    # ---------------------------------------------------------------- ending
+    def stop(self, reason: str = "session_closed") -> None:
+        """Stop the cell (its trial ends with ``reason``), its worker, and free the buffer."""
+        self._stopping = True
+        if self.alive:
+            try:
+                self.send(("stop", reason))
+                self._stopped.wait(STOP_TIMEOUT_S)
+            except CellGone:
+                pass
+        self.proc.join(STOP_TIMEOUT_S)
+        if self.proc.is_alive():
+            self.proc.kill()
+            self.proc.join(STOP_TIMEOUT_S)
+        try:
+            self._conn.close()
+        except OSError:
+            pass
+        if self.worker is not None:
+            self.worker.join(STOP_TIMEOUT_S)
+            if self.worker.is_alive():
+                self.worker.kill()
+                self.worker.join(STOP_TIMEOUT_S)
+        self._reader.join(STOP_TIMEOUT_S)
+        self.alive = False  # the buffer stays mapped: the last snapshot remains readable
+
+    def kill(self) -> None:
+        """SIGKILL the cell process (tests: a crash)."""
+        self.proc.kill()

@@ -1,0 +1,182 @@
+"""Slow work as jobs: ``job(inputs) -> result`` off the tick, ``apply(result)`` on it.
+
+A :class:`Job` names a module-level function and its picklable arguments. The cell's
+:class:`JobRunner` runs it
+
+- synchronously, in ``fast`` and ``lockstep``: the result is applied in the tick that asked for
+  it, so a seed and a command sequence give the same states (seed-determinism across the
+  process boundary);
+- in the cell's worker process, in ``realtime``: the tick only sends the job; the result is
+  applied at the first tick after it arrives. At most one job of a kind is in flight: a job due
+  while its predecessor still runs is skipped (the next one carries fresher inputs). Whoever
+  applies a result checks its own token (a plan id, a perception generation) and drops stale ones.
+
+A job function gets its scene by name through :func:`scene` (loaded once per process; the cell
+registers its own with :func:`register_scene`, so the synchronous path loads nothing twice). A
+job that reports progress sets ``progress=True`` and is called with a ``progress(payload)``
+keyword argument; payloads reach the job's ``on_progress`` callback on the tick, in order, before
+its result.
+
+The worker (:func:`worker_main`) runs each kind on its own thread, so a 4 s scan does not hold up
+the 100 Hz corrector; it exits when its pipe closes (its cell ended or died).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from multiprocessing.connection import Connection
+from typing import Any
+
+import scenes
+
+logger = logging.getLogger(__name__)
+
+_SCENES: dict[str, scenes.Scene] = {}
+_SCENES_LOCK = threading.Lock()
+
+
+def register_scene(scene: scenes.Scene) -> None:
+    """Make ``scene`` the one :func:`scene` returns for its name in this process."""
+    with _SCENES_LOCK:
+        _SCENES[scene.name] = scene
+
+
+def scene(name: str) -> scenes.Scene:
+    """The scene ``name`` of this process (loaded on first use)."""
+    with _SCENES_LOCK:
+        sc = _SCENES.get(name)
+        if sc is None:
+            sc = _SCENES[name] = scenes.load(name)
+        return sc
+
+
+@dataclass(frozen=True)
+class JobFailed:
+    """The result of a job that raised: its kind and the exception text."""
+
+    kind: str
+    message: str
+
+
+@dataclass(frozen=True)
+class Job:
+    """One slow task: ``fn(*args)`` (``fn`` module-level, ``args`` picklable)."""
+
+    kind: str
+    fn: Callable[..., Any]
+    args: tuple[Any, ...] = ()
+    progress: bool = False
+
+
+@dataclass
+class _Pending:
+    on_result: Callable[[Any], None]
+    on_progress: Callable[[Any], None] | None = None
+    n: int = field(default=0)
+
+
+class JobRunner:
+    """Runs jobs for one cell: synchronously (``conn is None``) or through a worker process."""
+
+    def __init__(self, conn: Connection | None = None) -> None:
+        self._conn = conn
+        self._pending: dict[str, _Pending] = {}
+        self.submitted = 0
+        self.skipped = 0
+        self.applied = 0
+
+    @property
+    def synchronous(self) -> bool:
+        return self._conn is None
+
+    def busy(self, kind: str) -> bool:
+        return kind in self._pending
+
+    def submit(
+        self,
+        job: Job,
+        on_result: Callable[[Any], None],
+        on_progress: Callable[[Any], None] | None = None,
+    ) -> bool:
+        """Run ``job``; False if one of its kind is still in flight (realtime: skipped)."""
+        if self._conn is None:
+            self.submitted += 1
+            kwargs: dict[str, Any] = {"progress": on_progress or (lambda _p: None)} if job.progress else {}
+            try:
+                result: Any = job.fn(*job.args, **kwargs)
+            except Exception as e:  # a failing job must not kill the tick: its applier sees JobFailed
+                logger.exception("job %s failed", job.kind)
+                result = JobFailed(job.kind, f"{type(e).__name__}: {e}")
+            self.applied += 1
+            on_result(result)
+            return True
+        if job.kind in self._pending:
+            self.skipped += 1
+            return False
+        self._pending[job.kind] = _Pending(on_result, on_progress)
+        self.submitted += 1
+        self._conn.send((job.kind, job.fn, job.args, job.progress))
+        return True
+
+    def poll(self) -> None:
+        """Apply every result (and progress report) that has arrived; called once per tick."""
+        conn = self._conn
+        if conn is None:
+            return
+        while conn.poll():
+            kind, is_progress, payload = conn.recv()
+            p = self._pending.get(kind)
+            if p is None:
+                continue
+            if is_progress:
+                if p.on_progress is not None:
+                    p.on_progress(payload)
+                continue
+            del self._pending[kind]
+            self.applied += 1
+            p.on_result(payload)
+
+    def forget(self, kind: str) -> None:
+        """Drop the in-flight job of ``kind``: its result will be ignored (a reset made it stale)."""
+        self._pending.pop(kind, None)
+
+
+def worker_main(conn: Connection) -> None:
+    """The worker process: run each received job on its kind's thread, send back the result."""
+    from server.procs import die_with_parent
+
+    die_with_parent()
+    send_lock = threading.Lock()
+    pool = ThreadPoolExecutor(max_workers=4, thread_name_prefix="job")
+    lanes: dict[str, threading.Lock] = {}
+
+    def send(msg: tuple[str, bool, Any]) -> None:
+        with send_lock:
+            try:
+                conn.send(msg)
+            except (OSError, ValueError):  # the cell went away
+                pass
+
+    def run(kind: str, fn: Callable[..., Any], args: tuple[Any, ...], progress: bool) -> None:
+        with lanes.setdefault(kind, threading.Lock()):
+            kwargs: dict[str, Any] = {"progress": lambda p: send((kind, True, p))} if progress else {}
+            try:
+                result: Any = fn(*args, **kwargs)
+            except Exception as e:  # reported to the cell as JobFailed
+                logger.exception("job %s failed", kind)
+                result = JobFailed(kind, f"{type(e).__name__}: {e}")
+            send((kind, False, result))
+
+    try:
+        while True:
+            try:
+                kind, fn, args, progress = conn.recv()
+            except (EOFError, OSError):
+                return
+            pool.submit(run, kind, fn, args, progress)
+    finally:
+        pool.shutdown(wait=False, cancel_futures=True)
