@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -45,14 +46,82 @@ def test_serve_headless_answers_and_stops_on_sigint(tmp_path) -> None:
         ids = [s["id"] for s in body] if isinstance(body, list) else [s["id"] for s in body["sessions"]]
         assert "default" in ids
         time.sleep(1.0)
-        with urllib.request.urlopen(f"http://127.0.0.1:{port}/sessions/default", timeout=2) as r:
-            info = json.loads(r.read())
-        assert info["clock"] == "fast" and info["tick"] > 1000  # the fast loop runs on its own
+        info = _get(port, "/sessions/default")
+        # a fast session with no client pauses (no CPU burnt for nobody) ...
+        assert info["clock"] == "fast" and info["status"] == "paused" and info["tick"] == 0, info
+        # ... and runs while one is connected
+        from server.client import ConsoleClient
+
+        with ConsoleClient(f"http://127.0.0.1:{port}").connect("default"):
+            time.sleep(1.0)
+            info = _get(port, "/sessions/default")
+            assert info["status"] == "running" and info["tick"] > 1000, info
+        time.sleep(0.5)
+        tick = _get(port, "/sessions/default")["tick"]
+        time.sleep(0.5)
+        info = _get(port, "/sessions/default")
+        assert info["status"] == "paused" and info["tick"] == tick, info
     finally:
         proc.send_signal(signal.SIGINT)
         out, _ = proc.communicate(timeout=20)
     assert "API   http://127.0.0.1:" in out
     assert proc.returncode == 0, out
+
+
+def _get(port: int, path: str) -> dict:
+    with urllib.request.urlopen(f"http://127.0.0.1:{port}{path}", timeout=5) as r:
+        return json.loads(r.read())
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:  # a zombie (not yet reaped by its parent) is dead too
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(")")[-1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def test_kill_9_of_the_console_leaves_no_process_and_no_shared_memory(tmp_path) -> None:
+    port = free_port()
+    shm_before = set(os.listdir("/dev/shm")) if os.path.isdir("/dev/shm") else set()
+    proc = subprocess.Popen(
+        _cli("serve", "--headless", "--no-scan", "--api-port", str(port), "--data-dir", str(tmp_path)),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        env={**os.environ, "TELEOP_CONSOLE_TOKEN": ""},
+        start_new_session=True,  # its own process group: nothing of it survives the test
+    )
+    try:
+        deadline = time.monotonic() + 90
+        info = None
+        while time.monotonic() < deadline:
+            try:
+                info = _get(port, "/sessions/default")
+                break
+            except OSError:
+                time.sleep(0.2)
+        assert info is not None, "the API did not come up"
+        pids = [info["processes"]["cell"], info["processes"]["worker"]]
+        assert all(isinstance(p, int) for p in pids) and all(_alive(p) for p in pids)
+        import psutil
+
+        family = [c.pid for c in psutil.Process(proc.pid).children(recursive=True)]
+        assert set(pids) <= set(family)
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(10)
+        deadline = time.monotonic() + 15
+        while time.monotonic() < deadline and any(_alive(p) for p in family):
+            time.sleep(0.1)
+        assert not [p for p in family if _alive(p)], "processes of the console outlived it"
+        shm_after = set(os.listdir("/dev/shm")) if os.path.isdir("/dev/shm") else set()
+        assert not {n for n in shm_after - shm_before if "teleop" in n or n.startswith("psm_")}
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
 
 
 def test_non_loopback_without_token_is_refused() -> None:

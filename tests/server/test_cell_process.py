@@ -1,0 +1,231 @@
+"""The cell in its own process: determinism across the boundary, torn-free snapshots, crashes,
+pausing and the idle timeout (issue: the haptic core in its own process)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import scenes
+from server import protocol as P
+from server.errors import CellCrashed
+from server.session import Session
+from server.sessions import SessionManager
+from server.shm import SnapshotBuffer
+
+DOWN = (0.0, 0.0, 1.0, 0.0)
+
+
+@pytest.fixture(scope="module")
+def scene() -> scenes.Scene:
+    return scenes.load("romans_cell")
+
+
+def wait_until(pred, timeout_s: float = 30.0) -> bool:  # type: ignore[no-untyped-def]
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(0.02)
+    return bool(pred())
+
+
+def _script(s: Session) -> list[dict]:
+    cid = s.connect()
+    s.handle(cid, P.TakeControl(type="take_control"))
+    out = []
+    for k, p in enumerate(([0.55, 0.05, 0.45], [0.45, -0.1, 0.5], [0.5, 0.1, 0.3])):
+        s.handle(cid, P.HandPose(type="hand_pose", position=p, wxyz=DOWN))
+        if k == 1:
+            s.handle(cid, P.Gripper(type="gripper", command="close"))
+            s.handle(cid, P.Tune(type="tune", params={"nu_c": 0.3}))
+        out.append(s.step(cid, 700).state_message(cid))
+    return out
+
+
+def test_lockstep_is_deterministic_across_the_process_boundary(scene: scenes.Scene, tmp_path: Path) -> None:
+    a = Session(scene, clock="lockstep", data_dir=tmp_path, mode="guided")
+    b = Session(scene, clock="lockstep", data_dir=tmp_path, mode="guided")
+    try:
+        assert a.cell_pid != b.cell_pid != os.getpid()
+        ra, rb = _script(a), _script(b)
+    finally:
+        a.close()
+        b.close()
+    for x, y in zip(ra, rb, strict=True):
+        x.pop("health"), y.pop("health")
+        assert x == y
+    assert ra[0]["tick"] == 700 and ra[-1]["tick"] == 2100
+
+
+def test_a_reader_hammering_the_snapshot_never_sees_a_torn_one() -> None:
+    buf = SnapshotBuffer.create(slot_bytes=1 << 16)
+    reader = SnapshotBuffer(os.dup(buf.fd), buf.slot_bytes)
+    stop = threading.Event()
+    bad: list[str] = []
+    seen = [0]
+
+    def read() -> None:
+        while not stop.is_set():
+            got = reader.read()
+            if got is None:
+                continue
+            _, (k, arr) = got
+            seen[0] += 1
+            if not np.all(arr == k):  # every element of a snapshot carries the same number
+                bad.append(f"torn snapshot {k}")
+
+    t = threading.Thread(target=read)
+    t.start()
+    try:
+        for k in range(20_000):
+            buf.write((k, np.full(2000, k, dtype=np.int64)))
+    finally:
+        stop.set()
+        t.join()
+    assert not bad and seen[0] > 100
+    assert reader.read()[1][0] == 19_999  # type: ignore[index]
+
+
+def test_a_torn_write_is_never_returned() -> None:
+    """A writer that died half-way (sequence left odd) leaves the last whole snapshot readable."""
+    buf = SnapshotBuffer.create(slot_bytes=4096)
+    buf.write("first")
+    buf.write("second")
+    hdr = buf._hdr  # noqa: SLF001 - simulate a writer killed mid-copy of the next slot
+    slot = 1 - int(hdr[0])
+    hdr[1 + slot] += 1  # odd: being written, never finished
+    assert buf.read()[1] == "second"  # type: ignore[index]
+
+
+def test_kill_9_of_a_cell_mid_trial(scene: scenes.Scene, tmp_path: Path) -> None:
+    crashed = Session(scene, clock="lockstep", data_dir=tmp_path)
+    other = Session(scene, clock="lockstep", data_dir=tmp_path)
+    events: list[str] = []
+    crashed.add_listener(lambda ev, _payload: events.append(ev))
+    try:
+        cid = crashed.connect()
+        crashed.handle(cid, P.TakeControl(type="take_control"))
+        crashed.handle(cid, P.TrialStart(type="trial_start", task="cube"))
+        crashed.handle(cid, P.HandPose(type="hand_pose", position=[0.5, 0.05, 0.5], wxyz=DOWN))
+        crashed.step(cid, 2500)  # a trial with 2.5 s recorded (one flushed chunk of 2,000 ticks)
+        os.kill(crashed.cell_pid, signal.SIGKILL)
+        assert wait_until(lambda: crashed.status == "crashed")
+        assert events == ["crashed"]
+        with pytest.raises(CellCrashed):
+            crashed.step(cid, 1)
+        with pytest.raises(CellCrashed):
+            crashed.handle(cid, P.HandPose(type="hand_pose", position=[0.5, 0.0, 0.5], wxyz=DOWN))
+        assert crashed.summary()["status"] == "crashed"
+        # the interrupted trial: its summary says so, and what was recorded is readable
+        summary = crashed.trial_summaries[-1]
+        assert summary["reason"] == "interrupted" and summary["index"] == 1
+        from server.metrics import read_series
+
+        series = read_series(tmp_path / f"session_{crashed.id}" / "trial_001")
+        assert len(series["t"]) == 2000 and np.all(np.diff(series["t"]) > 0)
+        # the other session is unaffected
+        ocid = other.connect()
+        assert other.step(ocid, 10).tick == 10 and other.status == "running"
+        # reset starts a fresh cell
+        old = crashed.cell_pid
+        crashed.handle(cid, P.Reset(type="reset"))
+        snap = crashed.step(cid, 5)
+        assert crashed.cell_pid != old and crashed.status == "running" and snap.tick == 5
+        crashed.handle(cid, P.TrialStart(type="trial_start", task="cube"))
+        crashed.handle(cid, P.TrialStop(type="trial_stop"))
+        crashed.step(cid, 1)
+        assert crashed.trial_summaries[-1]["index"] == 2  # trial numbers are not reused
+    finally:
+        crashed.close()
+        other.close()
+
+
+def test_a_paused_fast_session_does_not_advance(scene: scenes.Scene, tmp_path: Path) -> None:
+    s = Session(scene, clock="fast", data_dir=tmp_path)
+    try:
+        s.start()
+        time.sleep(0.5)
+        assert s.status == "paused" and s.snapshot().tick == 0
+        cid = s.connect()
+        assert wait_until(lambda: s.snapshot().tick > 500)
+        assert s.status == "running"
+        s.disconnect(cid)
+        assert wait_until(lambda: s.status == "paused")
+        time.sleep(0.2)
+        tick = s.snapshot().tick
+        time.sleep(0.5)
+        assert s.snapshot().tick == tick
+    finally:
+        s.close()
+
+
+def test_the_idle_timeout_closes_a_session_and_abandons_its_trial(tmp_path: Path) -> None:
+    m = SessionManager(data_dir=tmp_path, idle_timeout_s=0.5)
+    m.start()
+    try:
+        keep = m.create(clock="lockstep", session_id="default")
+        s = m.create(clock="lockstep")
+        cid = s.connect()
+        s.handle(cid, P.TakeControl(type="take_control"))
+        s.handle(cid, P.TrialStart(type="trial_start", task="cube"))
+        s.step(cid, 10)
+        s.disconnect(cid)
+        assert wait_until(lambda: s.id not in {x["id"] for x in m.list()}, 10.0)
+        assert s.trial_summaries[-1]["reason"] == "abandoned"
+        assert "default" in {x["id"] for x in m.list()} and keep.status == "running"
+    finally:
+        m.stop()
+
+
+def test_max_sessions_is_checked_atomically(tmp_path: Path) -> None:
+    m = SessionManager(data_dir=tmp_path, max_sessions=2)
+    results: list[object] = []
+
+    def create() -> None:
+        try:
+            results.append(m.create(clock="lockstep"))
+        except Exception as e:  # noqa: BLE001
+            results.append(e)
+
+    threads = [threading.Thread(target=create) for _ in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    try:
+        made = [r for r in results if isinstance(r, Session)]
+        refused = [r for r in results if not isinstance(r, Session)]
+        assert len(made) == 2 and len(refused) == 2
+        assert all("too many sessions" in str(e) for e in refused)
+    finally:
+        m.stop()
+
+
+def test_only_the_tick_thread_is_real_time(scene: scenes.Scene, tmp_path: Path) -> None:
+    if os.geteuid() != 0:
+        pytest.skip("SCHED_RR needs root (or CAP_SYS_NICE); the loop then runs at nice -10 or normal")
+    s = Session(scene, clock="realtime", data_dir=tmp_path)
+    try:
+        s.start()
+        assert wait_until(lambda: s.snapshot().tick > 100)
+        policies = {}
+        for tid in os.listdir(f"/proc/{s.cell_pid}/task"):
+            with open(f"/proc/{s.cell_pid}/task/{tid}/stat") as f:
+                fields = f.read().split(")")[-1].split()
+            policies[int(tid)] = int(fields[38])  # policy: 0 normal, 2 SCHED_RR
+        assert policies[s.cell_pid] == 2  # the main thread of the cell process is the tick thread
+        assert all(p == 0 for tid, p in policies.items() if tid != s.cell_pid), policies
+        worker = s.worker_pid
+        assert worker is not None
+        for tid in os.listdir(f"/proc/{worker}/task"):
+            with open(f"/proc/{worker}/task/{tid}/stat") as f:
+                assert int(f.read().split(")")[-1].split()[38]) == 0
+    finally:
+        s.close()
