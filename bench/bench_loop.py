@@ -6,16 +6,18 @@
     python bench/bench_loop.py --only fast --modes teleop,guided,fixed   # mode cost ratios
 
 Figures:
-- ``fast``: ticks per second of a fast-clock session (the loop thread alone), median of 5 runs
-  of 3 s, with the controller commanding a moving hand (coupled, cues computed);
-- ``realtime``: real-time factor over the soak and tick compute-time p50/p99 (sampled every 2 s
-  from the loop's own meter) with the API server running and a headless Chromium page connected
-  to the viser console and streaming;
-- ``rtt``: websocket lockstep ``step {n: 1}`` round trip, p50/p99 over 2,000 steps;
-- ``memory``: resident set size of this process (server + page server in one process) at start
-  and after the soak.
-Targets: fast ≥ 5,000 ticks/s; realtime RTF 1.00 ± 0.01 and p99 < 1 ms; rtt p50 < 2 ms;
-RSS < 1.5 GB, growth < 20 MB over 10 minutes.
+- ``fast``: ticks per second of a fast-clock session (its cell process), median of 5 runs
+  of 2 s, with the controller commanding a moving hand (coupled, cues computed), and its ratio to
+  bare ``mujoco.mj_step`` of the same cell measured in the same run;
+- ``realtime``: per mode (``--realtime-modes``), a fresh realtime session with a headless
+  Chromium page connected and streaming and the hand moving at 50 Hz for ``--soak-s`` s: RTF over
+  the soak, and over every tick of the session's run the compute time (tick start to end) and the
+  lateness (tick start minus its due time) p50/p99/max, the ticks late by more than 2 ms; PSS
+  summed over the console's processes (this one, the cell, its worker, viser);
+- ``rtt``: websocket lockstep ``step {n: 1}`` round trip, p50/p99 over 2,000 steps.
+``--burn`` runs a CPU-burning process beside the console. Targets (the real-time-core issue):
+realtime RTF 1.00 ± 0.01, lateness and compute p99 < 0.5 ms, no tick late > 2 ms; with
+``--burn`` RTF ≥ 0.99, p99s < 1 ms; PSS < 1 GB with one session and a page.
 """
 
 from __future__ import annotations
@@ -36,7 +38,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from server import protocol as P  # noqa: E402
 from server.client import ConsoleClient  # noqa: E402
 from server.harness import free_port, serve_in_thread  # noqa: E402
-from server.loop import configure_interpreter  # noqa: E402
 from server.sessions import SessionManager  # noqa: E402
 
 DOWN = [0.0, 0.0, 1.0, 0.0]
@@ -59,7 +60,7 @@ def hand_near(s: object, r: int) -> list[float]:
 
 
 def _fast_run(manager: SessionManager, mode: str, seconds: float, r: int) -> tuple[float, float]:
-    """One fast-clock run: (ticks per second, median tick compute time in s)."""
+    """One fast-clock run: (ticks per second, median tick compute time in s); a client keeps it running."""
     s = manager.create(clock="fast", mode=mode)
     cid = s.connect()
     s.handle(cid, P.TakeControl(type="take_control"))
@@ -114,63 +115,104 @@ def bench_rtt(url: str) -> None:
     print(f"rtt: lockstep step{{n:1}} round trip p50 {p50:.3f} ms p99 {p99:.3f} ms (2,000 steps)")
 
 
-def bench_realtime(manager: SessionManager, soak_s: float, with_page: bool) -> None:
+def pss_mb(root: psutil.Process) -> tuple[float, int]:
+    """PSS (MB) summed over the console's processes and their count: ``root`` and its Python
+    descendants (cells, workers, the fork server); the benchmark's browser is not the console's."""
+    procs = [root]
+    for c in root.children(recursive=True):
+        try:
+            if "python" in c.name() or "python" in (c.cmdline() or [""])[0]:
+                procs.append(c)
+        except (psutil.NoSuchProcess, psutil.AccessDenied):
+            pass
+    total = 0
+    for p in procs:
+        try:
+            total += p.memory_full_info().pss
+        except (psutil.NoSuchProcess, psutil.AccessDenied):
+            pass
+    return total / 2**20, len(procs)
+
+
+def bench_realtime(manager: SessionManager, soak_s: float, with_page: bool, modes: list[str]) -> None:
+    """Per mode: a fresh realtime session, a page streaming it, the hand moving at 50 Hz, ``soak_s`` s.
+
+    Every tick of the session's run is counted (the cell's whole-run histograms): compute (tick start
+    to end) and lateness (tick start minus its due time).
+    """
     proc = psutil.Process()
-    s = manager.create(clock="realtime")
-    cid = s.connect()
-    s.handle(cid, P.TakeControl(type="take_control"))
-    ui = browser = pw = None
+    pw = browser = None
     if with_page:
         from playwright.sync_api import sync_playwright
 
-        from webui.console import ConsoleUI
         from webui.headless import CHROMIUM, CHROMIUM_ARGS
 
-        ui = ConsoleUI(s, port=free_port())
-        ui.start()
         pw = sync_playwright().start()
         browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
-        page = browser.new_page(viewport={"width": 1280, "height": 800})
-        page.goto(ui.url)
-        page.wait_for_selector("canvas", timeout=30_000)
-        time.sleep(3.0)
-    time.sleep(1.5)
-    rss0 = proc.memory_info().rss
-    snap0, wall0 = s.snapshot(), time.perf_counter()
-    p50s, p99s, rtfs = [], [], []
-    next_sample = wall0 + 2.0
-    end = wall0 + soak_s
-    k = 0
-    while time.perf_counter() < end:
-        s.handle(cid, P.HandPose(type="hand_pose", position=hand_at(time.perf_counter() - wall0), wxyz=DOWN))
-        k += 1
-        time.sleep(0.02)  # the operator's hand at 50 Hz (also feeds the watchdog)
-        if time.perf_counter() >= next_sample:
-            h = s.snapshot().health
-            p50s.append(h.tick_p50_s)
-            p99s.append(h.tick_p99_s)
-            rtfs.append(h.rtf)
-            next_sample += 2.0
-    snap1, wall1 = s.snapshot(), time.perf_counter()
-    rss1 = proc.memory_info().rss
-    rtf = (snap1.t - snap0.t) / (wall1 - wall0)
-    page_note = "with a headless Chromium page connected" if with_page else "no page"
-    print(
-        f"realtime ({page_note}, {soak_s:.0f} s): RTF {rtf:.4f} (1 s windows min {min(rtfs):.3f} max {max(rtfs):.3f}); "
-        f"tick compute p50 {statistics.median(p50s) * 1e6:.0f} µs, p99 median {statistics.median(p99s) * 1e6:.0f} µs "
-        f"max {max(p99s) * 1e6:.0f} µs; overruns {snap1.extras.get('overruns', 0)}"
-    )
-    print(
-        f"memory: RSS at start {rss0 / 2**20:.0f} MB, after {soak_s:.0f} s {rss1 / 2**20:.0f} MB "
-        f"(growth {(rss1 - rss0) / 2**20:+.1f} MB)"
-    )
+    for mode in modes:
+        s = manager.create(clock="realtime", mode=mode)
+        cid = s.connect()
+        s.handle(cid, P.TakeControl(type="take_control"))
+        ui = page = None
+        if browser is not None:
+            from webui.console import ConsoleUI
+
+            ui = ConsoleUI(s, port=free_port())
+            ui.start()
+            page = browser.new_page(viewport={"width": 1280, "height": 800})
+            page.goto(ui.url)
+            page.wait_for_selector("canvas", timeout=30_000)
+        if mode in ("guided", "fixed"):
+            deadline = time.monotonic() + 120
+            while s.perception_state.status not in ("ready", "failed") and time.monotonic() < deadline:
+                time.sleep(0.2)
+        time.sleep(2.0)
+        snap0, wall0 = s.snapshot(), time.perf_counter()
+        end = wall0 + soak_s
+        pss, nproc = pss_mb(proc)
+        while time.perf_counter() < end:
+            pos = hand_near(s, 0) if (NEAR and mode == "guided") else hand_at(time.perf_counter() - wall0)
+            s.handle(cid, P.HandPose(type="hand_pose", position=pos, wxyz=DOWN))
+            time.sleep(0.02)  # the operator's hand at 50 Hz (also feeds the watchdog)
+        snap1, wall1 = s.snapshot(), time.perf_counter()
+        run = s.summary()["health"]["run"]
+        rtf = (snap1.t - snap0.t) / (wall1 - wall0)
+        page_note = "page streaming" if with_page else "no page"
+        print(
+            f"realtime [{mode}] ({page_note}, {soak_s:.0f} s, {run['ticks']:,.0f} ticks): RTF {rtf:.4f}; "
+            f"lateness p50 {run['late_p50_ms']:.3f} p99 {run['late_p99_ms']:.3f} max {run['late_max_ms']:.2f} ms, "
+            f"{run['late_over_2ms']:.0f} ticks late > 2 ms; compute p50 {run['compute_p50_ms']:.3f} "
+            f"p99 {run['compute_p99_ms']:.3f} max {run['compute_max_ms']:.2f} ms; overruns {run['overruns']:.0f}; "
+            f"PSS {pss:.0f} MB over {nproc} processes"
+        )
+        if page is not None:
+            page.close()
+        if ui is not None:
+            ui.stop()
+        manager.delete(s.id)
     if browser is not None:
         browser.close()
     if pw is not None:
         pw.stop()
-    if ui is not None:
-        ui.stop()
-    manager.delete(s.id)
+
+
+def bench_bare_step(seconds: float = 2.0) -> float:
+    """Bare ``mujoco.mj_step`` of the same cell, steps/s (the reference of the fast clock)."""
+    import mujoco
+
+    import scenes
+
+    sc = scenes.load("romans_cell")
+    data = mujoco.MjData(sc.mj_model)
+    mujoco.mj_resetDataKeyframe(sc.mj_model, data, sc.home_key_id)
+    n, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        for _ in range(100):
+            mujoco.mj_step(sc.mj_model, data)
+        n += 100
+    rate = n / (time.perf_counter() - t0)
+    print(f"bare mj_step of the cell: {rate:,.0f} steps/s")
+    return rate
 
 
 def main() -> None:
@@ -180,26 +222,45 @@ def main() -> None:
     ap.add_argument("--no-page", action="store_true", help="realtime run without the browser page")
     ap.add_argument("--modes", default="teleop", help="modes of the fast run, e.g. teleop,guided,fixed")
     ap.add_argument("--near", action="store_true", help="fast runs with the hand 3 cm from a grasp candidate")
+    ap.add_argument(
+        "--realtime-modes", default="teleop,guided,fixed,integral", help="modes of the realtime runs, one after another"
+    )
+    ap.add_argument("--burn", action="store_true", help="a CPU-burning process beside the console during the runs")
     args = ap.parse_args()
     global NEAR
     NEAR = args.near
     which = set(args.only.split(","))
-    configure_interpreter()
+    burner = None
+    if args.burn:
+        import subprocess
+
+        burner = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+        print(f"a CPU burner runs beside the console (pid {burner.pid})")
+    try:
+        _run(args, which)
+    finally:
+        if burner is not None:
+            burner.kill()
+
+
+def _run(args: argparse.Namespace, which: set[str]) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         manager = SessionManager(data_dir=Path(tmp))
         with serve_in_thread(manager) as url:
             print(f"RSS with the API server up: {psutil.Process().memory_info().rss / 2**20:.0f} MB")
             if "fast" in which:
+                bare = bench_bare_step()
                 rates = bench_fast(manager, args.modes.split(","))
                 base = rates.get("teleop")
                 if base:
+                    print(f"fast [teleop] / bare mj_step: {base / bare:.3f}")
                     for m, r in rates.items():
                         if m != "teleop":
                             print(f"fast [{m}] / [teleop]: {r / base:.2f} (targets: guided ≥ 0.80, integral ≥ 0.25)")
             if "rtt" in which:
                 bench_rtt(url)
             if "realtime" in which:
-                bench_realtime(manager, args.soak_s, not args.no_page)
+                bench_realtime(manager, args.soak_s, not args.no_page, args.realtime_modes.split(","))
 
 
 if __name__ == "__main__":

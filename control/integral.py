@@ -163,7 +163,7 @@ from control.bspline import BSplineParams, de_boor_cox_derivatives, design_matri
 from control.errors import ParameterError, ShapeError
 from control.pspm import integral_cue
 from control.quatspline import QuatControlPoints, orientation, prepare_control_quaternions, rotation_design_matrix
-from control.rotations import matrix_to_quat
+from control.rotations import matrix_to_quat, quat_multiply_batch
 
 __all__ = [
     "ArmKinematics",
@@ -396,16 +396,7 @@ def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
     return out
 
 
-def _qmul(a: FloatArray, b: FloatArray) -> FloatArray:
-    """Batched Hamilton product ``a ⊗ b`` of (..., 4) wxyz arrays."""
-    aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
-    bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
-    out[..., 0] = aw * bw - ax * bx - ay * by - az * bz
-    out[..., 1] = aw * bx + ax * bw + ay * bz - az * by
-    out[..., 2] = aw * by - ax * bz + ay * bw + az * bx
-    out[..., 3] = aw * bz + ax * by - ay * bx + az * bw
-    return out
+_qmul = quat_multiply_batch
 
 
 def _quat_to_matrix(q: FloatArray) -> FloatArray:

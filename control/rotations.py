@@ -92,6 +92,18 @@ def quat_multiply(q1: npt.ArrayLike, q2: npt.ArrayLike) -> FloatArray:
     )
 
 
+def quat_multiply_batch(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Batched Hamilton product ``a ⊗ b`` of (..., 4) wxyz arrays (broadcast leading shapes)."""
+    aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
+    bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = aw * bw - ax * bx - ay * by - az * bz
+    out[..., 1] = aw * bx + ax * bw + ay * bz - az * by
+    out[..., 2] = aw * by - ax * bz + ay * bw + az * bx
+    out[..., 3] = aw * bz + ax * by - ay * bx + az * bw
+    return out
+
+
 def quat_to_matrix(q: npt.ArrayLike) -> FloatArray:
     """Rotation matrix (3, 3) world-from-local of the quaternion ``q`` (4,) ``(w, x, y, z)``.
 

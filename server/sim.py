@@ -14,6 +14,7 @@ import pinocchio as pin
 from numpy.typing import NDArray
 
 import scenes
+from control.rotations import quat_multiply_batch
 from scenes import Scene
 
 FloatArray = NDArray[np.float64]
@@ -32,7 +33,8 @@ class Simulation:
         self.pin_data = self.arm.model.createData()
         self.q_des = np.zeros(6)
         self.gripper_target_m = 0.08
-        self._geom_quat = np.zeros((self.model.ngeom, 4))
+        self._geom_body = np.array(self.model.geom_bodyid, dtype=int)
+        self._geom_quat_local = np.array(self.model.geom_quat, dtype=float)
         body_name = [str(self.model.body(int(self.model.geom_bodyid[g])).name) for g in range(self.model.ngeom)]
         self.left_finger_geoms = frozenset(g for g in scene.finger_geom_ids if "left" in body_name[g])
         self.right_finger_geoms = frozenset(scene.finger_geom_ids) - self.left_finger_geoms
@@ -118,8 +120,11 @@ class Simulation:
         return self.data.xpos[body_id].copy(), self.data.xquat[body_id].copy()
 
     def geom_poses(self) -> tuple[FloatArray, FloatArray]:
-        """World poses of every geom: (G, 3) positions and (G, 4) wxyz."""
-        xmat = self.data.geom_xmat
-        for g in range(self.model.ngeom):
-            mujoco.mju_mat2Quat(self._geom_quat[g], xmat[g])
-        return self.data.geom_xpos.copy(), self._geom_quat.copy()
+        """World poses of every geom: (G, 3) positions and (G, 4) wxyz.
+
+        A geom's world orientation is its body's times its own in the body (``xquat ⊗ geom_quat``),
+        the product MuJoCo forms for ``geom_xmat``; one batched product instead of G conversions.
+        """
+        q = quat_multiply_batch(self.data.xquat[self._geom_body], self._geom_quat_local)
+        q *= np.sign(q[:, :1] + (q[:, :1] == 0.0))  # w ≥ 0, as mju_mat2Quat gives
+        return self.data.geom_xpos.copy(), q

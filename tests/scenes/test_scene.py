@@ -118,3 +118,21 @@ def test_objects_rest_without_drift_for_60_s(scene: scenes.Scene) -> None:
         sim.step()
     for o in scene.objects:
         assert np.linalg.norm(sim.data.xpos[o.body_id] - p0[o.name]) < 1e-4, o.name
+
+
+def test_geom_poses_match_mujoco_geom_xmat() -> None:
+    """The batched xquat ⊗ geom_quat equals MuJoCo's own geom_xmat (as a quaternion, w ≥ 0)."""
+    import mujoco
+
+    sc = scenes.load("romans_cell")
+    sim = Simulation(sc, seed=3)
+    sim.set_joint_target(sim.q_des + 0.3)
+    for _ in range(300):
+        sim.step()
+    pos, quat = sim.geom_poses()
+    ref = np.zeros_like(quat)
+    for g in range(sc.mj_model.ngeom):
+        mujoco.mju_mat2Quat(ref[g], sim.data.geom_xmat[g])
+    sign = np.where(np.sum(quat * ref, axis=1) < 0, -1.0, 1.0)[:, None]
+    np.testing.assert_allclose(quat, sign * ref, atol=1e-12)
+    np.testing.assert_array_equal(pos, sim.data.geom_xpos)
