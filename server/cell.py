@@ -425,7 +425,7 @@ class Cell:
             )
             self.trial.update(rec, grasped, lifted, in_bin)
             if self.trial.success:
-                self._finish_trial("success")
+                self._finish_trial("completed")
 
     # ------------------------------------------------------------------ trials
     def _start_trial(self, task: str) -> None:

@@ -30,7 +30,7 @@ def test_pick_cube_into_bin_over_websocket(api_url: str) -> None:
         s = conn.trials[-1]
         state = op.state
     client.delete_session(sid)
-    assert s["success"] is True and s["reason"] == "success"
+    assert s["success"] is True and s["reason"] == "completed"
     assert s["in_bin"] == ["wooden_cube"]
     assert s["lifted"] == ["wooden_cube"]
     # the scripted pick takes about 9 s of simulated time from first motion to release

@@ -324,7 +324,7 @@ def _records(n: int = 8, effect: float = 0.2, conditions: tuple[str, ...] = ("T"
                         "retries": 0,
                         "corrections": 2,
                         "clutches": 0,
-                        "reason": "success",
+                        "reason": "completed",
                     }
                 )
     out.append({"subject": 0, "condition": "T", "rep": 2, "success": False, "completion_time_s": 90.0})  # ignored
@@ -462,7 +462,7 @@ def test_one_teleop_trial_end_to_end(tmp_path: Path) -> None:
     spec = runner.plan_trials(runner.StudyConfig("exp1", subjects=1, reps=1, conditions=("T",)))[0]
     with serve_in_thread(SessionManager(data_dir=tmp_path)) as url:
         rec = runner.run_trial(spec, url)
-    assert rec["success"] is True and rec["reason"] == "success", rec
+    assert rec["success"] is True and rec["reason"] == "completed", rec
     assert rec["in_bin"] == "wooden_cube"
     assert rec["objects_on_table"] == "wooden_cube"
     assert 3.0 < rec["completion_time_s"] < 60.0
