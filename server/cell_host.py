@@ -55,7 +55,7 @@ logger = logging.getLogger(__name__)
 PUBLISH_EVERY_TICKS = 4  # realtime: 250 snapshots/s
 PUBLISH_EVERY_S = 0.004  # fast: at most 250 snapshots/s of wall time
 START_TIMEOUT_S = 120.0
-STOP_TIMEOUT_S = 5.0
+STOP_TIMEOUT_S = 10.0
 
 
 class CellGone(RuntimeError):

@@ -177,7 +177,7 @@ def test_the_idle_timeout_closes_a_session_and_abandons_its_trial(tmp_path: Path
         s.handle(cid, P.TrialStart(type="trial_start", task="cube"))
         s.step(cid, 10)
         s.disconnect(cid)
-        assert wait_until(lambda: s.id not in {x["id"] for x in m.list()}, 10.0)
+        assert wait_until(lambda: s.id not in {x["id"] for x in m.list()}, 60.0)
         assert s.trial_summaries[-1]["reason"] == "abandoned"
         assert "default" in {x["id"] for x in m.list()} and keep.status == "running"
     finally:
