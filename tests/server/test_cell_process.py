@@ -229,3 +229,21 @@ def test_only_the_tick_thread_is_real_time(scene: scenes.Scene, tmp_path: Path) 
                 assert int(f.read().split(")")[-1].split()[38]) == 0
     finally:
         s.close()
+
+
+def test_realtime_slow_work_arrives_from_the_worker(scene: scenes.Scene, tmp_path: Path) -> None:
+    """Mode integral in realtime: corrector results (the plan) and camera-arm estimates come back
+    from the worker process and are applied on the tick."""
+    s = Session(scene, clock="realtime", data_dir=tmp_path, mode="integral")
+    try:
+        s.start()
+        cid = s.connect()
+        s.handle(cid, P.TakeControl(type="take_control"))
+        assert s.worker_pid is not None and s.worker_pid != s.cell_pid
+        assert wait_until(lambda: (s.snapshot().plan or {}).get("evaluated") is True, 60.0)
+        seq0 = s.snapshot().plan["seq"]  # type: ignore[index]
+        assert wait_until(lambda: s.snapshot().plan["seq"] > seq0 + 5, 30.0)  # type: ignore[index]
+        cam = s.snapshot().extras["camera"]
+        assert wait_until(lambda: bool(s.snapshot().extras["camera"]["visible"]), 30.0), cam
+    finally:
+        s.close()
