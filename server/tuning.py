@@ -14,9 +14,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, get_args
 
 from server.errors import BadMessage, OutOfRange
+from server.modes.guided import GuidancePose
 
 TuneValue = float | bool | str
 
@@ -74,7 +75,7 @@ TUNABLES: dict[str, Tunable] = {
         Tunable(
             "guidance_pose",
             "commanded",
-            choices=("commanded", "measured"),
+            choices=get_args(GuidancePose),
             doc="gripper pose the guidance is computed at: commanded by the coupling (no servo lag) or measured",
         ),
         # seed 001 §3.2.2, eq. 9-10 and eq. 2/19 (every mode)

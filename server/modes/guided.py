@@ -25,13 +25,16 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import replace
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
 from control import coupling, guidance
 from server.modes.base import ModeOutput, TickInput
 from server.modes.teleop import TeleopMode
+
+#: The gripper pose the guidance is computed at (tunable ``guidance_pose``).
+GuidancePose = Literal["commanded", "measured"]
 
 _KEYS = {
     "rho_p_N": "rho_p_N",
@@ -54,12 +57,12 @@ class GuidedMode(TeleopMode):
     def __init__(self, scene: Any, **kw: Any) -> None:
         super().__init__(scene, **kw)
         self.guidance_params = guidance.GuidanceParams()
-        self.guide_on = "command"
+        self.guide_on: GuidancePose = "commanded"
 
     def tune(self, tuning: Mapping[str, Any]) -> None:
         super().tune(tuning)
         changes = {field: tuning[key] for key, field in _KEYS.items() if key in tuning}
-        self.guide_on = str(tuning.get("guidance_pose", self.guide_on))
+        self.guide_on = tuning.get("guidance_pose", self.guide_on)
         self.guidance_params = replace(self.guidance_params, **changes)
 
     def update(self, inp: TickInput) -> ModeOutput:
@@ -68,7 +71,7 @@ class GuidedMode(TeleopMode):
         guide: int | None = None
         if not inp.decoupled and not inp.holding and len(inp.grasp_p):
             p_x, R_x = inp.p_s, inp.R_s
-            if self.guide_on == "command" and self.anchor is not None:
+            if self.guide_on == "commanded" and self.anchor is not None:
                 p_x, R_x = coupling.desired_slave_pose(self.coupling_params, self.anchor, inp.p_m, inp.R_m)
             # Every τ_i is zero beyond d_max (eq. 11, 13): skip the full evaluation then (exact).
             diff = inp.grasp_p - p_x
