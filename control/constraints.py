@@ -52,7 +52,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Literal, NamedTuple
+from typing import Literal, NamedTuple, get_args
 
 import numpy as np
 import numpy.typing as npt
@@ -61,6 +61,7 @@ from scipy.linalg import blas, lapack
 from scipy.optimize import brentq
 
 from control.errors import ParameterError, ShapeError
+from control.params import PageWidget, tunable
 
 __all__ = [
     "ArmChain",
@@ -77,6 +78,7 @@ __all__ = [
 
 FloatArray = npt.NDArray[np.float64]
 VibrationMode = Literal["uniform", "directional"]
+_VIBRATION_MODES: tuple[VibrationMode, ...] = get_args(VibrationMode)
 
 _VIPER_Q_MIN_DEG = (-170.0, -190.0, -29.0, -190.0, -120.0, -360.0)
 _VIPER_Q_MAX_DEG = (170.0, 45.0, 256.0, 190.0, 120.0, 360.0)
@@ -118,6 +120,9 @@ class ConstraintParams:
     - ``nu_v`` (1/N, > 0): eq. 10 gain, ``τ_v = clip(ν_v ‖τ_c‖, 0, 1)``.
     - ``q_min_rad``, ``q_max_rad`` (6,) rad: joint limits (Viper s850 software limits).
     - ``vibration_mode``: ``"uniform"`` (the paper: four motors alike) or ``"directional"``.
+
+    ``nu_c``, ``nu_v`` and ``vibration_mode`` are live-tunable (every mode but ``integral``):
+    their :func:`control.params.tunable` defaults declare the wire names and ranges.
     """
 
     k_JL: float = 1.0
@@ -125,14 +130,32 @@ class ConstraintParams:
     k_s: float = 1.0
     delta_m6: float = 2.5e-4
     h_max: float = 100.0
-    nu_c: float = 0.05
+    nu_c: float = tunable(
+        0.05,
+        name="nu_c",
+        lo=1e-6,
+        hi=1.0,
+        unit="N per unit of (∂H/∂q J†)ᵀ",
+        doc="constraint cue gain ν_c (eq. 9)",
+        page=PageWidget("ν_c constraint gain", lo=0.001, hi=0.5, step=0.001),
+    )
     jpinv_damping: float = 0.05
     max_force_N: float = 30.0
     max_torque_Nm: float = 3.0
-    nu_v: float = 0.05
+    nu_v: float = tunable(
+        0.05,
+        name="nu_v",
+        lo=1e-6,
+        hi=10.0,
+        unit="1/N",
+        doc="vibration gain ν_v (eq. 10)",
+        page=PageWidget("ν_v vibration gain (1/N)", lo=0.001, hi=1.0, step=0.001),
+    )
     q_min_rad: tuple[float, float, float, float, float, float] = _deg(_VIPER_Q_MIN_DEG)
     q_max_rad: tuple[float, float, float, float, float, float] = _deg(_VIPER_Q_MAX_DEG)
-    vibration_mode: VibrationMode = "uniform"
+    vibration_mode: VibrationMode = tunable(
+        "uniform", name="vibration_mode", doc="bracelet motor pattern", page=PageWidget("Vibration")
+    )
 
     # Derived tangent-continuation constants (see the module docstring); not init, not compared.
     _jl_u_c: float = field(init=False, repr=False, compare=False)
@@ -165,8 +188,10 @@ class ConstraintParams:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0.0):
                 raise ParameterError(f"{name} must be finite and in (0, inf), got {value!r}")
-        if self.vibration_mode not in ("uniform", "directional"):
-            raise ParameterError(f"vibration_mode must be one of 'uniform', 'directional', got {self.vibration_mode!r}")
+        if self.vibration_mode not in _VIBRATION_MODES:
+            raise ParameterError(
+                f"vibration_mode must be one of {', '.join(map(repr, _VIBRATION_MODES))}, got {self.vibration_mode!r}"
+            )
         for name in ("q_min_rad", "q_max_rad"):
             value = getattr(self, name)
             if len(value) != 6 or not all(math.isfinite(float(x)) for x in value):

@@ -128,18 +128,19 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Literal, NamedTuple
+from typing import Literal, NamedTuple, get_args
 
 import numpy as np
 import numpy.typing as npt
 
 from control.errors import ParameterError, ShapeError
+from control.params import DEG, PageWidget, tunable
 
 __all__ = ["GuidanceParams", "GuidanceResult", "GuidanceVariant", "guidance_wrench"]
 
 FloatArray = npt.NDArray[np.float64]
 GuidanceVariant = Literal["paper", "continuous"]
-_VARIANTS = ("paper", "continuous")
+_VARIANTS: tuple[GuidanceVariant, ...] = get_args(GuidanceVariant)
 _TINY = 1e-300
 
 
@@ -178,17 +179,87 @@ class GuidanceParams:
     - ``variant``: ``"paper"`` (eq. 13-14 and 18 as written) or ``"continuous"`` (module
       docstring).
     - ``fade``: apply eq. 18 (Fig. 7c) or not (eq. 15 only, Fig. 7b).
+
+    Every field is live-tunable (mode ``guided``): its :func:`control.params.tunable` default
+    declares the wire name, the accepted range and the page's widget.
     """
 
-    rho_p_N: float = 4.0
-    rho_theta_Nm: float = 0.3
-    d0_m: float = 0.005
-    dmax_m: float = 0.07
-    theta0_rad: float = math.radians(5.0)
-    theta_max_rad: float = math.radians(170.0)
-    mu_m_per_rad: float = 0.05
-    variant: GuidanceVariant = "paper"
-    fade: bool = True
+    # Live tunables (control.params; mode guided): wire name, accepted range (SI), page widget.
+    rho_p_N: float = tunable(
+        4.0,
+        name="rho_p_N",
+        lo=0.0,
+        hi=20.0,
+        unit="N",
+        doc="peak guidance force ρ_p (eq. 11, 13)",
+        page=PageWidget("ρ_p peak force (N)", step=0.1),
+    )
+    rho_theta_Nm: float = tunable(
+        0.3,
+        name="rho_theta_Nm",
+        lo=0.0,
+        hi=2.0,
+        unit="N·m",
+        doc="peak guidance torque ρ_θ (eq. 12, 14)",
+        page=PageWidget("ρ_θ peak torque (N·m)", step=0.01),
+    )
+    d0_m: float = tunable(
+        0.005,
+        name="d0_m",
+        lo=1e-4,
+        hi=0.1,
+        unit="m",
+        doc="distance of the force peak d0 (eq. 11)",
+        page=PageWidget("d0 (mm)", lo=0.1, hi=50.0, step=0.1, scale=1e3),
+    )
+    dmax_m: float = tunable(
+        0.07,
+        name="dmax_m",
+        lo=1e-3,
+        hi=0.5,
+        unit="m",
+        doc="guidance range d_max (eq. 11)",
+        page=PageWidget("d_max (mm)", lo=5.0, hi=300.0, step=1.0, scale=1e3),
+    )
+    theta0_rad: float = tunable(
+        math.radians(5.0),
+        name="theta0_rad",
+        lo=1e-3,
+        hi=1.0,
+        unit="rad",
+        doc="angle of the torque peak θ0 (eq. 12)",
+        page=PageWidget("θ0 (deg)", lo=0.1, hi=45.0, step=0.1, scale=DEG),
+    )
+    theta_max_rad: float = tunable(
+        math.radians(170.0),
+        name="theta_max_rad",
+        lo=0.01,
+        hi=math.pi,
+        unit="rad",
+        doc="angular guidance range θ_max (eq. 12)",
+        page=PageWidget("θ_max (deg)", lo=1.0, hi=180.0, step=1.0, scale=DEG),
+    )
+    mu_m_per_rad: float = tunable(
+        0.05,
+        name="mu_m_per_rad",
+        lo=0.0,
+        hi=1.0,
+        unit="m/rad",
+        doc="weight of the angle in |x_i − x_s| (eq. 16)",
+        page=PageWidget("μ (m/rad)", lo=0.0, hi=0.5, step=0.005),
+    )
+    variant: GuidanceVariant = tunable(
+        "paper",
+        name="guidance_variant",
+        doc="eq. 13-14 as written (small steps at d0, θ0) or the continuous variant",
+        page=PageWidget("Guidance eq. 13-14"),
+    )
+    fade: bool = tunable(
+        True,
+        name="guidance_fade",
+        doc="fade the non-closest candidates near the closest one (eq. 18)",
+        page=PageWidget("Fade near a candidate (eq. 18)"),
+    )
 
     # Per-column constants of the vectorised kernel on x = [d, θ]; not init, not compared.
     _inv_max: FloatArray = field(init=False, repr=False, compare=False)  # [1/dmax, 1/θmax]

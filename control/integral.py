@@ -161,6 +161,7 @@ import pinocchio as pin
 
 from control.bspline import BSplineParams, de_boor_cox_derivatives, design_matrix, position
 from control.errors import ParameterError, ShapeError
+from control.params import tunable
 from control.pspm import integral_cue
 from control.quatspline import QuatControlPoints, orientation, prepare_control_quaternions, rotation_design_matrix
 from control.rotations import matrix_to_quat
@@ -248,14 +249,30 @@ class IntegralCostParams:
       Defaults: ε = 0.02 m³ (|q5| < 16° around the Viper's rest pose, where ``det J ≈ −0.071 sin q5``
       m³), ``H_S`` = 0.1 at ε/2, 0.9 at ε/10, 5 at the singularity.
     - ``a_c_m3`` (derived): ``2 k_S/(h_S,max + k_S/ε)``, where the tangent continuation starts.
+
+    ``k_JL_per_rad2``, ``q_th_rad``, ``k_S_m3`` and ``eps_m3`` are live-tunable (mode
+    ``integral``, names ``integral_*``; :func:`control.params.tunable`).
     """
 
-    k_JL_per_rad2: float = 10.0
-    q_th_rad: float = math.radians(20.0)
+    k_JL_per_rad2: float = tunable(
+        10.0, name="integral_k_JL_per_rad2", lo=0.1, hi=100.0, unit="1/rad²", doc="joint-limit penalty gain k_JL (§IV)"
+    )
+    q_th_rad: float = tunable(
+        math.radians(20.0),
+        name="integral_q_th_rad",
+        lo=0.05,
+        hi=0.8,
+        unit="rad",
+        doc="joint-limit threshold q_th of H_JL (§IV)",
+    )
     q_min_rad: tuple[float, float, float, float, float, float] = _deg6(_VIPER_Q_MIN_DEG)
     q_max_rad: tuple[float, float, float, float, float, float] = _deg6(_VIPER_Q_MAX_DEG)
-    k_S_m3: float = 0.002
-    eps_m3: float = 0.02
+    k_S_m3: float = tunable(
+        0.002, name="integral_k_S_m3", lo=1e-4, hi=0.02, unit="m³", doc="singularity penalty gain k_S of H_S (§IV)"
+    )
+    eps_m3: float = tunable(
+        0.02, name="integral_eps_m3", lo=1e-3, hi=0.1, unit="m³", doc="threshold ε of H_S on |det J| (§IV)"
+    )
     h_S_max: float = 5.0
 
     a_c_m3: float = field(init=False, repr=False, compare=False)
@@ -313,21 +330,49 @@ class IntegralParams:
     ``ik_iters`` (≥ 1, batched Newton iterations from the warm start), ``ik_iters_continuation``
     (≥ 1, per block or sample when continuing from a neighbour), ``ik_damping`` (> 0),
     ``ik_max_step_rad`` (> 0).
+
+    ``pregrasp_distance_m``, ``k_u_per_s``, ``k_A_pos_m2_per_s``, ``k_A_rot_rad2_per_s`` and
+    ``k_tau_N`` are live-tunable (mode ``integral``, names ``integral_*``; :func:`control.params.tunable`).
     """
 
     n_control_points: int = 8
-    pregrasp_distance_m: float = 0.15
+    pregrasp_distance_m: float = tunable(
+        0.15,
+        name="integral_pregrasp_distance_m",
+        lo=0.05,
+        hi=0.4,
+        unit="m",
+        doc="distance of the final pre-grasp pose (the next plan)",
+    )
     k_H: tuple[float, ...] | None = None
-    k_u_per_s: float = 0.3
+    k_u_per_s: float = tunable(
+        0.3, name="integral_k_u_per_s", lo=0.01, hi=2.0, unit="1/s per rad", doc="u̇ = k_u λ_u (motion along the plan)"
+    )
     min_distance_m: float = 0.02
     n_samples: int = 50
-    k_A_pos_m2_per_s: float = 0.05
-    k_A_rot_rad2_per_s: float = 0.2
+    k_A_pos_m2_per_s: float = tunable(
+        0.05,
+        name="integral_k_A_pos_m2_per_s",
+        lo=1e-4,
+        hi=1.0,
+        unit="m²/s",
+        doc="corrector gain k_A on the position gradient (eq. 9-12)",
+    )
+    k_A_rot_rad2_per_s: float = tunable(
+        0.2,
+        name="integral_k_A_rot_rad2_per_s",
+        lo=1e-3,
+        hi=5.0,
+        unit="rad²/s",
+        doc="corrector gain k_A on the orientation gradient (eq. 9-12)",
+    )
     max_cp_speed_m_per_s: float = 0.3
     max_cp_rate_rad_per_s: float = 1.5
     jpinv_damping: float = 0.02
     design_damping: float = 1e-6
-    k_tau_N: float = 100.0
+    k_tau_N: float = tunable(
+        100.0, name="integral_k_tau_N", lo=1.0, hi=1000.0, unit="N per (m/s)", doc="integral cue gain K_τ (eq. 16)"
+    )
     cue_damping: float = 1e-3
     max_cue_N: float = 20.0
     ik_tol_m: float = 1e-4

@@ -86,6 +86,7 @@ import numpy as np
 import numpy.typing as npt
 
 from control.errors import ParameterError, ShapeError
+from control.params import PageWidget, tunable
 
 __all__ = [
     "MasterMapping",
@@ -120,9 +121,19 @@ class SFParams:
       plain ``J_p†``; smaller values make the primary task rotate rather than translate.
     - ``scale_translation``, ``scale_rotation`` (> 0): ``s_t``, ``s_r`` from master to ``Λ``
       (use :class:`control.coupling.CouplingParams`' values: 2 and 1 by default).
+
+    ``k_per_s`` is live-tunable as ``k_sf_per_s`` (mode ``fixed``; :func:`control.params.tunable`).
     """
 
-    k_per_s: float = 2.0
+    k_per_s: float = tunable(
+        2.0,
+        name="k_sf_per_s",
+        lo=0.0,
+        hi=20.0,
+        unit="1/s",
+        doc="gain k of the SF primary task (eq. 23)",
+        page=PageWidget("k SF gain (1/s)", lo=0.0, hi=10.0, step=0.1),
+    )
     d_min_m: float = 0.03
     length_scale_m: float = 1.0
     scale_translation: float = 2.0

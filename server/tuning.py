@@ -1,104 +1,83 @@
-"""Live-tunable gains and thresholds (the ``tune`` message and the page's sliders).
+"""Live-tunable gains and thresholds: ``GET /tunables``, the ``tune`` message and the page's sliders.
 
 Seed 001's operators tuned the guidance thresholds at runtime (§3.2.3); the console lets a
-trainer or a script do the same. A session keeps one validated :class:`Tuning` (name -> value)
-across mode switches; each mode reads the names it uses (``Mode.tune``). Names carry their
-unit; values are SI (radians, not degrees).
+trainer or a script do the same. Each tunable is declared **once**, on the field of the frozen
+parameter dataclass it sets (``control.params.tunable``: wire name with its unit, accepted range,
+doc, page widget; the field's type gives the kind, a ``Literal`` the choices). Each mode names
+the parameter objects it lets the session tune (``Mode.tuned_params``); this module collects
+their declarations into :data:`TUNABLES` and derives everything else from them:
 
-``validate(current, changes)`` checks every name, type and range and the cross-constraints
-(``d0_m < dmax_m``, ``theta0_rad < theta_max_rad``) and returns the new tuning, or raises
-``BadMessage`` / ``OutOfRange`` and changes nothing.
+- :func:`defaults`: name -> the field's default (the session's initial tuning);
+- :func:`validate` (once, where a ``tune`` message enters the session): every name, type and
+  range, then each parameter dataclass the changes touch is built from the whole new tuning, so
+  its own ``__post_init__`` checks the cross-constraints (``d0_m < dmax_m``,
+  ``theta0_rad < theta_max_rad``, ``k_S/ε < h_S,max``...). It returns the new tuning or raises
+  ``BadMessage`` / ``OutOfRange`` and changes nothing: one bad entry refuses the whole message;
+- :func:`table`: the rows of ``GET /tunables``; :func:`markdown`: the table in
+  ``docs/protocol.md`` (``python -m server.tuning`` prints it);
+- the page's tuning folder (``webui.console``) reads :data:`TUNABLES` (labels, slider ranges,
+  steps and display scales are in the declarations' ``page`` widgets).
+
+A session keeps one validated :data:`Tuning` (name -> value) across mode switches and hands it
+to ``Mode.tune``, which sets the fields it owns (``control.params.apply``). Values are SI
+(radians, not degrees).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import Any, get_args
+from typing import Any
 
+from control import constraints, feedback, guidance, integral, shared_fixed
+from control.errors import ParameterError
+from control.params import Tunable, TuneValue, tunable_fields
 from server.errors import BadMessage, OutOfRange
-from server.modes.guided import GuidancePose
+from server.modes import MODES
+from server.modes.guided import GuidedModeParams
+from server.modes.integral import IntegralModeParams
 
-TuneValue = float | bool | str
-
-
-@dataclass(frozen=True)
-class Tunable:
-    """One tunable: its kind, default, range (numbers) or choices (strings), and what it is."""
-
-    name: str
-    default: TuneValue
-    lo: float = 0.0
-    hi: float = 0.0
-    choices: tuple[str, ...] = ()
-    unit: str = ""
-    doc: str = ""
-
-    @property
-    def kind(self) -> str:
-        if isinstance(self.default, bool):
-            return "bool"
-        if isinstance(self.default, str):
-            return "choice"
-        return "number"
-
-    def to_wire(self) -> dict[str, Any]:
-        out: dict[str, Any] = {"name": self.name, "kind": self.kind, "default": self.default, "unit": self.unit}
-        if self.kind == "number":
-            out.update(min=self.lo, max=self.hi)
-        if self.kind == "choice":
-            out["choices"] = list(self.choices)
-        out["doc"] = self.doc
-        return out
-
-
-TUNABLES: dict[str, Tunable] = {
-    t.name: t
-    for t in (
-        # seed 001 §3.2.3, eq. 11-18 (mode guided)
-        Tunable("rho_p_N", 4.0, 0.0, 20.0, unit="N", doc="peak guidance force ρ_p (eq. 11, 13)"),
-        Tunable("rho_theta_Nm", 0.3, 0.0, 2.0, unit="N·m", doc="peak guidance torque ρ_θ (eq. 12, 14)"),
-        Tunable("d0_m", 0.005, 1e-4, 0.1, unit="m", doc="distance of the force peak d0 (eq. 11)"),
-        Tunable("dmax_m", 0.07, 1e-3, 0.5, unit="m", doc="guidance range d_max (eq. 11)"),
-        Tunable("theta0_rad", math.radians(5.0), 1e-3, 1.0, unit="rad", doc="angle of the torque peak θ0 (eq. 12)"),
-        Tunable(
-            "theta_max_rad", math.radians(170.0), 0.01, math.pi, unit="rad", doc="angular guidance range θ_max (eq. 12)"
-        ),
-        Tunable("mu_m_per_rad", 0.05, 0.0, 1.0, unit="m/rad", doc="weight of the angle in |x_i − x_s| (eq. 16)"),
-        Tunable(
-            "guidance_variant",
-            "paper",
-            choices=("paper", "continuous"),
-            doc="eq. 13-14 as written (small steps at d0, θ0) or the continuous variant",
-        ),
-        Tunable("guidance_fade", True, doc="fade the non-closest candidates near the closest one (eq. 18)"),
-        Tunable(
-            "guidance_pose",
-            "commanded",
-            choices=get_args(GuidancePose),
-            doc="gripper pose the guidance is computed at: commanded by the coupling (no servo lag) or measured",
-        ),
-        # seed 001 §3.2.2, eq. 9-10 and eq. 2/19 (every mode)
-        Tunable("nu_c", 0.05, 1e-6, 1.0, unit="N per unit of (∂H/∂q J†)ᵀ", doc="constraint cue gain ν_c (eq. 9)"),
-        Tunable("nu_v", 0.05, 1e-6, 10.0, unit="1/N", doc="vibration gain ν_v (eq. 10)"),
-        Tunable("vibration_mode", "uniform", choices=("uniform", "directional"), doc="bracelet motor pattern"),
-        Tunable("B_lin_Ns_per_m", 20.0, 0.0, 200.0, unit="N·s/m", doc="translational damping B (eq. 2)"),
-        Tunable("B_rot_Nms_per_rad", 0.2, 0.0, 5.0, unit="N·m·s/rad", doc="rotational damping B (eq. 2)"),
-        # seed 001 §4.3.1.2, eq. 23 (mode fixed)
-        Tunable("k_sf_per_s", 2.0, 0.0, 20.0, unit="1/s", doc="gain k of the SF primary task (eq. 23)"),
-        # seed 000 (mode integral)
-        Tunable("integral_k_tau_N", 100.0, 0.0, 1000.0, unit="N per (m/s)", doc="integral cue gain K_τ (eq. 16)"),
-        Tunable("integral_k_u_per_s", 0.3, 0.01, 2.0, unit="1/s per rad", doc="u̇ = k_u λ_u (motion along the plan)"),
-        Tunable("integral_K_lambda_per_s", 1.0, 0.05, 10.0, unit="1/s", doc="λ1,2 = K_λ y_M (eq. 14)"),
-        Tunable("integral_pregrasp_distance_m", 0.15, 0.05, 0.4, unit="m", doc="distance of the final pre-grasp pose"),
-        Tunable("integral_q_th_rad", 0.349, 0.05, 0.8, unit="rad", doc="joint-limit threshold q_th of H_JL (§IV)"),
-    )
-}
+__all__ = ["SOURCES", "TUNABLES", "Tunable", "TuneValue", "Tuning", "defaults", "markdown", "table", "validate"]
 
 Tuning = dict[str, TuneValue]
 
+#: The parameter dataclasses that carry tunables, in the order of ``GET /tunables`` and the page.
+#: Exactly the classes the modes list in ``tuned_params`` (checked below).
+SOURCES: tuple[type, ...] = (
+    guidance.GuidanceParams,  # seed 001 §3.2.3, eq. 11-18 (mode guided)
+    GuidedModeParams,
+    constraints.ConstraintParams,  # seed 001 §3.2.2, eq. 9-10
+    feedback.DampingParams,  # seed 001 eq. 2 / 19 (every mode)
+    shared_fixed.SFParams,  # seed 001 §4.3.1.2, eq. 23 (mode fixed)
+    integral.IntegralParams,  # seed 000 (mode integral)
+    integral.IntegralCostParams,
+    IntegralModeParams,
+)
+
+
+def _collect() -> tuple[dict[str, Tunable], dict[str, tuple[str, ...]]]:
+    declared = {owner for mode in MODES.values() for owner in mode.tuned_params.values()}
+    if declared != set(SOURCES):
+        missing = sorted(c.__qualname__ for c in declared - set(SOURCES))
+        unused = sorted(c.__qualname__ for c in set(SOURCES) - declared)
+        raise RuntimeError(f"server.tuning.SOURCES: add {missing}, remove {unused}")
+    out: dict[str, Tunable] = {}
+    for owner in SOURCES:
+        for t in tunable_fields(owner):
+            if t.name in out:
+                raise RuntimeError(f"tunable {t.name!r} declared twice: {out[t.name].target} and {t.target}")
+            out[t.name] = t
+    readers = {
+        name: tuple(m for m, cls in MODES.items() if t.owner in cls.tuned_params.values()) for name, t in out.items()
+    }
+    return out, readers
+
+
+TUNABLES, MODES_READING = _collect()
+"""``TUNABLES``: name -> :class:`~control.params.Tunable`; ``MODES_READING``: name -> the modes that read it."""
+
 
 def defaults() -> Tuning:
+    """Every tunable at its declared default."""
     return {name: t.default for name, t in TUNABLES.items()}
 
 
@@ -124,18 +103,62 @@ def _check_one(name: str, value: Any) -> TuneValue:
     return v
 
 
+def _check_owner(owner: type, tuning: Tuning, changed: list[str]) -> None:
+    """Build ``owner`` from ``tuning``: its ``__post_init__`` checks the cross-constraints."""
+    fields = tunable_fields(owner)
+    try:
+        owner(**{t.field: tuning.get(t.name, t.default) for t in fields})
+    except ParameterError as exc:
+        raise OutOfRange(f"{', '.join(changed)}: {exc}") from None
+
+
 def validate(current: Tuning, changes: dict[str, Any]) -> Tuning:
     """The tuning after ``changes``; raises (and changes nothing) on any invalid entry."""
     new = dict(current)
     for name, value in changes.items():
         new[name] = _check_one(name, value)
-    if float(new["d0_m"]) >= float(new["dmax_m"]):
-        raise OutOfRange(f"d0_m ({new['d0_m']:g}) must be below dmax_m ({new['dmax_m']:g})")
-    if float(new["theta0_rad"]) >= float(new["theta_max_rad"]):
-        raise OutOfRange(f"theta0_rad ({new['theta0_rad']:g}) must be below theta_max_rad ({new['theta_max_rad']:g})")
+    for owner in SOURCES:
+        changed = [t.name for t in tunable_fields(owner) if t.name in changes]
+        if changed:
+            _check_owner(owner, new, changed)
     return new
 
 
+def _wire(t: Tunable) -> dict[str, Any]:
+    out: dict[str, Any] = {"name": t.name, "kind": t.kind, "default": t.default, "unit": t.unit}
+    if t.kind == "number":
+        out.update(min=t.lo, max=t.hi)
+    if t.kind == "choice":
+        out["choices"] = list(t.choices)
+    out["doc"] = t.doc
+    out["sets"] = t.target
+    out["modes"] = list(MODES_READING[t.name])
+    return out
+
+
 def table() -> list[dict[str, Any]]:
-    """Every tunable for ``GET /tunables`` and the docs."""
-    return [t.to_wire() for t in TUNABLES.values()]
+    """Every tunable for ``GET /tunables``: name, kind, default, unit, min/max or choices, doc, sets, modes."""
+    return [_wire(t) for t in TUNABLES.values()]
+
+
+def markdown() -> str:
+    """The tunables as the markdown table of ``docs/protocol.md``."""
+    rows = [
+        "| name | kind | unit | default | range or choices | modes | sets | doc |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for t in TUNABLES.values():
+        if t.kind == "number":
+            default, values = f"{t.default:.6g}", f"[{t.lo:g}, {t.hi:g}]"
+        elif t.kind == "choice":
+            default, values = f"`{t.default}`", ", ".join(f"`{c}`" for c in t.choices)
+        else:
+            default, values = str(t.default).lower(), "true, false"
+        modes = ", ".join(MODES_READING[t.name])
+        doc = t.doc.replace("|", "\\|")
+        rows.append(f"| `{t.name}` | {t.kind} | {t.unit} | {default} | {values} | {modes} | `{t.target}` | {doc} |")
+    return "\n".join(rows) + "\n"
+
+
+if __name__ == "__main__":
+    print(markdown(), end="")

@@ -935,55 +935,52 @@ class ConsoleUI:
 
             h[key].on_update(toggle)
 
-    # GUI value <-> tunable value (SI); degrees and millimetres on the page are easier to read.
-    _TUNE_GUI: tuple[tuple[str, str, float, float, float, float], ...] = (
-        # name, label, gui min, gui max, step, gui units per SI unit
-        ("rho_p_N", "ρ_p peak force (N)", 0.0, 20.0, 0.1, 1.0),
-        ("rho_theta_Nm", "ρ_θ peak torque (N·m)", 0.0, 2.0, 0.01, 1.0),
-        ("d0_m", "d0 (mm)", 0.1, 50.0, 0.1, 1e3),
-        ("dmax_m", "d_max (mm)", 5.0, 300.0, 1.0, 1e3),
-        ("theta0_rad", "θ0 (deg)", 0.1, 45.0, 0.1, 180.0 / np.pi),
-        ("theta_max_rad", "θ_max (deg)", 1.0, 180.0, 1.0, 180.0 / np.pi),
-        ("mu_m_per_rad", "μ (m/rad)", 0.0, 0.5, 0.005, 1.0),
-        ("nu_c", "ν_c constraint gain", 0.001, 0.5, 0.001, 1.0),
-        ("nu_v", "ν_v vibration gain (1/N)", 0.001, 1.0, 0.001, 1.0),
-        ("B_lin_Ns_per_m", "B linear (N·s/m)", 0.0, 100.0, 0.5, 1.0),
-        ("B_rot_Nms_per_rad", "B angular (N·m·s/rad)", 0.0, 2.0, 0.01, 1.0),
-        ("k_sf_per_s", "k SF gain (1/s)", 0.0, 10.0, 0.1, 1.0),
-    )
+    # The tuning folder is derived from the tunables' declarations (server.tuning.TUNABLES): each
+    # tunable with a page widget (control.params.PageWidget) gets a slider (numbers; range, step and
+    # display scale from the widget: degrees and millimetres are easier to read), a dropdown
+    # (choices) or a checkbox (booleans), in declaration order within each group.
+    _TUNE_GUI: tuple[str, ...] = ("number", "choice", "bool")  # the order of the groups
 
     def _build_tuning(self, tab: _Tab) -> None:
         from server.tuning import TUNABLES
 
         gui = tab.client.gui
         tuning = getattr(self._session, "tuning", None) or {}
-        sliders: dict[str, Any] = {}
-        for name, label, lo, hi, step, k in self._TUNE_GUI:
-            value = float(tuning.get(name, TUNABLES[name].default)) * k
-            sliders[name] = gui.add_slider(label, min=lo, max=hi, step=step, initial_value=min(max(value, lo), hi))
-        for name, label in (
-            ("guidance_variant", "Guidance eq. 13-14"),
-            ("guidance_pose", "Guidance at pose"),
-            ("vibration_mode", "Vibration"),
-        ):
-            t = TUNABLES[name]
-            sliders[name] = gui.add_dropdown(label, t.choices, initial_value=str(tuning.get(name, t.default)))
-        sliders["guidance_fade"] = gui.add_checkbox(
-            "Fade near a candidate (eq. 18)", bool(tuning.get("guidance_fade", True))
-        )
-        tab.h["tune"] = sliders
-        scale = {name: k for name, _l, _a, _b, _s, k in self._TUNE_GUI}
+        shown = sorted((t for t in TUNABLES.values() if t.page is not None), key=lambda t: self._TUNE_GUI.index(t.kind))
+        widgets: dict[str, Any] = {}
+        for t in shown:
+            assert t.page is not None
+            value = tuning.get(t.name, t.default)
+            if t.kind == "number":
+                lo, hi = t.page_range
+                initial = min(max(float(value) * t.page.scale, lo), hi)
+                widgets[t.name] = gui.add_slider(t.page.label, min=lo, max=hi, step=t.page.step, initial_value=initial)
+            elif t.kind == "choice":
+                widgets[t.name] = gui.add_dropdown(t.page.label, t.choices, initial_value=str(value))
+            else:
+                widgets[t.name] = gui.add_checkbox(t.page.label, bool(value))
+        tab.h["tune"] = widgets
 
-        for name, handle in sliders.items():
+        for t in shown:
+            assert t.page is not None
+            scale = t.page.scale if t.kind == "number" else None
 
-            def changed(event: Any, name: str = name, handle: Any = handle) -> None:
+            def changed(
+                event: Any,
+                name: str = t.name,
+                handle: Any = widgets[t.name],
+                scale: float | None = scale,
+                lo: float = t.lo,
+                hi: float = t.hi,
+            ) -> None:
                 if event.client is None:
                     return
-                v = handle.value
-                value: Any = float(v) / scale[name] if name in scale else v
+                value: Any = handle.value
+                if scale is not None:  # page units -> SI, kept inside the range against the scale's rounding
+                    value = min(max(float(value) / scale, lo), hi)
                 self._send(tab, protocol.Tune, params={name: value})
 
-            handle.on_update(changed)
+            widgets[t.name].on_update(changed)
 
     @staticmethod
     def _vib_html(i: int, x: float) -> str:

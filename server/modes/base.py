@@ -6,6 +6,11 @@ correctors, camera control, learning updates) goes in :meth:`Mode.slow_update`, 
 calls every ``slow_every_n_ticks`` ticks: synchronously in ``fast`` and ``lockstep`` (so that a
 seed and a command sequence give the same states) and on a worker in ``realtime``.
 
+Tuning: a mode declares the parameter objects it lets the session tune in ``tuned_params``
+(attribute name -> frozen dataclass); the fields of those dataclasses declared with
+``control.params.tunable`` are the mode's tunables (``server.tuning`` collects them for
+``GET /tunables``, the validation and the page), and :meth:`Mode.tune` sets them.
+
 Frames: every twist and wrench here is in the world frame W, ordered [linear; angular].
 """
 
@@ -20,6 +25,7 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import NDArray
 
+from control import params as tunables
 from scenes import Scene
 
 FloatArray = NDArray[np.float64]
@@ -76,6 +82,8 @@ class Mode(ABC):
     name: ClassVar[str]
     seed_ref: ClassVar[str] = ""
     slow_every_n_ticks: ClassVar[int] = 0  # 0: no slow work
+    #: attribute -> the frozen dataclass it holds, whose tunable fields :meth:`tune` sets
+    tuned_params: ClassVar[Mapping[str, type]] = {}
 
     def __init__(self, scene: Scene) -> None:
         self.scene = scene
@@ -91,8 +99,21 @@ class Mode(ABC):
     def slow_update(self, inp: TickInput) -> None:  # noqa: B027 - optional hook
         """Slow work every ``slow_every_n_ticks`` ticks (default: none)."""
 
-    def tune(self, tuning: Mapping[str, Any]) -> None:  # noqa: B027 - optional hook
-        """Apply the session's validated tuning (``server.tuning``); a mode reads the names it uses."""
+    def tune(self, tuning: Mapping[str, Any]) -> None:
+        """Apply the session's validated tuning (``server.tuning``) to the objects of ``tuned_params``.
+
+        Each object is replaced by a copy with the values ``tuning`` holds for its tunable
+        fields (``control.params.apply``); other names are ignored. All objects are built
+        before any is set, so an invalid (unvalidated) value raises and changes nothing.
+        """
+        new = {attr: tunables.apply(getattr(self, attr), tuning) for attr in self.tuned_params}
+        for attr, obj in new.items():
+            setattr(self, attr, obj)
+
+    @classmethod
+    def tunable_names(cls) -> tuple[str, ...]:
+        """The names of the tunables :meth:`tune` reads, in declaration order."""
+        return tuple(t.name for owner in cls.tuned_params.values() for t in tunables.tunable_fields(owner))
 
 
 ZERO6 = np.zeros(6)

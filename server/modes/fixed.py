@@ -14,19 +14,19 @@ master's free rotation (about ``z_s``) only::
     τ_block = −K_b P_b e − B_b P_b ω_m,  P_b = x_s x_sᵀ + y_s y_sᵀ
 
 Feedback: ``τ = τ_c + τ_block − B v_m`` with the constraint cues of ``teleop`` (eq. 9-10).
+Tunables (``tuned_params``): those of ``teleop`` and the gain k of eq. 23 (``SFParams``).
 Without a selected object the session picks the one nearest to the gripper when the mode
 starts; with none at all the primary task is off and Λ alone moves the gripper.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
-from control import constraints, shared_fixed
+from control import constraints, feedback, shared_fixed
 from control.rotations import exp_so3, log_so3
 from server.modes.base import Mode, ModeOutput, TickInput
 
@@ -38,6 +38,11 @@ class FixedMode(Mode):
     name = "fixed"
     seed_ref = "seed 001 §4.3.1.2, eq. 20-25; eq. 4-10"
     needs_perception = True
+    tuned_params = {
+        "constraint_params": constraints.ConstraintParams,
+        "damping": feedback.DampingParams,
+        "sf_params": shared_fixed.SFParams,
+    }
 
     def __init__(self, scene: Any) -> None:
         super().__init__(scene)
@@ -50,21 +55,8 @@ class FixedMode(Mode):
         )
         # The console couples master and slave 1:1 (server.session.default_master_params).
         self.sf_params = shared_fixed.SFParams(scale_translation=1.0, scale_rotation=1.0)
-        self.B = np.array([20.0] * 3 + [0.2] * 3)
+        self.damping = feedback.DampingParams()
         self.R_ref: np.ndarray | None = None
-
-    def tune(self, tuning: Mapping[str, Any]) -> None:
-        self.constraint_params = replace(
-            self.constraint_params,
-            nu_c=float(tuning.get("nu_c", self.constraint_params.nu_c)),
-            nu_v=float(tuning.get("nu_v", self.constraint_params.nu_v)),
-            vibration_mode=tuning.get("vibration_mode", self.constraint_params.vibration_mode),
-        )
-        self.B = np.array(
-            [float(tuning.get("B_lin_Ns_per_m", self.B[0]))] * 3
-            + [float(tuning.get("B_rot_Nms_per_rad", self.B[3]))] * 3
-        )
-        self.sf_params = replace(self.sf_params, k_per_s=float(tuning.get("k_sf_per_s", self.sf_params.k_per_s)))
 
     def reset(self, inp: TickInput) -> None:
         self.R_ref = inp.R_m.copy()
@@ -86,7 +78,7 @@ class FixedMode(Mode):
         e = log_so3(inp.R_m @ self.R_ref.T)
         tau_block = np.zeros(6)
         tau_block[3:] = -K_BLOCK_NM_PER_RAD * (P_b @ e) - B_BLOCK_NMS_PER_RAD * (P_b @ w_m)
-        tau = tau_c + tau_block - self.B * inp.v_m
+        tau = tau_c + tau_block - self.damping.B * inp.v_m
         extras: dict[str, Any] = {"lambda": mapping.lam.tolist()}
         if inp.decoupled:
             v_s = np.zeros(6)

@@ -9,61 +9,81 @@ besides the constraint cues, the multi-target "magnetic" guidance toward the gra
 Guidance is kinesthetic only; the vibration levels come from τ_c alone (§3.2).
 
 The guidance is computed at the gripper pose the coupling commands (eq. 3,
-``control.coupling.desired_slave_pose``), not at the measured ``x_s`` (``guidance_pose =
-"measured"`` gives the paper's choice): the two agree once the slave has caught up (about
-10 ms), but the servo lag inside the guidance loop, with the light virtual master (0.5 kg) and
-the 800 N/m slope of eq. 11 inside d0, made a 5 Hz limit cycle at the default B = 20 N·s/m
-(docs/conventions.md). The guidance is off while the master is decoupled (clutch, e-stop,
-watchdog, nobody in control): the slave does not follow the handle then, so a pull toward a
-grasp would only drag the handle away; and while the gripper holds an object (the guidance is
-for the approach; pulls toward other grasps would only disturb the transport). ``guide_index``
-is the closest candidate of eq. 17 while some candidate is within ``d_max`` (so that it exerts
-a pull), else None.
+``control.coupling.desired_slave_pose``), not at the measured ``x_s`` (tunable
+``guidance_pose`` of :class:`GuidedModeParams`; ``"measured"`` gives the paper's choice): the
+two agree once the slave has caught up (about 10 ms), but the servo lag inside the guidance
+loop, with the light virtual master (0.5 kg) and the 800 N/m slope of eq. 11 inside d0, made a
+5 Hz limit cycle at the default B = 20 N·s/m (docs/conventions.md). The guidance is off while
+the master is decoupled (clutch, e-stop, watchdog, nobody in control): the slave does not
+follow the handle then, so a pull toward a grasp would only drag the handle away; and while the
+gripper holds an object (the guidance is for the approach; pulls toward other grasps would only
+disturb the transport). ``guide_index`` is the closest candidate of eq. 17 while some candidate
+is within ``d_max`` (so that it exerts a pull), else None.
+
+Tunables (``tuned_params``): those of ``teleop``, the guidance parameters of eq. 11-18
+(``control.guidance.GuidanceParams``) and ``guidance_pose`` (:class:`GuidedModeParams`).
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-from dataclasses import replace
-from typing import Any, Literal
+from dataclasses import dataclass
+from typing import Any, Literal, get_args
 
 import numpy as np
 
 from control import coupling, guidance
+from control.errors import ParameterError
+from control.params import PageWidget, tunable
 from server.modes.base import ModeOutput, TickInput
 from server.modes.teleop import TeleopMode
 
-#: The gripper pose the guidance is computed at (tunable ``guidance_pose``).
+#: The gripper pose the guidance is computed at.
 GuidancePose = Literal["commanded", "measured"]
+_POSES: tuple[GuidancePose, ...] = get_args(GuidancePose)
 
-_KEYS = {
-    "rho_p_N": "rho_p_N",
-    "rho_theta_Nm": "rho_theta_Nm",
-    "d0_m": "d0_m",
-    "dmax_m": "dmax_m",
-    "theta0_rad": "theta0_rad",
-    "theta_max_rad": "theta_max_rad",
-    "mu_m_per_rad": "mu_m_per_rad",
-    "guidance_variant": "variant",
-    "guidance_fade": "fade",
-}
+
+@dataclass(frozen=True)
+class GuidedModeParams:
+    """Settings of mode ``guided`` beyond eq. 11-18 (``control.guidance.GuidanceParams``).
+
+    - ``pose``: the gripper pose the guidance is computed at, ``"commanded"`` (the pose the
+      coupling of eq. 3 commands; the default, module docstring) or ``"measured"`` (``x_s``,
+      the paper's). Live-tunable as ``guidance_pose``.
+    """
+
+    pose: GuidancePose = tunable(
+        "commanded",
+        name="guidance_pose",
+        doc="gripper pose the guidance is computed at: commanded by the coupling (no servo lag) or measured",
+        page=PageWidget("Guidance at pose"),
+    )
+
+    def __post_init__(self) -> None:
+        if self.pose not in _POSES:
+            raise ParameterError(f"pose must be one of {', '.join(map(repr, _POSES))}, got {self.pose!r}")
 
 
 class GuidedMode(TeleopMode):
     name = "guided"
     seed_ref = "seed 001 §3.2, eq. 2, 3, 4-18"
     needs_perception = True
+    tuned_params = {
+        **TeleopMode.tuned_params,
+        "guidance_params": guidance.GuidanceParams,
+        "guided_params": GuidedModeParams,
+    }
 
-    def __init__(self, scene: Any, **kw: Any) -> None:
+    def __init__(
+        self,
+        scene: Any,
+        *,
+        guidance_params: guidance.GuidanceParams | None = None,
+        guided_params: GuidedModeParams | None = None,
+        **kw: Any,
+    ) -> None:
         super().__init__(scene, **kw)
-        self.guidance_params = guidance.GuidanceParams()
-        self.guide_on: GuidancePose = "commanded"
-
-    def tune(self, tuning: Mapping[str, Any]) -> None:
-        super().tune(tuning)
-        changes = {field: tuning[key] for key, field in _KEYS.items() if key in tuning}
-        self.guide_on = tuning.get("guidance_pose", self.guide_on)
-        self.guidance_params = replace(self.guidance_params, **changes)
+        self.guidance_params = guidance_params or guidance.GuidanceParams()
+        self.guided_params = guided_params or GuidedModeParams()
 
     def update(self, inp: TickInput) -> ModeOutput:
         v_s, tau, tau_c, ev, vib = self._parts(inp)
@@ -71,7 +91,7 @@ class GuidedMode(TeleopMode):
         guide: int | None = None
         if not inp.decoupled and not inp.holding and len(inp.grasp_p):
             p_x, R_x = inp.p_s, inp.R_s
-            if self.guide_on == "commanded" and self.anchor is not None:
+            if self.guided_params.pose == "commanded" and self.anchor is not None:
                 p_x, R_x = coupling.desired_slave_pose(self.coupling_params, self.anchor, inp.p_m, inp.R_m)
             # Every τ_i is zero beyond d_max (eq. 11, 13): skip the full evaluation then (exact).
             diff = inp.grasp_p - p_x

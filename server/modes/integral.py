@@ -43,26 +43,28 @@ swaps in an immutable ``CorrectorResult`` (dropped if the plan changed meanwhile
 integrates the result's control-point velocities ``Π`` (zero-order hold) together with the
 human's (eq. 3-5) and never waits for the corrector.
 
-Tunables read by :meth:`IntegralMode.tune` (others are ignored): ``B_lin_Ns_per_m``,
-``B_rot_Nms_per_rad`` (shared), ``integral_k_tau_N`` (cue gain k_τ), ``integral_k_u_per_s``,
-``integral_k_A_pos_m2_per_s``, ``integral_k_A_rot_rad2_per_s``, ``integral_K_lambda_per_s`` (K_λ
-of λ₁, λ₂), ``integral_K_roll_rad_per_s_per_m`` (K_λ of λ₃), ``integral_pregrasp_distance_m`` (next
-plan), ``integral_q_th_rad``, ``integral_k_JL_per_rad2``, ``integral_eps_m3``, ``integral_k_S_m3``.
-An out-of-range value keeps the previous one (listed in ``tune_errors``).
+Tunables (``tuned_params``, set by :meth:`Mode.tune`): ``B_lin_Ns_per_m``, ``B_rot_Nms_per_rad``
+(``control.feedback.DampingParams``, shared); ``integral_pregrasp_distance_m`` (next plan),
+``integral_k_u_per_s``, ``integral_k_A_pos_m2_per_s``, ``integral_k_A_rot_rad2_per_s``,
+``integral_k_tau_N`` (cue gain k_τ) of ``control.integral.IntegralParams``;
+``integral_k_JL_per_rad2``, ``integral_q_th_rad``, ``integral_k_S_m3``, ``integral_eps_m3`` of
+``control.integral.IntegralCostParams``; ``integral_K_lambda_per_s`` (K_λ of λ₁, λ₂) and
+``integral_K_roll_rad_per_s_per_m`` (K_λ of λ₃) of :class:`IntegralModeParams`. The names,
+ranges and units are declared on those fields (``GET /tunables``).
 """
 
 from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Mapping
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
-from control import constraints, integral, pspm
+from control import constraints, feedback, integral, pspm
 from control.errors import ParameterError
+from control.params import tunable
 from control.rotations import log_so3, quat_to_matrix
 from scenes import Scene
 from server.modes.base import Mode, ModeOutput, TickInput
@@ -72,7 +74,10 @@ from server.modes.base import Mode, ModeOutput, TickInput
 class IntegralModeParams:
     """Master mapping, device springs and slave tracking of mode ``integral`` (units in the names).
 
-    ``K_lambda`` (3,) > 0: ``λ = K_λ y_M`` (1/s, 1/s, rad/(s·m)); ``dead_zone_m`` ≥ 0;
+    ``K_lambda_per_s`` (1/s, > 0) and ``K_roll_rad_per_s_per_m`` (rad/(s·m), > 0): ``λ = K_λ y_M``
+    with ``K_λ = (K_lambda_per_s, K_lambda_per_s, K_roll_rad_per_s_per_m)`` (``K_lambda``, (3,),
+    derived; both live-tunable as ``integral_K_lambda_per_s``, ``integral_K_roll_rad_per_s_per_m``);
+    ``dead_zone_m`` ≥ 0;
     ``lambda_u_dead_zone_rad`` ≥ 0; ``K_u_Nm_per_rad``, ``B_u_Nms_per_rad`` ≥ 0: centring spring
     of the λ_u axis; ``K_block_Nm_per_rad``, ``B_block_Nms_per_rad`` ≥ 0: the blocked axes;
     ``k_track_pos_per_s``, ``k_track_rot_per_s`` ≥ 0: slave pose-error gains; ``ahead_m`` > 0: the
@@ -80,7 +85,17 @@ class IntegralModeParams:
     this (a stalled worker in realtime) no longer moves the control points nor the cue.
     """
 
-    K_lambda: tuple[float, float, float] = (1.0, 1.0, 5.0)
+    K_lambda_per_s: float = tunable(
+        1.0, name="integral_K_lambda_per_s", lo=0.05, hi=10.0, unit="1/s", doc="λ1,2 = K_λ y_M (eq. 14)"
+    )
+    K_roll_rad_per_s_per_m: float = tunable(
+        5.0,
+        name="integral_K_roll_rad_per_s_per_m",
+        lo=0.05,
+        hi=50.0,
+        unit="rad/(s·m)",
+        doc="λ3 = K_λ,3 y_M,z: roll about the line of sight (eq. 14)",
+    )
     dead_zone_m: float = 0.005
     lambda_u_dead_zone_rad: float = 0.05
     K_u_Nm_per_rad: float = 1.0
@@ -92,11 +107,9 @@ class IntegralModeParams:
     ahead_m: float = 0.2
     max_hold_s: float = 0.1
 
+    K_lambda: tuple[float, float, float] = field(init=False, repr=False, compare=False)
+
     def __post_init__(self) -> None:
-        K = tuple(float(k) for k in self.K_lambda)
-        if len(K) != 3 or not all(math.isfinite(k) and k > 0.0 for k in K):
-            raise ParameterError(f"K_lambda must be 3 finite floats > 0, got {self.K_lambda!r}")
-        object.__setattr__(self, "K_lambda", K)
         for name in (
             "dead_zone_m",
             "lambda_u_dead_zone_rad",
@@ -111,11 +124,13 @@ class IntegralModeParams:
             if not (math.isfinite(v) and v >= 0.0):
                 raise ParameterError(f"{name} must be finite and >= 0, got {getattr(self, name)!r}")
             object.__setattr__(self, name, v)
-        for name in ("ahead_m", "max_hold_s"):
+        for name in ("K_lambda_per_s", "K_roll_rad_per_s_per_m", "ahead_m", "max_hold_s"):
             v = float(getattr(self, name))
             if not (math.isfinite(v) and v > 0.0):
                 raise ParameterError(f"{name} must be finite and > 0, got {getattr(self, name)!r}")
             object.__setattr__(self, name, v)
+        K = self.K_lambda_per_s
+        object.__setattr__(self, "K_lambda", (K, K, self.K_roll_rad_per_s_per_m))
 
 
 @dataclass(frozen=True, eq=False)
@@ -137,21 +152,6 @@ def _dz(x: float, width: float) -> float:
     return 0.0
 
 
-_TUNE_PARAMS = {
-    "integral_k_tau_N": "k_tau_N",
-    "integral_k_u_per_s": "k_u_per_s",
-    "integral_k_A_pos_m2_per_s": "k_A_pos_m2_per_s",
-    "integral_k_A_rot_rad2_per_s": "k_A_rot_rad2_per_s",
-    "integral_pregrasp_distance_m": "pregrasp_distance_m",
-}
-_TUNE_COST = {
-    "integral_q_th_rad": "q_th_rad",
-    "integral_k_JL_per_rad2": "k_JL_per_rad2",
-    "integral_eps_m3": "eps_m3",
-    "integral_k_S_m3": "k_S_m3",
-}
-
-
 class IntegralMode(Mode):
     """Seed 000's shared control with integral cues (module docstring for the axes and the feedback)."""
 
@@ -159,6 +159,12 @@ class IntegralMode(Mode):
     seed_ref = "seed 000 §III-A..D, eq. 1-18, §IV"
     slow_every_n_ticks = 10  # the corrector at 100 Hz
     needs_perception = False
+    tuned_params = {
+        "damping": feedback.DampingParams,
+        "params": integral.IntegralParams,
+        "cost_params": integral.IntegralCostParams,
+        "mode_params": IntegralModeParams,
+    }
 
     def __init__(
         self,
@@ -185,8 +191,7 @@ class IntegralMode(Mode):
         self._K_M_f = self.pspm_params.K_M_N_per_m
         self._B_M_f = self.pspm_params.B_M_Ns_per_m
         self.kin = integral.ArmKinematics.from_model(arm.model, arm.tcp_frame_id)
-        self.B = np.array([20.0] * 3 + [0.2] * 3)
-        self.tune_errors: list[str] = []
+        self.damping = feedback.DampingParams()
         self._table = integral.ReferenceTable(self.params.spline)
         self._plan_ids = itertools.count(1)
         self._seqs = itertools.count(1)
@@ -198,38 +203,6 @@ class IntegralMode(Mode):
         self._result: integral.CorrectorResult | None = None
         self._result_active = False  # the held result has a non-zero Π
         self._result_seen: integral.CorrectorResult | None = None
-
-    # ------------------------------------------------------------------ configuration
-    def tune(self, tuning: Mapping[str, Any]) -> None:
-        """Read the names listed in the module docstring; ignore the others."""
-        self.B = np.array(
-            [float(tuning.get("B_lin_Ns_per_m", self.B[0]))] * 3
-            + [float(tuning.get("B_rot_Nms_per_rad", self.B[3]))] * 3
-        )
-        for key, fld in _TUNE_PARAMS.items():
-            if key in tuning:
-                try:
-                    changes: dict[str, Any] = {fld: float(tuning[key])}
-                    self.params = replace(self.params, **changes)
-                except (ParameterError, TypeError, ValueError) as exc:
-                    self.tune_errors.append(f"{key}: {exc}")
-        for key, fld in _TUNE_COST.items():
-            if key in tuning:
-                try:
-                    cost_changes: dict[str, Any] = {fld: float(tuning[key])}
-                    self.cost_params = replace(self.cost_params, **cost_changes)
-                except (ParameterError, TypeError, ValueError) as exc:
-                    self.tune_errors.append(f"{key}: {exc}")
-        K = list(self.mode_params.K_lambda)
-        if "integral_K_lambda_per_s" in tuning:
-            K[0] = K[1] = float(tuning["integral_K_lambda_per_s"])
-        if "integral_K_roll_rad_per_s_per_m" in tuning:
-            K[2] = float(tuning["integral_K_roll_rad_per_s_per_m"])
-        try:
-            self.mode_params = replace(self.mode_params, K_lambda=(K[0], K[1], K[2]))
-        except (ParameterError, TypeError, ValueError) as exc:
-            self.tune_errors.append(f"K_lambda: {exc}")
-        del self.tune_errors[:-20]  # the latest 20
 
     # ------------------------------------------------------------------ planning
     def reset(self, inp: TickInput) -> None:
@@ -365,7 +338,7 @@ class IntegralMode(Mode):
         vx, vy, vz, wx, wy, wz = inp.v_m.tolist()
         self._pspm, F = pspm.pspm_update(self.pspm_params, self._pspm, psi_d, np.array(y), inp.v_m[:3], dt)
         Fx, Fy, Fz = F.tolist()
-        bl, br = float(self.B[0]), float(self.B[3])
+        bl, br = self.damping.B_lin_Ns_per_m, self.damping.B_rot_Nms_per_rad
         kb, bb = mp.K_block_Nm_per_rad, mp.B_block_Nms_per_rad
         tau = np.array(
             (

@@ -6,18 +6,19 @@ corrected (``docs/conventions.md``)::
 
     τ = τ_c − B v_m,    τ_c = −ν_c (∂H/∂q J†)ᵀ   (eq. 9),    τ_v = ν_v ‖τ_c‖   (eq. 10)
 
-with H the joint-limit + singularity cost of eq. 4-6 (``control.constraints``).
+with H the joint-limit + singularity cost of eq. 4-6 (``control.constraints``) and B the
+damping of ``control.feedback``. Tunables (``tuned_params``): ν_c, ν_v, the vibration pattern
+(``ConstraintParams``) and B (``DampingParams``).
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
-from control import constraints, coupling
+from control import constraints, coupling, feedback
 from scenes import Scene
 from server.modes.base import Mode, ModeOutput, TickInput
 
@@ -25,6 +26,7 @@ from server.modes.base import Mode, ModeOutput, TickInput
 class TeleopMode(Mode):
     name = "teleop"
     seed_ref = "seed 001 §4.3.1.1, eq. 3, 4-10, 19"
+    tuned_params = {"constraint_params": constraints.ConstraintParams, "damping": feedback.DampingParams}
 
     def __init__(
         self,
@@ -32,7 +34,7 @@ class TeleopMode(Mode):
         *,
         coupling_params: coupling.CouplingParams | None = None,
         constraint_params: constraints.ConstraintParams | None = None,
-        damping_B: tuple[float, float] = (20.0, 0.2),
+        damping: feedback.DampingParams | None = None,
     ) -> None:
         super().__init__(scene)
         arm = scene.gripper_arm
@@ -43,21 +45,9 @@ class TeleopMode(Mode):
         q_max = tuple(float(x) for x in arm.q_max)
         self.constraint_params = replace(base, q_min_rad=q_min, q_max_rad=q_max)  # type: ignore[arg-type]
         # B: translational N·s/m and rotational N·m·s/rad damping of eq. 19 (applied as −B v_m).
-        self.B = np.array([damping_B[0]] * 3 + [damping_B[1]] * 3)
+        self.damping = damping or feedback.DampingParams()
         self.anchor: coupling.CouplingAnchor | None = None
         self._was_decoupled = True
-
-    def tune(self, tuning: Mapping[str, Any]) -> None:
-        """ν_c, ν_v, the vibration pattern and B (``server.tuning``)."""
-        self.constraint_params = replace(
-            self.constraint_params,
-            nu_c=float(tuning.get("nu_c", self.constraint_params.nu_c)),
-            nu_v=float(tuning.get("nu_v", self.constraint_params.nu_v)),
-            vibration_mode=tuning.get("vibration_mode", self.constraint_params.vibration_mode),
-        )
-        B_lin = float(tuning.get("B_lin_Ns_per_m", self.B[0]))
-        B_rot = float(tuning.get("B_rot_Nms_per_rad", self.B[3]))
-        self.B = np.array([B_lin] * 3 + [B_rot] * 3)
 
     def reset(self, inp: TickInput) -> None:
         self.anchor = coupling.anchor(inp.p_m, inp.R_m, inp.p_s, inp.R_s)
@@ -76,7 +66,7 @@ class TeleopMode(Mode):
         )
         tau_c = constraints.constraint_cue(self.constraint_params, ev.dH_dq, ev.J)
         vib = constraints.vibration_levels(self.constraint_params, tau_c, inp.R_hand)
-        tau = tau_c - self.B * inp.v_m
+        tau = tau_c - self.damping.B * inp.v_m
         if inp.decoupled or self.anchor is None:
             v_s = np.zeros(6)
         else:

@@ -10,6 +10,7 @@ the one of eq. 11-18 at the pose the setting names.
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -19,9 +20,12 @@ import pytest
 import scenes
 from control import guidance
 from control.rotations import exp_so3
+from server import protocol as P
 from server import tuning
+from server.errors import OutOfRange
 from server.modes.base import TickInput
 from server.modes.guided import GuidedMode
+from server.session import Session
 
 
 @pytest.fixture(scope="module")
@@ -78,3 +82,20 @@ def test_each_guidance_pose_value_selects_that_pose(scene: scenes.Scene, pose: s
     assert out.tau_g is not None
     np.testing.assert_allclose(out.tau_g, expected, atol=1e-9)
     assert np.linalg.norm(out.tau_g - other) > 1.0
+
+
+def test_the_tune_message_reaches_the_guided_mode(scene: scenes.Scene, tmp_path: Path) -> None:
+    s = Session(scene, clock="lockstep", data_dir=tmp_path, mode="guided")
+    cid = s.connect()
+    s.handle(cid, P.TakeControl(type="take_control"))
+    s.step(cid, 1)
+    assert isinstance(s.mode, GuidedMode) and s.mode.guided_params.pose == "commanded"
+    s.handle(cid, P.Tune(type="tune", params={"guidance_pose": "measured"}))
+    s.step(cid, 1)
+    assert s.mode.guided_params.pose == "measured"
+    with pytest.raises(OutOfRange):  # the value the mode used to compare with
+        s.handle(cid, P.Tune(type="tune", params={"guidance_pose": "command"}))
+    s.handle(cid, P.Mode(type="mode", mode="teleop"))
+    s.handle(cid, P.Mode(type="mode", mode="guided"))
+    s.step(cid, 1)
+    assert isinstance(s.mode, GuidedMode) and s.mode.guided_params.pose == "measured"  # kept across switches

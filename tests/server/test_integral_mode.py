@@ -17,6 +17,7 @@ import pytest
 
 import scenes
 from control import dls, integral
+from control.errors import ParameterError
 from control.rotations import exp_so3, quat_to_matrix
 from server import protocol as P
 from server.modes.base import TickInput
@@ -227,10 +228,14 @@ def test_tune_reads_its_names_and_ignores_the_others(scene: scenes.Scene) -> Non
             "no_such_key": 1,
         }
     )
-    assert mode.B[0] == 7.0 and mode.params.k_tau_N == 42.0 and mode.mode_params.K_lambda[:2] == (2.0, 2.0)
-    assert mode.cost_params.q_th_rad == 0.3 and not mode.tune_errors
-    mode.tune({"integral_k_tau_N": -1.0})
-    assert mode.params.k_tau_N == 42.0 and mode.tune_errors
+    assert mode.damping.B_lin_Ns_per_m == 7.0 and mode.params.k_tau_N == 42.0
+    assert mode.mode_params.K_lambda == (2.0, 2.0, 5.0) and mode.cost_params.q_th_rad == 0.3
+    # the session validates a tuning before the mode sees it (server.tuning); an invalid value
+    # that bypasses it raises and changes nothing
+    params, cost = mode.params, mode.cost_params
+    with pytest.raises(ParameterError, match="k_tau_N"):
+        mode.tune({"integral_k_tau_N": -1.0, "integral_q_th_rad": 0.2})
+    assert mode.params is params and mode.cost_params is cost
 
 
 def test_lockstep_session_smoke(scene: scenes.Scene, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

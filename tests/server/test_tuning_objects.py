@@ -50,7 +50,8 @@ def test_tune_applies_to_the_mode(scene: scenes.Scene, tmp_path: Path) -> None:
     mode = s.mode
     assert mode.constraint_params.nu_c == 0.2  # type: ignore[attr-defined]
     assert mode.constraint_params.vibration_mode == "directional"  # type: ignore[attr-defined]
-    assert mode.B[0] == 35.0  # type: ignore[attr-defined]
+    assert mode.damping.B_lin_Ns_per_m == 35.0  # type: ignore[attr-defined]
+    np.testing.assert_array_equal(mode.damping.B, [35.0] * 3 + [0.2] * 3)  # type: ignore[attr-defined]
     # the tuning survives a reset and a mode switch
     s.handle(cid, P.Reset(type="reset"))
     s.step(cid, 1)
