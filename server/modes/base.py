@@ -15,6 +15,11 @@ centre comes from (``target_source``), whether it picks the nearest object when 
 (``selects_object``), whether it has a plan (``has_plan``: :meth:`plan_reset`, :meth:`plan_key`,
 :meth:`plan_message`), and what the page draws for it (``drawings``).
 
+Tuning: a mode declares the parameter objects it lets the session tune in ``tuned_params``
+(attribute name -> frozen dataclass); the fields of those dataclasses declared with
+``control.params.tunable`` are the mode's tunables (``server.tuning`` collects them for
+``GET /tunables``, the validation and the page), and :meth:`Mode.tune` sets them.
+
 Frames: every twist and wrench here is in the world frame W, ordered [linear; angular].
 """
 
@@ -29,6 +34,7 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import NDArray
 
+from control import params as tunables
 from scenes import Scene
 
 if TYPE_CHECKING:
@@ -100,6 +106,8 @@ class Mode(ABC):
     selects_object: ClassVar[bool] = False  # select the object nearest the gripper when none is
     has_plan: ClassVar[bool] = False  # plan_reset / plan_key / plan_message are meaningful
     drawings: ClassVar[frozenset[Drawing]] = frozenset()
+    #: attribute -> the frozen dataclass it holds, whose tunable fields :meth:`tune` sets
+    tuned_params: ClassVar[Mapping[str, type]] = {}
 
     def __init__(self, scene: Scene) -> None:
         self.scene = scene
@@ -131,8 +139,21 @@ class Mode(ABC):
         """The wire ``plan`` message of the current plan (docs/protocol.md), or None."""
         return None
 
-    def tune(self, tuning: Mapping[str, Any]) -> None:  # noqa: B027 - optional hook
-        """Apply the session's validated tuning (``server.tuning``); a mode reads the names it uses."""
+    def tune(self, tuning: Mapping[str, Any]) -> None:
+        """Apply the session's validated tuning (``server.tuning``) to the objects of ``tuned_params``.
+
+        Each object is replaced by a copy with the values ``tuning`` holds for its tunable
+        fields (``control.params.apply``); other names are ignored. All objects are built
+        before any is set, so an invalid (unvalidated) value raises and changes nothing.
+        """
+        new = {attr: tunables.apply(getattr(self, attr), tuning) for attr in self.tuned_params}
+        for attr, obj in new.items():
+            setattr(self, attr, obj)
+
+    @classmethod
+    def tunable_names(cls) -> tuple[str, ...]:
+        """The names of the tunables :meth:`tune` reads, in declaration order."""
+        return tuple(t.name for owner in cls.tuned_params.values() for t in tunables.tunable_fields(owner))
 
 
 ZERO6 = np.zeros(6)

@@ -178,7 +178,8 @@ def test_the_idle_timeout_closes_a_session_and_abandons_its_trial(tmp_path: Path
         s.step(cid, 10)
         s.disconnect(cid)
         assert wait_until(lambda: s.id not in {x["id"] for x in m.list()}, 60.0)
-        assert s.trial_summaries[-1]["reason"] == "abandoned"
+        assert wait_until(lambda: bool(s.trial_summaries), 30.0)  # the close ends the trial
+        assert s.trial_summaries[-1]["reason"] == "abandoned" and s.status == "closing"
         assert "default" in {x["id"] for x in m.list()} and keep.status == "running"
     finally:
         m.stop()
