@@ -62,6 +62,16 @@ def context() -> BaseContext:
         return _ctx
 
 
+def warm_up() -> None:
+    """Start the fork server now (it imports the cell's modules once, a few seconds), so that the
+    first session created through the API does not pay for it inside a request."""
+    ctx = context()
+    if ctx.get_start_method() == "forkserver":
+        from multiprocessing import forkserver
+
+        forkserver.ensure_running()
+
+
 def die_with_parent(sig: int = signal.SIGKILL) -> bool:
     """Ask the kernel to send ``sig`` to this process when its parent dies (Linux); False elsewhere."""
     try:

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from scenes import Scene, UnknownSceneError, load, names
+from server import procs
 from server.errors import BadMessage, TooManySessions, UnknownScene, UnknownSession
 from server.loop import CLOCKS
 from server.session import Session
@@ -153,6 +154,7 @@ class SessionManager:
                 logger.exception("idle-session reaper failed")
 
     def start(self) -> None:
+        procs.warm_up()
         self._started = True
         self._stop.clear()
         with self._lock:
