@@ -24,6 +24,21 @@ What the page shows
   other tabs; the e-stop is always enabled (anyone may engage it). A refused command shows
   the session's error code and message as a transient notification.
 
+Updates from threads: the update thread, the keep-alive thread and viser's callback threads all
+call viser directly; ``webui.loopsafe`` makes that safe (viser 1.1.1 woke its websocket senders
+with an ``asyncio.Event`` set from the calling thread, and a sender could miss the wake-up and stop
+sending to a tab for good: see that module for the mechanism). The update thread survives any
+exception of a frame or of one tab; a tab whose update failed is sent everything afresh next frame.
+
+"Updates stalled": each tab's panel starts with a badge that the update thread re-sends with
+every slow refresh (10 Hz). Its "live" and "stalled" faces swap by a CSS animation delayed by
+``STALL_AFTER_S``, which restarts whenever the badge's HTML is replaced; so when the tab stops
+getting updates, whatever the reason (the server's sender stuck, the update thread stuck, the
+network or the socket gone), the browser's own clock turns the badge red and shows a banner over
+the view, without a message from the server. The shared scene (no token) has a second one, sent
+through the shared buffer: a banner over the view that appears only when the shared scene stalls. Server side,
+``webui.loopsafe.LoopSafety`` logs a connection whose queued messages are not sent.
+
 Access token: viser 1.1 does not pass the page URL or its query string to the server (the
 websocket path arrives as ``/``), so ``?token=`` cannot be checked. When a token is set, a tab
 sees an empty scene and a modal asking for the token; the token is remembered in the tab's
@@ -51,15 +66,25 @@ from server.errors import ConsoleError, NotController
 
 from .geoms import GeomDrawing, drawings
 from .history import History
+from .loopsafe import LoopSafety
 
-__all__ = ["ConsoleUI", "FORCE_SCALE_M_PER_N", "mode_names"]
+__all__ = [
+    "ConsoleUI",
+    "FORCE_SCALE_M_PER_N",
+    "HEARTBEAT_STYLE_HTML",
+    "STALL_AFTER_S",
+    "heartbeat_html",
+    "mode_names",
+    "scene_heartbeat_html",
+]
 
 log = logging.getLogger(__name__)
 
 FORCE_SCALE_M_PER_N = 0.01  # arrow length per newton of force, m/N
 FORCE_MIN_N = 0.05  # forces below this are not drawn, N
 PING_PERIOD_S = 0.1  # keep-alive period while a tab holds control (watchdog: 200 ms)
-SLOW_PERIOD_S = 0.1  # status text, plots: ~10 Hz
+SLOW_PERIOD_S = 0.1  # status text, plots, the heartbeat badge: ~10 Hz
+STALL_AFTER_S = 2.0  # no heartbeat for this long: the page shows "updates stalled"
 CAMERA_PERIOD_S = 0.1  # the camera arm's image: 10 Hz to the controlling tab, 2 Hz to watchers
 CAMERA_SIZE = (320, 240)
 POSE_EPS = 1e-6  # pose change below which a node is not re-sent (m, quaternion units)
@@ -95,6 +120,51 @@ def mode_names() -> tuple[str, ...]:
     except ImportError:
         return ("teleop",)
     return tuple(MODE_NAMES) or ("teleop",)
+
+
+# --------------------------------------------------------------------------- the heartbeat badge
+
+# Both faces of the tab's badge sit in one grid cell (the panel's layout never moves); CSS
+# animations delayed by STALL_AFTER_S (fill forwards) hide the live face and show the stalled face
+# and a banner over the view once the delay runs out. Replacing a badge's HTML (each heartbeat;
+# data-seq makes it differ) makes new elements, whose animations start again: a badge that keeps
+# being replaced stays live. The style sheet is its own element, sent once per tab: a style
+# element replaced 10 times a second would restyle the whole page each time.
+_HB_DELAY = f"0s linear {STALL_AFTER_S:.1f}s forwards"  # an animation that jumps to its end after STALL_AFTER_S
+HEARTBEAT_STYLE_HTML = (
+    "<style>"
+    ".hb{display:grid;font-size:0.85em;font-weight:600}"
+    ".hb>span{grid-area:1/1;border-radius:4px;padding:2px 8px;color:white}"
+    f".hb-live{{background:#2e8b57;animation:hb-hide {_HB_DELAY}}}"
+    f".hb-stalled{{background:#c0392b;visibility:hidden;animation:hb-show {_HB_DELAY}}}"
+    ".hb-banner{position:fixed;left:50%;transform:translateX(-50%);z-index:10000;padding:6px 14px;"
+    "border-radius:6px;background:#c0392b;color:white;font-weight:700;white-space:nowrap;"
+    f"box-shadow:0 2px 10px rgba(0,0,0,.45);visibility:hidden;animation:hb-show {_HB_DELAY}}}"
+    "@keyframes hb-hide{to{visibility:hidden}}"
+    "@keyframes hb-show{to{visibility:visible}}"
+    "</style>"
+)
+
+
+def heartbeat_html(seq: int, rate_hz: float) -> str:
+    """A tab's badge: "live" while it keeps being replaced, "updates stalled" (and a banner over
+    the view) once STALL_AFTER_S passes without a replacement. ``seq`` makes each differ."""
+    return (
+        f"<div class='hb hb-tab' data-seq='{seq}'>"
+        f"<span class='hb-live'>● updates live · {rate_hz:.0f} frames/s</span>"
+        f"<span class='hb-stalled'>⚠ updates stalled: none for over {STALL_AFTER_S:.0f} s</span></div>"
+        f"<div class='hb-banner' style='bottom:24px'>⚠ Updates stalled: this page is not live "
+        f"(nothing from the server for over {STALL_AFTER_S:.0f} s)</div>"
+    )
+
+
+def scene_heartbeat_html(seq: int) -> str:
+    """The shared scene's badge, sent to every tab through the shared buffer: nothing while it
+    keeps being replaced, a banner over the view once STALL_AFTER_S passes without one."""
+    return (
+        f"<div class='hb-shared' data-seq='{seq}'><div class='hb-banner' style='bottom:66px'>"
+        f"⚠ Scene updates stalled: the 3D view is not live (none for over {STALL_AFTER_S:.0f} s)</div></div>"
+    )
 
 
 # --------------------------------------------------------------------------- the 3D cell
@@ -233,6 +303,19 @@ class _CellView:
         )
         self._arrows_visible = False
         self._arrow_colors = colors
+
+    def invalidate(self) -> None:
+        """Forget what was sent, so that the next ``update`` sends it all again (after a failed
+        frame, whose updates may have stopped half way)."""
+        self._last_pos[:] = np.inf
+        self._last_wxyz[:] = np.inf
+        self._present = frozenset({"\0"})
+        self._perception_seq = -1
+        self._guide = -2
+        self._plan_key = "\0"
+        self._plan_drawn_at = 0.0
+        self._arrows_visible = not self._arrows_visible
+        self._arrow_colors = np.zeros((0, 3), np.uint8)
 
     def _update_perception(self, snap: Any) -> None:
         per = snap.perception
@@ -428,6 +511,15 @@ class _Tab:
     last_vib: np.ndarray = field(default_factory=lambda: np.full(4, -1.0))
     flags: dict[str, Any] = field(default_factory=dict)  # last values pushed to the GUI
     lock: threading.RLock = field(default_factory=threading.RLock)  # update thread vs callbacks
+    heartbeats: int = 0  # badges sent (see heartbeat_html)
+
+    def invalidate(self) -> None:
+        """Forget what was sent to this tab's panel and scene: the next frame sends it all."""
+        self.last_status = ""
+        self.last_vib = np.full(4, -1.0)
+        self.flags = {}
+        if self.view is not None:
+            self.view.invalidate()
 
 
 class ConsoleUI:
@@ -469,7 +561,12 @@ class ConsoleUI:
         self._lock = threading.RLock()
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
-        self._frame_s: deque[float] = deque(maxlen=600)
+        self._frame_s: deque[float] = deque(maxlen=600)  # compute time of the recent frames, s
+        self._frame_t: deque[float] = deque(maxlen=120)  # when they started (monotonic), s
+        self.frame_errors = 0  # frames (or tabs of a frame) whose update raised
+        self._safety: LoopSafety | None = None
+        self._scene_heartbeat: Any = None  # the shared scene's badge (no token)
+        self._scene_heartbeats = 0
         self._camera: Any = None  # perception.camera.CameraImageSource, made in the update thread
         self._camera_failed = False
         self._camera_t = 0.0
@@ -495,6 +592,9 @@ class ConsoleUI:
         self._stop.clear()
         server = viser.ViserServer(host=self._host, port=self._port, verbose=False)
         self._server = server
+        # Before anything else uses the server: every buffer's wake-up goes through the loop.
+        self._safety = LoopSafety(server, stall_after_s=STALL_AFTER_S)
+        self._safety.install()
         server.gui.set_panel_label("Haptic shared-control console")
         server.gui.configure_theme(
             control_width="large",
@@ -508,6 +608,7 @@ class ConsoleUI:
         if self._token is None:
             with server.atomic():
                 self._shared = _CellView(server.scene, self._geoms, snap, self._geom_object, self._on_object_click)
+            self._scene_heartbeat = server.gui.add_html(scene_heartbeat_html(0), order=-0.5)
         server.on_client_connect(self._on_connect)
         server.on_client_disconnect(self._on_disconnect)
         for target, name in ((self._update_loop, "webui-update"), (self._ping_loop, "webui-ping")):
@@ -526,25 +627,64 @@ class ConsoleUI:
             self._tabs.clear()
         for tab in tabs:
             self._safe(lambda tab=tab: self._session.disconnect(tab.cid))
+        if self._safety is not None:
+            self._safety.stop()
+            self._safety = None
         if self._server is not None:
             self._server.stop()
             self._server = None
         self._shared = None
+        self._scene_heartbeat = None
         if self._camera is not None:
             self._safe(self._camera.close)
             self._camera = None
 
     def frame_stats(self) -> dict[str, float]:
-        """Compute time of the recent update frames: mean and p99 in ms, and the frame count."""
+        """Compute time of the recent update frames (up to 600): count, mean, p50, p95, p99, max
+        in ms; and the update thread's frame rate over its last frames (frames/s)."""
         d = np.array(self._frame_s, dtype=np.float64)
         if not len(d):
-            return {"frames": 0, "mean_ms": 0.0, "p99_ms": 0.0, "max_ms": 0.0}
+            return {
+                "frames": 0,
+                "mean_ms": 0.0,
+                "p50_ms": 0.0,
+                "p95_ms": 0.0,
+                "p99_ms": 0.0,
+                "max_ms": 0.0,
+                "rate_hz": 0.0,
+            }
+        p50, p95, p99 = np.percentile(d, [50, 95, 99]) * 1e3
         return {
             "frames": float(len(d)),
             "mean_ms": float(d.mean() * 1e3),
-            "p99_ms": float(np.percentile(d, 99) * 1e3),
+            "p50_ms": float(p50),
+            "p95_ms": float(p95),
+            "p99_ms": float(p99),
             "max_ms": float(d.max() * 1e3),
+            "rate_hz": self._rate_hz(),
         }
+
+    def page_stats(self) -> dict[str, Any]:
+        """The page's health: badges sent, failed frames, and from ``webui.loopsafe``: buffers
+        made loop-safe, lost wake-ups repaired, stall episodes and the clients stalled now."""
+        safety = self._safety
+        with self._lock:
+            heartbeats = sum(t.heartbeats for t in self._tabs.values())
+        return {
+            "heartbeats": heartbeats,
+            "scene_heartbeats": self._scene_heartbeats,
+            "frame_errors": self.frame_errors,
+            "buffers_made_safe": safety.installed if safety else 0,
+            "lost_wakeups_repaired": safety.woken if safety else 0,
+            "stall_episodes": safety.stalls if safety else 0,
+            "stalled_clients": sorted(safety.stalled()) if safety else [],
+        }
+
+    def _rate_hz(self) -> float:
+        t = list(self._frame_t)
+        if len(t) < 2 or t[-1] <= t[0]:
+            return 0.0
+        return (len(t) - 1) / (t[-1] - t[0])
 
     def __enter__(self) -> ConsoleUI:
         self.start()
@@ -749,6 +889,8 @@ class ConsoleUI:
     def _build_panel(self, tab: _Tab) -> None:
         gui = tab.client.gui
         h = tab.h
+        gui.add_html(HEARTBEAT_STYLE_HTML, order=-2)
+        h["heartbeat"] = gui.add_html(heartbeat_html(0, 0.0), order=-1)
         h["status"] = gui.add_html("<div>connecting…</div>", order=0)
 
         with gui.add_folder("Control", order=1):
@@ -1114,7 +1256,7 @@ class ConsoleUI:
             "mode": snap.mode,
         }
         old = tab.flags
-        tab.flags = flags
+        tab.flags = {}  # until all of them are applied (a failure half way re-sends them all)
         if old.get("you") != you:
             h["take"].disabled = you
             h["release"].disabled = not you
@@ -1139,28 +1281,41 @@ class ConsoleUI:
             h["clutch"].value = bool(snap.clutch)
         if h["mode"].value != snap.mode and snap.mode in self._modes and time.monotonic() - tab.mode_user_set_at > 1.0:
             h["mode"].value = snap.mode
+        tab.flags = flags
 
         age, H, f, f_c, f_g = self._history.resampled()
         h["plot_H"].data = (age, H)
         h["plot_f"].data = (age, f, f_c, f_g)
+        # Last: a badge that arrives says that the whole refresh before it did.
+        tab.heartbeats += 1
+        h["heartbeat"].content = heartbeat_html(tab.heartbeats, self._rate_hz())
 
     def _update_loop(self) -> None:
+        """The update thread: a frame every period. Nothing that a frame raises ends it (an
+        error is logged once per kind every 10 s); only ``stop()`` does."""
         next_t = time.monotonic()
         last_slow = 0.0
-        last_error, last_error_t = "", 0.0
+        errors: dict[str, float] = {}  # "Type: message" -> when last logged
         while not self._stop.is_set():
-            snap = self._session.snapshot()
+            t_start = time.monotonic()
             t0 = time.perf_counter()
+            slow = t_start - last_slow >= SLOW_PERIOD_S
             try:
-                self._frame(snap, slow=time.monotonic() - last_slow >= SLOW_PERIOD_S)
-            except Exception as e:  # noqa: BLE001 - keep the page alive
-                key = f"{type(e).__name__}: {e}"
-                if key != last_error or time.monotonic() - last_error_t > 10.0:
-                    log.exception("webui: frame update failed")
-                    last_error, last_error_t = key, time.monotonic()
+                snap = self._session.snapshot()
+                self._frame(snap, slow=slow, errors=errors)
+            except BaseException as e:  # noqa: B036 - the page's only update thread: it must go on
+                self.frame_errors += 1
+                self._log_frame_error(errors, e, "webui: frame update failed")
+                with self._lock:
+                    tabs = list(self._tabs.values())
+                for tab in tabs:
+                    tab.invalidate()
+                if self._shared is not None:
+                    self._shared.invalidate()
             self._frame_s.append(time.perf_counter() - t0)
-            if time.monotonic() - last_slow >= SLOW_PERIOD_S:
-                last_slow = time.monotonic()
+            self._frame_t.append(t_start)
+            if slow:
+                last_slow = t_start
             next_t += self._period_s
             delay = next_t - time.monotonic()
             if delay < -self._period_s:  # fell behind: do not try to catch up
@@ -1168,7 +1323,17 @@ class ConsoleUI:
                 delay = 0.0
             self._stop.wait(max(0.0, delay))
 
-    def _frame(self, snap: Any, *, slow: bool) -> None:
+    @staticmethod
+    def _log_frame_error(errors: dict[str, float], e: BaseException, what: str) -> None:
+        key = f"{type(e).__name__}: {e}"
+        now = time.monotonic()
+        if now - errors.get(key, -1e9) > 10.0:
+            errors[key] = now
+            log.error(what, exc_info=e)
+
+    def _frame(self, snap: Any, *, slow: bool, errors: dict[str, float] | None = None) -> None:
+        """One frame: the shared scene, then each tab on its own (one tab's failure is logged,
+        that tab is sent everything afresh next frame, and the other tabs are updated)."""
         server = self._server
         if server is None:
             return
@@ -1182,27 +1347,38 @@ class ConsoleUI:
         if self._shared is not None:
             with server.atomic():
                 self._shared.update(snap, hand)
+                if slow and self._scene_heartbeat is not None:
+                    self._scene_heartbeats += 1
+                    self._scene_heartbeat.content = scene_heartbeat_html(self._scene_heartbeats)
         image = self._camera_image(snap, bool(tabs))
         live = server.get_clients()
         for tab in tabs:
             if tab.client.client_id not in live:  # closed, its disconnect callback not yet run
                 continue
-            with tab.client.atomic():
-                if tab.view is not None:
-                    tab.view.update(snap, hand)
-                self._refresh_fast(tab, snap)
-                if slow:
-                    self._refresh_slow(tab, snap)
-                # 10 Hz to the tab in control; tabs that only watch get every 5th image (2 Hz),
-                # so that several open tabs do not each decode and upload 10 images a second
-                watcher = tab.cid != snap.controller
-                if image is not None and "camera" in tab.h and not (watcher and self.camera_frames % 5):
-                    tab.h["camera"].image = image
-                    cam = snap.extras.get("camera") or {}
-                    tab.h["camera_info"].content = (
-                        f"<div style='font-size:0.8em'>{self._camera.backend} · target {cam.get('target')} · "
-                        f"{'both in view' if cam.get('in_view') else 'recentring'}</div>"
-                    )
+            try:
+                self._frame_tab(tab, snap, hand, image, slow=slow)
+            except Exception as e:  # noqa: BLE001 - one tab must not stop the others
+                self.frame_errors += 1
+                self._log_frame_error(errors if errors is not None else {}, e, "webui: update of a tab failed")
+                tab.invalidate()
+
+    def _frame_tab(self, tab: _Tab, snap: Any, hand: Any, image: Any, *, slow: bool) -> None:
+        with tab.client.atomic():
+            if tab.view is not None:
+                tab.view.update(snap, hand)
+            self._refresh_fast(tab, snap)
+            if slow:
+                self._refresh_slow(tab, snap)
+            # 10 Hz to the tab in control; tabs that only watch get every 5th image (2 Hz),
+            # so that several open tabs do not each decode and upload 10 images a second
+            watcher = tab.cid != snap.controller
+            if image is not None and "camera" in tab.h and not (watcher and self.camera_frames % 5):
+                tab.h["camera"].image = image
+                cam = snap.extras.get("camera") or {}
+                tab.h["camera_info"].content = (
+                    f"<div style='font-size:0.8em'>{self._camera.backend} · target {cam.get('target')} · "
+                    f"{'both in view' if cam.get('in_view') else 'recentring'}</div>"
+                )
 
     def _camera_image(self, snap: Any, wanted: bool) -> Any:
         """Arm 2's camera image at 10 Hz (MuJoCo EGL, or the projected drawing without GL)."""
@@ -1224,12 +1400,18 @@ class ConsoleUI:
         return img
 
     def _ping_loop(self) -> None:
+        """The keep-alive thread: a ``Ping`` every PING_PERIOD_S from the tab in control (the
+        session's 200 ms watchdog). Survives any exception, like the update thread."""
+        errors: dict[str, float] = {}
         while not self._stop.wait(PING_PERIOD_S / 2):
-            now = time.monotonic()
-            with self._lock:
-                tabs = list(self._tabs.values())
-            snap = self._session.snapshot()
-            for tab in tabs:
-                if self._controls(tab, snap) and now - tab.last_ping >= PING_PERIOD_S:
-                    tab.last_ping = now
-                    self._send(tab, protocol.Ping, quiet=True)
+            try:
+                now = time.monotonic()
+                with self._lock:
+                    tabs = list(self._tabs.values())
+                snap = self._session.snapshot()
+                for tab in tabs:
+                    if self._controls(tab, snap) and now - tab.last_ping >= PING_PERIOD_S:
+                        tab.last_ping = now
+                        self._send(tab, protocol.Ping, quiet=True)
+            except BaseException as e:  # noqa: B036 - the watchdog's feed must go on
+                self._log_frame_error(errors, e, "webui: keep-alive failed")
