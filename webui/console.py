@@ -36,8 +36,9 @@ every slow refresh (10 Hz). Its "live" and "stalled" faces swap by a CSS animati
 getting updates, whatever the reason (the server's sender stuck, the update thread stuck, the
 network or the socket gone), the browser's own clock turns the badge red and shows a banner over
 the view, without a message from the server. The shared scene (no token) has a second one, sent
-through the shared buffer: a banner over the view that appears only when the shared scene stalls. Server side,
-``webui.loopsafe.LoopSafety`` logs a connection whose queued messages are not sent.
+through the shared buffer: a banner over the view that appears only when the shared scene
+stalls. Server side, ``webui.loopsafe.LoopSafety`` logs a connection whose queued messages are
+not sent (``ConsoleUI.page_stats``).
 
 Access token: viser 1.1 does not pass the page URL or its query string to the server (the
 websocket path arrives as ``/``), so ``?token=`` cannot be checked. When a token is set, a tab

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import asyncio
 import inspect
+import logging
 import sys
 import threading
 import time
@@ -146,17 +147,20 @@ def test_a_push_while_a_sender_parks_does_not_stall_it(
     assert ui.page_stats()["lost_wakeups_repaired"] == 0
 
 
-def test_updates_keep_flowing_under_contention(console_with_tabs: tuple[ConsoleUI, list[WireClient]]) -> None:
+def test_updates_keep_flowing_under_contention(
+    console_with_tabs: tuple[ConsoleUI, list[WireClient]], caplog: pytest.LogCaptureFixture
+) -> None:
     """Hammer threads update scene nodes of every tab and of the shared scene in atomic blocks
     of 10-40 ms (as the page's frames do; viser's senders keep waking and parking while a block
     is open) with the switch interval at 1 µs, while the page's own threads run; the markers must
-    keep arriving, no push may raise, and the page's update thread must not fail a frame.
-    (Today's code: a run of 60 s saw "deque mutated during iteration" raised out of pushes five
-    times and logged by the update thread once; the stall itself is rare this way, hence the
-    forced test above.)"""
+    keep arriving, no push may raise, and the page's threads must log no error. (The previous
+    code: runs of 20 s to 60 s saw "deque mutated during iteration" raised out of pushes or logged
+    by the update thread, "webui: frame update failed", as in the issue; the stall itself is rare
+    this way, hence the forced test above.)"""
     ui, clients = console_with_tabs
     server = ui._server
     assert server is not None
+    caplog.set_level(logging.ERROR, logger="webui")
     shared, per_tab = _markers(ui)
     scopes: list[tuple[Any, list[Any]]] = [
         (server, [server.scene.add_frame(f"/contention/shared_{i}", show_axes=False) for i in range(NOISE_NODES)])
@@ -200,6 +204,10 @@ def test_updates_keep_flowing_under_contention(console_with_tabs: tuple[ConsoleU
     print(f"\n{rounds} marker moves delivered to {len(clients)} tabs; pushes that raised: {len(errors)}")
     assert rounds > 3
     assert not errors, f"pushes raised: {sorted(set(errors))}"
+    logged = [
+        f"{r.getMessage()} {r.exc_info[1] if r.exc_info else ''}" for r in caplog.records if r.name.startswith("webui")
+    ]
+    assert not logged, f"the page's threads logged: {logged}"
     assert ui.page_stats()["frame_errors"] == 0
     # And the page's own updates go on after it.
     counts = [c.frames for c in clients]
