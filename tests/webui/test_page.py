@@ -136,9 +136,8 @@ def test_page_is_live_and_takes_control(console: tuple[Any, ConsoleUI], browser:
             f"hand did not follow the drag: {hand0} -> {session.snapshot().hand.position}"
         )
 
-        stats = ui.frame_stats()
-        print(f"\nwebui frame cost: {stats}")
-        assert stats["frames"] > 10 and stats["mean_ms"] < 30.0
+        # The update thread runs (its cost per frame is a figure of bench/bench_page.py, not a test).
+        assert ui.frame_stats()["frames"] > 10
 
         # Move the hand (as the gizmo would, with the page's client id) far and high, where the
         # arm nears a singularity: the cue pulls the handle back.
@@ -184,6 +183,36 @@ def test_second_tab_sees_another_tab_and_gets_an_error(console: tuple[Any, Conso
         second.close()
     # Closing the tabs disconnects their session clients, which releases control.
     assert wait_until(lambda: session.snapshot().controller is None, 5.0)
+
+
+def test_page_shows_when_updates_stall(console: tuple[Any, ConsoleUI], browser: Any, tmp_path: Path) -> None:
+    """The badge turns to "updates stalled" (and a banner shows over the view) when nothing
+    reaches the tab for STALL_AFTER_S, with the server's sender held (as a stuck sender would
+    be), by the browser's clock alone; and back to "live" when updates flow again."""
+    session, ui = console
+    page = open_page(browser, ui.url)
+    try:
+        # (polled, not wait_for_selector: the badge is replaced 10 times a second)
+        assert wait_until(lambda: page.locator(".hb-tab .hb-live").first.is_visible(), 30.0), "badge not live"
+        assert not page.locator(".hb-tab .hb-stalled").first.is_visible()
+        assert not page.locator(".hb-tab ~ .hb-banner").first.is_visible()
+        assert wait_until(lambda: bool(ui._tabs), 10.0)
+        tab = next(iter(ui._tabs.values()))
+        server = ui._server
+        assert server is not None
+        # viser sends nothing of an atomic block until it ends: the tab's own buffer and the
+        # shared one are both held, while the update thread goes on pushing into them.
+        with tab.client.atomic(), server.atomic():
+            assert wait_until(lambda: page.locator(".hb-tab .hb-stalled").first.is_visible(), 20.0), "no stall shown"
+            assert not page.locator(".hb-tab .hb-live").first.is_visible()
+            assert page.locator(".hb-tab ~ .hb-banner").first.is_visible()
+            assert page.locator(".hb-shared .hb-banner").first.is_visible()  # the shared scene's banner too
+            assert "stalled" in page.locator(".hb-tab").first.inner_text()
+        assert wait_until(lambda: page.locator(".hb-tab .hb-live").first.is_visible(), 20.0), "badge not live again"
+        assert not page.locator(".hb-tab ~ .hb-banner").first.is_visible()
+        assert not page.locator(".hb-shared .hb-banner").first.is_visible()
+    finally:
+        page.close()
 
 
 def test_token_is_required(manager: Any, browser: Any) -> None:
