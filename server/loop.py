@@ -22,6 +22,7 @@ over a sliding window of about one second, and over the whole run.
 from __future__ import annotations
 
 import time
+from typing import Any
 
 import numpy as np
 
@@ -66,6 +67,12 @@ class HealthMeter:
         self._run_sim = 0.0
         self._cached = Health()
         self._cached_at = 0
+        self.minutes: list[dict[str, float]] = []  # per wall-clock minute of running (the last 120)
+        self._min_wall: float | None = None
+        self._min_sim = 0.0
+        self._min_compute = self.compute_hist.copy()
+        self._min_late = self.late_hist.copy()
+        self._min_overruns = 0
 
     def record(self, duration_s: float, late_s: float = 0.0) -> None:
         self.durations[self.n % len(self.durations)] = duration_s
@@ -89,11 +96,32 @@ class HealthMeter:
         if self._run_wall0 is None:
             self._run_wall0, self._run_sim0 = now, sim_t
         self._run_wall, self._run_sim = now - self._run_wall0, sim_t - self._run_sim0
+        if self._min_wall is None:
+            self._min_wall, self._min_sim = now, sim_t
+        elif now - self._min_wall >= 60.0:
+            self._close_minute(now, sim_t)
         dw = now - self._win_wall
         if dw >= 1.0:
             self.rtf = (sim_t - self._win_sim) / dw
             self.ticks_per_s = self._win_ticks / dw
             self._win_wall, self._win_sim, self._win_ticks = now, sim_t, 0
+
+    def _close_minute(self, now: float, sim_t: float) -> None:
+        assert self._min_wall is not None
+        dc, dl = self.compute_hist - self._min_compute, self.late_hist - self._min_late
+        self.minutes.append(
+            {
+                "ticks": float(dc.sum()),
+                "rtf": (sim_t - self._min_sim) / (now - self._min_wall),
+                "compute_p99_ms": _percentile(dc, 99) * 1e3,
+                "late_p99_ms": _percentile(dl, 99) * 1e3,
+                "overruns": float(self.overruns - self._min_overruns),
+            }
+        )
+        del self.minutes[:-120]
+        self._min_wall, self._min_sim = now, sim_t
+        self._min_compute, self._min_late = self.compute_hist.copy(), self.late_hist.copy()
+        self._min_overruns = self.overruns
 
     def reset_window(self, sim_t: float) -> None:
         """Start the windows afresh (after a pause): paused time does not count against the RTF."""
@@ -101,9 +129,13 @@ class HealthMeter:
         if self._run_wall0 is not None:
             self._run_wall0 = time.perf_counter() - self._run_wall
             self._run_sim0 = sim_t - self._run_sim
+        self._min_wall = None  # a paused stretch is not part of a minute
+        self._min_compute, self._min_late = self.compute_hist.copy(), self.late_hist.copy()
+        self._min_overruns = self.overruns
 
-    def run_stats(self) -> dict[str, float]:
-        """Whole-run figures (ms): compute and lateness p50/p99/max, late ticks, RTF, overruns."""
+    def run_stats(self) -> dict[str, Any]:
+        """Whole-run figures (ms): compute and lateness p50/p99/max, late ticks, RTF, overruns, and
+        ``minutes``: per minute of running, its ticks, RTF, compute and lateness p99, overruns."""
         return {
             "ticks": float(self.compute_hist.sum()),
             "compute_p50_ms": _percentile(self.compute_hist, 50) * 1e3,
@@ -116,6 +148,7 @@ class HealthMeter:
             "rtf_run": self._run_sim / self._run_wall if self._run_wall > 0 else 0.0,
             "wall_s": self._run_wall,
             "overruns": float(self.overruns),
+            "minutes": [dict(m) for m in self.minutes],
         }
 
     def health(self) -> Health:

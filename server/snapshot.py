@@ -69,7 +69,7 @@ class Health:
     tick_p99_s: float = 0.0
     ticks_per_s: float = 0.0
     late_p99_s: float = 0.0
-    run: dict[str, float] = field(default_factory=dict)
+    run: dict[str, Any] = field(default_factory=dict)
 
     def to_wire(self) -> dict[str, Any]:
         return {
