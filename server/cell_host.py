@@ -26,6 +26,7 @@ Parent → cell messages: ``("cmd", command)`` (queued for the next tick), ``("s
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import gc
 import inspect
@@ -38,7 +39,7 @@ import threading
 import time
 import traceback
 import weakref
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from multiprocessing import reduction
 from multiprocessing.connection import Connection
 from typing import Any
@@ -249,6 +250,30 @@ def cell_main(conn: Connection, spec: CellSpec, job_conn: Connection | None, slo
 # ====================================================================== the session's side
 
 
+@contextlib.contextmanager
+def _main_module_hidden() -> Iterator[None]:
+    """Hide a ``__main__`` that is not a file (``python -``, ``python -c``) from multiprocessing.
+
+    A child re-imports the parent's main script by path before running its target (to unpickle
+    objects defined there); a cell needs nothing from it, and a pseudo-path such as ``<stdin>``
+    would make the child fail before it starts.
+    """
+    main = sys.modules.get("__main__")
+    path = getattr(main, "__file__", None)
+    if main is None or path is None or os.path.exists(path):
+        yield
+        return
+    with _hide_lock:
+        del main.__file__
+        try:
+            yield
+        finally:
+            main.__file__ = path
+
+
+_hide_lock = threading.Lock()
+
+
 class CellProcess:
     """A running cell process as the session sees it: send commands, read snapshots, get events.
 
@@ -290,10 +315,12 @@ class CellProcess:
         self.proc = ctx.Process(  # type: ignore[attr-defined]
             target=cell_main, args=(child, spec, job_cell, slot_bytes), daemon=True, name=f"cell-{spec.session_id}"
         )
-        self.proc.start()
+        with _main_module_hidden():
+            self.proc.start()
         child.close()
         if self.worker is not None:
-            self.worker.start()
+            with _main_module_hidden():
+                self.worker.start()
             job_worker.close()
             assert job_cell is not None
             job_cell.close()
@@ -302,9 +329,16 @@ class CellProcess:
         self._cache: tuple[int, Snapshot] | None = None
         self._reader = threading.Thread(target=self._read, name=f"cell-reader-{spec.session_id}", daemon=True)
         self._reader.start()
-        if not self._ready.wait(START_TIMEOUT_S) or not self.alive:
+        deadline = time.monotonic() + START_TIMEOUT_S
+        while not self._ready.wait(0.1):
+            if not self.proc.is_alive() or time.monotonic() > deadline:
+                break
+        if not self._ready.is_set() or not self.alive:
+            why = self.crash_text or (
+                f"exit code {self.proc.exitcode}" if self.proc.exitcode is not None else "timed out"
+            )
             self.stop("start_failed")
-            raise CellGone(f"cell {spec.session_id} did not start: {self.crash_text or 'timed out'}")
+            raise CellGone(f"cell {spec.session_id} did not start: {why}")
 
     @property
     def pid(self) -> int:

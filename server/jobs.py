@@ -88,6 +88,7 @@ class JobRunner:
         self.submitted = 0
         self.skipped = 0
         self.applied = 0
+        self.worker_lost = False  # the worker process died: slow work stops, the tick goes on
 
     @property
     def synchronous(self) -> bool:
@@ -114,21 +115,39 @@ class JobRunner:
             self.applied += 1
             on_result(result)
             return True
-        if job.kind in self._pending:
+        if job.kind in self._pending or self.worker_lost:
             self.skipped += 1
+            return False
+        try:
+            self._conn.send((job.kind, job.fn, job.args, job.progress))
+        except (OSError, ValueError):
+            self._lose_worker()
             return False
         self._pending[job.kind] = _Pending(on_result, on_progress)
         self.submitted += 1
-        self._conn.send((job.kind, job.fn, job.args, job.progress))
         return True
+
+    def _lose_worker(self) -> None:
+        if not self.worker_lost:
+            logger.error("the slow-work worker process is gone: slow work stops, the tick goes on")
+        self.worker_lost = True
+        pending, self._pending = self._pending, {}
+        for kind, p in pending.items():
+            p.on_result(JobFailed(kind, "the worker process died"))
 
     def poll(self) -> None:
         """Apply every result (and progress report) that has arrived; called once per tick."""
         conn = self._conn
-        if conn is None:
+        if conn is None or self.worker_lost:
             return
-        while conn.poll():
-            kind, is_progress, payload = conn.recv()
+        while True:
+            try:
+                if not conn.poll():
+                    return
+                kind, is_progress, payload = conn.recv()
+            except (EOFError, OSError):
+                self._lose_worker()
+                return
             p = self._pending.get(kind)
             if p is None:
                 continue

@@ -248,3 +248,17 @@ def test_realtime_slow_work_arrives_from_the_worker(scene: scenes.Scene, tmp_pat
         assert wait_until(lambda: bool(s.snapshot().extras["camera"]["visible"]), 30.0), cam
     finally:
         s.close()
+
+
+def test_a_dead_worker_stops_slow_work_not_the_tick(scene: scenes.Scene, tmp_path: Path) -> None:
+    s = Session(scene, clock="realtime", data_dir=tmp_path, mode="integral")
+    try:
+        s.start()
+        assert wait_until(lambda: s.snapshot().tick > 200)
+        assert s.worker_pid is not None
+        os.kill(s.worker_pid, signal.SIGKILL)
+        tick = s.snapshot().tick
+        assert wait_until(lambda: s.snapshot().tick > tick + 1000, 30.0)  # a second later it still ticks
+        assert s.status == "running"
+    finally:
+        s.close()
