@@ -1132,6 +1132,21 @@ class ConsoleUI:
             f"margin:0 6px -4px 6px'><span>bracelet motor {i + 1}</span><b>{x:.2f}</b></div>"
         )
 
+    def _loop_text(self, snap: Any) -> str:
+        """RTF, tick compute p99 and lateness p99 (the cell's own figures), clock; a badge when the
+        session's cell is not running (crashed: Reset scene starts a fresh one; paused)."""
+        h = snap.health
+        text = f"RTF {h.rtf:.2f} · tick p99 {h.tick_p99_s * 1e3:.2f} ms · late p99 {h.late_p99_s * 1e3:.2f} ms"
+        status = getattr(self._session, "status", "running")
+        if status == "crashed":
+            return (
+                "<span style='background:#c0392b;color:white;border-radius:4px;padding:1px 6px;"
+                "font-weight:600'>CELL CRASHED · Reset scene</span> " + text
+            )
+        if status == "paused":
+            return f"{text} · {snap.clock} · paused"
+        return f"{text} · {snap.clock}"
+
     def _status_html(self, tab: _Tab, snap: Any) -> str:
         you = self._controls(tab, snap)
         control = "you" if you else ("nobody" if snap.controller is None else "another tab")
@@ -1144,7 +1159,6 @@ class ConsoleUI:
                 trial += f" · in bin {len(tr.in_bin)}"
         else:
             trial = "idle"
-        h = snap.health
 
         def badge(text: str, bg: str, fg: str = "white") -> str:
             return (
@@ -1170,7 +1184,7 @@ class ConsoleUI:
             ("Gripper", f"{snap.gripper_width_m * 100:.1f} cm"),
             (
                 "Loop",
-                f"RTF {h.rtf:.2f} · tick p99 {h.tick_p99_s * 1e3:.2f} ms · {snap.clock}",
+                self._loop_text(snap),
             ),
             ("Sim time", f"<span class='sim-time'>t = {snap.t:.2f} s</span>"),
         ]
