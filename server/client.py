@@ -38,6 +38,9 @@ from websockets.sync.client import connect as ws_connect
 DEFAULT_URL = "http://127.0.0.1:8000"
 
 
+SLOW_CALL_TIMEOUT_S = 120.0  # creating or deleting a session (a cell process starts or stops)
+
+
 class ClientError(Exception):
     """The server answered with an error (``code`` as in docs/protocol.md).
 
@@ -349,8 +352,10 @@ class ConsoleClient:
             headers["Authorization"] = f"Bearer {self.token}"
         return headers
 
-    def request(self, method: str, path: str, body: dict[str, Any] | None = None) -> Any:
-        """One REST call; returns the decoded JSON body.
+    def request(
+        self, method: str, path: str, body: dict[str, Any] | None = None, *, timeout: float | None = None
+    ) -> Any:
+        """One REST call; returns the decoded JSON body (``timeout``: this call's, else the client's).
 
         Raises:
             ClientError: the server answered 4xx/5xx (``status`` set) or could not be reached.
@@ -362,7 +367,7 @@ class ConsoleClient:
             headers["Content-Type"] = "application/json"
         req = urllib.request.Request(self.base_url + path, data=data, method=method, headers=headers)
         try:
-            with self._opener.open(req, timeout=self.timeout) as resp:
+            with self._opener.open(req, timeout=self.timeout if timeout is None else timeout) as resp:
                 payload = resp.read()
         except urllib.error.HTTPError as e:
             text = e.read().decode("utf-8", "replace")
@@ -415,10 +420,11 @@ class ConsoleClient:
             body["mode"] = mode
         if scan is not None:
             body["scan"] = bool(scan)
-        return str(self.request("POST", "/sessions", body)["id"])
+        # a session starts a process (and a scan, if asked): slower than a plain call on a loaded machine
+        return str(self.request("POST", "/sessions", body, timeout=max(self.timeout, SLOW_CALL_TIMEOUT_S))["id"])
 
     def delete_session(self, session_id: str) -> None:
-        self.request("DELETE", f"/sessions/{_quote(session_id)}")
+        self.request("DELETE", f"/sessions/{_quote(session_id)}", timeout=max(self.timeout, SLOW_CALL_TIMEOUT_S))
 
     # --- websocket ---------------------------------------------------------------------
 
