@@ -149,6 +149,7 @@ class LoopSafety:
     _progress: dict[tuple[int, int], _Progress] = field(default_factory=dict)
     _stalled: frozenset[int] = frozenset()
     _stop: threading.Event = field(default_factory=threading.Event)
+    _check_failed: bool = False
 
     def install(self) -> bool:
         """Install on the shared buffer now and on every connection's as it opens; start the
@@ -202,8 +203,9 @@ class LoopSafety:
             return
         try:
             self._check_once(time.monotonic())
-        except Exception:  # noqa: BLE001 - the check must keep running
-            log.exception("webui: message buffer check failed")
+        except Exception:  # noqa: BLE001 - the check must keep running (logged once, not every 0.5 s)
+            log.log(logging.DEBUG if self._check_failed else logging.ERROR, "webui: buffer check failed", exc_info=True)
+            self._check_failed = True
         try:
             asyncio.get_running_loop().call_later(CHECK_PERIOD_S, self._check)
         except RuntimeError:  # loop stopping
