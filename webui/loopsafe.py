@@ -67,18 +67,25 @@ class LoopSafeEvent(asyncio.Event):
     loop (once: while a scheduled ``set()`` has not run yet, another is not scheduled, which is
     enough since the one scheduled runs after the caller's message was buffered). ``wait()`` and
     ``clear()`` are only called by viser on the loop thread.
+
+    ``buffer``: the ``AsyncMessageBuffer`` it belongs to. A push inside one of its atomic blocks
+    (``push`` calls ``set()`` holding the buffer's lock, which ``atomic_start``/``atomic_end``
+    take too) wakes nothing: the sender sends nothing of a block before it ends, and
+    ``atomic_end`` wakes it then (line 251). So a frame, one atomic block, wakes the loop once,
+    not once per update.
     """
 
-    def __init__(self, loop: asyncio.AbstractEventLoop) -> None:
+    def __init__(self, loop: asyncio.AbstractEventLoop, buffer: Any = None) -> None:
         super().__init__()
         self._owner = loop
+        self._buffer = buffer
         self._wake_scheduled = False
 
     def set(self) -> None:
         if asyncio._get_running_loop() is self._owner:
             super().set()
             return
-        if self._wake_scheduled:
+        if self._wake_scheduled or (self._buffer is not None and self._buffer.atomic_counter > 0):
             return
         self._wake_scheduled = True
         try:
@@ -116,7 +123,7 @@ def make_loop_safe(buffer: Any) -> bool:
     old = buffer.message_event
     if isinstance(old, LoopSafeEvent):
         return False
-    buffer.message_event = LoopSafeEvent(buffer.event_loop)
+    buffer.message_event = LoopSafeEvent(buffer.event_loop, buffer)
     old.clear()
     old.set()
     return True

@@ -83,6 +83,9 @@ def set_inside_wait(loop: asyncio.AbstractEventLoop, event: asyncio.Event) -> No
     registered, and call ``event.set()`` from this thread there, as a thread switch can."""
     line, code = _pause_line(), asyncio.Event.wait.__code__
     parked, done = threading.Event(), threading.Event()
+    end = time.monotonic() + 5.0  # first the consumer parks in wait(), untraced
+    while not on_loop(loop, lambda: len(event._waiters) == 1) and time.monotonic() < end:
+        time.sleep(0.01)
 
     def in_wait(frame: Any, what: str, arg: Any) -> Any:
         if what == "line" and frame.f_lineno == line and frame.f_locals.get("self") is event and not parked.is_set():
@@ -95,7 +98,7 @@ def set_inside_wait(loop: asyncio.AbstractEventLoop, event: asyncio.Event) -> No
 
     loop.call_soon_threadsafe(sys.settrace, tracer)
     try:
-        # The consumer parks again after the wake that brings it back to wait().
+        # Woken, the consumer comes back to wait(), traced: there it is held.
         loop.call_soon_threadsafe(event.set)
         assert parked.wait(5.0), "the consumer never came back to wait()"
         event.set()  # viser's push, line 221: from another thread
@@ -149,6 +152,17 @@ def test_loop_safe_set_from_a_thread_is_done_on_the_loop(loop: asyncio.AbstractE
     assert on_loop(loop, lambda: (ev.set(), ev.is_set())[1])  # on the loop: the plain set()
 
 
+def test_loop_safe_set_inside_an_atomic_block_wakes_nothing(loop: asyncio.AbstractEventLoop) -> None:
+    """Inside one of the buffer's atomic blocks a push wakes nothing (atomic_end will)."""
+    buffer = SimpleNamespace(atomic_counter=1)
+    ev = LoopSafeEvent(loop, buffer)
+    ev.set()
+    assert not on_loop(loop, ev.is_set)  # the loop has run everything scheduled before
+    buffer.atomic_counter = 0
+    ev.set()
+    assert on_loop(loop, ev.is_set)
+
+
 def test_loop_safe_set_after_the_loop_closed_does_nothing() -> None:
     lp = asyncio.new_event_loop()
     lp.close()
@@ -157,7 +171,7 @@ def test_loop_safe_set_after_the_loop_closed_does_nothing() -> None:
 
 def test_make_loop_safe_wakes_a_sender_left_parked_on_a_set_event(loop: asyncio.AbstractEventLoop) -> None:
     """Installing on a buffer whose sender the race has already stalled unblocks it."""
-    buffer = SimpleNamespace(event_loop=loop, message_event=None)
+    buffer = SimpleNamespace(event_loop=loop, message_event=None, atomic_counter=0)
     buffer.message_event = on_loop(loop, asyncio.Event)
 
     class Holder:
