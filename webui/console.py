@@ -37,7 +37,7 @@ getting updates, whatever the reason (the server's sender stuck, the update thre
 network or the socket gone), the browser's own clock turns the badge red and shows a banner over
 the view, without a message from the server. The shared scene (no token) has a second one, sent
 through the shared buffer: a banner over the view that appears only when the shared scene
-stalls. Server side, ``webui.loopsafe.LoopSafety`` logs a connection whose queued messages are
+stalls. Server side, ``webui.loopsafe.LoopSafety`` notes a connection whose queued messages are
 not sent (``ConsoleUI.page_stats``).
 
 Access token: viser 1.1 does not pass the page URL or its query string to the server (the

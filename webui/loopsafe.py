@@ -58,6 +58,7 @@ __all__ = ["CHECK_PERIOD_S", "LoopSafeEvent", "LoopSafety", "make_loop_safe", "w
 
 CHECK_PERIOD_S = 0.5
 STARTUP_GRACE_S = 10.0  # a new connection's first seconds (the browser loading the scene) are not a stall
+LOG_STALL_AFTER_S = 10.0  # a stall is logged once it lasts this long (a starved browser holds a sender for seconds)
 
 
 class LoopSafeEvent(asyncio.Event):
@@ -137,6 +138,7 @@ class _Progress:
     since: float
     born: float  # when the connection was first seen
     stalled: bool = False
+    logged: bool = False
 
 
 @dataclass
@@ -144,8 +146,9 @@ class LoopSafety:
     """Keeps every message buffer of one ``viser.ViserServer`` loop-safe (module docstring).
 
     ``install()`` from any thread; ``stop()`` before the server stops. ``stall_after_s``: a
-    connection whose sender has queued messages and sent none for that long is reported
-    (logged once, listed in ``stalled()``); the page itself shows it too (``webui.console``).
+    connection whose sender has queued messages and sent none for that long is listed in
+    ``stalled()`` and counted (logged once it lasts LOG_STALL_AFTER_S); the page itself shows it
+    too (``webui.console``).
     """
 
     server: Any
@@ -234,7 +237,7 @@ class LoopSafety:
             queued = buffer.message_counter - 1 - cursor
             p = self._progress.get(key)
             if p is None or cursor != p.cursor or queued <= 0:
-                if p is not None and p.stalled:
+                if p is not None and p.logged:
                     log.warning("webui: client %d: sending again after %.1f s", cid, now - p.since)
                 self._progress[key] = _Progress(cursor, now, p.born if p is not None else now)
                 continue
@@ -243,7 +246,9 @@ class LoopSafety:
                 if not p.stalled:
                     p.stalled = True
                     self.stalls += 1
-                    log.warning("webui: client %d: %d queued messages not sent for %.1f s", cid, queued, now - p.since)
+                if not p.logged and now - p.since >= LOG_STALL_AFTER_S:
+                    p.logged = True
+                    log.warning("webui: client %d: %d updates pushed, none sent for %.1f s", cid, queued, now - p.since)
         for key in set(self._progress) - seen:
             del self._progress[key]
         self._stalled = frozenset(stalled)
