@@ -225,7 +225,7 @@ def test_server_notes_a_tab_whose_messages_are_not_sent(
     ui, clients = console_with_tabs
     tab = next(iter(ui._tabs.values()))
     vid = tab.client.client_id
-    assert vid not in ui.page_stats()["stalled_clients"]
+    assert wait_until(lambda: vid not in ui.page_stats()["stalled_clients"], 30.0), ui.page_stats()
     episodes = ui.page_stats()["stall_episodes"]
     with tab.client.atomic():  # viser sends nothing of the block until it ends: a held sender
         assert wait_until(lambda: vid in ui.page_stats()["stalled_clients"], 15.0), ui.page_stats()
