@@ -58,6 +58,7 @@ __all__ = ["CHECK_PERIOD_S", "LoopSafeEvent", "LoopSafety", "make_loop_safe", "w
 
 CHECK_PERIOD_S = 0.5
 STARTUP_GRACE_S = 10.0  # a new connection's first seconds (the browser loading the scene) are not a stall
+LOG_STALL_AFTER_S = 10.0  # a stall is logged once it lasts this long (a starved browser holds a sender for seconds)
 
 
 class LoopSafeEvent(asyncio.Event):
@@ -67,18 +68,25 @@ class LoopSafeEvent(asyncio.Event):
     loop (once: while a scheduled ``set()`` has not run yet, another is not scheduled, which is
     enough since the one scheduled runs after the caller's message was buffered). ``wait()`` and
     ``clear()`` are only called by viser on the loop thread.
+
+    ``buffer``: the ``AsyncMessageBuffer`` it belongs to. A push inside one of its atomic blocks
+    (``push`` calls ``set()`` holding the buffer's lock, which ``atomic_start``/``atomic_end``
+    take too) wakes nothing: the sender sends nothing of a block before it ends, and
+    ``atomic_end`` wakes it then (line 251). So a frame, one atomic block, wakes the loop once,
+    not once per update.
     """
 
-    def __init__(self, loop: asyncio.AbstractEventLoop) -> None:
+    def __init__(self, loop: asyncio.AbstractEventLoop, buffer: Any = None) -> None:
         super().__init__()
         self._owner = loop
+        self._buffer = buffer
         self._wake_scheduled = False
 
     def set(self) -> None:
         if asyncio._get_running_loop() is self._owner:
             super().set()
             return
-        if self._wake_scheduled:
+        if self._wake_scheduled or (self._buffer is not None and self._buffer.atomic_counter > 0):
             return
         self._wake_scheduled = True
         try:
@@ -116,7 +124,7 @@ def make_loop_safe(buffer: Any) -> bool:
     old = buffer.message_event
     if isinstance(old, LoopSafeEvent):
         return False
-    buffer.message_event = LoopSafeEvent(buffer.event_loop)
+    buffer.message_event = LoopSafeEvent(buffer.event_loop, buffer)
     old.clear()
     old.set()
     return True
@@ -130,6 +138,7 @@ class _Progress:
     since: float
     born: float  # when the connection was first seen
     stalled: bool = False
+    logged: bool = False
 
 
 @dataclass
@@ -137,8 +146,9 @@ class LoopSafety:
     """Keeps every message buffer of one ``viser.ViserServer`` loop-safe (module docstring).
 
     ``install()`` from any thread; ``stop()`` before the server stops. ``stall_after_s``: a
-    connection whose sender has queued messages and sent none for that long is reported
-    (logged once, listed in ``stalled()``); the page itself shows it too (``webui.console``).
+    connection whose sender has queued messages and sent none for that long is listed in
+    ``stalled()`` and counted (logged once it lasts LOG_STALL_AFTER_S); the page itself shows it
+    too (``webui.console``).
     """
 
     server: Any
@@ -149,6 +159,7 @@ class LoopSafety:
     _progress: dict[tuple[int, int], _Progress] = field(default_factory=dict)
     _stalled: frozenset[int] = frozenset()
     _stop: threading.Event = field(default_factory=threading.Event)
+    _check_failed: bool = False
 
     def install(self) -> bool:
         """Install on the shared buffer now and on every connection's as it opens; start the
@@ -202,8 +213,9 @@ class LoopSafety:
             return
         try:
             self._check_once(time.monotonic())
-        except Exception:  # noqa: BLE001 - the check must keep running
-            log.exception("webui: message buffer check failed")
+        except Exception:  # noqa: BLE001 - the check must keep running (logged once, not every 0.5 s)
+            log.log(logging.DEBUG if self._check_failed else logging.ERROR, "webui: buffer check failed", exc_info=True)
+            self._check_failed = True
         try:
             asyncio.get_running_loop().call_later(CHECK_PERIOD_S, self._check)
         except RuntimeError:  # loop stopping
@@ -225,7 +237,7 @@ class LoopSafety:
             queued = buffer.message_counter - 1 - cursor
             p = self._progress.get(key)
             if p is None or cursor != p.cursor or queued <= 0:
-                if p is not None and p.stalled:
+                if p is not None and p.logged:
                     log.warning("webui: client %d: sending again after %.1f s", cid, now - p.since)
                 self._progress[key] = _Progress(cursor, now, p.born if p is not None else now)
                 continue
@@ -234,7 +246,9 @@ class LoopSafety:
                 if not p.stalled:
                     p.stalled = True
                     self.stalls += 1
-                    log.warning("webui: client %d: %d queued messages not sent for %.1f s", cid, queued, now - p.since)
+                if not p.logged and now - p.since >= LOG_STALL_AFTER_S:
+                    p.logged = True
+                    log.warning("webui: client %d: %d updates pushed, none sent for %.1f s", cid, queued, now - p.since)
         for key in set(self._progress) - seen:
             del self._progress[key]
         self._stalled = frozenset(stalled)
