@@ -159,6 +159,7 @@ class Session:
             estop=self._estop,
             first_trial_index=len(self.trial_summaries),
         )
+        self._interrupt_reported = False
         cell = CellProcess(spec, self._on_event)
         if self._controller is not None:
             cell.send(("cmd", SetControlled(True)))
@@ -171,6 +172,7 @@ class Session:
         elif kind == "plan":
             self._plan = payload
         elif kind == "trial":
+            self._interrupt_reported = payload.get("reason") == "interrupted"
             self._record_trial(payload)
         elif kind == "crashed":
             self._on_crash(str(payload))
