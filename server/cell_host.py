@@ -419,14 +419,15 @@ class CellProcess:
                 self.crash_text = str(payload)
             else:
                 self._emit(kind, payload)
+        if not self._stopping and not procs.exiting():
+            # listeners hear of the crash before ``alive`` (and so the session's status) says so
+            self.proc.join(0.5)
+            code = self.proc.exitcode
+            self._emit("crashed", self.crash_text or f"the cell process ended (exit code {code})")
         self.alive = False
         self._ready.set()
         for ev in list(self._waiters.values()):
             ev.set()
-        if not self._stopping and not procs.exiting():
-            self.proc.join(1.0)
-            code = self.proc.exitcode
-            self._emit("crashed", self.crash_text or f"the cell process ended (exit code {code})")
 
     def _emit(self, kind: str, payload: Any) -> None:
         fn = self._on_event_ref()
