@@ -113,8 +113,10 @@ def bench_mode(ticks: int) -> tuple[float, float]:
         t0 = time.perf_counter()
         mode.update(push)
         times.append(time.perf_counter() - t0)
-        if k % mode.slow_every_n_ticks == 0:
-            mode.slow_update(push)
+        if k % mode.slow_every_n_ticks == 0:  # the cell's synchronous slow work: the job, then its result
+            job = mode.slow_job(push)
+            if job is not None:
+                mode.apply_job(job.fn(*job.args))
     med, p99 = _stats_ms(times)
     return med * 1e3, p99 * 1e3
 
