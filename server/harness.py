@@ -14,7 +14,7 @@ from collections.abc import Iterator
 
 import uvicorn
 
-from server.app import create_app
+from server.app import MAX_MESSAGES_PER_S, create_app
 from server.sessions import SessionManager
 
 
@@ -26,10 +26,15 @@ def free_port(host: str = "127.0.0.1") -> int:
 
 @contextlib.contextmanager
 def serve_in_thread(
-    manager: SessionManager, *, host: str = "127.0.0.1", port: int | None = None, token: str | None = None
+    manager: SessionManager,
+    *,
+    host: str = "127.0.0.1",
+    port: int | None = None,
+    token: str | None = None,
+    max_messages_per_s: float = MAX_MESSAGES_PER_S,
 ) -> Iterator[str]:
     port = port or free_port(host)
-    app = create_app(manager, token=token)
+    app = create_app(manager, token=token, max_messages_per_s=max_messages_per_s)
     config = uvicorn.Config(app, host=host, port=port, log_level="warning", ws="websockets-sansio", lifespan="on")
     server = uvicorn.Server(config)
     thread = threading.Thread(target=server.run, name="uvicorn", daemon=True)

@@ -9,12 +9,15 @@ from __future__ import annotations
 
 import json
 import time
+from pathlib import Path
 
 import pytest
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
 from server.client import ConsoleClient
+from server.harness import serve_in_thread
+from server.sessions import SessionManager
 
 pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 
@@ -96,26 +99,34 @@ def test_each_bad_message_gets_its_error_and_changes_nothing(api_url: str) -> No
     client.delete_session(dirty_id)
 
 
-def test_rate_limit_and_unknown_session(api_url: str) -> None:
-    client = ConsoleClient(api_url)
-    sid = client.create_session(clock="lockstep")
-    with connect(client.ws_url(sid)) as ws:
-        for _ in range(1500):
-            ws.send('{"type": "ping"}')
-        seen = []
-        end = time.monotonic() + 5
-        while time.monotonic() < end:
-            try:
-                m = json.loads(ws.recv(timeout=0.5))
-            except TimeoutError:
-                break
-            seen.append(m["type"] if m["type"] != "error" else m["code"])
-        assert seen.count("rate_limited") == 1
-        assert 900 <= seen.count("pong") < 1500
-    client.delete_session(sid)
-    with connect(client.ws_url("no-such-session")) as ws:
-        m = json.loads(ws.recv(timeout=5))
-        assert m["type"] == "error" and m["code"] == "unknown_session"
-        with pytest.raises(ConnectionClosed) as e:
-            ws.recv(timeout=5)
-        assert e.value.rcvd is not None and e.value.rcvd.code == 4404
+def test_rate_limit_and_unknown_session(tmp_path: Path) -> None:
+    # Its own server with a low limit (20 messages/s, bursts of 20): the excess of 200 pings
+    # sent at once is dropped however slowly a loaded machine reads them (it would have to
+    # read fewer than 20 a second for the bucket to refill in time).
+    rate = 20.0
+    with serve_in_thread(SessionManager(data_dir=tmp_path), max_messages_per_s=rate) as url:
+        client = ConsoleClient(url)
+        sid = client.create_session(clock="lockstep")
+        with connect(client.ws_url(sid)) as ws:
+            t0 = time.monotonic()
+            for _ in range(200):
+                ws.send('{"type": "ping"}')
+            seen = []
+            while True:
+                try:
+                    m = json.loads(ws.recv(timeout=1.5))
+                except TimeoutError:
+                    break
+                seen.append(m["type"] if m["type"] != "error" else m["code"])
+            elapsed = time.monotonic() - t0
+            limited = seen.count("rate_limited")
+            assert 1 <= limited <= elapsed + 1  # at most one rate_limited error per second
+            assert rate <= seen.count("pong") <= rate * (1 + elapsed)
+            assert set(seen) <= {"hello", "pong", "rate_limited"}
+        client.delete_session(sid)
+        with connect(client.ws_url("no-such-session")) as ws:
+            m = json.loads(ws.recv(timeout=5))
+            assert m["type"] == "error" and m["code"] == "unknown_session"
+            with pytest.raises(ConnectionClosed) as e:
+                ws.recv(timeout=5)
+            assert e.value.rcvd is not None and e.value.rcvd.code == 4404
