@@ -1,7 +1,7 @@
 """``teleop-console``: the composition root, the one module that imports both server and webui.
 
 ``teleop-console serve [--scene NAME] [--host 127.0.0.1] [--ui-port 8080] [--api-port 8000]
-[--clock realtime|fast|lockstep] [--headless] [--token T] [--seed N] [--max-sessions N]
+[--clock realtime|fast|lockstep] [--headless] [--rendering full|fast] [--token T] [--seed N] [--max-sessions N]
 [--idle-timeout-s S]`` creates the session
 ``default`` and serves the API (uvicorn) and, unless ``--headless``, the viser page.
 Binding to anything but loopback needs a token (``--token`` or ``TELEOP_CONSOLE_TOKEN``).
@@ -18,6 +18,7 @@ from typing import Any
 import scenes
 from server.loop import CLOCKS
 from server.sessions import IDLE_TIMEOUT_S, SESSIONS_PER_CORE, SessionManager, default_max_sessions
+from webui.console import RENDERINGS
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -31,6 +32,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--clock", default="realtime", choices=CLOCKS)
     s.add_argument("--seed", type=int, default=0, help="object layout seed (0: the authored layout)")
     s.add_argument("--headless", action="store_true", help="no viser page, API only")
+    s.add_argument(
+        "--rendering",
+        default="full",
+        choices=RENDERINGS,
+        help="the page's lighting: full (shadows, environment map) or fast (for browsers without a GPU); "
+        "each tab can switch in its View folder",
+    )
     s.add_argument("--token", default=None, help="access token (env TELEOP_CONSOLE_TOKEN)")
     s.add_argument("--data-dir", type=Path, default=None, help="where trials are recorded (default ./runs)")
     s.add_argument("--mode", default="teleop", help="initial mode (teleop, guided, fixed, ...)")
@@ -85,7 +93,7 @@ def serve(args: argparse.Namespace) -> int:
     if not args.headless:
         from webui.console import ConsoleUI
 
-        ui = ConsoleUI(session, host=args.host, port=args.ui_port, token=token)
+        ui = ConsoleUI(session, host=args.host, port=args.ui_port, token=token, rendering=args.rendering)
     app = create_app(manager, token=token)
     config = uvicorn.Config(app, host=args.host, port=args.api_port, log_level="warning", ws="websockets-sansio")
     server = uvicorn.Server(config)

@@ -100,6 +100,17 @@ SPRING_RGB = (150, 150, 150)
 GRASP_RGB = (40, 90, 255)  # grasp candidates (seed 001 Fig. 4: blue)
 GUIDE_RGB = (230, 30, 30)  # the candidate that drives the guidance (red)
 CLOUD_POINT_M = 0.0025
+# How the 3D view is lit. "full": viser's defaults, the built-in environment map and cascaded
+# shadows from the default lights (shadows are a depth cue worth having on a GPU). "fast": no
+# environment map and no shadows, a hemisphere fill light instead; for browsers that render
+# WebGL in software (no GPU: viser then warns "Software WebGL rendering detected"), where the
+# shadow passes make the page take 20-60 s to warm up and then draw a few frames a second
+# (bench/bench_page.py measures both). Each tab can switch in its "View" folder.
+RENDERINGS = ("full", "fast")
+FULL_HDRI = "city"  # viser's built-in default environment map
+FILL_SKY_RGB = (255, 255, 255)
+FILL_GROUND_RGB = (110, 110, 120)
+FILL_INTENSITY = 2.2
 
 
 # Plot scales, set once (viser 1.1's plot keeps its x window relative to the data's x span, and
@@ -539,9 +550,13 @@ class ConsoleUI:
         port: int = 8080,
         token: str | None = None,
         rate_hz: float = 30.0,
+        rendering: str = "full",
     ) -> None:
         if not (1.0 <= rate_hz <= 120.0):
             raise ValueError(f"rate_hz must be in [1, 120], got {rate_hz}")
+        if rendering not in RENDERINGS:
+            raise ValueError(f"rendering must be one of {RENDERINGS}, got {rendering!r}")
+        self._rendering = rendering
         if token is not None and not token:
             raise ValueError("token must be a non-empty string or None")
         self._session = session
@@ -718,6 +733,8 @@ class ConsoleUI:
     # ----------------------------------------------------------------------- clients
 
     def _on_connect(self, client: viser.ClientHandle) -> None:
+        if self._rendering != "full":  # "full" is viser's default: nothing to send
+            self._apply_rendering(client, self._rendering)
         if self._token is None:
             self._authorise(client)
             return
@@ -887,6 +904,22 @@ class ConsoleUI:
 
     # ----------------------------------------------------------------------- panel
 
+    @staticmethod
+    def _apply_rendering(client: viser.ClientHandle, rendering: str) -> None:
+        """Light this tab's 3D view the ``rendering`` way (see ``RENDERINGS``)."""
+        fast = rendering == "fast"
+        scene = client.scene
+        scene.configure_default_lights(enabled=True, cast_shadow=not fast)
+        scene.configure_environment_map(None if fast else FULL_HDRI)
+        scene.add_light_hemisphere(
+            "/view/fill",
+            sky_color=FILL_SKY_RGB,
+            ground_color=FILL_GROUND_RGB,
+            intensity=FILL_INTENSITY,
+            position=(0.0, 0.0, 1.0),  # three.js lights the hemisphere from its position: +z is the sky
+            visible=fast,
+        )
+
     def _build_panel(self, tab: _Tab) -> None:
         gui = tab.client.gui
         h = tab.h
@@ -937,6 +970,14 @@ class ConsoleUI:
             )
             h["show_grasps"] = gui.add_checkbox("Show candidates", True)
             h["show_cloud"] = gui.add_checkbox("Show point cloud", True)
+
+        with gui.add_folder("View", order=4.5, expand_by_default=False):
+            h["fast_render"] = gui.add_checkbox(
+                "Fast rendering",
+                self._rendering == "fast",
+                hint="No shadows and no environment lighting: for a browser without a GPU "
+                "(software WebGL), where it draws several times more frames a second.",
+            )
 
         with gui.add_folder("Tuning", order=5, expand_by_default=False):
             self._build_tuning(tab)
@@ -1063,6 +1104,11 @@ class ConsoleUI:
             if event.client is None or h["target"].value == "—":
                 return
             self._send(tab, protocol.SelectObject, object=str(h["target"].value))
+
+        @h["fast_render"].on_update
+        def _(event: Any) -> None:
+            if event.client is not None:
+                self._apply_rendering(tab.client, "fast" if h["fast_render"].value else "full")
 
         for key, attr in (
             ("show_guidance", "show_guidance"),

@@ -23,12 +23,6 @@ from webui import ConsoleUI
 pytestmark = [
     pytest.mark.slow,
     pytest.mark.e2e,
-    # KNOWN REGRESSION (session of 2026-12-17, issue 8): since the cell moved to its own process the
-    # page test times out waiting for the status panel; not yet diagnosed. Not strict so that CI
-    # reports it without hiding the rest; fix and remove this mark first thing next session.
-    pytest.mark.xfail(
-        reason="page status panel not seen within the timeout since the cell process split", strict=False
-    ),
 ]
 
 VIEWPORT = {"width": 1440, "height": 860}
@@ -113,7 +107,7 @@ def settle(page: Any, seconds: float) -> None:
 @pytest.fixture(scope="module")
 def console(manager: Any) -> Iterator[tuple[Any, ConsoleUI]]:
     session = manager.create(scene="romans_cell", clock="realtime")
-    ui = ConsoleUI(session, port=free_port())
+    ui = ConsoleUI(session, port=free_port(), rendering="fast")
     ui.start()
     yield session, ui
     ui.stop()
@@ -136,7 +130,8 @@ def test_page_is_live_and_takes_control(console: tuple[Any, ConsoleUI], browser:
         # The page keeps the 200 ms watchdog fed with pings while it holds control.
         time.sleep(1.0)
         assert not session.snapshot().watchdog_hold
-        assert status(page, "watchdog") == "ok"
+        # (the panel is re-rendered at 10 Hz and may still show the hold of the moment before)
+        assert wait_until(lambda: status(page, "watchdog") == "ok", 5.0), status(page, "watchdog")
 
         # Drag the gizmo: the page sends the hand pose.
         hand0 = np.array(session.snapshot().hand.position)
@@ -226,7 +221,7 @@ def test_page_shows_when_updates_stall(console: tuple[Any, ConsoleUI], browser: 
 
 def test_token_is_required(manager: Any, browser: Any) -> None:
     session = manager.create(scene="romans_cell", clock="realtime")
-    ui = ConsoleUI(session, port=free_port(), token="s3cret-token")
+    ui = ConsoleUI(session, port=free_port(), token="s3cret-token", rendering="fast")
     ui.start()
     page = open_page(browser, ui.url)
     try:

@@ -22,12 +22,6 @@ from webui import ConsoleUI
 pytestmark = [
     pytest.mark.slow,
     pytest.mark.e2e,
-    # KNOWN REGRESSION (session of 2026-12-17, issue 8): since the cell moved to its own process the
-    # page test times out waiting for the status panel; not yet diagnosed. Not strict so that CI
-    # reports it without hiding the rest; fix and remove this mark first thing next session.
-    pytest.mark.xfail(
-        reason="page status panel not seen within the timeout since the cell process split", strict=False
-    ),
 ]
 
 
@@ -59,7 +53,7 @@ def test_guided_page_draws_cloud_and_candidates(manager: Any, browser: Any, tmp_
     assert wait_until(lambda: session.perception_state.status == "ready", 120.0), session.perception_state
     per = session.perception_state
     assert len(per.grasp_p) >= 4 and len(per.points) > 1000
-    ui = ConsoleUI(session, port=free_port())
+    ui = ConsoleUI(session, port=free_port(), rendering="fast")
     ui.start()
     page = open_page(browser, ui.url)
     try:
@@ -107,7 +101,7 @@ def test_guided_page_draws_cloud_and_candidates(manager: Any, browser: Any, tmp_
 def test_integral_page_draws_the_plan(manager: Any, browser: Any, tmp_path: Path) -> None:
     """Mode integral on the page: the planned trajectory, its control points and final pose."""
     session = manager.create(scene="romans_cell", clock="realtime", mode="integral")
-    ui = ConsoleUI(session, port=free_port())
+    ui = ConsoleUI(session, port=free_port(), rendering="fast")
     ui.start()
     page = open_page(browser, ui.url)
     try:

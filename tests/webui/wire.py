@@ -52,6 +52,7 @@ class WireClient:
         self._lock = threading.Lock()
         self.positions: dict[str, tuple[float, ...]] = {}  # scene node name -> last position
         self.gui_updates: dict[str, int] = {}  # GUI uuid -> number of updates received
+        self.lighting: list[dict[str, Any]] = []  # EnableLightsMessage / EnvironmentMapMessage, in order
         self.frames = 0
         self.last_frame_t = time.monotonic()
         self._thread = threading.Thread(target=self._read, name="wire-client", daemon=True)
@@ -76,6 +77,8 @@ class WireClient:
                         self.positions[m["name"]] = tuple(m["position"])
                     elif m["type"] == "GuiUpdateMessage":
                         self.gui_updates[m["uuid"]] = self.gui_updates.get(m["uuid"], 0) + 1
+                    elif m["type"] in ("EnableLightsMessage", "EnvironmentMapMessage"):
+                        self.lighting.append(m)
 
     def position(self, name: str) -> tuple[float, ...] | None:
         with self._lock:
@@ -84,6 +87,10 @@ class WireClient:
     def updates_of(self, uuid: str) -> int:
         with self._lock:
             return self.gui_updates.get(uuid, 0)
+
+    def lighting_messages(self) -> list[dict[str, Any]]:
+        with self._lock:
+            return list(self.lighting)
 
     def close(self) -> None:
         self._stop.set()
