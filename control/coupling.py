@@ -47,7 +47,7 @@ import numpy as np
 import numpy.typing as npt
 
 from control.errors import ParameterError, ShapeError
-from control.rotations import _exp_flat, _flat, _log_flat, _mul_abt_flat, _mul_flat, exp_so3, log_so3
+from control.rotations import exp_flat, exp_so3, log_flat, log_so3, mul_abt_flat, mul_flat, to_flat
 
 __all__ = ["CouplingAnchor", "CouplingParams", "anchor", "clutch_update", "slave_twist"]
 
@@ -168,12 +168,12 @@ def slave_twist(
         return np.zeros(6)
     lam, st, sr = params.gain_lambda_per_s, params.scale_translation, params.scale_rotation
     # Python-float kernels (row-major 9-tuples) instead of 3×3 numpy temporaries.
-    delta = _mul_abt_flat(_flat(Rm), _flat(anchor.R_m0))  # Δ = R_m R_m0ᵀ
+    delta = mul_abt_flat(to_flat(Rm), to_flat(anchor.R_m0))  # Δ = R_m R_m0ᵀ
     if sr != 1.0:  # Δ^{s_r} = exp_so3(s_r log_so3(Δ)); for s_r = 1 it is Δ itself
-        dx, dy, dz = _log_flat(delta)
-        delta = _exp_flat(sr * dx, sr * dy, sr * dz)
-    R_sd = _mul_flat(delta, _flat(anchor.R_s0))
-    ex, ey, ez = _log_flat(_mul_abt_flat(R_sd, _flat(Rs)))
+        dx, dy, dz = log_flat(delta)
+        delta = exp_flat(sr * dx, sr * dy, sr * dz)
+    R_sd = mul_flat(delta, to_flat(anchor.R_s0))
+    ex, ey, ez = log_flat(mul_abt_flat(R_sd, to_flat(Rs)))
     (mx, my, mz), (m0x, m0y, m0z) = pm.tolist(), anchor.p_m0.tolist()
     mx, my, mz = mx - m0x, my - m0y, mz - m0z
     (sx, sy, sz), (s0x, s0y, s0z) = ps.tolist(), anchor.p_s0.tolist()

@@ -55,13 +55,13 @@ import numpy.typing as npt
 from control.errors import ParameterError, ShapeError
 from control.rotations import (
     Mat3Flat,
-    _exp_flat,
-    _flat,
-    _log_flat,
-    _mul_abt_flat,
-    _mul_flat,
-    _trace_abt_flat,
+    exp_flat,
+    log_flat,
+    mul_abt_flat,
+    mul_flat,
     quat_to_matrix,
+    to_flat,
+    trace_abt_flat,
 )
 
 __all__ = [
@@ -291,7 +291,7 @@ def hand_wrench(
     if hp.shape != (3,) or hR.shape != (3, 3):
         raise ShapeError(f"hand_p must be (3,) and hand_R (3, 3), got {hp.shape} and {hR.shape}")
     hx, hy, hz = hp.tolist()
-    R_hand = _flat(hR)
+    R_hand = to_flat(hR)
     if not math.isfinite(hx + hy + hz + sum(R_hand)):
         return np.zeros(6)
     vx, vy, vz, wx, wy, wz = state.v.tolist()
@@ -300,7 +300,7 @@ def hand_wrench(
         vx, vy, vz, wx, wy, wz = vx - a, vy - b, vz - c, wx - d, wy - e, wz - f
     px, py, pz = state.p.tolist()
     ex, ey, ez = hx - px, hy - py, hz - pz
-    rx, ry, rz = _log_flat(_mul_abt_flat(R_hand, _flat(state.R)))
+    rx, ry, rz = log_flat(mul_abt_flat(R_hand, to_flat(state.R)))
     k, c_t = params.hand_stiffness_N_per_m, params.hand_damping_Ns_per_m
     kr, c_r = params.hand_rot_stiffness_Nm_per_rad, params.hand_rot_damping_Nms_per_rad
     out = _saturate(
@@ -326,7 +326,7 @@ def wall_wrench(params: MasterParams, state: MasterState) -> FloatArray:
     Rotation, with ``θu = log_so3(R_m R_restᵀ)``: beyond ``θ > max_tilt_rad`` the torque is
     ``−u max(0, k_wr (θ − θ_max) + c_wr uᵀω)`` (``uᵀω = θ̇``).
     """
-    return np.array(_wall(params, state.p.tolist(), _flat(state.R), state.v.tolist()))
+    return np.array(_wall(params, state.p.tolist(), to_flat(state.R), state.v.tolist()))
 
 
 def _wall(params: MasterParams, p: list[float], R: Mat3Flat, v: list[float]) -> list[float]:
@@ -341,9 +341,9 @@ def _wall(params: MasterParams, p: list[float], R: Mat3Flat, v: list[float]) -> 
             if pen > 0.0:
                 s = 1.0 if e > 0.0 else -1.0
                 out[i] = -s * max(0.0, k * pen + cw * s * v[i])
-    if _trace_abt_flat(R, params._R_rest_f) >= params._cos_tilt_x2_plus_1:
+    if trace_abt_flat(R, params._R_rest_f) >= params._cos_tilt_x2_plus_1:
         return out  # tr(R_m R_restᵀ) = 1 + 2 cos θ: inside the tilt cone, skip the log
-    x, y, z = _log_flat(_mul_abt_flat(R, params._R_rest_f))
+    x, y, z = log_flat(mul_abt_flat(R, params._R_rest_f))
     theta = math.sqrt(x * x + y * y + z * z)
     if theta > params.max_tilt_rad:
         ux, uy, uz = x / theta, y / theta, z / theta
@@ -382,7 +382,7 @@ def step(
         fx, fy, fz, mx, my, mz = fx + th[0], fy + th[1], fz + th[2], mx + th[3], my + th[4], mz + th[5]
     p_l = state.p.tolist()
     v_l = state.v.tolist()
-    R = _flat(state.R)
+    R = to_flat(state.R)
     tw = _wall(params, p_l, R, v_l)
     fx, fy, fz, mx, my, mz = fx + tw[0], fy + tw[1], fz + tw[2], mx + tw[3], my + tw[4], mz + tw[5]
     vx, vy, vz, wx, wy, wz = v_l
@@ -437,13 +437,13 @@ def step(
         elif e < -lim:
             p_l[i] = c[i] - lim
             v_l[i] = max(v_l[i], 0.0)
-    R_new = _mul_flat(_exp_flat(dt * wx, dt * wy, dt * wz), R)
-    if _trace_abt_flat(R_new, params._R_rest_f) < params._cos_stop_x2_plus_1:
-        x, y, z = _log_flat(_mul_abt_flat(R_new, params._R_rest_f))
+    R_new = mul_flat(exp_flat(dt * wx, dt * wy, dt * wz), R)
+    if trace_abt_flat(R_new, params._R_rest_f) < params._cos_stop_x2_plus_1:
+        x, y, z = log_flat(mul_abt_flat(R_new, params._R_rest_f))
         theta = math.sqrt(x * x + y * y + z * z)
         ux, uy, uz = x / theta, y / theta, z / theta
         lim = params.max_tilt_rad + params.wall_hard_stop_rad
-        R_new = _mul_flat(_exp_flat(lim * ux, lim * uy, lim * uz), params._R_rest_f)
+        R_new = mul_flat(exp_flat(lim * ux, lim * uy, lim * uz), params._R_rest_f)
         out = ux * wx + uy * wy + uz * wz
         if out > 0.0:
             wx, wy, wz = wx - out * ux, wy - out * uy, wz - out * uz

@@ -78,8 +78,8 @@ is in W and increments are on the left, as everywhere in :mod:`control`; a body-
 ``R(p_i)ᵀ ω_i``. The seed's ``ω_A = log(ṗ_A)`` (a log of a velocity) is replaced by solving
 ``φ̇ = Σ_i J_i ω_i`` for the ``ω_i`` directly.
 
-This module reuses :mod:`control.rotations` for single quaternions and for its tables; the batched
-kernels below (``(..., 4)`` arrays) have no counterpart there.
+The batched quaternion and SO(3) kernels (products, conjugates, matrices, cross products, skew
+matrices, the left Jacobian of SO(3)) are :mod:`control.rotations`'s ``*_batch`` functions.
 """
 
 from __future__ import annotations
@@ -92,7 +92,16 @@ import numpy.typing as npt
 
 from control.bspline import BSplineParams, basis_functions, design_matrix
 from control.errors import ParameterError, ShapeError
-from control.rotations import quat_multiply, quat_to_matrix
+from control.rotations import (
+    cross_batch,
+    left_jacobian_so3_batch,
+    quat_conjugate_batch,
+    quat_from_rotvec_batch,
+    quat_multiply_batch,
+    quat_normalize_batch,
+    quat_to_matrix_batch,
+    skew_batch,
+)
 
 __all__ = [
     "OrientationJacobians",
@@ -114,102 +123,9 @@ __all__ = [
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.intp]
 
-_EYE4 = np.eye(4)
 _EYE3 = np.eye(3)
 _J123 = np.arange(1, 4)  # local cumulative factors j = 1, 2, 3
 _SMALL = 1e-2  # rad: below it the Jacobian coefficients use their Taylor series
-
-
-def _build_tables() -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Constant tables from :mod:`control.rotations` (built once at import).
-
-    - ``hamilton`` (16, 4): ``a ⊗ b = vec(a bᵀ) @ hamilton`` (the Hamilton product is bilinear);
-    - ``rot`` (16, 9): ``vec(R(q)) = vec(q qᵀ) @ rot`` for unit ``q`` (``‖q‖² R(q)`` is quadratic in
-      ``q``; its symmetric coefficient matrices come from :func:`quat_to_matrix` by polarisation);
-    - ``skew`` (3, 9): ``vec([v]×) = v @ skew``.
-    """
-    hamilton = np.array([quat_multiply(_EYE4[i], _EYE4[j]) for i in range(4) for j in range(4)])
-
-    def quad(q: FloatArray) -> FloatArray:
-        return float(q @ q) * quat_to_matrix(q).ravel()
-
-    rot = np.zeros((4, 4, 9))
-    for a in range(4):
-        rot[a, a] = quad(_EYE4[a])
-        for b in range(a + 1, 4):
-            rot[a, b] = rot[b, a] = 0.5 * (quad(_EYE4[a] + _EYE4[b]) - quad(_EYE4[a]) - quad(_EYE4[b]))
-    skew = np.zeros((3, 3, 3))
-    skew[0, 2, 1], skew[0, 1, 2] = 1.0, -1.0
-    skew[1, 0, 2], skew[1, 2, 0] = 1.0, -1.0
-    skew[2, 1, 0], skew[2, 0, 1] = 1.0, -1.0
-    return hamilton, rot.reshape(16, 9), skew.reshape(3, 9)
-
-
-_HAMILTON, _ROT, _SKEW = _build_tables()
-
-
-def _qmul(a: FloatArray, b: FloatArray) -> FloatArray:
-    """Batched Hamilton product ``a ⊗ b`` of (..., 4) arrays (same leading shape)."""
-    outer = a[..., :, None] * b[..., None, :]
-    out: FloatArray = outer.reshape(*outer.shape[:-2], 16) @ _HAMILTON
-    return out
-
-
-def _conj(q: FloatArray) -> FloatArray:
-    out = q.copy()
-    out[..., 1:] *= -1.0
-    return out
-
-
-def _quat_to_matrix(q: FloatArray) -> FloatArray:
-    """Batched rotation matrices (..., 3, 3) of unit quaternions (..., 4)."""
-    outer = q[..., :, None] * q[..., None, :]
-    out: FloatArray = (outer.reshape(*outer.shape[:-2], 16) @ _ROT).reshape(*q.shape[:-1], 3, 3)
-    return out
-
-
-def _skew(v: FloatArray) -> FloatArray:
-    out: FloatArray = (v @ _SKEW).reshape(*v.shape[:-1], 3, 3)
-    return out
-
-
-def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    out[..., 0] = a1 * b2 - a2 * b1
-    out[..., 1] = a2 * b0 - a0 * b2
-    out[..., 2] = a0 * b1 - a1 * b0
-    return out
-
-
-def _left_jacobian(phi: FloatArray, inverse: bool = False) -> FloatArray:
-    """Batched left Jacobian of SO(3) ``J_l(φ)`` (or its inverse), (..., 3, 3) of ``φ`` (..., 3) rad.
-
-    ``Exp(φ + dφ) = Exp(J_l(φ) dφ) Exp(φ)`` to first order, with ``θ = ‖φ‖``, ``K = [φ]×``,
-    ``K² = φ φᵀ − θ² I``::
-
-        J_l(φ)   = I + (1 − cos θ)/θ² K + (θ − sin θ)/θ³ K²,
-        J_l(φ)⁻¹ = I − ½ K + (1/θ² − cot(θ/2)/(2θ)) K²        (finite up to θ = π: cot(π/2) = 0).
-
-    Taylor coefficients below ``θ = 1e-2``: ``½ − θ²/24 + θ⁴/720``, ``1/6 − θ²/120 + θ⁴/5040`` and
-    ``1/12 + θ²/720 + θ⁴/30240``. ``J_l(φ) φ = φ``; ``J_r(φ) = J_l(−φ) = J_l(φ)ᵀ``.
-    """
-    t2 = np.einsum("...i,...i->...", phi, phi)
-    t = np.sqrt(t2)
-    small = t < _SMALL
-    ts = np.where(small, 1.0, t)
-    K = _skew(phi)
-    K2 = phi[..., :, None] * phi[..., None, :] - t2[..., None, None] * _EYE3
-    if inverse:
-        a = np.full_like(t, -0.5)
-        b = np.where(small, 1.0 / 12.0 + t2 / 720.0 + t2 * t2 / 30240.0, 1.0 / ts**2 - 0.5 / (ts * np.tan(0.5 * ts)))
-    else:
-        half = np.sin(0.5 * ts)
-        a = np.where(small, 0.5 - t2 / 24.0 + t2 * t2 / 720.0, 2.0 * half * half / ts**2)
-        b = np.where(small, 1.0 / 6.0 - t2 / 120.0 + t2 * t2 / 5040.0, (ts - np.sin(ts)) / ts**3)
-    out: FloatArray = _EYE3 + a[..., None, None] * K + b[..., None, None] * K2
-    return out
 
 
 def _last_dim(a: npt.ArrayLike, n: int, name: str) -> FloatArray:
@@ -222,17 +138,11 @@ def _last_dim(a: npt.ArrayLike, n: int, name: str) -> FloatArray:
 def quat_exp(v: npt.ArrayLike) -> FloatArray:
     """Quaternion exponential (seed 000, Appendix A): (..., 4) ``(cos‖v‖, sin‖v‖ v/‖v‖)`` of ``v`` (..., 3).
 
-    ``v`` in rad is half a rotation vector: ``quat_to_matrix(quat_exp(v)) == exp_so3(2 v)``.
+    ``v`` in rad is half a rotation vector: ``quat_to_matrix(quat_exp(v)) == exp_so3(2 v)``, and
+    ``quat_exp(v)`` is :func:`control.rotations.quat_from_rotvec_batch` of ``2 v``.
     ``exp(0) = (1, 0, 0, 0)``; ``sin θ/θ`` is exact in floating point for every ``θ > 0``.
     """
-    va = _last_dim(v, 3, "v")
-    t = np.sqrt(np.einsum("...i,...i->...", va, va))
-    pos = t > 0.0
-    sinc = np.where(pos, np.sin(t) / np.where(pos, t, 1.0), 1.0)
-    out = np.empty((*va.shape[:-1], 4))
-    out[..., 0] = np.cos(t)
-    out[..., 1:] = sinc[..., None] * va
-    return out
+    return quat_from_rotvec_batch(2.0 * _last_dim(v, 3, "v"))
 
 
 def quat_log(q: npt.ArrayLike) -> FloatArray:
@@ -325,7 +235,7 @@ def quat_rate_matrix(q: npt.ArrayLike) -> FloatArray:
     v = qa[..., 1:]
     out = np.empty((*qa.shape[:-1], 4, 3))
     out[..., 0, :] = -0.5 * v
-    out[..., 1:, :] = 0.5 * (w[..., None, None] * _EYE3 - _skew(v))
+    out[..., 1:, :] = 0.5 * (w[..., None, None] * _EYE3 - skew_batch(v))
     return out
 
 
@@ -430,13 +340,8 @@ def _local(params: BSplineParams, cp: QuatControlPoints, u: npt.ArrayLike, order
     Q = np.empty((first.shape[0], 4, 4))
     Q[:, 0] = cp.p[first]
     for j in range(3):
-        Q[:, j + 1] = _qmul(Q[:, j], e[:, j])
+        Q[:, j + 1] = quat_multiply_batch(Q[:, j], e[:, j])
     return _Local(first=first, idx=idx, beta=beta, Q=Q)
-
-
-def _unit(q: FloatArray) -> FloatArray:
-    out: FloatArray = q / np.sqrt(np.einsum("...i,...i->...", q, q))[..., None]
-    return out
 
 
 def orientation(params: BSplineParams, P: npt.ArrayLike | QuatControlPoints, u: npt.ArrayLike) -> FloatArray:
@@ -447,7 +352,7 @@ def orientation(params: BSplineParams, P: npt.ArrayLike | QuatControlPoints, u: 
     The sign follows the aligned control quaternions (``η(0) = p_0``).
     """
     cp = _prepared(params, P)
-    return _unit(_local(params, cp, u, 0).Q[:, 3])
+    return quat_normalize_batch(_local(params, cp, u, 0).Q[:, 3])
 
 
 class QuatSplineEval(NamedTuple):
@@ -488,15 +393,16 @@ def orientation_derivatives(
     loc = _local(params, cp, u, 2)
     beta1, beta2 = loc.beta[1], loc.beta[2]
     Qprev = loc.Q[:, :3]
-    a = _qmul(_qmul(Qprev, _pure(cp.omega[loc.idx])), _conj(Qprev))[..., 1:]  # (S, 3, 3) world axes
+    # (S, 3, 3) world axes a_j = q_{j−1} ⊗ (0, ω) ⊗ q̄_{j−1}
+    a = quat_multiply_batch(quat_multiply_batch(Qprev, _pure(cp.omega[loc.idx])), quat_conjugate_batch(Qprev))[..., 1:]
     terms = 2.0 * beta1[..., None] * a  # 2 β_j' a_j
     partial = np.cumsum(terms, axis=1)  # Ω_j
     Omega = partial[:, 2]
     alpha = np.einsum("sj,sjd->sd", 2.0 * beta2, a)
-    alpha += _cross(partial[:, 0], terms[:, 1]) + _cross(partial[:, 1], terms[:, 2])
-    q = _unit(loc.Q[:, 3])
-    dq = 0.5 * _qmul(_pure(Omega), q)
-    d2q = 0.5 * _qmul(_pure(alpha), q) - 0.25 * np.einsum("si,si->s", Omega, Omega)[:, None] * q
+    alpha += cross_batch(partial[:, 0], terms[:, 1]) + cross_batch(partial[:, 1], terms[:, 2])
+    q = quat_normalize_batch(loc.Q[:, 3])
+    dq = 0.5 * quat_multiply_batch(_pure(Omega), q)
+    d2q = 0.5 * quat_multiply_batch(_pure(alpha), q) - 0.25 * np.einsum("si,si->s", Omega, Omega)[:, None] * q
     return QuatSplineEval(q=q, dq_du=dq, d2q_du2=d2q, omega_world=Omega, alpha_world=alpha)
 
 
@@ -522,7 +428,7 @@ def orientation_jacobians(
     ``η(u) ← exp(δφ/2) ⊗ η(u)``, ``δφ = Σ_i J_i(u) δθ_i``. Derivation, in the rotation-matrix form
     ``R(u) = R_0 Π_j Exp(B̃_j δ_j)`` of eq. 2 (``Exp = exp_so3``, ``δ_j = 2 ω_j = Log(R_{j−1}ᵀ R_j)``,
     ``‖δ_j‖ ≤ π`` after sign alignment) and ``J_l`` the left Jacobian of SO(3)
-    (``Exp(φ + dφ) = Exp(J_l(φ) dφ) Exp(φ)``, see ``_left_jacobian``):
+    (``Exp(φ + dφ) = Exp(J_l(φ) dφ) Exp(φ)``, :func:`control.rotations.left_jacobian_so3_batch`):
 
     1. The relative rotations. ``R_{j−1}ᵀ Exp(ε_j) R_j = Exp(R_{j−1}ᵀ ε_j) Exp(δ_j)``, so
        ``dδ_j = J_l(δ_j)⁻¹ R_{j−1}ᵀ ε_j``; likewise ``R_{j−1} ← Exp(ε_{j−1}) R_{j−1}`` gives
@@ -566,16 +472,16 @@ def orientation_jacobians(
     loc = _local(params, cp, u, 0)
     # G_i = J_l(δ_i)⁻¹ R_{i−1}ᵀ, i = 1..n−1 (row 0 unused)
     G = np.zeros((params.n_control_points, 3, 3))
-    G[1:] = _left_jacobian(2.0 * cp.omega[1:], inverse=True) @ _quat_to_matrix(cp.p[:-1]).swapaxes(-1, -2)
+    G[1:] = left_jacobian_so3_batch(2.0 * cp.omega[1:], inverse=True) @ quat_to_matrix_batch(cp.p[:-1]).swapaxes(-1, -2)
     beta = loc.beta[0]  # (S, 3)
-    Rprev = _quat_to_matrix(_unit(loc.Q[:, :3]))  # (S, 3, 3, 3): R(q_{j−1}) = P_{k−3+j−1}(u)
-    Jl = _left_jacobian(2.0 * beta[..., None] * cp.omega[loc.idx])
+    Rprev = quat_to_matrix_batch(quat_normalize_batch(loc.Q[:, :3]))  # (S, 3, 3, 3): R(q_{j−1}) = P_{k−3+j−1}(u)
+    Jl = left_jacobian_so3_batch(2.0 * beta[..., None] * cp.omega[loc.idx])
     C = beta[..., None, None] * (Rprev @ Jl @ G[loc.idx])  # (S, 3, 3, 3): C_j
     J = np.empty((loc.first.shape[0], 4, 3, 3))
     J[:, 0] = _EYE3 - C[:, 0]
     J[:, 1:3] = C[:, :2] - C[:, 1:]
     J[:, 3] = C[:, 2]
-    return OrientationJacobians(first=loc.first, J=J, q=_unit(loc.Q[:, 3]))
+    return OrientationJacobians(first=loc.first, J=J, q=quat_normalize_batch(loc.Q[:, 3]))
 
 
 def rotation_design_matrix(params: BSplineParams, P: npt.ArrayLike | QuatControlPoints, u: npt.ArrayLike) -> FloatArray:

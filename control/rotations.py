@@ -4,12 +4,22 @@ Conventions (see :mod:`control`): matrices are world-from-local, quaternions are
 ``(w, x, y, z)`` Hamilton quaternions of the same rotation, rotation vectors are ``θu`` (rad).
 This is the only module that converts to and from scipy's ``(x, y, z, w)`` order.
 
-The functions run in the 1 ms control tick, so they avoid ``scipy.spatial.transform.Rotation``
-and small-array numpy calls: each unpacks its input into Python floats, evaluates a closed form
-and packs one output array (a few µs per call). The closed forms themselves are float kernels on
-row-major 9-tuples (``_exp_flat``, ``_log_flat``, ``_mul_flat``, ``_mul_abt_flat``,
-``_trace_abt_flat``) that the other tick modules chain without building an array per
-intermediate rotation (a 3×3 numpy product alone costs about a microsecond).
+Three layers, each public (the other modules use them; nothing here is copied elsewhere):
+
+- Checked functions of one rotation (``exp_so3``, ``log_so3``, ``quat_to_matrix``, ...). They
+  run in the 1 ms control tick, so they avoid ``scipy.spatial.transform.Rotation`` and
+  small-array numpy calls: each unpacks its input into Python floats, evaluates a closed form and
+  packs one output array (a few µs per call).
+- Float kernels on row-major 9-tuples (:data:`Mat3Flat`: ``to_flat``, ``exp_flat``,
+  ``log_flat``, ``mul_flat``, ``mul_abt_flat``, ``trace_abt_flat``), the closed forms the
+  checked functions wrap, which the other tick modules chain without building an array per
+  intermediate rotation (a 3×3 numpy product alone costs about a microsecond).
+- Batched kernels on ``(..., 3)``, ``(..., 4)`` and ``(..., 3, 3)`` arrays (names ending in
+  ``_batch``: products, conjugates, normalisation, matrices, exponential and logarithm of
+  quaternions and rotations, cross products, skew matrices, the left Jacobian of SO(3)) for the
+  planning code that evaluates many samples at once (:mod:`control.quatspline`,
+  :mod:`control.plan`, :mod:`control.arm_kinematics`). They broadcast leading shapes and do
+  not validate (inner numeric code: the public entry points of those modules check shapes).
 
 - ``exp_so3``: Rodrigues, ``R = I + (sin θ/θ)[u]× θ + ((1 − cos θ)/θ²)([θu]×)²``, with Taylor
   coefficients for θ < 1e-4 rad.
@@ -28,13 +38,30 @@ import numpy.typing as npt
 from control.errors import ParameterError, ShapeError
 
 __all__ = [
+    "Mat3Flat",
+    "cross_batch",
+    "exp_flat",
     "exp_so3",
+    "homogeneous",
+    "left_jacobian_so3_batch",
+    "log_flat",
     "log_so3",
+    "log_so3_batch",
     "matrix_to_quat",
+    "mul_abt_flat",
+    "mul_flat",
+    "quat_conjugate_batch",
+    "quat_from_rotvec_batch",
     "quat_multiply",
+    "quat_multiply_batch",
     "quat_normalize",
+    "quat_normalize_batch",
     "quat_to_matrix",
+    "quat_to_matrix_batch",
     "skew",
+    "skew_batch",
+    "to_flat",
+    "trace_abt_flat",
     "wxyz_to_xyzw",
     "xyzw_to_wxyz",
 ]
@@ -44,6 +71,9 @@ FloatArray = npt.NDArray[np.float64]
 Mat3Flat = tuple[float, ...] | list[float]
 
 _SMALL_ANGLE_RAD = 1e-4
+_SMALL_LEFT_JACOBIAN_RAD = 1e-2  # below it the left Jacobian's coefficients use their Taylor series
+_EYE3 = np.eye(3)
+_EYE3.setflags(write=False)
 
 
 def _vec(a: npt.ArrayLike, n: int, name: str) -> FloatArray:
@@ -90,18 +120,6 @@ def quat_multiply(q1: npt.ArrayLike, q2: npt.ArrayLike) -> FloatArray:
             w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
         ]
     )
-
-
-def quat_multiply_batch(a: FloatArray, b: FloatArray) -> FloatArray:
-    """Batched Hamilton product ``a ⊗ b`` of (..., 4) wxyz arrays (broadcast leading shapes)."""
-    aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
-    bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
-    out[..., 0] = aw * bw - ax * bx - ay * by - az * bz
-    out[..., 1] = aw * bx + ax * bw + ay * bz - az * by
-    out[..., 2] = aw * by - ax * bz + ay * bw + az * bx
-    out[..., 3] = aw * bz + ax * by - ay * bx + az * bw
-    return out
 
 
 def quat_to_matrix(q: npt.ArrayLike) -> FloatArray:
@@ -154,13 +172,13 @@ def _quat_flat(m: Mat3Flat) -> tuple[float, float, float, float]:
     return w / n, x / n, y / n, z / n
 
 
-def _flat(R: FloatArray) -> list[float]:
+def to_flat(R: FloatArray) -> list[float]:
     """The 9 floats of a (3, 3) array, row-major."""
     out: list[float] = R.ravel().tolist()
     return out
 
 
-def _mul_flat(a: Mat3Flat, b: Mat3Flat) -> Mat3Flat:
+def mul_flat(a: Mat3Flat, b: Mat3Flat) -> Mat3Flat:
     """``a b`` of two row-major 9-tuples."""
     a0, a1, a2, a3, a4, a5, a6, a7, a8 = a
     b0, b1, b2, b3, b4, b5, b6, b7, b8 = b
@@ -177,7 +195,7 @@ def _mul_flat(a: Mat3Flat, b: Mat3Flat) -> Mat3Flat:
     )
 
 
-def _mul_abt_flat(a: Mat3Flat, b: Mat3Flat) -> Mat3Flat:
+def mul_abt_flat(a: Mat3Flat, b: Mat3Flat) -> Mat3Flat:
     """``a bᵀ`` of two row-major 9-tuples."""
     a0, a1, a2, a3, a4, a5, a6, a7, a8 = a
     b0, b1, b2, b3, b4, b5, b6, b7, b8 = b
@@ -194,14 +212,14 @@ def _mul_abt_flat(a: Mat3Flat, b: Mat3Flat) -> Mat3Flat:
     )
 
 
-def _trace_abt_flat(a: Mat3Flat, b: Mat3Flat) -> float:
+def trace_abt_flat(a: Mat3Flat, b: Mat3Flat) -> float:
     """``tr(a bᵀ)``, the sum of the elementwise products (for rotations: ``1 + 2 cos θ`` of ``a bᵀ``)."""
     a0, a1, a2, a3, a4, a5, a6, a7, a8 = a
     b0, b1, b2, b3, b4, b5, b6, b7, b8 = b
     return a0 * b0 + a1 * b1 + a2 * b2 + a3 * b3 + a4 * b4 + a5 * b5 + a6 * b6 + a7 * b7 + a8 * b8
 
 
-def _exp_flat(x: float, y: float, z: float) -> Mat3Flat:
+def exp_flat(x: float, y: float, z: float) -> Mat3Flat:
     """Row-major 9-tuple of ``exp_so3((x, y, z))`` (Rodrigues); nine NaN for a non-finite input."""
     t2 = x * x + y * y + z * z
     if not math.isfinite(t2):
@@ -227,7 +245,7 @@ def _exp_flat(x: float, y: float, z: float) -> Mat3Flat:
     )
 
 
-def _log_flat(m: Mat3Flat) -> tuple[float, float, float]:
+def log_flat(m: Mat3Flat) -> tuple[float, float, float]:
     """``log_so3`` of a row-major rotation 9-tuple: ``θu = 2 atan2(‖v‖, w) v/‖v‖`` from the quaternion."""
     w, x, y, z = _quat_flat(m)
     n = math.sqrt(x * x + y * y + z * z)
@@ -245,7 +263,7 @@ def matrix_to_quat(R: npt.ArrayLike) -> FloatArray:
     Shepperd's method (branch on the largest of the trace and the diagonal), so it is accurate
     for every rotation including angles near π; ``R`` is assumed orthonormal.
     """
-    return np.array(_quat_flat(_flat(_mat3(R, "R"))))
+    return np.array(_quat_flat(to_flat(_mat3(R, "R"))))
 
 
 def exp_so3(rotvec: npt.ArrayLike) -> FloatArray:
@@ -255,7 +273,7 @@ def exp_so3(rotvec: npt.ArrayLike) -> FloatArray:
     A non-finite ``rotvec`` gives an all-NaN matrix (no exception in the tick).
     """
     x, y, z = _vec(rotvec, 3, "rotvec").tolist()
-    return np.array(_exp_flat(x, y, z)).reshape(3, 3)
+    return np.array(exp_flat(x, y, z)).reshape(3, 3)
 
 
 def log_so3(R: npt.ArrayLike) -> FloatArray:
@@ -263,7 +281,7 @@ def log_so3(R: npt.ArrayLike) -> FloatArray:
 
     Inverse of :func:`exp_so3`. At exactly θ = π the sign of ``u`` is arbitrary (both are valid).
     """
-    return np.array(_log_flat(_flat(_mat3(R, "R"))))
+    return np.array(log_flat(to_flat(_mat3(R, "R"))))
 
 
 def wxyz_to_xyzw(q: npt.ArrayLike) -> FloatArray:
@@ -276,3 +294,155 @@ def xyzw_to_wxyz(q: npt.ArrayLike) -> FloatArray:
     """Reorder a quaternion (4,) from scipy's / Pinocchio's ``(x, y, z, w)`` to ``(w, x, y, z)``."""
     x, y, z, w = _vec(q, 4, "q").tolist()
     return np.array([w, x, y, z])
+
+
+def homogeneous(R: npt.ArrayLike, t: npt.ArrayLike) -> FloatArray:
+    """The (4, 4) homogeneous transform ``[[R, t], [0, 1]]`` of a rotation ``R`` (3, 3) and a translation ``t`` (3,).
+
+    ``T_ab = homogeneous(R_ab, t_ab)`` maps frame-b coordinates to frame-a ones (``p_a = R_ab p_b + t_ab``).
+    """
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = t
+    return T
+
+
+# --------------------------------------------------------------------------- batched kernels
+# (..., k) arrays with broadcast leading shapes; no validation (the callers check their inputs).
+
+
+def cross_batch(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Cross products ``a × b`` of (..., 3) arrays (faster than ``np.cross`` on small arrays)."""
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    out[..., 0] = a1 * b2 - a2 * b1
+    out[..., 1] = a2 * b0 - a0 * b2
+    out[..., 2] = a0 * b1 - a1 * b0
+    return out
+
+
+def skew_batch(v: FloatArray) -> FloatArray:
+    """Cross-product matrices ``[v]×`` (..., 3, 3) of ``v`` (..., 3) (:func:`skew` of each)."""
+    out = np.zeros((*v.shape[:-1], 3, 3))
+    x, y, z = v[..., 0], v[..., 1], v[..., 2]
+    out[..., 0, 1], out[..., 0, 2] = -z, y
+    out[..., 1, 0], out[..., 1, 2] = z, -x
+    out[..., 2, 0], out[..., 2, 1] = -y, x
+    return out
+
+
+def quat_multiply_batch(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Hamilton products ``a ⊗ b`` of (..., 4) wxyz arrays (:func:`quat_multiply` of each)."""
+    aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
+    bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = aw * bw - ax * bx - ay * by - az * bz
+    out[..., 1] = aw * bx + ax * bw + ay * bz - az * by
+    out[..., 2] = aw * by - ax * bz + ay * bw + az * bx
+    out[..., 3] = aw * bz + ax * by - ay * bx + az * bw
+    return out
+
+
+def quat_conjugate_batch(q: FloatArray) -> FloatArray:
+    """Conjugates ``(w, −x, −y, −z)`` (..., 4) of (..., 4) wxyz arrays (the inverses of unit ones)."""
+    out = q.copy()
+    out[..., 1:] *= -1.0
+    return out
+
+
+def quat_normalize_batch(q: FloatArray, *, w_nonnegative: bool = False) -> FloatArray:
+    """Unit quaternions (..., 4) ``q/‖q‖``; with ``w_nonnegative`` the sign with ``w ≥ 0`` (same rotations).
+
+    Non-zero ``q`` assumed (:func:`quat_normalize` checks one quaternion).
+    """
+    out: FloatArray = q / np.sqrt(np.einsum("...i,...i->...", q, q))[..., None]
+    if w_nonnegative:
+        out = np.where(out[..., :1] < 0.0, -out, out)
+    return out
+
+
+def quat_to_matrix_batch(q: FloatArray) -> FloatArray:
+    """Rotation matrices (..., 3, 3) world-from-local of (..., 4) wxyz quaternions (normalised inside).
+
+    ``R = I + s [[−(y² + z²), xy − wz, xz + wy], ...]`` with ``s = 2/‖q‖²`` (the formula of
+    :func:`quat_to_matrix`, grouped for arrays).
+    """
+    n2 = np.einsum("...i,...i->...", q, q)
+    s = 2.0 / n2
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    out = np.empty((*q.shape[:-1], 3, 3))
+    out[..., 0, 0] = 1.0 - s * (y * y + z * z)
+    out[..., 0, 1] = s * (x * y - w * z)
+    out[..., 0, 2] = s * (x * z + w * y)
+    out[..., 1, 0] = s * (x * y + w * z)
+    out[..., 1, 1] = 1.0 - s * (x * x + z * z)
+    out[..., 1, 2] = s * (y * z - w * x)
+    out[..., 2, 0] = s * (x * z - w * y)
+    out[..., 2, 1] = s * (y * z + w * x)
+    out[..., 2, 2] = 1.0 - s * (x * x + y * y)
+    return out
+
+
+def quat_from_rotvec_batch(theta: FloatArray) -> FloatArray:
+    """Unit quaternions (..., 4) of the rotations by the rotation vectors ``theta`` (..., 3) rad.
+
+    ``(cos(‖θ‖/2), sin(‖θ‖/2) θ/‖θ‖)``, i.e. ``exp(θ/2)`` of seed 000's Appendix A
+    (:func:`control.quatspline.quat_exp` of half the rotation vector); ``sin(‖θ‖/2)/‖θ‖`` is
+    exact in floating point for every ``‖θ‖ > 0`` (no Taylor branch needed) and ½ at 0.
+    ``quat_to_matrix(quat_from_rotvec_batch(θ)) == exp_so3(θ)``.
+    """
+    a = np.sqrt(np.einsum("...i,...i->...", theta, theta))
+    half = 0.5 * a
+    pos = a > 0.0
+    k = np.where(pos, np.sin(half) / np.where(pos, a, 1.0), 0.5)
+    out = np.empty((*theta.shape[:-1], 4))
+    out[..., 0] = np.cos(half)
+    out[..., 1:] = k[..., None] * theta
+    return out
+
+
+def log_so3_batch(R: FloatArray) -> FloatArray:
+    """Rotation vectors ``θu`` (..., 3) rad of rotations (..., 3, 3) at angles below π.
+
+    ``w = vee(R − Rᵀ)/2 = sin θ u`` and ``cos θ = (tr R − 1)/2``, so ``θu = atan2(‖w‖, cos θ) w/‖w‖``;
+    exact for every θ < π (the direction is lost only at π itself, where :func:`log_so3` is the
+    one to use). Meant for small rotations: IK errors and finite differences.
+    """
+    w = 0.5 * np.stack((R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]), axis=-1)
+    c = 0.5 * (R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2] - 1.0)
+    s = np.sqrt(np.einsum("...i,...i->...", w, w))
+    theta = np.arctan2(s, c)
+    small = s < 1e-12
+    k = np.where(small, 1.0, theta / np.where(small, 1.0, s))
+    out: FloatArray = k[..., None] * w
+    return out
+
+
+def left_jacobian_so3_batch(phi: FloatArray, inverse: bool = False) -> FloatArray:
+    """Left Jacobians of SO(3) ``J_l(φ)`` (or their inverses), (..., 3, 3) of ``φ`` (..., 3) rad.
+
+    ``Exp(φ + dφ) = Exp(J_l(φ) dφ) Exp(φ)`` to first order, with ``θ = ‖φ‖``, ``K = [φ]×``,
+    ``K² = φ φᵀ − θ² I``::
+
+        J_l(φ)   = I + (1 − cos θ)/θ² K + (θ − sin θ)/θ³ K²,
+        J_l(φ)⁻¹ = I − ½ K + (1/θ² − cot(θ/2)/(2θ)) K²        (finite up to θ = π: cot(π/2) = 0).
+
+    Taylor coefficients below ``θ = 1e-2``: ``½ − θ²/24 + θ⁴/720``, ``1/6 − θ²/120 + θ⁴/5040`` and
+    ``1/12 + θ²/720 + θ⁴/30240``. ``J_l(φ) φ = φ``; ``J_r(φ) = J_l(−φ) = J_l(φ)ᵀ``.
+    """
+    t2 = np.einsum("...i,...i->...", phi, phi)
+    t = np.sqrt(t2)
+    small = t < _SMALL_LEFT_JACOBIAN_RAD
+    ts = np.where(small, 1.0, t)
+    K = skew_batch(phi)
+    K2 = phi[..., :, None] * phi[..., None, :] - t2[..., None, None] * _EYE3
+    if inverse:
+        a = np.full_like(t, -0.5)
+        b = np.where(small, 1.0 / 12.0 + t2 / 720.0 + t2 * t2 / 30240.0, 1.0 / ts**2 - 0.5 / (ts * np.tan(0.5 * ts)))
+    else:
+        half = np.sin(0.5 * ts)
+        a = np.where(small, 0.5 - t2 / 24.0 + t2 * t2 / 720.0, 2.0 * half * half / ts**2)
+        b = np.where(small, 1.0 / 6.0 - t2 / 120.0 + t2 * t2 / 5040.0, (ts - np.sin(ts)) / ts**3)
+    out: FloatArray = _EYE3 + a[..., None, None] * K + b[..., None, None] * K2
+    return out

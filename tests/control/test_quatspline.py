@@ -11,7 +11,7 @@ from scipy.interpolate import BSpline
 from control import bspline as bs
 from control import quatspline as qs
 from control.errors import ParameterError, ShapeError
-from control.rotations import exp_so3, log_so3, quat_multiply, quat_to_matrix
+from control.rotations import exp_so3, left_jacobian_so3_batch, log_so3, quat_multiply, quat_to_matrix
 from tests.control.hostile import hostile_quats, hostile_rotvecs
 
 ROTVECS = hostile_rotvecs()
@@ -178,8 +178,8 @@ def test_left_jacobian_of_so3() -> None:
     """``Exp(φ + dφ) = Exp(J_l(φ) dφ) Exp(φ)``, checked by finite differences, and ``J_l⁻¹``."""
     h = 1e-6
     phis = np.concatenate([ROTVECS, [[5e-3, 0.0, -8e-3]]])  # angles in [0, π]
-    Jl = qs._left_jacobian(phis)
-    Jinv = qs._left_jacobian(phis, inverse=True)
+    Jl = left_jacobian_so3_batch(phis)
+    Jinv = left_jacobian_so3_batch(phis, inverse=True)
     for phi, J, Ji in zip(phis, Jl, Jinv, strict=True):
         R = exp_so3(phi)
         fd = np.stack(
@@ -189,10 +189,10 @@ def test_left_jacobian_of_so3() -> None:
         np.testing.assert_allclose(J @ Ji, np.eye(3), rtol=0, atol=1e-12)
         np.testing.assert_allclose(J @ phi, phi, rtol=0, atol=1e-15)
     # finite at θ = π (J_l⁻¹ of the relative rotations may be evaluated there) and continuous at the switch
-    assert np.all(np.isfinite(qs._left_jacobian(np.array([math.pi, 0.0, 0.0]), inverse=True)))
+    assert np.all(np.isfinite(left_jacobian_so3_batch(np.array([math.pi, 0.0, 0.0]), inverse=True)))
     axis = np.array([[0.0, 0.6, 0.8]])
     for inverse in (False, True):
-        below, above = qs._left_jacobian(axis * np.array([[1e-2 - 1e-12], [1e-2 + 1e-12]]), inverse=inverse)
+        below, above = left_jacobian_so3_batch(axis * np.array([[1e-2 - 1e-12], [1e-2 + 1e-12]]), inverse=inverse)
         np.testing.assert_allclose(below, above, rtol=0, atol=4e-12)
 
 
