@@ -1,4 +1,4 @@
-"""Timing of the seed-000 corrector (``control.integral.corrector_step``) and of mode ``integral``'s tick.
+"""Timing of the seed-000 corrector (``control.trajectory.corrector_step``) and of mode ``integral``'s tick.
 
 Run: ``python bench/bench_corrector.py [--runs N] [--samples 10,50,200,1000] [--no-mode]``.
 
@@ -24,7 +24,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from control import integral as itg  # noqa: E402
+from control import trajectory as itg  # noqa: E402
 from tests.control.viper_model import Q_REST_DEG, build_viper  # noqa: E402
 
 

@@ -32,7 +32,7 @@ master, eq. 1), :mod:`~control.coupling` (master/slave coupling and clutch, eq. 
 (inverse kinematics), :mod:`~control.guidance` (multi-target grasp guidance, seed 001 eq. 11-18),
 :mod:`~control.shared_fixed` (condition SF, seed 001 eq. 20-25), :mod:`~control.bspline` and
 :mod:`~control.quatspline` (position and quaternion B-splines, seed 000 eq. 1-2, App. A-B),
-:mod:`~control.integral` (trajectory editing, corrector and integral cues, seed 000 eq. 3-18),
+:mod:`~control.trajectory` (trajectory editing, corrector and integral cues, seed 000 eq. 3-18),
 :mod:`~control.pspm` (passive set-position modulation, seed 000 eq. 15-17),
 :mod:`~control.ibvs` (camera-arm visual servoing, seed 000 §III-E).
 """

@@ -1,6 +1,6 @@
 """Mode ``integral``: planning-based shared control with integral haptic cues (seed 000, §III-IV).
 
-The gripper follows a planned trajectory (``control.integral``: B-spline positions, quaternion
+The gripper follows a planned trajectory (``control.trajectory``: B-spline positions, quaternion
 spline orientations) from its pose when the mode starts to a pre-grasp pose at
 ``pregrasp_distance_m`` from the selected object (``inp.target_p``; with no object selected, the
 plan aims at a point 20 cm ahead of the gripper along its approach axis, and
@@ -37,8 +37,8 @@ Slave: ``v_s = [γ'(u) u̇ + k_p (γ(u) − p_s); Ω(u) u̇ + k_r log(R(η(u)) R
 trajectory plus a proportional pose error). Only control points after the current knot span ever
 move, so ``γ(u)``, ``η(u)`` never jump. While decoupled: ``λ = 0``, ``λ_u = 0``, ``v_s = 0``.
 
-Slow work: the tick (:meth:`update`) owns the trajectory (an immutable ``control.integral.Trajectory``
-replaced every tick); :meth:`slow_job` hands it to :func:`corrector_job` (``control.integral.
+Slow work: the tick (:meth:`update`) owns the trajectory (an immutable ``control.trajectory.Trajectory``
+replaced every tick); :meth:`slow_job` hands it to :func:`corrector_job` (``control.trajectory.
 corrector_step``, in a worker process in realtime) and :meth:`apply_job` swaps in the immutable
 ``CorrectorResult`` it returns (dropped if the plan changed meanwhile). The tick
 integrates the result's control-point velocities ``Π`` (zero-order hold) together with the
@@ -47,9 +47,9 @@ human's (eq. 3-5) and never waits for the corrector.
 Tunables (``tuned_params``, set by :meth:`Mode.tune`): ``B_lin_Ns_per_m``, ``B_rot_Nms_per_rad``
 (``control.feedback.DampingParams``, shared); ``integral_pregrasp_distance_m`` (next plan),
 ``integral_k_u_per_s``, ``integral_k_A_pos_m2_per_s``, ``integral_k_A_rot_rad2_per_s``,
-``integral_k_tau_N`` (cue gain k_τ) of ``control.integral.IntegralParams``;
+``integral_k_tau_N`` (cue gain k_τ) of ``control.trajectory.IntegralParams``;
 ``integral_k_JL_per_rad2``, ``integral_q_th_rad``, ``integral_k_S_m3``, ``integral_eps_m3`` of
-``control.integral.IntegralCostParams``; ``integral_K_lambda_per_s`` (K_λ of λ₁, λ₂) and
+``control.trajectory.IntegralCostParams``; ``integral_K_lambda_per_s`` (K_λ of λ₁, λ₂) and
 ``integral_K_roll_rad_per_s_per_m`` (K_λ of λ₃) of :class:`IntegralModeParams`. The names,
 ranges and units are declared on those fields (``GET /tunables``).
 """
@@ -63,7 +63,7 @@ from typing import Any
 
 import numpy as np
 
-from control import constraints, feedback, integral, pspm
+from control import constraints, feedback, pspm, trajectory
 from control.errors import ParameterError
 from control.params import tunable
 from control.rotations import log_so3, quat_to_matrix
@@ -167,8 +167,8 @@ class IntegralMode(Mode):
     drawings = frozenset({"plan"})
     tuned_params = {
         "damping": feedback.DampingParams,
-        "params": integral.IntegralParams,
-        "cost_params": integral.IntegralCostParams,
+        "params": trajectory.IntegralParams,
+        "cost_params": trajectory.IntegralCostParams,
         "mode_params": IntegralModeParams,
     }
 
@@ -176,15 +176,15 @@ class IntegralMode(Mode):
         self,
         scene: Scene,
         *,
-        params: integral.IntegralParams | None = None,
-        cost_params: integral.IntegralCostParams | None = None,
+        params: trajectory.IntegralParams | None = None,
+        cost_params: trajectory.IntegralCostParams | None = None,
         mode_params: IntegralModeParams | None = None,
         pspm_params: pspm.PspmParams | None = None,
     ) -> None:
         super().__init__(scene)
         arm = scene.gripper_arm
-        self.params = params or integral.IntegralParams()
-        base = cost_params or integral.IntegralCostParams()
+        self.params = params or trajectory.IntegralParams()
+        base = cost_params or trajectory.IntegralCostParams()
         self.cost_params = replace(
             base,
             q_min_rad=tuple(float(x) for x in arm.q_min),  # type: ignore[arg-type]
@@ -196,19 +196,19 @@ class IntegralMode(Mode):
             raise ParameterError(f"pspm_params must have 3 axes (the λ axes), got {self.pspm_params.n_axes}")
         self._K_M_f = self.pspm_params.K_M_N_per_m
         self._B_M_f = self.pspm_params.B_M_Ns_per_m
-        self.kin = integral.ArmKinematics.from_model(arm.model, arm.tcp_frame_id)
+        self.kin = trajectory.ArmKinematics.from_model(arm.model, arm.tcp_frame_id)
         self.damping = feedback.DampingParams()
-        self._table = integral.ReferenceTable(self.params.spline)
+        self._table = trajectory.ReferenceTable(self.params.spline)
         self._plan_ids = itertools.count(1)
         self._seqs = itertools.count(1)
         self._p_rest = np.zeros(3)
         self._R_rest = np.eye(3)
         self._pspm = pspm.PspmState.initial(self.pspm_params)
         self._plan: _Plan | None = None
-        self._traj: integral.Trajectory | None = None
-        self._result: integral.CorrectorResult | None = None
+        self._traj: trajectory.Trajectory | None = None
+        self._result: trajectory.CorrectorResult | None = None
         self._result_active = False  # the held result has a non-zero Π
-        self._result_seen: integral.CorrectorResult | None = None
+        self._result_seen: trajectory.CorrectorResult | None = None
 
     # ------------------------------------------------------------------ planning
     def reset(self, inp: TickInput) -> None:
@@ -229,10 +229,10 @@ class IntegralMode(Mode):
         else:
             p_obj = np.array(inp.target_p, dtype=float)
             target = "object"
-        p_f, R_f = integral.pregrasp_pose(p_s, R_s, p_obj, prm.pregrasp_distance_m)
+        p_f, R_f = trajectory.pregrasp_pose(p_s, R_s, p_obj, prm.pregrasp_distance_m)
         plan_id = next(self._plan_ids)
-        traj = integral.initial_plan(prm, p_s, R_s, p_f, R_f, plan_id=plan_id)
-        initial, _, _ = integral.sample_trajectory(traj, np.linspace(0.0, 1.0, prm.n_samples))
+        traj = trajectory.initial_plan(prm, p_s, R_s, p_f, R_f, plan_id=plan_id)
+        initial, _, _ = trajectory.sample_trajectory(traj, np.linspace(0.0, 1.0, prm.n_samples))
         p_obj.setflags(write=False)
         initial.setflags(write=False)
         self._plan = _Plan(plan_id=plan_id, p_object=p_obj, target=target, initial_positions=initial)
@@ -263,7 +263,7 @@ class IntegralMode(Mode):
 
     def apply_job(self, result: Any) -> None:
         """Swap in a corrector result if it belongs to the current plan (else it is stale: dropped)."""
-        if not isinstance(result, integral.CorrectorResult):
+        if not isinstance(result, trajectory.CorrectorResult):
             return  # JobFailed: keep the last result (it goes stale after max_hold_s)
         current = self._traj
         if current is not None and current.plan_id == result.plan_id:
@@ -299,20 +299,20 @@ class IntegralMode(Mode):
             lam_u = _dz(tz, mp.lambda_u_dead_zone_rad)
         # u (forward/backward), then the control points after the span of both u's (eq. 3-6)
         u_old = traj.u
-        u_new = integral.advance_u(u_old, lam_u, prm.k_u_per_s, dt)
+        u_new = trajectory.advance_u(u_old, lam_u, prm.k_u_per_s, dt)
         spline = traj.spline
-        first = integral.first_free(spline, max(u_old, u_new))
+        first = trajectory.first_free(spline, max(u_old, u_new))
         n = spline.n_control_points
         human = first < n and (lam[0] != 0.0 or lam[1] != 0.0 or lam[2] != 0.0)
         auto = first < n and self._result_active and res is not None
         if human or auto:
             xA = res.xdot_A if auto and res is not None else None
             wA = res.omega_A if auto and res is not None else None
-            traj = integral.tick_step(prm, traj, first, lam, plan.p_object, xA, wA, dt)
+            traj = trajectory.tick_step(prm, traj, first, lam, plan.p_object, xA, wA, dt)
         traj = traj._replace(u=u_new)
         self._traj = traj
         # slave: track γ(u), η(u)
-        ref = integral.reference(self._table, traj.X, traj.P, u_new)
+        ref = trajectory.reference(self._table, traj.X, traj.P, u_new)
         if inp.decoupled:
             v_s = np.zeros(6)
         else:
@@ -335,7 +335,7 @@ class IntegralMode(Mode):
             )
         # this mode's cost at the current q (seed 000 §IV)
         det, ddet = constraints.det_jacobian_and_gradient(inp.pin_model, inp.pin_data, inp.q, inp.frame_id)
-        H_JL, H_S, dH_dq = integral.tick_cost(self.cost_params, inp.q, det, ddet)
+        H_JL, H_S, dH_dq = trajectory.tick_cost(self.cost_params, inp.q, det, ddet)
         # master feedback: PSPM spring with the integral cue on the λ axes (eq. 15-17)
         if res is None or inp.decoupled:
             f = [0.0, 0.0, 0.0]
@@ -420,10 +420,10 @@ class IntegralMode(Mode):
             "f": res.f.tolist(),
         }
 
-    def _unevaluated_message(self, plan: _Plan, traj: integral.Trajectory) -> dict[str, Any]:
+    def _unevaluated_message(self, plan: _Plan, traj: trajectory.Trajectory) -> dict[str, Any]:
         S = self.params.n_samples
         us = np.linspace(traj.u, 1.0, S)
-        pos, wxyz, _ = integral.sample_trajectory(traj, us)
+        pos, wxyz, _ = trajectory.sample_trajectory(traj, us)
         P_last = traj.P[-1]
         zeros = [0.0] * S
         return {
@@ -432,7 +432,7 @@ class IntegralMode(Mode):
             "seq": 0,
             "plan_id": plan.plan_id,
             "u": traj.u,
-            "first_free": integral.first_free(traj.spline, traj.u),
+            "first_free": trajectory.first_free(traj.spline, traj.u),
             "target": plan.target,
             "object": plan.p_object.tolist(),
             "u_samples": us.tolist(),
@@ -448,15 +448,15 @@ class IntegralMode(Mode):
 
 
 def corrector_job(
-    params: integral.IntegralParams,
-    cost_params: integral.IntegralCostParams,
-    kin: integral.ArmKinematics,
-    traj: integral.Trajectory,
+    params: trajectory.IntegralParams,
+    cost_params: trajectory.IntegralCostParams,
+    kin: trajectory.ArmKinematics,
+    traj: trajectory.Trajectory,
     p_object: np.ndarray,
     q: np.ndarray,
-    warm: integral.CorrectorResult | None,
+    warm: trajectory.CorrectorResult | None,
     seq: int,
     stamp_s: float,
-) -> integral.CorrectorResult:
+) -> trajectory.CorrectorResult:
     """The slow-work job of mode integral: one corrector run (seed 000 eq. 9-12, 18)."""
-    return integral.corrector_step(params, cost_params, kin, traj, p_object, q, warm=warm, seq=seq, stamp_s=stamp_s)
+    return trajectory.corrector_step(params, cost_params, kin, traj, p_object, q, warm=warm, seq=seq, stamp_s=stamp_s)

@@ -1,4 +1,4 @@
-"""Tests of the planning-based shared control with integral cues (seed 000, §III-IV; control.integral).
+"""Tests of the planning-based shared control with integral cues (seed 000, §III-IV; control.trajectory).
 
 Every derived mapping has a finite-difference twin: the motion directions of eq. 7, the pose
 gradient of eq. 9-12 through the IK, the determinant gradient, the cost gradient, the merge rule's
@@ -14,8 +14,8 @@ import pytest
 
 from control import bspline as bs
 from control import constraints
-from control import integral as itg
 from control import quatspline as qs
+from control import trajectory as itg
 from control.errors import ParameterError, ShapeError
 from control.rotations import exp_so3, log_so3, matrix_to_quat, quat_to_matrix
 from tests.control.viper_model import Q_REST_DEG, build_viper

@@ -16,7 +16,7 @@ import pinocchio as pin
 import pytest
 
 import scenes
-from control import dls, integral
+from control import dls, trajectory
 from control.errors import ParameterError
 from control.rotations import exp_so3, quat_to_matrix
 from server import protocol as P
@@ -94,7 +94,7 @@ class Rig:
         return out
 
 
-def _traj(mode: IntegralMode) -> integral.Trajectory:
+def _traj(mode: IntegralMode) -> trajectory.Trajectory:
     traj = mode._traj  # noqa: SLF001 - the tick's trajectory
     assert traj is not None
     return traj
@@ -110,7 +110,7 @@ def test_push_toward_a_joint_limit_gives_an_opposing_cue_before_the_limit(scene:
     rig = Rig(scene, mode)
     # the same push without autonomous correction (gains 1e-12): the reference for "bends away";
     # its trajectory does not depend on its corrector, which is run once at the end to read H
-    passive = IntegralMode(scene, params=integral.IntegralParams(k_A_pos_m2_per_s=1e-12, k_A_rot_rad2_per_s=1e-12))
+    passive = IntegralMode(scene, params=trajectory.IntegralParams(k_A_pos_m2_per_s=1e-12, k_A_rot_rad2_per_s=1e-12))
     rig_passive = Rig(scene, passive)
     push = np.array([0.08, 0.0, 0.0])  # handle 8 cm along +x: λ₁ > 0, orbit toward +x (and down the sphere)
     first_warning = None
@@ -137,7 +137,7 @@ def test_push_toward_a_joint_limit_gives_an_opposing_cue_before_the_limit(scene:
 def test_lambda_u_moves_along_the_trajectory_both_ways_without_jumps(scene: scenes.Scene) -> None:
     mode = IntegralMode(scene)
     rig = Rig(scene, mode)
-    table = integral.ReferenceTable(mode.params.spline)
+    table = trajectory.ReferenceTable(mode.params.spline)
     prev = None
     us = []
     for k in range(4000):
@@ -146,7 +146,7 @@ def test_lambda_u_moves_along_the_trajectory_both_ways_without_jumps(scene: scen
         out = rig.step(push, np.array([0.0, 0.0, turn]))
         us.append(out.extras["u"])
         traj = _traj(mode)
-        ref = integral.reference(table, traj.X, traj.P, traj.u)
+        ref = trajectory.reference(table, traj.X, traj.P, traj.u)
         if prev is not None:
             # the reference only slides along the curve: |Δγ| ≤ |γ'| |Δu| (no jump from the reshaping)
             step = float(np.linalg.norm(ref.p - prev.p))
