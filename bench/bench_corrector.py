@@ -1,4 +1,4 @@
-"""Timing of the seed-000 corrector (``control.trajectory.corrector_step``) and of mode ``integral``'s tick.
+"""Timing of the seed-000 corrector (``control.corrector.corrector_step``) and of mode ``integral``'s tick.
 
 Run: ``python bench/bench_corrector.py [--runs N] [--samples 10,50,200,1000] [--no-mode]``.
 
@@ -24,7 +24,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from control import trajectory as itg  # noqa: E402
+from control import arm_kinematics, corrector, plan_cost, trajectory  # noqa: E402
 from tests.control.viper_model import Q_REST_DEG, build_viper  # noqa: E402
 
 
@@ -34,16 +34,18 @@ def _stats_ms(samples: list[float]) -> tuple[float, float]:
     return statistics.median(ordered) * 1e3, p99 * 1e3
 
 
-def _plan(kin: itg.ArmKinematics, params: itg.IntegralParams, q0: np.ndarray, dq_deg: list[float]) -> itg.Trajectory:
-    k = itg.forward_kinematics(kin, np.stack([q0, q0 + np.deg2rad(dq_deg)]))
-    return itg.initial_plan(params, k.p[0], k.R[0], k.p[1], k.R[1], plan_id=1)
+def _plan(
+    kin: arm_kinematics.ArmKinematics, params: trajectory.IntegralParams, q0: np.ndarray, dq_deg: list[float]
+) -> trajectory.Trajectory:
+    k = arm_kinematics.forward_kinematics(kin, np.stack([q0, q0 + np.deg2rad(dq_deg)]))
+    return trajectory.initial_plan(params, k.p[0], k.R[0], k.p[1], k.R[1], plan_id=1)
 
 
 def bench_corrector(S: int, runs: int) -> dict[str, tuple[float, float]]:
     model, _, tcp = build_viper()
-    kin = itg.ArmKinematics.from_model(model, tcp)
-    params = itg.IntegralParams(n_samples=S)
-    cost = itg.IntegralCostParams()
+    kin = arm_kinematics.ArmKinematics.from_model(model, tcp)
+    params = trajectory.IntegralParams(n_samples=S)
+    cost = plan_cost.IntegralCostParams()
     q0 = np.deg2rad(np.array(Q_REST_DEG))
     O = np.zeros(3)
     out: dict[str, tuple[float, float]] = {}
@@ -55,14 +57,14 @@ def bench_corrector(S: int, runs: int) -> dict[str, tuple[float, float]]:
     for name, dq in cases.items():
         traj = _plan(kin, params, q0, dq)
         t0 = time.perf_counter()
-        res = itg.corrector_step(params, cost, kin, traj, O, q0, seq=0)
+        res = corrector.corrector_step(params, cost, kin, traj, O, q0, seq=0)
         first_times.append(time.perf_counter() - t0)
         z = np.zeros((params.n_control_points, 3))
         times = []
         for i in range(runs):
-            traj = itg.merge_step(traj, res.first_free, z, z, res.xdot_A, res.omega_A, 0.01)
+            traj = trajectory.merge_step(traj, res.first_free, z, z, res.xdot_A, res.omega_A, 0.01)
             t0 = time.perf_counter()
-            res = itg.corrector_step(params, cost, kin, traj, O, q0, warm=res, seq=i + 1)
+            res = corrector.corrector_step(params, cost, kin, traj, O, q0, warm=res, seq=i + 1)
             times.append(time.perf_counter() - t0)
         out[name] = _stats_ms(times)
     out["first run (continuation)"] = (statistics.median(first_times) * 1e3, max(first_times) * 1e3)

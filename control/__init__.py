@@ -25,14 +25,21 @@ Frames: ``W`` fixed world, ``M`` master handle, ``S`` slave end-effector (grippe
 - Rotation vectors (``θu``): (3,) rad; ``exp_so3`` / ``log_so3`` map them to and from SO(3).
   A left increment ``R ← exp_so3(ω dt) R`` integrates a world-frame angular velocity.
 
-Modules: :mod:`~control.rotations` (SO(3) helpers), :mod:`~control.master` (virtual haptic
-master, eq. 1), :mod:`~control.coupling` (master/slave coupling and clutch, eq. 3),
+Modules: :mod:`~control.rotations` (SO(3) helpers and the batched quaternion kernels),
+:mod:`~control.master` (virtual haptic master, eq. 1), :mod:`~control.coupling` (master/slave
+coupling and clutch, eq. 3), :mod:`~control.feedback` (damping of the feedback, eq. 2, 19),
 :mod:`~control.constraints` (joint-limit and singularity cues, eq. 4-10),
-:mod:`~control.dls` (damped least squares and joint-velocity limits), :mod:`~control.ik`
-(inverse kinematics), :mod:`~control.guidance` (multi-target grasp guidance, seed 001 eq. 11-18),
-:mod:`~control.shared_fixed` (condition SF, seed 001 eq. 20-25), :mod:`~control.bspline` and
-:mod:`~control.quatspline` (position and quaternion B-splines, seed 000 eq. 1-2, App. A-B),
-:mod:`~control.trajectory` (trajectory editing, corrector and integral cues, seed 000 eq. 3-18),
+:mod:`~control.dls` (damped least squares, joint-velocity limits, the Viper s850's limits),
+:mod:`~control.arm_kinematics` (batched forward kinematics, ``det J`` and its gradient),
+:mod:`~control.ik` (every inverse kinematics), :mod:`~control.guidance` (multi-target grasp
+guidance, seed 001 eq. 11-18), :mod:`~control.shared_fixed` (condition SF, seed 001 eq. 20-25),
+:mod:`~control.bspline` and :mod:`~control.quatspline` (position and quaternion B-splines, seed 000
+eq. 1-2, App. A-B), :mod:`~control.trajectory` (the planned trajectory and its editing, seed 000
+eq. 1-7), :mod:`~control.plan_cost` (its joint-limit and singularity cost, seed 000 §IV),
+:mod:`~control.corrector` (the autonomous corrector and the integral cue, seed 000 eq. 8-12, 16),
 :mod:`~control.pspm` (passive set-position modulation, seed 000 eq. 15-17),
-:mod:`~control.ibvs` (camera-arm visual servoing, seed 000 §III-E).
+:mod:`~control.camera_model` (the pinhole camera), :mod:`~control.ibvs` (camera-arm visual
+servoing, seed 000 §III-E), :mod:`~control.min_jerk` (the minimum-jerk profile),
+:mod:`~control.params` (tunable declarations and shared field checks),
+:mod:`~control.errors` (the typed errors, under :class:`~control.errors.ControlError`).
 """

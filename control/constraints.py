@@ -60,6 +60,8 @@ import pinocchio as pin
 from scipy.linalg import blas, lapack
 from scipy.optimize import brentq
 
+from control.arm_kinematics import det_and_gradient
+from control.dls import VIPER_Q_MAX_RAD, VIPER_Q_MIN_RAD
 from control.errors import ParameterError, ShapeError
 from control.params import PageWidget, tunable
 
@@ -80,14 +82,9 @@ FloatArray = npt.NDArray[np.float64]
 VibrationMode = Literal["uniform", "directional"]
 _VIBRATION_MODES: tuple[VibrationMode, ...] = get_args(VibrationMode)
 
-_VIPER_Q_MIN_DEG = (-170.0, -190.0, -29.0, -190.0, -120.0, -360.0)
-_VIPER_Q_MAX_DEG = (170.0, 45.0, 256.0, 190.0, 120.0, 360.0)
 _HALF_PI = 0.5 * math.pi
-
-
-def _deg(values: tuple[float, ...]) -> tuple[float, float, float, float, float, float]:
-    a, b, c, d, e, f = (math.radians(v) for v in values)
-    return (a, b, c, d, e, f)
+_EYE6 = np.eye(6)
+_EYE6.setflags(write=False)
 
 
 def _solve_tangent_start(k: float, h_max: float, weight: float) -> float:
@@ -151,8 +148,8 @@ class ConstraintParams:
         doc="vibration gain ν_v (eq. 10)",
         page=PageWidget("ν_v vibration gain (1/N)", lo=0.001, hi=1.0, step=0.001),
     )
-    q_min_rad: tuple[float, float, float, float, float, float] = _deg(_VIPER_Q_MIN_DEG)
-    q_max_rad: tuple[float, float, float, float, float, float] = _deg(_VIPER_Q_MAX_DEG)
+    q_min_rad: tuple[float, float, float, float, float, float] = VIPER_Q_MIN_RAD
+    q_max_rad: tuple[float, float, float, float, float, float] = VIPER_Q_MAX_RAD
     vibration_mode: VibrationMode = tunable(
         "uniform", name="vibration_mode", doc="bracelet motor pattern", page=PageWidget("Vibration")
     )
@@ -339,93 +336,6 @@ def singularity_cost(params: ConstraintParams, det_J: float) -> tuple[float, flo
     return params._s_h_c + params._s_slope_c * (a - params._s_d_c), sign * params._s_slope_c
 
 
-def _ad_tables() -> tuple[npt.NDArray[np.intp], FloatArray]:
-    """Gather tables of ``ad(ξ) = [[ω×, v×], [0, ω×]]`` for a twist ``ξ = [v; ω]`` (Pinocchio's order).
-
-    Entry (r, c) of ``ad(ξ)`` is ``sign[r, c] * ξ_ext[src[r, c]]``, ``ξ_ext = [ξ; 0]`` (index 6 is 0).
-    """
-    src = np.full((6, 6), 6, dtype=np.intp)
-    sign = np.zeros((6, 6))
-    skew = ((0, 1, 2, -1.0), (0, 2, 1, 1.0), (1, 0, 2, 1.0), (1, 2, 0, -1.0), (2, 0, 1, -1.0), (2, 1, 0, 1.0))
-    for off_r, off_c, first in ((0, 0, 3), (0, 3, 0), (3, 3, 3)):  # ω× (top left), v×, ω× (bottom right)
-        for r, c, k, sg in skew:
-            src[off_r + r, off_c + c] = first + k
-            sign[off_r + r, off_c + c] = sg
-    return src, sign
-
-
-_AD_SRC, _AD_SIGN = _ad_tables()
-# Pairs (k, i), k < i: joint k moves joint i's screw. Slot n holds det(J with column i_n
-# replaced by ∂J_i/∂q_k); slot 15 holds det(J) itself.
-_PAIR_K = np.array([k for i in range(6) for k in range(i)], dtype=np.intp)
-_PAIR_I = np.array([i for i in range(6) for _ in range(i)], dtype=np.intp)
-_PAIR_N = np.arange(15)
-
-
-_EYE6 = np.eye(6)
-_EYE6.setflags(write=False)
-
-
-def _det_and_gradient_world(J_w: FloatArray) -> tuple[float, list[float]]:
-    """``det J_w`` and ``∂det/∂q`` (6 floats) from the world (spatial) Jacobian ``J_w`` (6, 6) of a 6R chain.
-
-    Cramer's rule turns each determinant of :func:`det_jacobian_and_gradient` into a row of the
-    adjugate: ``det(J_w with column i replaced by b) = adj(J_w)_i b``. With that row
-    ``[a_i; b_i]`` and the bracket ``[ξ_k, ξ_i] = [ω_k × v_i + v_k × ω_i; ω_k × ω_i]``, the
-    scalar triple product moves ``ξ_k`` out:
-
-        adj(J_w)_i [ξ_k, ξ_i] = ξ_kᵀ s_i,    s_i = [ω_i × a_i; v_i × a_i + ω_i × b_i],
-        ∂det/∂q_k = ξ_kᵀ Σ_{i>k} s_i,
-
-    one backward running sum over the joints. ``adj(J_w) = det(J_w) J_w⁻¹`` comes from one LU
-    (``dgesv`` against I; ``det`` is the product of its pivots, so ``det · J_w⁻¹`` stays accurate
-    near a singularity). At an exactly singular (zero pivot) or non-finite ``J_w`` the 15
-    determinants are evaluated directly (:func:`_det_and_gradient_cofactors`).
-    """
-    # The LU of J_w itself (not of the copy-free J_wᵀ), as np.linalg.det would factor it: a det J
-    # that is only rounding noise at a singularity keeps its sign, and so does the cue.
-    lu, piv, inv, info = lapack.dgesv(J_w, _EYE6)
-    if info != 0:
-        return _det_and_gradient_cofactors(J_w)
-    det = math.prod(lu.diagonal().tolist())
-    for i, p in enumerate(piv.tolist()):
-        if p != i:  # each row interchange of the LU flips the sign
-            det = -det
-    if not math.isfinite(det):
-        return _det_and_gradient_cofactors(J_w)
-    xi = J_w.T.tolist()  # ξ_i = [v_i; ω_i]
-    z = inv.tolist()  # rows of J_w⁻¹: [a_i; b_i] = adj(J_w)_i / det
-    grad = [0.0] * 6  # ∂det/∂q_5 = 0: no screw comes after the last joint
-    s0 = s1 = s2 = s3 = s4 = s5 = 0.0  # Σ_{i>k} s_i / det
-    for k in range(5, 0, -1):
-        v0, v1, v2, w0, w1, w2 = xi[k]
-        a0, a1, a2, b0, b1, b2 = z[k]
-        s0 += w1 * a2 - w2 * a1
-        s1 += w2 * a0 - w0 * a2
-        s2 += w0 * a1 - w1 * a0
-        s3 += v1 * a2 - v2 * a1 + w1 * b2 - w2 * b1
-        s4 += v2 * a0 - v0 * a2 + w2 * b0 - w0 * b2
-        s5 += v0 * a1 - v1 * a0 + w0 * b1 - w1 * b0
-        v0, v1, v2, w0, w1, w2 = xi[k - 1]
-        grad[k - 1] = det * (v0 * s0 + v1 * s1 + v2 * s2 + w0 * s3 + w1 * s4 + w2 * s5)
-    return det, grad
-
-
-def _det_and_gradient_cofactors(J_w: FloatArray) -> tuple[float, list[float]]:
-    """The same as :func:`_det_and_gradient_world` by 15 batched LU determinants (exact at ``det = 0``)."""
-    ext = np.empty((7, 6))
-    ext[:6] = J_w
-    ext[6] = 0.0
-    ad = ext[_AD_SRC].transpose(2, 0, 1) * _AD_SIGN  # (6, 6, 6): ad[k] = ad(J_k)
-    brackets = ad @ J_w  # brackets[k][:, i] = [J_k, J_i] = ∂J_i/∂q_k for k < i
-    mats = np.empty((16, 6, 6))
-    mats[:] = J_w
-    mats[_PAIR_N, :, _PAIR_I] = brackets[_PAIR_K, :, _PAIR_I]
-    dets = np.linalg.det(mats)
-    grad = np.bincount(_PAIR_K, weights=dets[:15], minlength=6).astype(np.float64, copy=False)
-    return float(dets[15]), grad.tolist()
-
-
 def _jacobians(
     model: pin.Model,
     data: pin.Data,
@@ -471,29 +381,13 @@ def det_jacobian_and_gradient(
 
     ``q`` (model.nq,) rad; ``data`` is scratch (its kinematics are updated to ``q``).
 
-    *Invariance.* ``det J`` does not depend on the reference point nor on the frame's rotation:
-    Pinocchio's ``WORLD``, ``LOCAL_WORLD_ALIGNED`` and ``LOCAL`` Jacobians differ by a left
-    factor ``[[I, −[r]×], [0, I]]`` (change of reference point, det 1) and/or
-    ``blockdiag(Rᵀ, Rᵀ)`` (det 1). So ``det J`` equals the determinant of the *world* (spatial)
-    Jacobian ``J_w``, whose columns are the joint screws ``ξ_i`` in W.
-
-    *Derivative.* For a serial chain of revolute joints, moving joint k carries every screw
-    after it: ``∂ξ_i/∂q_k = [ξ_k, ξ_i] = ad(ξ_k) ξ_i`` for ``k < i`` and 0 for ``k ≥ i``
-    (``[·,·]`` the Lie bracket of twists, ``[v; ω]`` order:
-    ``[ξ_k, ξ_i] = [ω_k × v_i + v_k × ω_i; ω_k × ω_i]``). Jacobi's formula
-    ``d det = tr(adj(J) dJ)``, expanded column by column, is
-    ``∂det/∂q_k = Σ_{i>k} det(J_w with column i replaced by [ξ_k, ξ_i])`` (each determinant
-    is the cofactor expansion of ``adj(J)`` along that column). By Cramer's rule each of them is
-    ``adj(J_w)_i [ξ_k, ξ_i]``, with ``adj(J_w) = det J_w · J_w⁻¹`` from one LU (see
-    ``_det_and_gradient_world``); at an exactly singular ``J_w`` the 15 determinants are evaluated
-    directly (batched LU), so the gradient stays exact and well defined at ``det J = 0``.
-    (Pinocchio's ``getJointKinematicHessian`` holds the same brackets, but pinocchio 4.1's Python
-    binding hands the tensor's column-major buffer back as a C-ordered array, scrambling the
-    indices — ``H.ravel().reshape(H.shape, order="F")`` recovers them — so it is not used.)
+    ``det J`` equals the determinant of the world Jacobian ``J_w`` of the frame, and
+    :func:`control.arm_kinematics.det_and_gradient` gives it with its exact gradient (joint-screw
+    brackets and Jacobi's formula, exact at ``det J = 0`` too; derivation there).
     """
     qa = _check_q(model, q)
     _, J_w = _jacobians(model, data, qa, frame_id, chain)
-    det, grad = _det_and_gradient_world(J_w)
+    det, grad = det_and_gradient(J_w)
     return det, np.array(grad)
 
 
@@ -527,7 +421,7 @@ def constraint_cost(
     J_lwa, J_w = _jacobians(model, data, qa, frame_id, chain, kinematics_ready=kinematics_ready, J=J_given)
     q_arm = qa if chain is None else qa[list(chain.idx_q)]
     h_jl, g_jl = _joint_limits(params, q_arm.tolist())
-    det_J, ddet = _det_and_gradient_world(J_w)
+    det_J, ddet = det_and_gradient(J_w)
     h_s, dh_ddet = singularity_cost(params, det_J)
     H_jl = float(sum(h_jl))
     # ∂H/∂q = Σ_i ∂h_i/∂q + (dh_s/d det J) ∂det J/∂q (eq. 6), unrolled over the 6 joints

@@ -21,7 +21,8 @@ rest pose they span 1.8 to 0.19, and the defaults ``ε = 0.05``, ``λ_max = 0.05
 within a few degrees of a singularity.
 
 :func:`limit_joint_velocity` then enforces the joint limits of the next step (with a margin)
-and the joint speed limits (Viper s850: 250/250/250/375/375/600 °/s).
+and the joint speed limits (Viper s850: 250/250/250/375/375/600 °/s). The Viper s850's limits
+are declared here once: :data:`VIPER_QDOT_MAX_RAD_S`, :data:`VIPER_Q_MIN_RAD`, :data:`VIPER_Q_MAX_RAD`.
 """
 
 from __future__ import annotations
@@ -34,12 +35,31 @@ from scipy.linalg import blas, lapack
 
 from control.errors import ParameterError, ShapeError
 
-__all__ = ["VIPER_QDOT_MAX_RAD_S", "dls_damping", "dls_joint_velocity", "limit_joint_velocity"]
+__all__ = [
+    "VIPER_QDOT_MAX_RAD_S",
+    "VIPER_Q_MAX_RAD",
+    "VIPER_Q_MIN_RAD",
+    "dls_damping",
+    "dls_joint_velocity",
+    "limit_joint_velocity",
+]
 
 FloatArray = npt.NDArray[np.float64]
 
+_Six = tuple[float, float, float, float, float, float]
+
+
+def _deg6(values: tuple[float, ...]) -> _Six:
+    a, b, c, d, e, f = (math.radians(v) for v in values)
+    return (a, b, c, d, e, f)
+
+
 #: Viper s850 joint speed limits (6,) rad/s: 250, 250, 250, 375, 375, 600 °/s.
 VIPER_QDOT_MAX_RAD_S: tuple[float, ...] = tuple(math.radians(v) for v in (250.0, 250.0, 250.0, 375.0, 375.0, 600.0))
+#: Viper s850 software joint limits (6,) rad: ±170°, −190..45°, −29..256°, ±190°, ±120°, ±360°
+#: (the defaults of the constraint costs, :mod:`control.constraints` and :mod:`control.plan_cost`).
+VIPER_Q_MIN_RAD: _Six = _deg6((-170.0, -190.0, -29.0, -190.0, -120.0, -360.0))
+VIPER_Q_MAX_RAD: _Six = _deg6((170.0, 45.0, 256.0, 190.0, 120.0, 360.0))
 
 
 def dls_damping(sigma_min: float, damping_max: float, sigma_threshold: float) -> float:

@@ -98,7 +98,7 @@ Both add the secondary task in the null space of the *active* rows,
     as rows fade in and out),
 
 with joint-limit avoidance by the projected gradient ``q̇₂ = −k_JL ∇H_JL`` of seed 000 §IV's
-quadratic penalty (with its ``k_JL = ½``):
+quadratic penalty (with its ``k_JL = ½``; :func:`control.plan_cost.joint_limit_penalty`):
 
     H_JL = ½ Σ_i h_i,  h_i = (q_i − (q_max,i − q_th))²  if q_i ≥ q_max,i − q_th,
                         h_i = (q_min,i + q_th − q_i)²    if q_i ≤ q_min,i + q_th,   0 otherwise,
@@ -122,6 +122,7 @@ from scipy.linalg import lapack
 
 from control.dls import VIPER_QDOT_MAX_RAD_S, dls_damping, dls_joint_velocity
 from control.errors import ParameterError, ShapeError
+from control.plan_cost import joint_limit_penalty
 
 __all__ = [
     "CameraArmCommand",
@@ -133,7 +134,6 @@ __all__ = [
     "direction_interaction_matrix",
     "ibvs_camera_twist",
     "interaction_matrix",
-    "joint_limit_penalty",
     "project",
     "visibility_task",
 ]
@@ -587,28 +587,6 @@ def ibvs_camera_twist(
     return _solve_twist(params, visibility_task(params, points_c, velocity_c=velocity_c, desired_xy=desired_xy))
 
 
-# -- secondary task: joint limits (seed 000 §IV) ----------------------------------------------
-
-
-def joint_limit_penalty(
-    q: npt.ArrayLike, q_min: npt.ArrayLike, q_max: npt.ArrayLike, q_th_rad: float
-) -> tuple[float, FloatArray]:
-    """Seed 000 §IV joint-limit penalty ``H_JL = ½ Σ_i h_i`` (rad²) and ``∇H_JL`` (6,) rad.
-
-    ``h_i = (q_i − (q_max,i − q_th))²`` above ``q_max,i − q_th``, ``(q_min,i + q_th − q_i)²``
-    below ``q_min,i + q_th``, 0 between; ``∇H_JL`` is the signed excess. ``q``, ``q_min``,
-    ``q_max`` (6,) rad; ``q_th_rad`` > 0 rad.
-    """
-    excess = []
-    for qi, lo, hi in zip(
-        _vec6(q, "q").tolist(), _vec6(q_min, "q_min").tolist(), _vec6(q_max, "q_max").tolist(), strict=True
-    ):
-        lo += q_th_rad
-        hi -= q_th_rad
-        excess.append(qi - hi if qi > hi else (qi - lo if qi < lo else 0.0))
-    return 0.5 * sum(e * e for e in excess), np.array(excess)
-
-
 # -- arm 2 --------------------------------------------------------------------------------------
 
 
@@ -680,7 +658,8 @@ def camera_arm_qdot(
     vel_c = None if velocity_w is None else _points3(velocity_w, "velocity_w") @ R_wc
     task = visibility_task(params, points_c, velocity_c=vel_c, desired_xy=desired_xy)
     qa = np.asarray(q, dtype=np.float64)
-    H_jl, excess = joint_limit_penalty(qa, model.lowerPositionLimit, model.upperPositionLimit, params.q_th_rad)
+    H_jl, grad_jl = joint_limit_penalty(qa, model.lowerPositionLimit, model.upperPositionLimit, params.q_th_rad, 0.5)
+    excess = np.array(grad_jl)  # ∇H_JL with k_JL = ½: the signed excess into the band
     A_q = (task.weights[:, None] * task.L) @ J_c  # (k, 6) rows of the task over q̇
     G = A_q.T @ A_q
     if params.arm_solver == "twist":

@@ -1,8 +1,17 @@
-"""Position inverse kinematics of a 6R arm: damped least squares on the SE(3) log error.
+"""Inverse kinematics of the 6R arm: every IK of the console, by damped least squares.
 
-Used offline by the grasp filter of seed 001 §3.1 ("we discarded all grasps that were not within
-the workspace of our robot") and by the scripted pick tests; never in the 1 ms tick.
+This module owns the arm's inverse kinematics, three solvers for three tasks, none in the 1 ms
+tick: :func:`solve_ik` / :func:`solve_ik_batch` put the TCP at a pose within the joint limits
+(Pinocchio, Levenberg–Marquardt on the SE(3) log error; the grasp filter of seed 001 §3.1, "we
+discarded all grasps that were not within the workspace of our robot", and the scripted pick
+tests); :func:`solve_ik_path` solves ``S`` poses along a trajectory at once, warm-started and on
+the robot's branch, without clipping (the corrector of seed 000 eq. 9-12, step 1, on the batched
+kinematics of :mod:`control.arm_kinematics`); :func:`solve_pointing_ik` puts a camera mounted on
+the TCP at a point with its optical axis along a direction, roll free (the 18 scan viewpoints of
+seed 001 §3.1, :mod:`perception.viewpoints`).
 
+Pose IK (:func:`solve_ik`)
+--------------------------
 Notation (:mod:`control`): ``q`` (6,) rad; the target pose of frame ``f`` is
 ``oMd = (R_target, p_target)`` (world-from-frame, m); ``oMf(q)`` is the frame's pose at ``q``.
 Each iteration is one Levenberg–Marquardt step on the local error twist (Pinocchio's
@@ -22,6 +31,24 @@ Convergence is reported in the task's own units: ``err_pos_m = ‖p(q) − p_tar
 ``err_rot_rad = ‖log3(R(q)ᵀ R_target)‖``; success means both below their tolerances with ``q``
 inside the limits. A target out of reach stops after ``max_iter`` iterations (or earlier, once
 the error has stopped decreasing) with ``success=False`` and the closest ``q`` found.
+
+IK along a path (:func:`solve_ik_path`)
+---------------------------------------
+Damped Newton on the world-frame pose error ``e = [p* − p; log(R* Rᵀ)]``,
+``Δq = Jᵀ (J Jᵀ + μ² I)⁻¹ e`` (world-aligned ``J``, capped at ``max_step_rad`` per joint), batched
+over the ``S`` samples with :func:`control.arm_kinematics.forward_kinematics`; warm-started (the
+previous corrector run) or by continuation from the neighbouring samples, which keeps every
+sample on the branch of the measured ``q``. No joint clipping: a sample beyond a limit is what
+the corrector's cost must see. Errors in the same units as above.
+
+Pointing IK (:func:`solve_pointing_ik`)
+---------------------------------------
+The 5-D task of a camera frame C fixed to the TCP frame F (``T_fc``): its centre ``c`` at
+``c_des`` and its optical axis ``z_C`` along ``axis_des``, the roll about ``z_C`` free. Rows
+``J_c = J_v − [r]× J_ω`` (the camera point, ``r = c − p_F``) and ``[x_C; y_C]ᵀ J_ω`` (pointing),
+errors ``c_des − c`` and ``[x_C; y_C]ᵀ (z_C × a)``; ``Δq = Jᵀ (J Jᵀ + λ² I)⁻¹ e`` with
+``λ² = 1e-4``, capped at 0.3 rad (2-norm) per step, ``q`` clipped to the joint limits; 150 steps
+at most, converged at 1e-4 m and 1e-3 rad with the axis pointing forward.
 """
 
 from __future__ import annotations
@@ -34,11 +61,25 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
+from control.arm_kinematics import ArmKinematics, Kinematics, forward_kinematics
 from control.errors import ParameterError, ShapeError
+from control.rotations import log_so3_batch
 
-__all__ = ["IkBatchResult", "IkParams", "IkResult", "solve_ik", "solve_ik_batch"]
+__all__ = [
+    "IkBatchResult",
+    "IkParams",
+    "IkPathResult",
+    "IkResult",
+    "solve_ik",
+    "solve_ik_batch",
+    "solve_ik_path",
+    "solve_pointing_ik",
+]
 
 FloatArray = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
+
+_EYE6 = np.eye(6)
 
 
 @dataclass(frozen=True)
@@ -305,3 +346,176 @@ def solve_ik_batch(
         if res.success:
             solved.append(i)
     return IkBatchResult(out_q, out_ok, out_ep, out_er, out_it)
+
+
+# --------------------------------------------------------------------------- IK along a path
+
+
+class IkPathResult(NamedTuple):
+    """Result of :func:`solve_ik_path`: ``q`` (S, 6) rad, ``ok`` (S,) converged, ``err_pos_m`` (S,),
+    ``err_rot_rad`` (S,), and ``kin`` the kinematics at ``q``."""
+
+    q: FloatArray
+    ok: BoolArray
+    err_pos_m: FloatArray
+    err_rot_rad: FloatArray
+    kin: Kinematics
+
+
+def _ik_errors(k: Kinematics, p_t: FloatArray, R_t: FloatArray) -> FloatArray:
+    e = np.empty((k.p.shape[0], 6))
+    e[:, :3] = p_t - k.p
+    e[:, 3:] = log_so3_batch(R_t @ k.R.transpose(0, 2, 1))
+    return e
+
+
+def _ik_newton(
+    kin: ArmKinematics,
+    p_t: FloatArray,
+    R_t: FloatArray,
+    q: FloatArray,
+    iters: int,
+    tol_m: float,
+    tol_rad: float,
+    damping: float,
+    max_step: float,
+) -> IkPathResult:
+    k = forward_kinematics(kin, q)
+    e = _ik_errors(k, p_t, R_t)
+    eye = damping * damping * _EYE6
+    for _ in range(iters):
+        ep = np.sqrt(np.einsum("si,si->s", e[:, :3], e[:, :3]))
+        er = np.sqrt(np.einsum("si,si->s", e[:, 3:], e[:, 3:]))
+        if np.all(ep < tol_m) and np.all(er < tol_rad):
+            break
+        J = k.J
+        y = np.linalg.solve(J @ J.transpose(0, 2, 1) + eye, e[..., None])
+        dq = (J.transpose(0, 2, 1) @ y)[..., 0]
+        big = np.max(np.abs(dq), axis=1)
+        dq *= np.minimum(1.0, max_step / np.maximum(big, 1e-300))[:, None]
+        q = q + dq
+        k = forward_kinematics(kin, q)
+        e = _ik_errors(k, p_t, R_t)
+    ep = np.sqrt(np.einsum("si,si->s", e[:, :3], e[:, :3]))
+    er = np.sqrt(np.einsum("si,si->s", e[:, 3:], e[:, 3:]))
+    return IkPathResult(q=q, ok=(ep < tol_m) & (er < tol_rad), err_pos_m=ep, err_rot_rad=er, kin=k)
+
+
+def solve_ik_path(
+    kin: ArmKinematics,
+    p_target: npt.ArrayLike,
+    R_target: npt.ArrayLike,
+    q_init: npt.ArrayLike | None,
+    q_start: npt.ArrayLike,
+    *,
+    iters: int = 4,
+    iters_continuation: int = 15,
+    tol_m: float = 1e-4,
+    tol_rad: float = 1e-3,
+    damping: float = 1e-4,
+    max_step_rad: float = 0.4,
+    block: int = 8,
+) -> IkPathResult:
+    """IK of ``S`` TCP poses along a trajectory, warm-started, on the robot's branch.
+
+    ``p_target`` (S, 3) m, ``R_target`` (S, 3, 3); ``q_init`` (S, 6) rad a warm start (e.g. the
+    previous corrector run interpolated in ``u``) or None; ``q_start`` (6,) rad the configuration
+    before sample 0 (the measured ``q``). Damped Newton on the world-frame pose error
+    ``e = [p* − p; log(R* Rᵀ)]``, ``Δq = Jᵀ (J Jᵀ + μ² I)⁻¹ e`` (capped at ``max_step_rad`` per
+    joint), ``iters`` batched iterations from ``q_init``. Without ``q_init`` the samples are solved
+    by continuation in blocks of ``block`` neighbours, each block starting from the last solution
+    of the previous one (``q_start`` for the first). Then every sample that has not converged is
+    solved again from its neighbour ``q_{s−1}`` (``q_start`` for ``s = 0``) with
+    ``iters_continuation`` iterations. Continuation keeps the samples on the branch of ``q_start``.
+    No joint-limit clipping: a sample beyond a limit is what the cost must see. Unreachable poses
+    end with ``ok = False`` at the best ``q`` found.
+    """
+    p_t = np.asarray(p_target, dtype=np.float64)
+    R_t = np.asarray(R_target, dtype=np.float64)
+    q0 = np.asarray(q_start, dtype=np.float64)
+    S = p_t.shape[0]
+    if p_t.shape != (S, 3) or R_t.shape != (S, 3, 3) or q0.shape != (6,):
+        raise ShapeError(f"p_target (S, 3), R_target (S, 3, 3), q_start (6,) expected, got {p_t.shape}, {R_t.shape}")
+    opts = (tol_m, tol_rad, damping, max_step_rad)
+    if q_init is not None:
+        qi = np.array(q_init, dtype=np.float64)
+        if qi.shape != (S, 6):
+            raise ShapeError(f"q_init must have shape ({S}, 6), got {qi.shape}")
+        res = _ik_newton(kin, p_t, R_t, qi, iters, *opts)
+        if bool(res.ok.all()):
+            return res
+        q, ok = res.q.copy(), res.ok.copy()
+        ep, er = res.err_pos_m.copy(), res.err_rot_rad.copy()
+    else:
+        # continuation by blocks: each block of neighbouring samples starts from the last solution
+        # of the block before it (q_start for the first)
+        q = np.empty((S, 6))
+        ok = np.zeros(S, dtype=bool)
+        ep = np.empty(S)
+        er = np.empty(S)
+        prev = q0
+        for b0 in range(0, S, block):
+            sl = slice(b0, min(b0 + block, S))
+            m = sl.stop - sl.start
+            one = _ik_newton(kin, p_t[sl], R_t[sl], np.repeat(prev[None], m, axis=0), iters_continuation, *opts)
+            q[sl], ok[sl], ep[sl], er[sl] = one.q, one.ok, one.err_pos_m, one.err_rot_rad
+            prev = one.q[-1]
+    for s in np.flatnonzero(~ok).tolist():
+        start = q0 if s == 0 else q[s - 1]
+        one = _ik_newton(kin, p_t[s : s + 1], R_t[s : s + 1], start[None].copy(), iters_continuation, *opts)
+        better = bool(one.ok[0]) or (one.err_pos_m[0] + one.err_rot_rad[0] < ep[s] + er[s])
+        if better:
+            q[s], ok[s], ep[s], er[s] = one.q[0], one.ok[0], one.err_pos_m[0], one.err_rot_rad[0]
+    return IkPathResult(q=q, ok=ok, err_pos_m=ep, err_rot_rad=er, kin=forward_kinematics(kin, q))
+
+
+# --------------------------------------------------------------------------- pointing IK
+
+
+def solve_pointing_ik(
+    model: pin.Model,
+    data: pin.Data,
+    frame_id: int,
+    T_fc: npt.ArrayLike,
+    c_des: npt.ArrayLike,
+    axis_des: npt.ArrayLike,
+    q0: npt.ArrayLike,
+    *,
+    q_min: npt.ArrayLike,
+    q_max: npt.ArrayLike,
+) -> FloatArray | None:
+    """``q`` (6,) rad putting camera C (mounted at ``T_fc`` (4, 4) on frame ``frame_id``) at ``c_des`` (3,) m
+    with its optical axis ``z_C`` along the unit ``axis_des`` (3,), roll free (module docstring).
+
+    ``q0`` (6,) rad the start, ``q_min``, ``q_max`` (6,) rad the limits (``q`` stays inside);
+    ``data`` is scratch. Returns None if it does not converge (1e-4 m, 1e-3 rad) in 150 steps.
+    """
+    T_fc = np.asarray(T_fc, dtype=np.float64)
+    c_des = np.asarray(c_des, dtype=np.float64)
+    axis_des = np.asarray(axis_des, dtype=np.float64)
+    q = np.array(q0, dtype=np.float64)
+    lam2 = 1e-4
+    for _ in range(150):
+        pin.computeJointJacobians(model, data, q)
+        pin.updateFramePlacement(model, data, frame_id)
+        oMf = data.oMf[frame_id]
+        T = np.asarray(oMf.homogeneous) @ T_fc
+        J = pin.getFrameJacobian(model, data, frame_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+        c, x, y, z = T[:3, 3], T[:3, 0], T[:3, 1], T[:3, 2]
+        r = c - np.asarray(oMf.translation)
+        Jw = J[3:]
+        Jc = J[:3] + np.cross(Jw.T, r).T  # v_c = v + ω × r
+        e_p = c_des - c
+        e_r = np.cross(z, axis_des)
+        if np.linalg.norm(e_p) < 1e-4 and np.linalg.norm(e_r) < 1e-3 and float(z @ axis_des) > 0.0:
+            return q
+        A = np.vstack([Jc, x @ Jw, y @ Jw])
+        e = np.concatenate([e_p, [x @ e_r, y @ e_r]])
+        if float(z @ axis_des) < 0.0:  # pointing backwards: turn about x_C first
+            e[3] = 1.0
+        dq = A.T @ np.linalg.solve(A @ A.T + lam2 * np.eye(5), e)
+        n = float(np.linalg.norm(dq))
+        if n > 0.3:
+            dq *= 0.3 / n
+        q = np.clip(q + dq, q_min, q_max)
+    return None

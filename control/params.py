@@ -15,7 +15,10 @@ are the Literal's (so the type checker and the accepted values cannot drift apar
 
 - :func:`tunable_fields` resolves a class's declarations into :class:`Tunable` records;
 - :func:`apply` returns a copy of a parameter object with the values a tuning (name → value)
-  holds for its tunable fields (``dataclasses.replace``; other names are ignored).
+  holds for its tunable fields (``dataclasses.replace``; other names are ignored);
+- :func:`check_positive` and :func:`check_count` are the field checks that several
+  ``__post_init__`` share (they raise :class:`~control.errors.ParameterError` naming the field
+  and the allowed range).
 
 Pure Python: nothing here knows of the server, the wire or the page's toolkit.
 """
@@ -28,7 +31,22 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, Literal, TypeVar, get_args, get_origin, get_type_hints
 
-__all__ = ["DEG", "PageWidget", "Tunable", "TunableKind", "TunableSpec", "apply", "tunable", "tunable_fields"]
+import numpy as np
+
+from control.errors import ParameterError
+
+__all__ = [
+    "DEG",
+    "PageWidget",
+    "Tunable",
+    "TunableKind",
+    "TunableSpec",
+    "apply",
+    "check_count",
+    "check_positive",
+    "tunable",
+    "tunable_fields",
+]
 
 T = TypeVar("T")
 
@@ -222,3 +240,21 @@ def apply(obj: T, tuning: Mapping[str, Any]) -> T:
         return obj
     out: T = dataclasses.replace(obj, **changes)  # type: ignore[type-var]
     return out
+
+
+def check_positive(name: str, value: object) -> float:
+    """``value`` as a float if it is finite and > 0, else :class:`ParameterError` naming ``name``."""
+    try:
+        x = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        raise ParameterError(f"{name} must be a finite float > 0, got {value!r}") from None
+    if not (math.isfinite(x) and x > 0.0):
+        raise ParameterError(f"{name} must be a finite float > 0, got {value!r}")
+    return x
+
+
+def check_count(name: str, value: object, low: int) -> int:
+    """``value`` as an int if it is an int (not a bool) ``>= low``, else :class:`ParameterError`."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or int(value) < low:
+        raise ParameterError(f"{name} must be an int >= {low}, got {value!r}")
+    return int(value)

@@ -1,11 +1,17 @@
-"""Planning-based shared control with integral haptic cues (seed 000, §III-A to D, §IV).
+"""The planned trajectory of seed 000's shared control and how the operator and the corrector edit it (eq. 1-7).
 
-Seed 000 is ``shared/seeds/000_80c938c3b46de820.txt``. The operator and an autonomous corrector
-both move the control points of the gripper's planned trajectory (position: clamped cubic
-B-spline, :mod:`control.bspline`; orientation: Kim-Kim-Shin quaternion spline on the same knots,
-:mod:`control.quatspline`); the robot follows the trajectory at the parameter ``u`` the operator
-advances; the corrector keeps the *future* trajectory away from joint limits and singularities
-and the operator feels its corrections as integral cues (PSPM, :mod:`control.pspm`).
+This module owns the trajectory of planning-based shared control with integral haptic cues
+(seed 000, ``shared/seeds/000_80c938c3b46de820.txt``, §III-A to C): its parameters
+(:class:`IntegralParams`, which also carry the corrector's and the cue's settings), the immutable
+:class:`Trajectory` (position control points of a clamped cubic B-spline, :mod:`control.bspline`,
+and quaternion control points of the Kim-Kim-Shin spline on the same knots,
+:mod:`control.quatspline`; eq. 1-2), the initial plan to the pre-grasp pose, the operator's
+edits ``λ`` (eq. 6-7, derived below), the merge rule that integrates the human's and the
+corrector's control-point velocities (eq. 3-5), the robot's progress ``u`` along it and the
+tick's reference ``γ(u)``, ``η(u)``. The corrector that keeps the *future* trajectory away from
+joint limits and singularities and the integral cue the operator feels are
+:mod:`control.corrector` (eq. 8-12, 16), their cost :mod:`control.plan_cost` (§IV), the cue's
+rendering :mod:`control.pspm` (eq. 15-17).
 
 Notation (as in :mod:`control`, all vectors in the world frame W)
 ------------------------------------------------------------------
@@ -17,8 +23,9 @@ Notation (as in :mod:`control`, all vectors in the world frame W)
 - ``O`` (3,) m: the object's centre (``p_object``). ``s_i = (O − x_i)/d_i``, ``d_i = ‖O − x_i‖``.
 - Human command ``λ`` (3,) and ``λ_u`` (seed 000 §III-B, eq. 14); control-point velocities
   ``ẋ_i`` (3,) m/s and angular velocities ``ω_i`` (3,) rad/s (world).
-- Samples of the future trajectory ``u_s = linspace(u, 1, S)``; ``q_s`` (S, 6) rad their IK;
-  ``J_s`` (S, 6, 6) the world-aligned TCP Jacobians (``[ṗ; ω] = J q̇``).
+- Samples of the future trajectory ``u_s = linspace(u, 1, S)`` (:func:`sample_trajectory`);
+  ``q_s`` (S, 6) rad their IK; ``J_s`` (S, 6, 6) the world-aligned TCP Jacobians
+  (``[ṗ; ω] = J q̇``) (:mod:`control.corrector`).
 
 Trajectory and merge rule (eq. 1-5)
 -----------------------------------
@@ -63,90 +70,10 @@ angular rows are angular velocities (``ṗ_i = M_QP(p_i) ω_i``; same informatio
 (:func:`advance_u`; the text gives no law). Eq. 10's assumption ``u̇ = 0`` during a correction is
 not enforced (the corrector is a continuous gradient flow).
 
-Cost (seed 000 §IV, eq. 18), :func:`cost_and_gradient`
-------------------------------------------------------
-``H = H_JL + H_S``. Joint limits, quadratic penalty inside ``q_th`` of a limit:
-``H_JL = k_JL Σ_i h_i``, ``h_i = (q_i − (q_max,i − q_th))²`` above ``q_max,i − q_th``,
-``(q_min,i + q_th − q_i)²`` below ``q_min,i + q_th``, 0 otherwise; defined beyond the limits too
-(the IK of a sample does not clip), ``∂h_i/∂q_i = 2 (q_i − q_max,i + q_th)`` resp.
-``−2 (q_min,i + q_th − q_i)``. Singularity: the printed ``k_S/det(J)`` for ``det(J) ≤ ε`` is
-negative for ``det J < 0`` (the Viper's ``det J`` is about −0.07 m³ at rest) and jumps from
-``k_S/ε`` to 0 at ε. Here, with ``a = |det J|``::
-
-    H_S = k_S (1/a − 1/ε)                          for a_c ≤ a < ε,
-    H_S = H_S(a_c) − k_S/a_c² (a − a_c)             for a < a_c   (tangent: finite, H_S(0) = h_S,max),
-    H_S = 0                                         for a ≥ ε,
-
-continuous at ε and C¹ at ``a_c = 2 k_S/(h_S,max + k_S/ε)``. ``∂H_S/∂q = H_S'(a) sign(det J)
-∂det J/∂q`` (sign(0) := +1). ``∂det J/∂q`` is exact (:func:`det_and_gradient`): ``det J`` equals
-the determinant of the world (spatial) Jacobian ``J_w`` whose columns are the joint screws
-``ξ_i = [p_i × ω_i; ω_i]``; for a serial chain ``∂ξ_i/∂q_k = [ξ_k, ξ_i]`` (Lie bracket,
-``[ω_k × v_i + v_k × ω_i; ω_k × ω_i]``) for ``k < i``, 0 otherwise, and Jacobi's formula
-``d det = tr(adj(J_w) dJ_w)`` gives ``∂det/∂q_k = Σ_{i>k} adj(J_w)_i [ξ_k, ξ_i]
-= ξ_kᵀ Σ_{i>k} s_i``, ``s_i = [ω_i × a_i; v_i × a_i + ω_i × b_i]`` with ``[a_i; b_i]`` row ``i`` of
-``adj(J_w) = det(J_w) J_w⁻¹`` (batched LU; an SVD adjugate at an exactly singular ``J_w``).
-Tested against finite differences and :func:`control.constraints.det_jacobian_and_gradient`.
-
-Autonomous corrector (eq. 8-12), :func:`corrector_step`
---------------------------------------------------------
-Eq. 8 (garbled) is the geometric Jacobian with the quaternion rate:
-``[γ̇; η̇] = [J_P; M_QP(η) J_O] q̇``; in world-aligned form ``[γ̇; ω] = J q̇``.
-
-1. Samples ``γ_s = γ(u_s)``, ``η_s = η(u_s)`` of the future trajectory (S uniform in
-   ``[u, 1]``); ``q_s`` by damped Newton IK (:func:`solve_ik`) warm-started from the previous run
-   (interpolated in ``u``) or, at a new plan and for samples that do not converge, by continuation
-   from the neighbouring samples (``q_{−1}`` = the measured ``q``), which keeps every sample on
-   the robot's IK branch. No joint clipping: a sample beyond a limit has a large ``H``.
-2. ``g_s = ∂H/∂q(q_s)`` (S, 6).
-3. Eq. 9 and the unnumbered mapping after it, ``ẋ_A = −∫ (∂γ/∂x)† (∂H/∂q (∂γ/∂q)†)ᵀ du``, and
-   eq. 11-12 for η (garbled: ``ω_A = log(ṗ_A)`` takes the log of a velocity). Derived: since
-   ``q_s`` is fixed by the whole pose, ``H(q(γ, φ))`` has the pose gradient
-   ``w_s = J_s^{−T} g_s = (J_s J_sᵀ + μ² I)⁻¹ J_s g_s`` (damped; ``w_s[:3]`` in 1/m, ``w_s[3:]`` in
-   1/rad, world); the text's separate ``J_P†`` and ``(M_QP J_O)†`` ignore that position and
-   orientation share one ``q`` and are replaced by the full (damped) inverse. The steepest-descent
-   sample rates are ``v_s = −k_A,p w_s[:3]`` (m/s) and ``φ̇_s = −k_A,r w_s[3:]`` (rad/s).
-4. ``(∂γ/∂x)†`` and ``(∂η/∂p)†`` become the pseudo-inverses of the stacked design matrices over
-   the samples, restricted to the free control points (the sum over samples is the ``∫ du``):
-   ``Ẋ_A = argmin Σ_s ‖B(u_s) Ẋ − v_s‖²`` (:func:`control.bspline.design_matrix`) and
-   ``ω_A = argmin Σ_s ‖D(u_s) ω − φ̇_s‖²`` (:func:`control.quatspline.rotation_design_matrix`,
-   the world-frame ``∂η/∂δθ_i``: ``M_QP`` cancels, ``M_QP(η)ᵀ M_QP(η) = ¼ I``), both by
-   Tikhonov-damped normal equations (relative damping ``design_damping``). The text applies the
-   per-sample pseudo-inverse inside the integral; the stacked least squares is its Galerkin form
-   (``BᵀB Ẋ = Bᵀ V ≈ ∫ Bᵀ(u) v(u) du``) and also fits the samples that share control points
-   jointly. Each is a descent direction:
-   ``d/dt Σ_s H_s = Σ_s w_sᵀ [γ̇_s; φ̇_s] = −k wᵀ B (BᵀB + μ²)⁻¹ Bᵀ w ≤ 0`` (tested against the finite
-   difference of ``Σ_s H`` through re-solved IK). A single common factor caps the control-point
-   speeds (keeps the descent). Samples on the current span only see frozen control points
-   (their rows of ``B``, ``D`` are zero on the free columns): their cost is shown, not corrected.
-5. ``Π = [..., ẋ_A,i, ω_A,i, ...]`` (6 n_f,) over the free points (the text's ``Π_i ∈ R⁷`` holds
-   ``ṗ_A,i``; here ``ω_A,i``).
-
-Integral cue (eq. 16)
----------------------
-``Q`` (6 n_f, 3) stacks ``k_H,i Q_i`` over the free points and ``Q†Π`` is "the λ that would
-produce Π" (damped least squares, :func:`control.pspm.integral_cue`). As printed,
-``f = −K_τ Q†Π`` with a positive ``K_τ`` pushes the hand *along* the push that the corrector
-undoes; seed 000 §IV-B states the behaviour: at the joint limit "the operator is forced to move
-backwards along λ". So ``f = +k_τ Q†Π`` (``K_τ = −k_τ I`` passed to ``integral_cue``): when the
-operator pushes λ₁ > 0 into a constraint and the corrector pulls the trajectory back
-(``Q†Π ∝ −e₁``), the cue pushes the handle back (``f ∝ −e₁``). ``‖f‖`` is capped at ``max_cue_N``;
-it is zero whenever ``H = 0`` along the whole future trajectory (``Π = 0``). The text says the
-cue's intensity is "proportional to H"; with Π the gradient flow it is proportional to the
-gradient of H along the future trajectory (zero with H, growing as the trajectory goes deeper).
-The cue is rendered through PSPM on the master's λ axes (``ψ = K_M⁻¹ f``,
-:func:`control.pspm.pspm_update`, by the mode).
-
-Appendix B (garbled): ``∂γ/∂x_i = B_i(u) I_3`` is :func:`control.bspline.design_matrix`;
-``∂η/∂p_i`` is used in its intrinsic world-frame form ``J_i(u)`` (3 × 3,
-:func:`control.quatspline.orientation_jacobians`; derivation there).
-
-Speed: the S samples are batched in numpy (forward kinematics of the 6R chain from the Pinocchio
-model's joint placements, :class:`ArmKinematics`; 6 × 6 solves, determinants and the adjugate as
-stacked LAPACK calls; ``∂det J/∂q`` only where ``|det J| < ε``; no design matrix when
-``∂H/∂q = 0`` at every sample). ``bench/bench_corrector.py`` times :func:`corrector_step`. The 1 ms
-tick uses float kernels of the same maths: :func:`reference` (``γ(u)``, ``η(u)`` and their
-``u``-derivatives from the four local control points), :func:`tick_step` (eq. 6-7 then 3-5 on the
-free rows) and :func:`tick_cost` (``H`` at one ``q``), each tested equal to its numpy reference.
+Tick kernels: the 1 ms tick uses float kernels of the same maths, each tested equal to its numpy
+reference: :func:`reference` (``γ(u)``, ``η(u)`` and their ``u``-derivatives from the four local
+control points) and :func:`tick_step` (eq. 6-7 then 3-5 on the free rows);
+:func:`control.plan_cost.tick_cost` is the cost's.
 """
 
 from __future__ import annotations
@@ -157,156 +84,48 @@ from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
-import pinocchio as pin
 
-from control.bspline import BSplineParams, de_boor_cox_derivatives, design_matrix, position
+from control.bspline import BSplineParams, de_boor_cox_derivatives, position
 from control.errors import ParameterError, ShapeError
-from control.params import tunable
-from control.pspm import integral_cue
-from control.quatspline import QuatControlPoints, orientation, prepare_control_quaternions, rotation_design_matrix
-from control.rotations import matrix_to_quat, quat_multiply_batch
+from control.params import check_count, check_positive, tunable
+from control.quatspline import QuatControlPoints, orientation
+from control.rotations import (
+    cross_batch,
+    matrix_to_quat,
+    quat_from_rotvec_batch,
+    quat_multiply_batch,
+    quat_normalize_batch,
+    quat_to_matrix_batch,
+)
 
 __all__ = [
-    "ArmKinematics",
-    "CorrectorResult",
-    "CostEval",
-    "IkSamples",
-    "IntegralCostParams",
     "IntegralParams",
-    "Kinematics",
+    "MAX_NEIGHBOUR_ROTATION_RAD",
     "Reference",
     "ReferenceTable",
     "Trajectory",
     "advance_u",
-    "corrector_step",
-    "cost_and_gradient",
-    "cost_from_det",
-    "det_and_gradient",
     "first_free",
-    "forward_kinematics",
     "greville_abscissae",
     "human_velocities",
     "initial_plan",
-    "joint_limit_cost",
     "merge_step",
     "motion_directions",
-    "pose_gradient",
     "pregrasp_pose",
+    "readonly",
     "reference",
     "sample_trajectory",
-    "singularity_cost",
-    "solve_ik",
     "stacked_Q",
-    "tick_cost",
     "tick_step",
 ]
 
 FloatArray = npt.NDArray[np.float64]
-BoolArray = npt.NDArray[np.bool_]
 
-_VIPER_Q_MIN_DEG = (-170.0, -190.0, -29.0, -190.0, -120.0, -360.0)
-_VIPER_Q_MAX_DEG = (170.0, 45.0, 256.0, 190.0, 120.0, 360.0)
-_EYE3 = np.eye(3)
-_EYE6 = np.eye(6)
 _EX = np.array([1.0, 0.0, 0.0])
 _EY = np.array([0.0, 1.0, 0.0])
 
 
-def _deg6(values: tuple[float, ...]) -> tuple[float, float, float, float, float, float]:
-    a, b, c, d, e, f = (math.radians(v) for v in values)
-    return (a, b, c, d, e, f)
-
-
-def _positive(name: str, value: object) -> float:
-    try:
-        x = float(value)  # type: ignore[arg-type]
-    except (TypeError, ValueError):
-        raise ParameterError(f"{name} must be a finite float > 0, got {value!r}") from None
-    if not (math.isfinite(x) and x > 0.0):
-        raise ParameterError(f"{name} must be a finite float > 0, got {value!r}")
-    return x
-
-
-def _count(name: str, value: object, low: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or int(value) < low:
-        raise ParameterError(f"{name} must be an int >= {low}, got {value!r}")
-    return int(value)
-
-
 # --------------------------------------------------------------------------- parameters
-
-
-@dataclass(frozen=True)
-class IntegralCostParams:
-    """Constraint cost ``H = H_JL + H_S`` of seed 000 §IV (eq. 18; module docstring).
-
-    - ``k_JL_per_rad2`` (> 0, 1/rad²) and ``q_th_rad`` (> 0, rad, less than half of every joint
-      range): quadratic joint-limit penalty. Defaults: ``H_JL`` = 0.30 at 10° inside the 20° band,
-      1.22 at the limit.
-    - ``q_min_rad``, ``q_max_rad`` (6,) rad: joint limits (default: Viper s850 software limits).
-    - ``k_S_m3`` (> 0, m³), ``eps_m3`` (> 0, m³): ``H_S = k_S (1/|det J| − 1/ε)`` below ε;
-      ``h_S_max`` (> k_S/ε): its value at ``det J = 0`` (tangent continuation below ``a_c``).
-      Defaults: ε = 0.02 m³ (|q5| < 16° around the Viper's rest pose, where ``det J ≈ −0.071 sin q5``
-      m³), ``H_S`` = 0.1 at ε/2, 0.9 at ε/10, 5 at the singularity.
-    - ``a_c_m3`` (derived): ``2 k_S/(h_S,max + k_S/ε)``, where the tangent continuation starts.
-
-    ``k_JL_per_rad2``, ``q_th_rad``, ``k_S_m3`` and ``eps_m3`` are live-tunable (mode
-    ``integral``, names ``integral_*``; :func:`control.params.tunable`).
-    """
-
-    k_JL_per_rad2: float = tunable(
-        10.0, name="integral_k_JL_per_rad2", lo=0.1, hi=100.0, unit="1/rad²", doc="joint-limit penalty gain k_JL (§IV)"
-    )
-    q_th_rad: float = tunable(
-        math.radians(20.0),
-        name="integral_q_th_rad",
-        lo=0.05,
-        hi=0.8,
-        unit="rad",
-        doc="joint-limit threshold q_th of H_JL (§IV)",
-    )
-    q_min_rad: tuple[float, float, float, float, float, float] = _deg6(_VIPER_Q_MIN_DEG)
-    q_max_rad: tuple[float, float, float, float, float, float] = _deg6(_VIPER_Q_MAX_DEG)
-    k_S_m3: float = tunable(
-        0.002, name="integral_k_S_m3", lo=1e-4, hi=0.02, unit="m³", doc="singularity penalty gain k_S of H_S (§IV)"
-    )
-    eps_m3: float = tunable(
-        0.02, name="integral_eps_m3", lo=1e-3, hi=0.1, unit="m³", doc="threshold ε of H_S on |det J| (§IV)"
-    )
-    h_S_max: float = 5.0
-
-    a_c_m3: float = field(init=False, repr=False, compare=False)
-    _lo: FloatArray = field(init=False, repr=False, compare=False)  # q_min + q_th
-    _hi: FloatArray = field(init=False, repr=False, compare=False)  # q_max − q_th
-
-    def __post_init__(self) -> None:
-        for name in ("k_JL_per_rad2", "q_th_rad", "k_S_m3", "eps_m3", "h_S_max"):
-            object.__setattr__(self, name, _positive(name, getattr(self, name)))
-        lims = []
-        for name in ("q_min_rad", "q_max_rad"):
-            value = getattr(self, name)
-            try:
-                arr = np.asarray(value, dtype=np.float64)
-            except (TypeError, ValueError):
-                raise ParameterError(f"{name} must be 6 finite floats (rad), got {value!r}") from None
-            if arr.shape != (6,) or not np.isfinite(arr).all():
-                raise ParameterError(f"{name} must be 6 finite floats (rad), got {value!r}")
-            object.__setattr__(self, name, tuple(float(x) for x in arr))
-            lims.append(arr)
-        lo, hi = lims
-        if not np.all(hi - lo > 2.0 * self.q_th_rad):
-            raise ParameterError(
-                f"every joint range q_max_rad - q_min_rad must exceed 2 * q_th_rad = {2 * self.q_th_rad:.6g} rad"
-            )
-        if not self.h_S_max > self.k_S_m3 / self.eps_m3:
-            raise ParameterError(
-                f"h_S_max must exceed k_S_m3 / eps_m3 = {self.k_S_m3 / self.eps_m3:.6g}, got {self.h_S_max!r}"
-            )
-        object.__setattr__(self, "a_c_m3", 2.0 * self.k_S_m3 / (self.h_S_max + self.k_S_m3 / self.eps_m3))
-        for name, arr in (("_lo", lo + self.q_th_rad), ("_hi", hi - self.q_th_rad)):
-            arr = arr.copy()
-            arr.setflags(write=False)
-            object.__setattr__(self, name, arr)
 
 
 @dataclass(frozen=True)
@@ -386,10 +205,10 @@ class IntegralParams:
     gains: FloatArray = field(init=False, repr=False, compare=False)  # (n,) k_H
 
     def __post_init__(self) -> None:
-        n = _count("n_control_points", self.n_control_points, 5)
-        _count("n_samples", self.n_samples, 2)
-        _count("ik_iters", self.ik_iters, 1)
-        _count("ik_iters_continuation", self.ik_iters_continuation, 1)
+        n = check_count("n_control_points", self.n_control_points, 5)
+        check_count("n_samples", self.n_samples, 2)
+        check_count("ik_iters", self.ik_iters, 1)
+        check_count("ik_iters_continuation", self.ik_iters_continuation, 1)
         for name in (
             "pregrasp_distance_m",
             "k_u_per_s",
@@ -408,7 +227,7 @@ class IntegralParams:
             "ik_damping",
             "ik_max_step_rad",
         ):
-            object.__setattr__(self, name, _positive(name, getattr(self, name)))
+            object.__setattr__(self, name, check_positive(name, getattr(self, name)))
         if self.k_H is None:
             gains = np.arange(n, dtype=np.float64) / (n - 1)
         else:
@@ -427,78 +246,7 @@ class IntegralParams:
         object.__setattr__(self, "spline", BSplineParams(n))
 
 
-# --------------------------------------------------------------------------- small batched helpers
-
-
-def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
-    """Batched cross product of (..., 3) arrays (faster than ``np.cross`` on small arrays)."""
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    out[..., 0] = a1 * b2 - a2 * b1
-    out[..., 1] = a2 * b0 - a0 * b2
-    out[..., 2] = a0 * b1 - a1 * b0
-    return out
-
-
-_qmul = quat_multiply_batch
-
-
-def _quat_to_matrix(q: FloatArray) -> FloatArray:
-    """Batched rotation matrices (..., 3, 3) of (..., 4) wxyz quaternions (normalised inside)."""
-    n2 = np.einsum("...i,...i->...", q, q)
-    s = 2.0 / n2
-    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    out = np.empty((*q.shape[:-1], 3, 3))
-    out[..., 0, 0] = 1.0 - s * (y * y + z * z)
-    out[..., 0, 1] = s * (x * y - w * z)
-    out[..., 0, 2] = s * (x * z + w * y)
-    out[..., 1, 0] = s * (x * y + w * z)
-    out[..., 1, 1] = 1.0 - s * (x * x + z * z)
-    out[..., 1, 2] = s * (y * z - w * x)
-    out[..., 2, 0] = s * (x * z - w * y)
-    out[..., 2, 1] = s * (y * z + w * x)
-    out[..., 2, 2] = 1.0 - s * (x * x + y * y)
-    return out
-
-
-def _exp_half(theta: FloatArray) -> FloatArray:
-    """Unit quaternions (..., 4) of the rotations by the rotation vectors ``theta`` (..., 3) rad.
-
-    ``exp(θ/2) = (cos(‖θ‖/2), sin(‖θ‖/2) θ/‖θ‖)`` (Appendix A's ``exp`` of half the rotation vector).
-    """
-    a = np.sqrt(np.einsum("...i,...i->...", theta, theta))
-    half = 0.5 * a
-    # sin(a/2)/a, with its Taylor series 1/2 − a²/48 near 0
-    small = a < 1e-6
-    k = np.where(small, 0.5 - a * a / 48.0, np.sin(half) / np.where(small, 1.0, a))
-    out = np.empty((*theta.shape[:-1], 4))
-    out[..., 0] = np.cos(half)
-    out[..., 1:] = k[..., None] * theta
-    return out
-
-
-def _log_small(R: FloatArray) -> FloatArray:
-    """Batched ``log_so3`` (..., 3) of rotations (..., 3, 3) at angles below π.
-
-    ``w = vee(R − Rᵀ)/2 = sin θ u`` and ``cos θ = (tr R − 1)/2``, so ``θu = atan2(‖w‖, cos θ) w/‖w‖``;
-    exact for every θ < π (the direction is lost only at π itself). Used for IK errors and
-    finite differences, which are small rotations.
-    """
-    w = 0.5 * np.stack((R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]), axis=-1)
-    c = 0.5 * (R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2] - 1.0)
-    s = np.sqrt(np.einsum("...i,...i->...", w, w))
-    theta = np.arctan2(s, c)
-    small = s < 1e-12
-    k = np.where(small, 1.0, theta / np.where(small, 1.0, s))
-    out: FloatArray = k[..., None] * w
-    return out
-
-
-def _unit_w_positive(q: FloatArray) -> FloatArray:
-    out: FloatArray = q / np.sqrt(np.einsum("...i,...i->...", q, q))[..., None]
-    out = np.where(out[..., :1] < 0.0, -out, out)
-    return out
+# --------------------------------------------------------------------------- trajectory and plan
 
 
 def _rotation_between(a: FloatArray, b: FloatArray, fallback_axis: FloatArray) -> FloatArray:
@@ -523,420 +271,6 @@ def _rotation_between(a: FloatArray, b: FloatArray, fallback_axis: FloatArray) -
     return np.eye(3) + K + K @ K * ((1.0 - c) / (s * s))
 
 
-# --------------------------------------------------------------------------- kinematics
-
-
-@dataclass(frozen=True, eq=False)
-class ArmKinematics:
-    """The constants of a 6R chain for batched forward kinematics (from a Pinocchio model).
-
-    ``placements_R`` (6, 3, 3), ``placements_p`` (6, 3) m: joint ``i``'s placement in its parent
-    joint's frame (Pinocchio's ``jointPlacements``; joint 0's parent is W); ``axes`` (6, 3): the
-    revolute axis in joint ``i``'s frame; ``tcp_R`` (3, 3), ``tcp_p`` (3,) m: the TCP frame in the
-    last joint's frame. Build with :meth:`from_model`; immutable (Pinocchio's "model" role).
-    """
-
-    placements_R: FloatArray
-    placements_p: FloatArray
-    axes: FloatArray
-    tcp_R: FloatArray
-    tcp_p: FloatArray
-    # precomputed per joint: A_i = R_i [a_i]×, C_i = R_i [a_i]×², R_i a_i (Rodrigues in the parent frame)
-    _A: FloatArray = field(init=False, repr=False)
-    _C: FloatArray = field(init=False, repr=False)
-    _Ra: FloatArray = field(init=False, repr=False)
-
-    def __post_init__(self) -> None:
-        shapes = {"placements_R": (6, 3, 3), "placements_p": (6, 3), "axes": (6, 3), "tcp_R": (3, 3), "tcp_p": (3,)}
-        for name, shape in shapes.items():
-            arr = np.array(getattr(self, name), dtype=np.float64)
-            if arr.shape != shape or not np.isfinite(arr).all():
-                raise ShapeError(f"{name} must be a finite array of shape {shape}, got {arr.shape}")
-            arr.setflags(write=False)
-            object.__setattr__(self, name, arr)
-        norms = np.linalg.norm(self.axes, axis=1)
-        if not np.allclose(norms, 1.0, atol=1e-9):
-            raise ParameterError(f"axes must be unit vectors, got norms {norms.tolist()}")
-        K = np.zeros((6, 3, 3))
-        a = self.axes
-        K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -a[:, 2], a[:, 1], -a[:, 0]
-        K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = a[:, 2], -a[:, 1], a[:, 0]
-        for name, arr in (
-            ("_A", self.placements_R @ K),
-            ("_C", self.placements_R @ K @ K),
-            ("_Ra", np.einsum("ijk,ik->ij", self.placements_R, a)),
-        ):
-            arr.setflags(write=False)
-            object.__setattr__(self, name, arr)
-
-    @classmethod
-    def from_model(cls, model: pin.Model, frame_id: int) -> ArmKinematics:
-        """Read the chain of ``model`` (nq = nv = 6, six 1-DoF revolute joints in series) up to ``frame_id``.
-
-        Raises :class:`ParameterError` for any other structure (prismatic, branched, a frame not
-        on the last joint).
-        """
-        if model.nq != 6 or model.nv != 6 or model.njoints != 7:
-            raise ParameterError(f"model must have six 1-DoF joints (nq = nv = 6), got nq={model.nq}, nv={model.nv}")
-        Rs, ps, axes = [], [], []
-        for j in range(1, 7):
-            if model.parents[j] != j - 1 or model.joints[j].idx_q != j - 1:
-                raise ParameterError(f"joint {model.names[j]!r} is not in series (parent {model.parents[j]})")
-            jm = model.joints[j]
-            jd = jm.createData()
-            jm.calc(jd, np.zeros(6))
-            S = np.asarray(jd.S, dtype=np.float64).reshape(6)
-            if np.linalg.norm(S[:3]) > 1e-12 or abs(np.linalg.norm(S[3:]) - 1.0) > 1e-9:
-                raise ParameterError(f"joint {model.names[j]!r} is not revolute (motion subspace {S.tolist()})")
-            M = model.jointPlacements[j]
-            Rs.append(np.array(M.rotation))
-            ps.append(np.array(M.translation))
-            axes.append(S[3:])
-        fr = model.frames[frame_id]
-        if fr.parentJoint != 6:
-            raise ParameterError(f"frame {fr.name!r} must be attached to the last joint, got joint {fr.parentJoint}")
-        return cls(
-            placements_R=np.array(Rs),
-            placements_p=np.array(ps),
-            axes=np.array(axes),
-            tcp_R=np.array(fr.placement.rotation),
-            tcp_p=np.array(fr.placement.translation),
-        )
-
-
-class Kinematics(NamedTuple):
-    """Batched forward kinematics (:func:`forward_kinematics`) at ``S`` configurations.
-
-    ``q`` (S, 6) rad; ``p`` (S, 3) m and ``R`` (S, 3, 3) the TCP pose (world-from-TCP); ``J``
-    (S, 6, 6) the world-aligned TCP Jacobian (Pinocchio's ``LOCAL_WORLD_ALIGNED``,
-    ``[ṗ; ω] = J q̇``); ``J_w`` (S, 6, 6) the world (spatial) Jacobian, columns the joint screws
-    ``ξ_i = [p_i × ω_i; ω_i]`` (Pinocchio's ``WORLD``; ``det J_w = det J``).
-    """
-
-    q: FloatArray
-    p: FloatArray
-    R: FloatArray
-    J: FloatArray
-    J_w: FloatArray
-
-
-def forward_kinematics(kin: ArmKinematics, q: npt.ArrayLike) -> Kinematics:
-    """TCP poses and Jacobians at ``q`` (S, 6) rad, batched (agrees with Pinocchio, tested).
-
-    Per joint ``i``: ``T ← T · M_i · Rot(a_i, q_i)`` with Rodrigues
-    ``M_R Rot = M_R + sin q A_i + (1 − cos q) C_i`` (precomputed ``A_i = M_R [a]×``,
-    ``C_i = M_R [a]×²``); joint origin ``p_i`` and world axis ``ω_i = R_parent M_R a_i``.
-    """
-    qa = np.asarray(q, dtype=np.float64)
-    if qa.ndim != 2 or qa.shape[1] != 6:
-        raise ShapeError(f"q must have shape (S, 6), got {qa.shape}")
-    S = qa.shape[0]
-    vers = 1.0 - np.cos(qa)
-    sn = np.sin(qa)
-    R = np.broadcast_to(_EYE3, (S, 3, 3))
-    p = np.zeros((S, 3))
-    origins = np.empty((S, 6, 3))
-    axes = np.empty((S, 6, 3))
-    for i in range(6):
-        p = p + np.einsum("sij,j->si", R, kin.placements_p[i])
-        origins[:, i] = p
-        axes[:, i] = np.einsum("sij,j->si", R, kin._Ra[i])
-        local = kin.placements_R[i] + sn[:, i, None, None] * kin._A[i] + vers[:, i, None, None] * kin._C[i]
-        R = R @ local
-    p_tcp = p + np.einsum("sij,j->si", R, kin.tcp_p)
-    R_tcp = R @ kin.tcp_R
-    J = np.empty((S, 6, 6))
-    J_w = np.empty((S, 6, 6))
-    lin = _cross(axes, p_tcp[:, None, :] - origins)  # ω_i × (p_tcp − p_i)
-    J[:, :3, :] = lin.transpose(0, 2, 1)
-    J[:, 3:, :] = axes.transpose(0, 2, 1)
-    J_w[:, :3, :] = _cross(origins, axes).transpose(0, 2, 1)  # p_i × ω_i
-    J_w[:, 3:, :] = J[:, 3:, :]
-    return Kinematics(q=qa, p=p_tcp, R=R_tcp, J=J, J_w=J_w)
-
-
-class IkSamples(NamedTuple):
-    """Result of :func:`solve_ik`: ``q`` (S, 6) rad, ``ok`` (S,) converged, ``err_pos_m`` (S,),
-    ``err_rot_rad`` (S,), and ``kin`` the kinematics at ``q``."""
-
-    q: FloatArray
-    ok: BoolArray
-    err_pos_m: FloatArray
-    err_rot_rad: FloatArray
-    kin: Kinematics
-
-
-def _ik_errors(k: Kinematics, p_t: FloatArray, R_t: FloatArray) -> FloatArray:
-    e = np.empty((k.p.shape[0], 6))
-    e[:, :3] = p_t - k.p
-    e[:, 3:] = _log_small(R_t @ k.R.transpose(0, 2, 1))
-    return e
-
-
-def _ik_newton(
-    kin: ArmKinematics,
-    p_t: FloatArray,
-    R_t: FloatArray,
-    q: FloatArray,
-    iters: int,
-    tol_m: float,
-    tol_rad: float,
-    damping: float,
-    max_step: float,
-) -> IkSamples:
-    k = forward_kinematics(kin, q)
-    e = _ik_errors(k, p_t, R_t)
-    eye = damping * damping * _EYE6
-    for _ in range(iters):
-        ep = np.sqrt(np.einsum("si,si->s", e[:, :3], e[:, :3]))
-        er = np.sqrt(np.einsum("si,si->s", e[:, 3:], e[:, 3:]))
-        if np.all(ep < tol_m) and np.all(er < tol_rad):
-            break
-        J = k.J
-        y = np.linalg.solve(J @ J.transpose(0, 2, 1) + eye, e[..., None])
-        dq = (J.transpose(0, 2, 1) @ y)[..., 0]
-        big = np.max(np.abs(dq), axis=1)
-        dq *= np.minimum(1.0, max_step / np.maximum(big, 1e-300))[:, None]
-        q = q + dq
-        k = forward_kinematics(kin, q)
-        e = _ik_errors(k, p_t, R_t)
-    ep = np.sqrt(np.einsum("si,si->s", e[:, :3], e[:, :3]))
-    er = np.sqrt(np.einsum("si,si->s", e[:, 3:], e[:, 3:]))
-    return IkSamples(q=q, ok=(ep < tol_m) & (er < tol_rad), err_pos_m=ep, err_rot_rad=er, kin=k)
-
-
-def solve_ik(
-    kin: ArmKinematics,
-    p_target: npt.ArrayLike,
-    R_target: npt.ArrayLike,
-    q_init: npt.ArrayLike | None,
-    q_start: npt.ArrayLike,
-    *,
-    iters: int = 4,
-    iters_continuation: int = 15,
-    tol_m: float = 1e-4,
-    tol_rad: float = 1e-3,
-    damping: float = 1e-4,
-    max_step_rad: float = 0.4,
-    block: int = 8,
-) -> IkSamples:
-    """IK of ``S`` TCP poses along a trajectory, warm-started, on the robot's branch.
-
-    ``p_target`` (S, 3) m, ``R_target`` (S, 3, 3); ``q_init`` (S, 6) rad a warm start (e.g. the
-    previous corrector run interpolated in ``u``) or None; ``q_start`` (6,) rad the configuration
-    before sample 0 (the measured ``q``). Damped Newton on the world-frame pose error
-    ``e = [p* − p; log(R* Rᵀ)]``, ``Δq = Jᵀ (J Jᵀ + μ² I)⁻¹ e`` (capped at ``max_step_rad`` per
-    joint), ``iters`` batched iterations from ``q_init``. Without ``q_init`` the samples are solved
-    by continuation in blocks of ``block`` neighbours, each block starting from the last solution
-    of the previous one (``q_start`` for the first). Then every sample that has not converged is
-    solved again from its neighbour ``q_{s−1}`` (``q_start`` for ``s = 0``) with
-    ``iters_continuation`` iterations. Continuation keeps the samples on the branch of ``q_start``.
-    No joint-limit clipping: a sample beyond a limit is what the cost must see. Unreachable poses
-    end with ``ok = False`` at the best ``q`` found.
-    """
-    p_t = np.asarray(p_target, dtype=np.float64)
-    R_t = np.asarray(R_target, dtype=np.float64)
-    q0 = np.asarray(q_start, dtype=np.float64)
-    S = p_t.shape[0]
-    if p_t.shape != (S, 3) or R_t.shape != (S, 3, 3) or q0.shape != (6,):
-        raise ShapeError(f"p_target (S, 3), R_target (S, 3, 3), q_start (6,) expected, got {p_t.shape}, {R_t.shape}")
-    opts = (tol_m, tol_rad, damping, max_step_rad)
-    if q_init is not None:
-        qi = np.array(q_init, dtype=np.float64)
-        if qi.shape != (S, 6):
-            raise ShapeError(f"q_init must have shape ({S}, 6), got {qi.shape}")
-        res = _ik_newton(kin, p_t, R_t, qi, iters, *opts)
-        if bool(res.ok.all()):
-            return res
-        q, ok = res.q.copy(), res.ok.copy()
-        ep, er = res.err_pos_m.copy(), res.err_rot_rad.copy()
-    else:
-        # continuation by blocks: each block of neighbouring samples starts from the last solution
-        # of the block before it (q_start for the first)
-        q = np.empty((S, 6))
-        ok = np.zeros(S, dtype=bool)
-        ep = np.empty(S)
-        er = np.empty(S)
-        prev = q0
-        for b0 in range(0, S, block):
-            sl = slice(b0, min(b0 + block, S))
-            m = sl.stop - sl.start
-            one = _ik_newton(kin, p_t[sl], R_t[sl], np.repeat(prev[None], m, axis=0), iters_continuation, *opts)
-            q[sl], ok[sl], ep[sl], er[sl] = one.q, one.ok, one.err_pos_m, one.err_rot_rad
-            prev = one.q[-1]
-    for s in np.flatnonzero(~ok).tolist():
-        start = q0 if s == 0 else q[s - 1]
-        one = _ik_newton(kin, p_t[s : s + 1], R_t[s : s + 1], start[None].copy(), iters_continuation, *opts)
-        better = bool(one.ok[0]) or (one.err_pos_m[0] + one.err_rot_rad[0] < ep[s] + er[s])
-        if better:
-            q[s], ok[s], ep[s], er[s] = one.q[0], one.ok[0], one.err_pos_m[0], one.err_rot_rad[0]
-    return IkSamples(q=q, ok=ok, err_pos_m=ep, err_rot_rad=er, kin=forward_kinematics(kin, q))
-
-
-# --------------------------------------------------------------------------- cost (seed 000 §IV)
-
-
-class CostEval(NamedTuple):
-    """``H`` (S,), ``H_JL`` (S,), ``H_S`` (S,), ``dH_dq`` (S, 6) 1/rad and ``det_J`` (S,) m³."""
-
-    H: FloatArray
-    H_JL: FloatArray
-    H_S: FloatArray
-    dH_dq: FloatArray
-    det_J: FloatArray
-
-
-def joint_limit_cost(params: IntegralCostParams, q: npt.ArrayLike) -> tuple[FloatArray, FloatArray]:
-    """``H_JL`` (S,) and ``∂H_JL/∂q`` (S, 6) 1/rad at ``q`` (S, 6) rad (seed 000 §IV, quadratic penalty).
-
-    ``H_JL = k_JL Σ_i (max(q_i − (q_max,i − q_th), 0)² + max(q_min,i + q_th − q_i, 0)²)``.
-    """
-    qa = np.asarray(q, dtype=np.float64)
-    if qa.ndim != 2 or qa.shape[1] != 6:
-        raise ShapeError(f"q must have shape (S, 6), got {qa.shape}")
-    a = np.maximum(qa - params._hi, 0.0)
-    b = np.maximum(params._lo - qa, 0.0)
-    k = params.k_JL_per_rad2
-    return k * np.einsum("si,si->s", a, a) + k * np.einsum("si,si->s", b, b), 2.0 * k * (a - b)
-
-
-def singularity_cost(params: IntegralCostParams, det_J: npt.ArrayLike) -> tuple[FloatArray, FloatArray]:
-    """``H_S`` (S,) and ``dH_S/d det J`` (S,) 1/m³ of ``det_J`` (S,) m³ (module docstring).
-
-    ``k_S (1/|d| − 1/ε)`` for ``a_c ≤ |d| < ε``, its tangent below ``a_c`` (``h_S,max`` at 0), 0
-    from ε on. Non-finite ``det_J`` gives ``(h_S,max, 0)``.
-    """
-    d = np.asarray(det_J, dtype=np.float64)
-    a = np.abs(d)
-    finite = np.isfinite(d)
-    kS, eps, ac = params.k_S_m3, params.eps_m3, params.a_c_m3
-    inner = a >= ac
-    a_safe = np.where(inner, a, ac)
-    h_in = kS * (1.0 / a_safe - 1.0 / eps)
-    dh_in = -kS / (a_safe * a_safe)
-    h_tan = kS * (1.0 / ac - 1.0 / eps) - kS / (ac * ac) * (a - ac)
-    h = np.where(inner, h_in, h_tan)
-    dh_da = np.where(inner, dh_in, -kS / (ac * ac))
-    active = finite & (a < eps)
-    sign = np.where(d < 0.0, -1.0, 1.0)
-    H = np.where(active, h, np.where(finite, 0.0, params.h_S_max))
-    dH = np.where(active, dh_da * sign, 0.0)
-    return H, dH
-
-
-def _adjugate(J_w: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """``det J_w`` (S,) and ``adj(J_w)`` (S, 6, 6) by LU (``det · J_w⁻¹``) or, if any is exactly
-    singular, by SVD (``adj = det(U) det(V) V diag(Π_{j≠i} σ_j) Uᵀ``, exact at rank 5)."""
-    det = np.linalg.det(J_w)
-    try:
-        adj = det[:, None, None] * np.linalg.inv(J_w)
-    except np.linalg.LinAlgError:
-        U, sig, Vt = np.linalg.svd(J_w)
-        prod_others = np.empty_like(sig)
-        for i in range(6):
-            prod_others[:, i] = np.prod(np.delete(sig, i, axis=1), axis=1)
-        sgn = np.linalg.det(U) * np.linalg.det(Vt)
-        adj = sgn[:, None, None] * (Vt.transpose(0, 2, 1) * prod_others[:, None, :]) @ U.transpose(0, 2, 1)
-    return det, adj
-
-
-def det_and_gradient(J_w: npt.ArrayLike) -> tuple[FloatArray, FloatArray]:
-    """``det J`` (S,) m³ and ``∂det J/∂q`` (S, 6) m³/rad from the world Jacobians ``J_w`` (S, 6, 6).
-
-    Jacobi's formula with the joint-screw brackets (module docstring):
-    ``∂det/∂q_k = ξ_kᵀ Σ_{i>k} s_i``, ``s_i = [ω_i × a_i; v_i × a_i + ω_i × b_i]``, ``[a_i; b_i]`` row
-    ``i`` of ``adj(J_w)``. Valid for a 6R serial chain whose columns are ordered root first.
-    """
-    Jw = np.asarray(J_w, dtype=np.float64)
-    if Jw.ndim != 3 or Jw.shape[1:] != (6, 6):
-        raise ShapeError(f"J_w must have shape (S, 6, 6), got {Jw.shape}")
-    det, adj = _adjugate(Jw)
-    v = Jw[:, :3, :].transpose(0, 2, 1)  # (S, 6 joints, 3)
-    w = Jw[:, 3:, :].transpose(0, 2, 1)
-    a = adj[:, :, :3]  # rows i: (S, 6, 3)
-    b = adj[:, :, 3:]
-    s_lin = _cross(w, a)
-    s_ang = _cross(v, a) + _cross(w, b)
-    # T_k = Σ_{i>k} s_i: reverse cumulative sum, shifted by one
-    T_lin = np.zeros_like(s_lin)
-    T_ang = np.zeros_like(s_ang)
-    T_lin[:, :-1] = np.cumsum(s_lin[:, :0:-1], axis=1)[:, ::-1]
-    T_ang[:, :-1] = np.cumsum(s_ang[:, :0:-1], axis=1)[:, ::-1]
-    grad = np.einsum("ski,ski->sk", v, T_lin) + np.einsum("ski,ski->sk", w, T_ang)
-    return det, grad
-
-
-def cost_from_det(
-    params: IntegralCostParams, q: npt.ArrayLike, det_J: npt.ArrayLike, ddet_dq: npt.ArrayLike
-) -> CostEval:
-    """``H = H_JL + H_S`` and ``∂H/∂q`` at ``q`` (S, 6) from ``det J`` (S,) and ``∂det J/∂q`` (S, 6) (eq. 18)."""
-    qa = np.asarray(q, dtype=np.float64)
-    d = np.asarray(det_J, dtype=np.float64)
-    g_det = np.asarray(ddet_dq, dtype=np.float64)
-    if qa.ndim != 2 or d.shape != (qa.shape[0],) or g_det.shape != qa.shape:
-        raise ShapeError(f"q (S, 6), det_J (S,), ddet_dq (S, 6) expected, got {qa.shape}, {d.shape}, {g_det.shape}")
-    H_JL, g_JL = joint_limit_cost(params, qa)
-    H_S, dH_ddet = singularity_cost(params, d)
-    return CostEval(H=H_JL + H_S, H_JL=H_JL, H_S=H_S, dH_dq=g_JL + dH_ddet[:, None] * g_det, det_J=d)
-
-
-def tick_cost(
-    params: IntegralCostParams, q: npt.ArrayLike, det_J: float, ddet_dq: npt.ArrayLike
-) -> tuple[float, float, FloatArray]:
-    """``(H_JL, H_S, ∂H/∂q (6,))`` at one ``q`` (6,) rad: :func:`cost_from_det` as a float kernel (the tick)."""
-    ql = np.asarray(q, dtype=np.float64).tolist()
-    gd = np.asarray(ddet_dq, dtype=np.float64).tolist()
-    lo, hi = params._lo.tolist(), params._hi.tolist()
-    k = params.k_JL_per_rad2
-    H_JL = 0.0
-    g = [0.0] * 6
-    for i in range(6):
-        a = ql[i] - hi[i]
-        b = lo[i] - ql[i]
-        if a > 0.0:
-            H_JL += k * a * a
-            g[i] = 2.0 * k * a
-        elif b > 0.0:
-            H_JL += k * b * b
-            g[i] = -2.0 * k * b
-    d = float(det_J)
-    H_S = 0.0
-    if not math.isfinite(d):
-        H_S = params.h_S_max
-    else:
-        a = abs(d)
-        if a < params.eps_m3:
-            kS, ac = params.k_S_m3, params.a_c_m3
-            if a >= ac:
-                H_S, dh = kS * (1.0 / a - 1.0 / params.eps_m3), -kS / (a * a)
-            else:
-                H_S = kS * (1.0 / ac - 1.0 / params.eps_m3) - kS / (ac * ac) * (a - ac)
-                dh = -kS / (ac * ac)
-            dh = -dh if d < 0.0 else dh
-            for i in range(6):
-                g[i] += dh * gd[i]
-    return H_JL, H_S, np.array(g)
-
-
-def cost_and_gradient(params: IntegralCostParams, k: Kinematics) -> CostEval:
-    """``H``, its terms and ``∂H/∂q`` at the configurations of ``k`` (:func:`forward_kinematics`).
-
-    ``∂det J/∂q`` (:func:`det_and_gradient`) is computed only where ``|det J| < ε`` (elsewhere
-    ``H_S`` and its gradient are 0), which spares the batched adjugate on most samples.
-    """
-    det = np.linalg.det(k.J_w)
-    grad = np.zeros_like(k.q)
-    active = ~(np.abs(det) >= params.eps_m3)  # also NaN
-    if bool(active.any()):
-        det_a, grad_a = det_and_gradient(k.J_w[active])
-        det[active] = det_a
-        grad[active] = grad_a
-    return cost_from_det(params, k.q, det, grad)
-
-
-# --------------------------------------------------------------------------- trajectory and plan
-
-
 class Trajectory(NamedTuple):
     """The planned trajectory (immutable; :func:`merge_step` returns a new one).
 
@@ -955,7 +289,8 @@ class Trajectory(NamedTuple):
     integrals: FloatArray
 
 
-def _readonly(a: FloatArray) -> FloatArray:
+def readonly(a: FloatArray) -> FloatArray:
+    """``a`` made read-only (returned: the immutable results of this module and :mod:`control.corrector`)."""
     a.setflags(write=False)
     return a
 
@@ -976,7 +311,7 @@ def pregrasp_pose(
     O = np.asarray(p_object, dtype=np.float64)
     if p0.shape != (3,) or R0.shape != (3, 3) or O.shape != (3,):
         raise ShapeError(f"p_start (3,), R_start (3, 3), p_object (3,) expected, got {p0.shape}, {R0.shape}, {O.shape}")
-    r = _positive("distance_m", distance_m)
+    r = check_positive("distance_m", distance_m)
     d = p0 - O
     nd = float(np.linalg.norm(d))
     d_hat = -R0[:, 2] if nd < 1e-9 else d / nd
@@ -1021,20 +356,33 @@ def initial_plan(
     qf = matrix_to_quat(Rf)
     if float(q0 @ qf) < 0.0:
         qf = -qf
-    rel = _qmul(np.array([q0[0], -q0[1], -q0[2], -q0[3]]), qf)  # q0⁻¹ qf, w ≥ 0
+    rel = quat_multiply_batch(np.array([q0[0], -q0[1], -q0[2], -q0[3]]), qf)  # q0⁻¹ qf, w ≥ 0
     nv = float(np.linalg.norm(rel[1:]))
     theta = (2.0 * math.atan2(nv, float(rel[0])) / nv) * rel[1:] if nv > 0.0 else np.zeros(3)  # rotation vector
-    P = _qmul(q0[None], _exp_half(xi[:, None] * theta[None]))
+    P = quat_multiply_batch(q0[None], quat_from_rotvec_batch(xi[:, None] * theta[None]))
     P[0], P[-1] = q0, qf
     n = spline.n_control_points
     return Trajectory(
         spline=spline,
-        X=_readonly(X),
-        P=_readonly(P),
+        X=readonly(X),
+        P=readonly(P),
         u=0.0,
         plan_id=int(plan_id),
-        integrals=_readonly(np.zeros((4, n, 3))),
+        integrals=readonly(np.zeros((4, n, 3))),
     )
+
+
+def sample_trajectory(
+    traj: Trajectory, u_samples: npt.ArrayLike, cp: QuatControlPoints | None = None
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """``γ(u_s)`` (S, 3) m, ``η(u_s)`` (S, 4) wxyz (w ≥ 0) and their rotation matrices (S, 3, 3).
+
+    ``cp``: ``traj.P`` already prepared (:func:`control.quatspline.prepare_control_quaternions`).
+    """
+    us = np.asarray(u_samples, dtype=np.float64)
+    pos = position(traj.spline, traj.X, us)
+    eta = quat_normalize_batch(orientation(traj.spline, traj.P if cp is None else cp, us), w_nonnegative=True)
+    return pos, eta, quat_to_matrix_batch(eta)
 
 
 def first_free(spline: BSplineParams, u: float) -> int:
@@ -1070,13 +418,13 @@ def motion_directions(X: npt.ArrayLike, p_object: npt.ArrayLike, *, min_distance
     d = np.sqrt(np.einsum("ij,ij->i", Ps, Ps))
     s = Ps / np.maximum(d, 1e-12)[:, None]
     d_eff = np.maximum(d, min_distance_m)
-    l1 = _cross(s, _EY[None])
-    l2 = _cross(_EX[None], s)
+    l1 = cross_batch(s, _EY[None])
+    l2 = cross_batch(_EX[None], s)
     Q = np.zeros((Xa.shape[0], 6, 3))
     Q[:, :3, 0] = l1
-    Q[:, 3:, 0] = _cross(l1, s) / d_eff[:, None]
+    Q[:, 3:, 0] = cross_batch(l1, s) / d_eff[:, None]
     Q[:, :3, 1] = l2
-    Q[:, 3:, 1] = _cross(l2, s) / d_eff[:, None]
+    Q[:, 3:, 1] = cross_batch(l2, s) / d_eff[:, None]
     Q[:, 3:, 2] = s
     return Q
 
@@ -1176,14 +524,15 @@ def merge_step(
     X = traj.X.copy()
     X[f:] += dt * vH + dt * vA
     P = traj.P.copy()
-    q = _qmul(_exp_half(wA * dt), _qmul(_exp_half(wH * dt), P[f:]))
+    q = quat_from_rotvec_batch(wH * dt)
+    q = quat_multiply_batch(quat_from_rotvec_batch(wA * dt), quat_multiply_batch(q, P[f:]))
     P[f:] = q / np.sqrt(np.einsum("ij,ij->i", q, q))[:, None]
     P = _guard_neighbours(traj.P, P, f)
 
     return traj._replace(
-        X=_readonly(X),
-        P=_readonly(P),
-        integrals=_readonly(_accumulate(traj.integrals, f, dt, np.stack((vH, vA, wH, wA)))),
+        X=readonly(X),
+        P=readonly(P),
+        integrals=readonly(_accumulate(traj.integrals, f, dt, np.stack((vH, vA, wH, wA)))),
     )
 
 
@@ -1261,7 +610,7 @@ def tick_step(
     def put(a: FloatArray, rows: list[tuple[float, ...]]) -> FloatArray:
         out = a.copy()
         out[f:] = rows
-        return _readonly(out)
+        return readonly(out)
 
     P_all = traj.P.copy()
     P_all[f:] = P_new
@@ -1270,7 +619,7 @@ def tick_step(
     return traj._replace(
         X=put(traj.X, X_new),
         P=P_all,
-        integrals=_readonly(_accumulate(traj.integrals, f, dt, np.array((vH_rows, vA, wH_rows, wA)))),
+        integrals=readonly(_accumulate(traj.integrals, f, dt, np.array((vH_rows, vA, wH_rows, wA)))),
     )
 
 
@@ -1404,186 +753,4 @@ def reference(table: ReferenceTable, X: npt.ArrayLike, P: npt.ArrayLike, u: floa
         dp_du=np.array((dx, dy, dz)),
         omega_du=np.array((ox, oy, oz)),
         first_free=f,
-    )
-
-
-# --------------------------------------------------------------------------- corrector (eq. 9-12, 16)
-
-
-class CorrectorResult(NamedTuple):
-    """One corrector run (:func:`corrector_step`); immutable, handed from the slow loop to the tick.
-
-    - ``plan_id``, ``seq``: the plan and the run number; ``u``: the trajectory's ``u`` at the run;
-      ``first_free``: ``f``.
-    - Samples (S,): ``u_samples``; ``positions`` (S, 3) m, ``wxyz`` (S, 4) (w ≥ 0); ``q`` (S, 6) rad
-      their IK, ``ik_ok`` (S,) bool; ``H``, ``H_JL``, ``H_S`` (S,) the cost along the future
-      trajectory.
-    - ``xdot_A`` (n, 3) m/s and ``omega_A`` (n, 3) rad/s: the autonomous control-point velocities
-      (0 for ``i < f``); ``Pi`` (6 n_f,) their stack ``Π``; ``Q`` (6 n_f, 3) the stacked
-      ``k_H,i Q_i``; ``f`` (3,) N the integral cue (eq. 16, sign chosen, module docstring).
-    - ``X`` (n, 3), ``P`` (n, 4): the control points the run saw; ``stamp_s``: the caller's time
-      stamp of the run (s), for a consumer that stops holding a stale ``Π``.
-    """
-
-    plan_id: int
-    seq: int
-    u: float
-    first_free: int
-    u_samples: FloatArray
-    positions: FloatArray
-    wxyz: FloatArray
-    q: FloatArray
-    ik_ok: BoolArray
-    H: FloatArray
-    H_JL: FloatArray
-    H_S: FloatArray
-    xdot_A: FloatArray
-    omega_A: FloatArray
-    Pi: FloatArray
-    Q: FloatArray
-    f: FloatArray
-    X: FloatArray
-    P: FloatArray
-    stamp_s: float
-
-
-def sample_trajectory(
-    traj: Trajectory, u_samples: npt.ArrayLike, cp: QuatControlPoints | None = None
-) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """``γ(u_s)`` (S, 3) m, ``η(u_s)`` (S, 4) wxyz (w ≥ 0) and their rotation matrices (S, 3, 3).
-
-    ``cp``: ``traj.P`` already prepared (:func:`control.quatspline.prepare_control_quaternions`).
-    """
-    us = np.asarray(u_samples, dtype=np.float64)
-    pos = position(traj.spline, traj.X, us)
-    eta = _unit_w_positive(orientation(traj.spline, traj.P if cp is None else cp, us))
-    return pos, eta, _quat_to_matrix(eta)
-
-
-def pose_gradient(J: npt.ArrayLike, dH_dq: npt.ArrayLike, damping: float) -> FloatArray:
-    """``w = (J Jᵀ + μ² I)⁻¹ J ∂H/∂qᵀ`` (S, 6): ``∂H/∂[γ; φ]`` through the damped ``J^{−T}`` (eq. 9-12).
-
-    ``J`` (S, 6, 6) world-aligned, ``dH_dq`` (S, 6). ``w[:, :3]`` 1/m (position), ``w[:, 3:]`` 1/rad
-    (world rotation); exact ``J^{−T} g`` for ``μ = 0``.
-    """
-    Ja = np.asarray(J, dtype=np.float64)
-    g = np.asarray(dH_dq, dtype=np.float64)
-    A = Ja @ Ja.transpose(0, 2, 1) + (damping * damping) * _EYE6
-    out = np.linalg.solve(A, Ja @ g[..., None])[..., 0]
-    return np.asarray(out, dtype=np.float64)
-
-
-def _damped_lstsq(A: FloatArray, b: FloatArray, rel: float) -> FloatArray:
-    """``(AᵀA + δ tr(AᵀA)/k I)⁻¹ Aᵀ b`` for ``A`` (M, k), ``b`` (M,) or (M, c)."""
-    N = A.T @ A
-    k = N.shape[0]
-    mu = rel * max(float(np.trace(N)) / k, 1e-300)
-    out: FloatArray = np.linalg.solve(N + mu * np.eye(k), A.T @ b)
-    return out
-
-
-def corrector_step(
-    params: IntegralParams,
-    cost: IntegralCostParams,
-    kin: ArmKinematics,
-    traj: Trajectory,
-    p_object: npt.ArrayLike,
-    q_start: npt.ArrayLike,
-    *,
-    warm: CorrectorResult | None = None,
-    seq: int = 0,
-    stamp_s: float = 0.0,
-) -> CorrectorResult:
-    """One run of the autonomous corrector and the integral cue (seed 000, eq. 9-12, 16; module docstring).
-
-    ``traj`` the trajectory now; ``p_object`` (3,) m; ``q_start`` (6,) rad the measured joints (the
-    IK's start at ``u``); ``warm`` the previous run on the same plan (its ``q`` interpolated in
-    ``u`` warm-starts the IK) or None. With ``H = 0`` at every sample, ``Π = 0`` and ``f = 0``
-    (and no design matrix is built).
-    """
-    n = params.n_control_points
-    if traj.spline.n_control_points != n:
-        raise ShapeError(f"the trajectory has {traj.spline.n_control_points} control points, params {n}")
-    O = np.asarray(p_object, dtype=np.float64)
-    q0 = np.asarray(q_start, dtype=np.float64)
-    if O.shape != (3,) or q0.shape != (6,):
-        raise ShapeError(f"p_object (3,) and q_start (6,) expected, got {O.shape} and {q0.shape}")
-    S = params.n_samples
-    u_c = float(traj.u)
-    us = np.linspace(u_c, 1.0, S)
-    cp = prepare_control_quaternions(traj.spline, traj.P)
-    pos, eta, R_t = sample_trajectory(traj, us, cp)
-    q_init = None
-    if warm is not None and warm.plan_id == traj.plan_id and warm.q.shape == (S, 6):
-        q_init = np.empty((S, 6))
-        for j in range(6):
-            q_init[:, j] = np.interp(us, warm.u_samples, warm.q[:, j])
-    ik = solve_ik(
-        kin,
-        pos,
-        R_t,
-        q_init,
-        q0,
-        iters=params.ik_iters,
-        iters_continuation=params.ik_iters_continuation,
-        tol_m=params.ik_tol_m,
-        tol_rad=params.ik_tol_rad,
-        damping=params.ik_damping,
-        max_step_rad=params.ik_max_step_rad,
-    )
-    ce = cost_and_gradient(cost, ik.kin)
-    f = first_free(traj.spline, u_c)
-    n_f = max(n - f, 0)
-    xdot_A = np.zeros((n, 3))
-    omega_A = np.zeros((n, 3))
-    Pi = np.zeros(6 * n_f)
-    Q = stacked_Q(params, traj.X, O, f)
-    cue = np.zeros(3)
-    if n_f > 0 and bool(np.any(ce.dH_dq != 0.0)):
-        w = pose_gradient(ik.kin.J, ce.dH_dq, params.jpinv_damping)
-        v_des = -params.k_A_pos_m2_per_s * w[:, :3]  # (S, 3) m/s, eq. 9
-        phi_des = -params.k_A_rot_rad2_per_s * w[:, 3:]  # (S, 3) rad/s, eq. 11
-        # samples before t_f (the current span) have zero rows on the free columns: left out
-        keep = us >= traj.spline.knots[f]
-        uk = us[keep]
-        B = design_matrix(traj.spline, uk)[:, f:]  # (S', n_f), eq. 10
-        D = rotation_design_matrix(traj.spline, cp, uk)[:, 3 * f :]  # (3S', 3 n_f), eq. 12
-        xd = _damped_lstsq(B, v_des[keep], params.design_damping)  # (n_f, 3)
-        wd = _damped_lstsq(D, phi_des[keep].reshape(-1), params.design_damping).reshape(n_f, 3)
-        vmax = float(np.max(np.sqrt(np.einsum("ij,ij->i", xd, xd)))) if n_f else 0.0
-        wmax = float(np.max(np.sqrt(np.einsum("ij,ij->i", wd, wd)))) if n_f else 0.0
-        scale = min(
-            1.0,
-            params.max_cp_speed_m_per_s / max(vmax, 1e-300),
-            params.max_cp_rate_rad_per_s / max(wmax, 1e-300),
-        )
-        xdot_A[f:] = scale * xd
-        omega_A[f:] = scale * wd
-        Pi = np.concatenate([xdot_A[f:], omega_A[f:]], axis=1).reshape(-1)
-        # eq. 16 with K_τ = −k_τ I: f = +k_τ Q†Π, pushing the hand the way the corrector moves
-        cue = integral_cue(-params.k_tau_N, Q, Pi, damping=params.cue_damping)
-        nc = float(np.linalg.norm(cue))
-        if nc > params.max_cue_N:
-            cue *= params.max_cue_N / nc
-    return CorrectorResult(
-        plan_id=traj.plan_id,
-        seq=int(seq),
-        u=u_c,
-        first_free=f,
-        u_samples=_readonly(us),
-        positions=_readonly(pos),
-        wxyz=_readonly(eta),
-        q=_readonly(ik.q),
-        ik_ok=ik.ok,
-        H=_readonly(ce.H),
-        H_JL=_readonly(ce.H_JL),
-        H_S=_readonly(ce.H_S),
-        xdot_A=_readonly(xdot_A),
-        omega_A=_readonly(omega_A),
-        Pi=_readonly(Pi),
-        Q=_readonly(Q),
-        f=_readonly(cue),
-        X=traj.X,
-        P=traj.P,
-        stamp_s=float(stamp_s),
     )

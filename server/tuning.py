@@ -28,7 +28,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from control import constraints, feedback, guidance, shared_fixed, trajectory
+from control import constraints, feedback, guidance, plan_cost, shared_fixed, trajectory
 from control.errors import ParameterError
 from control.params import Tunable, TuneValue, tunable_fields
 from server.errors import BadMessage, OutOfRange
@@ -49,7 +49,7 @@ SOURCES: tuple[type, ...] = (
     feedback.DampingParams,  # seed 001 eq. 2 / 19 (every mode)
     shared_fixed.SFParams,  # seed 001 §4.3.1.2, eq. 23 (mode fixed)
     trajectory.IntegralParams,  # seed 000 (mode integral)
-    trajectory.IntegralCostParams,
+    plan_cost.IntegralCostParams,
     IntegralModeParams,
 )
 

@@ -38,7 +38,7 @@ trajectory plus a proportional pose error). Only control points after the curren
 move, so ``γ(u)``, ``η(u)`` never jump. While decoupled: ``λ = 0``, ``λ_u = 0``, ``v_s = 0``.
 
 Slow work: the tick (:meth:`update`) owns the trajectory (an immutable ``control.trajectory.Trajectory``
-replaced every tick); :meth:`slow_job` hands it to :func:`corrector_job` (``control.trajectory.
+replaced every tick); :meth:`slow_job` hands it to :func:`corrector_job` (``control.corrector.
 corrector_step``, in a worker process in realtime) and :meth:`apply_job` swaps in the immutable
 ``CorrectorResult`` it returns (dropped if the plan changed meanwhile). The tick
 integrates the result's control-point velocities ``Π`` (zero-order hold) together with the
@@ -49,7 +49,7 @@ Tunables (``tuned_params``, set by :meth:`Mode.tune`): ``B_lin_Ns_per_m``, ``B_r
 ``integral_k_u_per_s``, ``integral_k_A_pos_m2_per_s``, ``integral_k_A_rot_rad2_per_s``,
 ``integral_k_tau_N`` (cue gain k_τ) of ``control.trajectory.IntegralParams``;
 ``integral_k_JL_per_rad2``, ``integral_q_th_rad``, ``integral_k_S_m3``, ``integral_eps_m3`` of
-``control.trajectory.IntegralCostParams``; ``integral_K_lambda_per_s`` (K_λ of λ₁, λ₂) and
+``control.plan_cost.IntegralCostParams``; ``integral_K_lambda_per_s`` (K_λ of λ₁, λ₂) and
 ``integral_K_roll_rad_per_s_per_m`` (K_λ of λ₃) of :class:`IntegralModeParams`. The names,
 ranges and units are declared on those fields (``GET /tunables``).
 """
@@ -63,7 +63,7 @@ from typing import Any
 
 import numpy as np
 
-from control import constraints, feedback, pspm, trajectory
+from control import arm_kinematics, constraints, corrector, feedback, plan_cost, pspm, trajectory
 from control.errors import ParameterError
 from control.params import tunable
 from control.rotations import log_so3, quat_to_matrix
@@ -168,7 +168,7 @@ class IntegralMode(Mode):
     tuned_params = {
         "damping": feedback.DampingParams,
         "params": trajectory.IntegralParams,
-        "cost_params": trajectory.IntegralCostParams,
+        "cost_params": plan_cost.IntegralCostParams,
         "mode_params": IntegralModeParams,
     }
 
@@ -177,14 +177,14 @@ class IntegralMode(Mode):
         scene: Scene,
         *,
         params: trajectory.IntegralParams | None = None,
-        cost_params: trajectory.IntegralCostParams | None = None,
+        cost_params: plan_cost.IntegralCostParams | None = None,
         mode_params: IntegralModeParams | None = None,
         pspm_params: pspm.PspmParams | None = None,
     ) -> None:
         super().__init__(scene)
         arm = scene.gripper_arm
         self.params = params or trajectory.IntegralParams()
-        base = cost_params or trajectory.IntegralCostParams()
+        base = cost_params or plan_cost.IntegralCostParams()
         self.cost_params = replace(
             base,
             q_min_rad=tuple(float(x) for x in arm.q_min),  # type: ignore[arg-type]
@@ -196,7 +196,7 @@ class IntegralMode(Mode):
             raise ParameterError(f"pspm_params must have 3 axes (the λ axes), got {self.pspm_params.n_axes}")
         self._K_M_f = self.pspm_params.K_M_N_per_m
         self._B_M_f = self.pspm_params.B_M_Ns_per_m
-        self.kin = trajectory.ArmKinematics.from_model(arm.model, arm.tcp_frame_id)
+        self.kin = arm_kinematics.ArmKinematics.from_model(arm.model, arm.tcp_frame_id)
         self.damping = feedback.DampingParams()
         self._table = trajectory.ReferenceTable(self.params.spline)
         self._plan_ids = itertools.count(1)
@@ -206,9 +206,9 @@ class IntegralMode(Mode):
         self._pspm = pspm.PspmState.initial(self.pspm_params)
         self._plan: _Plan | None = None
         self._traj: trajectory.Trajectory | None = None
-        self._result: trajectory.CorrectorResult | None = None
+        self._result: corrector.CorrectorResult | None = None
         self._result_active = False  # the held result has a non-zero Π
-        self._result_seen: trajectory.CorrectorResult | None = None
+        self._result_seen: corrector.CorrectorResult | None = None
 
     # ------------------------------------------------------------------ planning
     def reset(self, inp: TickInput) -> None:
@@ -263,7 +263,7 @@ class IntegralMode(Mode):
 
     def apply_job(self, result: Any) -> None:
         """Swap in a corrector result if it belongs to the current plan (else it is stale: dropped)."""
-        if not isinstance(result, trajectory.CorrectorResult):
+        if not isinstance(result, corrector.CorrectorResult):
             return  # JobFailed: keep the last result (it goes stale after max_hold_s)
         current = self._traj
         if current is not None and current.plan_id == result.plan_id:
@@ -335,7 +335,7 @@ class IntegralMode(Mode):
             )
         # this mode's cost at the current q (seed 000 §IV)
         det, ddet = constraints.det_jacobian_and_gradient(inp.pin_model, inp.pin_data, inp.q, inp.frame_id)
-        H_JL, H_S, dH_dq = trajectory.tick_cost(self.cost_params, inp.q, det, ddet)
+        H_JL, H_S, dH_dq = plan_cost.tick_cost(self.cost_params, inp.q, det, ddet)
         # master feedback: PSPM spring with the integral cue on the λ axes (eq. 15-17)
         if res is None or inp.decoupled:
             f = [0.0, 0.0, 0.0]
@@ -449,14 +449,14 @@ class IntegralMode(Mode):
 
 def corrector_job(
     params: trajectory.IntegralParams,
-    cost_params: trajectory.IntegralCostParams,
-    kin: trajectory.ArmKinematics,
+    cost_params: plan_cost.IntegralCostParams,
+    kin: arm_kinematics.ArmKinematics,
     traj: trajectory.Trajectory,
     p_object: np.ndarray,
     q: np.ndarray,
-    warm: trajectory.CorrectorResult | None,
+    warm: corrector.CorrectorResult | None,
     seq: int,
     stamp_s: float,
-) -> trajectory.CorrectorResult:
+) -> corrector.CorrectorResult:
     """The slow-work job of mode integral: one corrector run (seed 000 eq. 9-12, 18)."""
-    return trajectory.corrector_step(params, cost_params, kin, traj, p_object, q, warm=warm, seq=seq, stamp_s=stamp_s)
+    return corrector.corrector_step(params, cost_params, kin, traj, p_object, q, warm=warm, seq=seq, stamp_s=stamp_s)

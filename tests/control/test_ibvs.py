@@ -20,6 +20,7 @@ import pytest
 from control import ibvs
 from control.dls import limit_joint_velocity
 from control.errors import ParameterError, ShapeError
+from control.plan_cost import joint_limit_penalty
 
 H_FD = 1e-5
 RTOL_FD = 1e-6
@@ -213,20 +214,20 @@ def test_camera_jacobian_matches_finite_differences(seed: int) -> None:
 def test_joint_limit_penalty_gradient_matches_finite_differences() -> None:
     q_min, q_max, q_th = -np.ones(6), np.ones(6), 0.3
     q = np.array([0.95, -0.9, 0.0, 0.71, -0.71, 1.2])
-    H, g = ibvs.joint_limit_penalty(q, q_min, q_max, q_th)
+    H, g = joint_limit_penalty(q, q_min, q_max, q_th, 0.5)
     assert H == pytest.approx(0.5 * (0.25**2 + 0.2**2 + 0.01**2 + 0.01**2 + 0.5**2))
     fd = np.array(
         [
             (
-                ibvs.joint_limit_penalty(q + H_FD * e, q_min, q_max, q_th)[0]
-                - ibvs.joint_limit_penalty(q - H_FD * e, q_min, q_max, q_th)[0]
+                joint_limit_penalty(q + H_FD * e, q_min, q_max, q_th, 0.5)[0]
+                - joint_limit_penalty(q - H_FD * e, q_min, q_max, q_th, 0.5)[0]
             )
             / (2 * H_FD)
             for e in np.eye(6)
         ]
     )
     np.testing.assert_allclose(fd, g, atol=1e-8)
-    assert ibvs.joint_limit_penalty(np.zeros(6), q_min, q_max, q_th) == (0.0, pytest.approx(np.zeros(6)))
+    assert joint_limit_penalty(np.zeros(6), q_min, q_max, q_th, 0.5) == (0.0, pytest.approx(np.zeros(6)))
 
 
 # -- the twist ----------------------------------------------------------------------------------
@@ -369,7 +370,7 @@ def test_null_space_joint_limit_avoidance_does_not_disturb_the_task() -> None:
     pts = np.array([[0.87, 0.05, 0.0], [0.77, -0.05, 0.0]])  # below the camera at home
     off = ibvs.IbvsParams(roll="free", k_joint_limits_per_s=0.0)
     on = ibvs.IbvsParams(roll="free", k_joint_limits_per_s=2.0)
-    H0 = ibvs.joint_limit_penalty(q0, arm.q_min, arm.q_max, on.q_th_rad)[0]
+    H0 = joint_limit_penalty(q0, arm.q_min, arm.q_max, on.q_th_rad, 0.5)[0]
     assert H0 > 0.01
     # the secondary motion is invisible to the active rows
     cmd_on = ibvs.camera_arm_qdot(on, arm.model, data, arm.tcp_frame_id, q0, pts)
