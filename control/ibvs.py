@@ -20,7 +20,7 @@ from MuJoCo).
 Image points (C&H eq. 6-11)
 ---------------------------
 A point ``p_c = (X, Y, Z)`` projects to normalised coordinates ``(x, y) = (X/Z, Y/Z)``; pixels
-are ``u = c_x + f_x x``, ``v = c_y + f_y y`` (:class:`CameraIntrinsics`). For the camera twist
+are ``u = c_x + f_x x``, ``v = c_y + f_y y`` (:class:`control.camera_model.CameraIntrinsics`). For the camera twist
 ``v_c = [v; ω]`` (6,) (m/s, rad/s) in C and a point fixed in W, ``ṗ_c = −v − ω × p_c`` (eq. 8)
 and ``(ẋ, ẏ) = L(x, y, Z) v_c`` with the interaction matrix (eq. 11)
 
@@ -120,13 +120,13 @@ import numpy.typing as npt
 import pinocchio as pin
 from scipy.linalg import lapack
 
+from control.camera_model import CameraIntrinsics
 from control.dls import VIPER_QDOT_MAX_RAD_S, dls_damping, dls_joint_velocity
 from control.errors import ParameterError, ShapeError
 from control.plan_cost import joint_limit_penalty
 
 __all__ = [
     "CameraArmCommand",
-    "CameraIntrinsics",
     "IbvsParams",
     "VisibilityTask",
     "camera_arm_qdot",
@@ -145,61 +145,7 @@ ArmSolver = Literal["joint", "twist"]
 _TAN_30 = math.tan(math.radians(30.0))
 
 
-# -- camera model -----------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class CameraIntrinsics:
-    """Pinhole intrinsics: ``u = c_x + f_x x``, ``v = c_y + f_y y`` (pixels, OpenCV convention).
-
-    Integer pixel coordinates are pixel *centres* (pixel ``(0, 0)`` covers ``[−½, ½]²``), ``u``
-    to the right, ``v`` down, row ``v`` of an ``(H, W)`` image. ``f_x``, ``f_y`` in pixels per
-    unit of normalised coordinate.
-    """
-
-    width_px: int
-    height_px: int
-    fx_px: float
-    fy_px: float
-    cx_px: float
-    cy_px: float
-
-    def __post_init__(self) -> None:
-        for name in ("width_px", "height_px"):
-            v = getattr(self, name)
-            if not (isinstance(v, int) and v > 0):
-                raise ParameterError(f"{name} must be a positive int, got {v!r}")
-        for name in ("fx_px", "fy_px"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0.0):
-                raise ParameterError(f"{name} must be finite and in (0, inf) px, got {v!r}")
-        for name in ("cx_px", "cy_px"):
-            if not math.isfinite(getattr(self, name)):
-                raise ParameterError(f"{name} must be finite, got {getattr(self, name)!r}")
-
-    @classmethod
-    def from_fovy(cls, fovy_rad: float, width_px: int, height_px: int) -> CameraIntrinsics:
-        """Square pixels and a centred principal point from the *vertical* field of view (MuJoCo's
-        ``fovy``): ``f = (H/2) / tan(fovy/2)``, ``c = ((W − 1)/2, (H − 1)/2)``."""
-        if not (math.isfinite(fovy_rad) and 0.0 < fovy_rad < math.pi):
-            raise ParameterError(f"fovy_rad must be in (0, pi) rad, got {fovy_rad!r}")
-        f = 0.5 * height_px / math.tan(0.5 * fovy_rad)
-        return cls(int(width_px), int(height_px), f, f, 0.5 * (width_px - 1), 0.5 * (height_px - 1))
-
-    @property
-    def half_extent_norm(self) -> tuple[float, float]:
-        """Image half-width and half-height in normalised coordinates ``(W/(2 f_x), H/(2 f_y))``."""
-        return 0.5 * self.width_px / self.fx_px, 0.5 * self.height_px / self.fy_px
-
-    def to_pixels(self, xy: npt.ArrayLike) -> FloatArray:
-        """Pixel coordinates (N, 2) ``(u, v)`` of normalised coordinates ``xy`` (N, 2)."""
-        a = _points2(xy, "xy")
-        return np.column_stack((self.cx_px + self.fx_px * a[:, 0], self.cy_px + self.fy_px * a[:, 1]))
-
-    def to_normalised(self, uv: npt.ArrayLike) -> FloatArray:
-        """Normalised coordinates (N, 2) ``(x, y)`` of pixel coordinates ``uv`` (N, 2)."""
-        a = _points2(uv, "uv")
-        return np.column_stack(((a[:, 0] - self.cx_px) / self.fx_px, (a[:, 1] - self.cy_px) / self.fy_px))
+# -- image points --------------------------------------------------------------------------------
 
 
 def project(
@@ -729,15 +675,6 @@ def _points3(a: npt.ArrayLike, name: str) -> FloatArray:
         arr = arr[None, :]
     if arr.ndim != 2 or arr.shape[1] != 3 or arr.shape[0] < 1:
         raise ShapeError(f"{name} must have shape (N, 3) with N >= 1, got {np.shape(a)}")
-    return arr
-
-
-def _points2(a: npt.ArrayLike, name: str) -> FloatArray:
-    arr = np.asarray(a, dtype=np.float64)
-    if arr.ndim == 1 and arr.shape == (2,):
-        arr = arr[None, :]
-    if arr.ndim != 2 or arr.shape[1] != 2 or arr.shape[0] < 1:
-        raise ShapeError(f"{name} must have shape (N, 2) with N >= 1, got {np.shape(a)}")
     return arr
 
 

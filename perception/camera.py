@@ -41,8 +41,8 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
+from control.camera_model import CameraIntrinsics
 from control.errors import ParameterError
-from control.ibvs import CameraIntrinsics
 from control.rotations import exp_so3, matrix_to_quat, quat_to_matrix
 from scenes import Scene
 
@@ -92,7 +92,8 @@ def camera_pose(scene: Scene, data: mujoco.MjData, camera: str = CAMERA) -> Floa
 def camera_intrinsics(scene: Scene, width: int, height: int, camera: str = CAMERA) -> CameraIntrinsics:
     """Pinhole intrinsics of a MuJoCo camera rendered at ``width``×``height`` px (``cam_fovy``)."""
     cid = _camera_id(scene, camera)
-    return CameraIntrinsics.from_fovy(math.radians(float(scene.mj_model.cam_fovy[cid])), int(width), int(height))
+    fovy = math.radians(float(scene.mj_model.cam_fovy[cid]))
+    return CameraIntrinsics.from_fovy(fovy_rad=fovy, width_px=int(width), height_px=int(height))
 
 
 def tcp_to_camera(scene: Scene, camera: str = CAMERA) -> FloatArray:

@@ -14,16 +14,11 @@ from typing import Any
 
 import numpy as np
 
+from control.min_jerk import min_jerk
 from control.rotations import exp_so3, log_so3, matrix_to_quat, quat_to_matrix
 from server.client import ConsoleConnection
 
 BIN_DROP = np.array([0.40, -0.58, 0.24])  # above the bin's centre (m, W)
-
-
-def min_jerk(s: float) -> float:
-    """Minimum-jerk profile 10s³ − 15s⁴ + 6s⁵ on s ∈ [0, 1]."""
-    s = min(max(s, 0.0), 1.0)
-    return s**3 * (10 - 15 * s + 6 * s * s)
 
 
 def grasp_orientation(R_home: np.ndarray, object_wxyz: np.ndarray) -> np.ndarray:

@@ -101,6 +101,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from control.min_jerk import min_jerk, min_jerk_rate
 from control.rotations import exp_so3, log_so3, matrix_to_quat, quat_to_matrix
 from server.client import ConsoleConnection
 
@@ -120,8 +121,6 @@ __all__ = [
     "draw_subject",
     "fitts_duration",
     "grasp_options",
-    "min_jerk",
-    "min_jerk_rate",
     "parameter_table",
     "subjects",
 ]
@@ -130,24 +129,8 @@ Z = np.array([0.0, 0.0, 1.0])
 
 
 # ----------------------------------------------------------------------------------------
-# minimum jerk and Fitts' law
+# Fitts' law (the minimum-jerk profile is control.min_jerk)
 # ----------------------------------------------------------------------------------------
-
-
-def min_jerk(tau: float) -> float:
-    """Minimum-jerk position profile ``s(τ) = 10τ³ − 15τ⁴ + 6τ⁵`` on ``τ ∈ [0, 1]`` (clipped).
-
-    The unique quintic with zero velocity and acceleration at both ends; it minimises
-    ``∫ (d³x/dt³)² dt`` for a point-to-point move (Flash & Hogan 1985).
-    """
-    t = min(max(tau, 0.0), 1.0)
-    return t**3 * (10.0 - 15.0 * t + 6.0 * t * t)
-
-
-def min_jerk_rate(tau: float) -> float:
-    """``ds/dτ = 30τ² − 60τ³ + 30τ⁴`` (peak 1.875 at τ = ½); velocity is ``Δ · ds/dτ / T``."""
-    t = min(max(tau, 0.0), 1.0)
-    return 30.0 * t * t * (1.0 - t) ** 2
 
 
 def fitts_duration(distance: float, width: float, a_s: float, b_s_per_bit: float) -> float:

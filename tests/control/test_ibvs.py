@@ -18,6 +18,7 @@ import pinocchio as pin
 import pytest
 
 from control import ibvs
+from control.camera_model import CameraIntrinsics
 from control.dls import limit_joint_velocity
 from control.errors import ParameterError, ShapeError
 from control.plan_cost import joint_limit_penalty
@@ -74,7 +75,7 @@ def test_project_opencv_convention() -> None:
 
 
 def test_intrinsics_round_trip_and_mujoco_fovy() -> None:
-    K = ibvs.CameraIntrinsics.from_fovy(math.radians(60.0), 320, 240)
+    K = CameraIntrinsics.from_fovy(fovy_rad=math.radians(60.0), width_px=320, height_px=240)
     assert K.fx_px == pytest.approx(120.0 / math.tan(math.radians(30.0)))
     assert (K.cx_px, K.cy_px) == (159.5, 119.5)
     hx, hy = K.half_extent_norm
@@ -84,9 +85,9 @@ def test_intrinsics_round_trip_and_mujoco_fovy() -> None:
     # the image corners (outer pixel edges) are at the half-extents
     np.testing.assert_allclose(K.to_normalised([[-0.5, -0.5]]), [[-hx, -hy]])
     with pytest.raises(ParameterError, match="fovy_rad"):
-        ibvs.CameraIntrinsics.from_fovy(0.0, 320, 240)
+        CameraIntrinsics.from_fovy(fovy_rad=0.0, width_px=320, height_px=240)
     with pytest.raises(ParameterError, match="width_px"):
-        ibvs.CameraIntrinsics(0, 240, 100.0, 100.0, 0.0, 0.0)
+        CameraIntrinsics(width_px=0, height_px=240, fx_px=100.0, fy_px=100.0, cx_px=0.0, cy_px=0.0)
 
 
 # -- interaction matrices against finite differences -------------------------------------------
@@ -275,7 +276,7 @@ def test_params_validation() -> None:
         ibvs.IbvsParams(qdot_max_rad_s=(1.0, 1.0, 1.0, 1.0, 1.0, 0.0))
     with pytest.raises(ShapeError, match=r"\(N, 3\)"):
         ibvs.visibility_task(ibvs.IbvsParams(), np.zeros((2, 2)))
-    K = ibvs.CameraIntrinsics.from_fovy(math.radians(60.0), 320, 240)
+    K = CameraIntrinsics.from_fovy(fovy_rad=math.radians(60.0), width_px=320, height_px=240)
     p = ibvs.IbvsParams.from_intrinsics(K, margin_px=25.0, gain_per_s=2.0)
     assert p.margin_norm == pytest.approx(25.0 / K.fy_px) and p.gain_per_s == 2.0
     assert p.half_height_norm == pytest.approx(math.tan(math.radians(30.0)))

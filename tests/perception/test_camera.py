@@ -13,6 +13,7 @@ import pytest
 
 import scenes
 from control import ibvs
+from control.camera_model import CameraIntrinsics
 from control.dls import limit_joint_velocity
 from control.errors import ParameterError
 from control.rotations import quat_to_matrix
@@ -75,7 +76,7 @@ def test_camera_pose_is_opencv_and_looks_down_at_home() -> None:
 # -- images -------------------------------------------------------------------------------------
 
 
-def _object_pixels(scene: Scene, data: mujoco.MjData, K: ibvs.CameraIntrinsics) -> dict[int, tuple[int, int]]:
+def _object_pixels(scene: Scene, data: mujoco.MjData, K: CameraIntrinsics) -> dict[int, tuple[int, int]]:
     """Pixel (row, col) of each object geom's centre that lies inside the image."""
     T = cam.camera_pose(scene, data)
     out = {}
