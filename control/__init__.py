@@ -8,16 +8,21 @@ construction (:class:`control.errors.ParameterError`). Seed 001 is
 Notation (shared by every module)
 ---------------------------------
 Frames: ``W`` fixed world, ``M`` master handle, ``S`` slave end-effector (gripper TCP),
-``H`` the operator's hand (the browser gizmo).
+``hand`` the operator's hand (the browser gizmo), ``O`` an object, ``C`` a camera (OpenCV
+optical frame: z forward, x right, y down), ``F`` the TCP frame a camera is mounted on.
 
-- Positions ``p_m``, ``p_s``, ``p_hand``: (3,) m, of the frame origin in W, expressed in W.
+- Positions ``p_m``, ``p_s``, ``p_hand``, ``p_o``: (3,) m, of the frame origin in W, expressed in W.
 - Orientations ``R_m``, ``R_s``, ``R_hand``: (3, 3) rotation matrices world-from-local
   (``R_s`` maps S coordinates to W coordinates; its columns are S's axes in W).
+- Transforms ``T_ab``: (4, 4) homogeneous, the pose of frame b in frame a (``p_a = R_ab p_b +
+  t_ab``), lowercase frame letters with ``w`` the world: ``T_wc`` (camera in W), ``T_ws`` (gripper
+  TCP in W), ``T_fc`` / ``T_sc`` (a camera's mount on its TCP); ``R_ab``, ``t_ab`` their parts.
+  Pinocchio placements keep Pinocchio's names (``oMf``, ``oMd``: ``o`` is the world).
 - Quaternions: (4,) ``(w, x, y, z)``, unit norm, the same rotation as the matrix
   world-from-local. :mod:`control.rotations` is the only module that converts to scipy's
   ``(x, y, z, w)``.
-- Twists ``v = [ṗ; ω]``: (6,) linear first (m/s) then angular (rad/s), both in W (Pinocchio's
-  ``LOCAL_WORLD_ALIGNED`` convention for a frame).
+- Twists ``v = [ṗ; ω]`` (``v_m``, ``v_s``, ``v_hand``): (6,) linear first (m/s) then angular
+  (rad/s), both in W (Pinocchio's ``LOCAL_WORLD_ALIGNED`` convention for a frame).
 - Wrenches ``τ = [f; m]``: (6,) force (N) then torque (N·m), both in W, applied at the frame
   origin.
 - Joint configuration ``q``: (6,) rad for the six revolute joints of the Viper s850;

@@ -157,7 +157,7 @@ def corrector_step(
     cost: IntegralCostParams,
     kin: ArmKinematics,
     traj: Trajectory,
-    p_object: npt.ArrayLike,
+    p_o: npt.ArrayLike,
     q_start: npt.ArrayLike,
     *,
     warm: CorrectorResult | None = None,
@@ -166,7 +166,7 @@ def corrector_step(
 ) -> CorrectorResult:
     """One run of the autonomous corrector and the integral cue (seed 000, eq. 9-12, 16; module docstring).
 
-    ``traj`` the trajectory now; ``p_object`` (3,) m; ``q_start`` (6,) rad the measured joints (the
+    ``traj`` the trajectory now; ``p_o`` (3,) m; ``q_start`` (6,) rad the measured joints (the
     IK's start at ``u``); ``warm`` the previous run on the same plan (its ``q`` interpolated in
     ``u`` warm-starts the IK) or None. With ``H = 0`` at every sample, ``Π = 0`` and ``f = 0``
     (and no design matrix is built).
@@ -174,10 +174,10 @@ def corrector_step(
     n = params.n_control_points
     if traj.spline.n_control_points != n:
         raise ShapeError(f"the trajectory has {traj.spline.n_control_points} control points, params {n}")
-    O = np.asarray(p_object, dtype=np.float64)
+    O = np.asarray(p_o, dtype=np.float64)
     q0 = np.asarray(q_start, dtype=np.float64)
     if O.shape != (3,) or q0.shape != (6,):
-        raise ShapeError(f"p_object (3,) and q_start (6,) expected, got {O.shape} and {q0.shape}")
+        raise ShapeError(f"p_o (3,) and q_start (6,) expected, got {O.shape} and {q0.shape}")
     S = params.n_samples
     u_c = float(traj.u)
     us = np.linspace(u_c, 1.0, S)

@@ -274,33 +274,33 @@ def saturate_wrench(tau: npt.ArrayLike, max_force: float, max_torque: float) -> 
 def hand_wrench(
     params: MasterParams,
     state: MasterState,
-    hand_p: npt.ArrayLike,
-    hand_R: npt.ArrayLike,
-    hand_v: npt.ArrayLike | None = None,
+    p_hand: npt.ArrayLike,
+    R_hand: npt.ArrayLike,
+    v_hand: npt.ArrayLike | None = None,
 ) -> FloatArray:
     """Operator wrench ``τ_h`` (6,) ``[f; m]`` in W: a spring-damper from the handle to the hand.
 
     ``f = K_h (p_hand − p_m) + D_h (ṗ_hand − ṗ_m)``,
     ``m = K_r log_so3(R_hand R_mᵀ) + D_r (ω_hand − ω_m)``, then capped at
-    ``hand_max_force_N`` / ``hand_max_torque_Nm``. ``hand_p`` (3,) m and ``hand_R`` (3, 3)
-    world-from-hand give the gizmo pose; ``hand_v`` (6,) its twist in W (default: still).
+    ``hand_max_force_N`` / ``hand_max_torque_Nm``. ``p_hand`` (3,) m and ``R_hand`` (3, 3)
+    world-from-hand give the gizmo pose; ``v_hand`` (6,) its twist in W (default: still).
     A non-finite hand pose gives the zero wrench.
     """
-    hp = np.asarray(hand_p, dtype=np.float64)
-    hR = np.asarray(hand_R, dtype=np.float64)
+    hp = np.asarray(p_hand, dtype=np.float64)
+    hR = np.asarray(R_hand, dtype=np.float64)
     if hp.shape != (3,) or hR.shape != (3, 3):
-        raise ShapeError(f"hand_p must be (3,) and hand_R (3, 3), got {hp.shape} and {hR.shape}")
+        raise ShapeError(f"p_hand must be (3,) and R_hand (3, 3), got {hp.shape} and {hR.shape}")
     hx, hy, hz = hp.tolist()
-    R_hand = to_flat(hR)
-    if not math.isfinite(hx + hy + hz + sum(R_hand)):
+    Rh = to_flat(hR)
+    if not math.isfinite(hx + hy + hz + sum(Rh)):
         return np.zeros(6)
     vx, vy, vz, wx, wy, wz = state.v.tolist()
-    if hand_v is not None:
-        a, b, c, d, e, f = _wrench6(hand_v, "hand_v")
+    if v_hand is not None:
+        a, b, c, d, e, f = _wrench6(v_hand, "v_hand")
         vx, vy, vz, wx, wy, wz = vx - a, vy - b, vz - c, wx - d, wy - e, wz - f
     px, py, pz = state.p.tolist()
     ex, ey, ez = hx - px, hy - py, hz - pz
-    rx, ry, rz = log_flat(mul_abt_flat(R_hand, to_flat(state.R)))
+    rx, ry, rz = log_flat(mul_abt_flat(Rh, to_flat(state.R)))
     k, c_t = params.hand_stiffness_N_per_m, params.hand_damping_Ns_per_m
     kr, c_r = params.hand_rot_stiffness_Nm_per_rad, params.hand_rot_damping_Nms_per_rad
     out = _saturate(

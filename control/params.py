@@ -33,7 +33,7 @@ from typing import Any, Literal, TypeVar, get_args, get_origin, get_type_hints
 
 import numpy as np
 
-from control.errors import ParameterError
+from control.errors import DeclarationError, ParameterError
 
 __all__ = [
     "DEG",
@@ -150,11 +150,11 @@ def _kind(owner: type, field: str, annotation: Any) -> tuple[TunableKind, tuple[
     if get_origin(annotation) is Literal:
         values = get_args(annotation)
         if not values or not all(isinstance(v, str) for v in values):
-            raise TypeError(f"{owner.__qualname__}.{field}: a tunable Literal must list strings, got {values!r}")
+            raise DeclarationError(f"{owner.__qualname__}.{field}: a tunable Literal must list strings, got {values!r}")
         return "choice", tuple(values)
     if annotation in (float, int):
         return "number", ()
-    raise TypeError(
+    raise DeclarationError(
         f"{owner.__qualname__}.{field}: a tunable field must be annotated bool, float or a Literal of strings, "
         f"got {annotation!r}"
     )
@@ -166,9 +166,9 @@ _RESOLVED: dict[type, tuple[Tunable, ...]] = {}
 def tunable_fields(owner: type) -> tuple[Tunable, ...]:
     """The tunables declared on the dataclass ``owner``, in field order (resolved once per class).
 
-    Raises ``TypeError`` on a bad declaration (a field type that is not bool, float or a Literal
-    of strings; a number without a finite range or with its default outside it; a default that is
-    not one of the choices).
+    Raises :class:`~control.errors.DeclarationError` (a ``TypeError``) on a bad declaration (a
+    field type that is not bool, float or a Literal of strings; a number without a finite range or
+    with its default outside it; a default that is not one of the choices).
     """
     found = _RESOLVED.get(owner)
     if found is None:
@@ -178,7 +178,7 @@ def tunable_fields(owner: type) -> tuple[Tunable, ...]:
 
 def _resolve(owner: type) -> tuple[Tunable, ...]:
     if not dataclasses.is_dataclass(owner):
-        raise TypeError(f"{owner!r} is not a dataclass")
+        raise DeclarationError(f"{owner!r} is not a dataclass")
     hints = get_type_hints(owner)
     out = []
     for f in dataclasses.fields(owner):
@@ -190,19 +190,19 @@ def _resolve(owner: type) -> tuple[Tunable, ...]:
         where = f"{owner.__qualname__}.{f.name} ({spec.name})"
         if kind == "number":
             if not (math.isfinite(spec.lo) and math.isfinite(spec.hi) and spec.lo <= spec.hi):
-                raise TypeError(f"{where}: a number needs finite lo <= hi, got [{spec.lo}, {spec.hi}]")
+                raise DeclarationError(f"{where}: a number needs finite lo <= hi, got [{spec.lo}, {spec.hi}]")
             if isinstance(default, bool) or not isinstance(default, (int, float)):
-                raise TypeError(f"{where}: default must be a number, got {default!r}")
+                raise DeclarationError(f"{where}: default must be a number, got {default!r}")
             default = float(default)
             if not spec.lo <= default <= spec.hi:
-                raise TypeError(f"{where}: default {default} outside [{spec.lo}, {spec.hi}]")
+                raise DeclarationError(f"{where}: default {default} outside [{spec.lo}, {spec.hi}]")
         else:
             if math.isfinite(spec.lo) or math.isfinite(spec.hi):
-                raise TypeError(f"{where}: lo/hi apply to numbers only")
+                raise DeclarationError(f"{where}: lo/hi apply to numbers only")
             if kind == "bool" and not isinstance(default, bool):
-                raise TypeError(f"{where}: default must be a bool, got {default!r}")
+                raise DeclarationError(f"{where}: default must be a bool, got {default!r}")
             if kind == "choice" and default not in choices:
-                raise TypeError(f"{where}: default {default!r} not one of {choices}")
+                raise DeclarationError(f"{where}: default {default!r} not one of {choices}")
         out.append(
             Tunable(
                 name=spec.name,

@@ -20,7 +20,7 @@ Notation (as in :mod:`control`, all vectors in the world frame W)
 - ``f = k + 1`` (:func:`control.bspline.first_free_control_point`): control points ``i ≥ f`` are
   *free*. Moving them never changes ``γ``, ``η`` on ``[0, t_{k+1})`` (local support), so the
   current pose, velocity and acceleration never jump. ``n_f = n − f`` free points.
-- ``O`` (3,) m: the object's centre (``p_object``). ``s_i = (O − x_i)/d_i``, ``d_i = ‖O − x_i‖``.
+- ``O`` (3,) m: the object's centre (``p_o``). ``s_i = (O − x_i)/d_i``, ``d_i = ‖O − x_i‖``.
 - Human command ``λ`` (3,) and ``λ_u`` (seed 000 §III-B, eq. 14); control-point velocities
   ``ẋ_i`` (3,) m/s and angular velocities ``ω_i`` (3,) rad/s (world).
 - Samples of the future trajectory ``u_s = linspace(u, 1, S)`` (:func:`sample_trajectory`);
@@ -296,7 +296,7 @@ def readonly(a: FloatArray) -> FloatArray:
 
 
 def pregrasp_pose(
-    p_start: npt.ArrayLike, R_start: npt.ArrayLike, p_object: npt.ArrayLike, distance_m: float
+    p_start: npt.ArrayLike, R_start: npt.ArrayLike, p_o: npt.ArrayLike, distance_m: float
 ) -> tuple[FloatArray, FloatArray]:
     """Final pre-grasp pose ``(p_f (3,), R_f (3, 3))`` at ``distance_m`` from the object (seed 000 §III-B, Fig. 6).
 
@@ -308,9 +308,9 @@ def pregrasp_pose(
     """
     p0 = np.asarray(p_start, dtype=np.float64)
     R0 = np.asarray(R_start, dtype=np.float64)
-    O = np.asarray(p_object, dtype=np.float64)
+    O = np.asarray(p_o, dtype=np.float64)
     if p0.shape != (3,) or R0.shape != (3, 3) or O.shape != (3,):
-        raise ShapeError(f"p_start (3,), R_start (3, 3), p_object (3,) expected, got {p0.shape}, {R0.shape}, {O.shape}")
+        raise ShapeError(f"p_start (3,), R_start (3, 3), p_o (3,) expected, got {p0.shape}, {R0.shape}, {O.shape}")
     r = check_positive("distance_m", distance_m)
     d = p0 - O
     nd = float(np.linalg.norm(d))
@@ -402,7 +402,7 @@ def first_free(spline: BSplineParams, u: float) -> int:
     return 4 + j
 
 
-def motion_directions(X: npt.ArrayLike, p_object: npt.ArrayLike, *, min_distance_m: float = 0.02) -> FloatArray:
+def motion_directions(X: npt.ArrayLike, p_o: npt.ArrayLike, *, min_distance_m: float = 0.02) -> FloatArray:
     """``Q_i = [m_1,i m_2,i m_3,i]`` (N, 6, 3) of the control points ``X`` (N, 3) m (seed 000, eq. 7, derived).
 
     Rows ``[linear (m/s); angular (rad/s)]`` in W per unit of ``λ``: with ``s = (O − x)/d``,
@@ -411,9 +411,9 @@ def motion_directions(X: npt.ArrayLike, p_object: npt.ArrayLike, *, min_distance
     and roll about it). ``d`` is floored at ``min_distance_m``.
     """
     Xa = np.asarray(X, dtype=np.float64)
-    O = np.asarray(p_object, dtype=np.float64)
+    O = np.asarray(p_o, dtype=np.float64)
     if Xa.ndim != 2 or Xa.shape[1] != 3 or O.shape != (3,):
-        raise ShapeError(f"X must be (N, 3) and p_object (3,), got {Xa.shape} and {O.shape}")
+        raise ShapeError(f"X must be (N, 3) and p_o (3,), got {Xa.shape} and {O.shape}")
     Ps = O - Xa
     d = np.sqrt(np.einsum("ij,ij->i", Ps, Ps))
     s = Ps / np.maximum(d, 1e-12)[:, None]
@@ -430,7 +430,7 @@ def motion_directions(X: npt.ArrayLike, p_object: npt.ArrayLike, *, min_distance
 
 
 def human_velocities(
-    params: IntegralParams, X: npt.ArrayLike, p_object: npt.ArrayLike, lam: npt.ArrayLike, first: int
+    params: IntegralParams, X: npt.ArrayLike, p_o: npt.ArrayLike, lam: npt.ArrayLike, first: int
 ) -> tuple[FloatArray, FloatArray]:
     """``ẋ_H`` (n, 3) m/s and ``ω_H`` (n, 3) rad/s of eq. 6: ``[ẋ_H,i; ω_H,i] = k_H,i Q_i λ`` for ``i ≥ first``.
 
@@ -446,20 +446,20 @@ def human_velocities(
     omega = np.zeros((n, 3))
     if first >= n:
         return xdot, omega
-    Q = motion_directions(Xa[first:], p_object, min_distance_m=params.min_distance_m)
+    Q = motion_directions(Xa[first:], p_o, min_distance_m=params.min_distance_m)
     v = params.gains[first:, None] * (Q @ la)
     xdot[first:] = v[:, :3]
     omega[first:] = v[:, 3:]
     return xdot, omega
 
 
-def stacked_Q(params: IntegralParams, X: npt.ArrayLike, p_object: npt.ArrayLike, first: int) -> FloatArray:
+def stacked_Q(params: IntegralParams, X: npt.ArrayLike, p_o: npt.ArrayLike, first: int) -> FloatArray:
     """``Q`` (6 n_f, 3): ``k_H,i Q_i`` stacked over the free control points ``i ≥ first`` (eq. 6, 16)."""
     Xa = np.asarray(X, dtype=np.float64)
     n = params.n_control_points
     if first >= n:
         return np.zeros((0, 3))
-    Q = motion_directions(Xa[first:], p_object, min_distance_m=params.min_distance_m)
+    Q = motion_directions(Xa[first:], p_o, min_distance_m=params.min_distance_m)
     out: FloatArray = (params.gains[first:, None, None] * Q).reshape(-1, 3)
     return out
 
@@ -541,7 +541,7 @@ def tick_step(
     traj: Trajectory,
     first: int,
     lam: tuple[float, float, float] | list[float],
-    p_object: npt.ArrayLike,
+    p_o: npt.ArrayLike,
     xdot_A: npt.ArrayLike | None,
     omega_A: npt.ArrayLike | None,
     dt: float,
@@ -556,7 +556,7 @@ def tick_step(
     f = max(int(first), 1)
     if f >= n:
         return traj
-    ox, oy, oz = np.asarray(p_object, dtype=np.float64).tolist()
+    ox, oy, oz = np.asarray(p_o, dtype=np.float64).tolist()
     l1_, l2_, l3_ = (float(x) for x in lam)
     gains = params.gains.tolist()
     dmin = params.min_distance_m

@@ -56,7 +56,7 @@ def test_hand_wrench_is_spring_damper_toward_hand() -> None:
     np.testing.assert_allclose(w[:3], [300 * 0.01 - 15 * 0.1, 0, 0])
     np.testing.assert_allclose(w[3:], [0, 0, 10 * 0.1 - 0.3 * 0.2], atol=1e-15)
     # Moving hand: damping acts on the relative velocity.
-    w2 = hand_wrench(P, s, np.zeros(3), np.eye(3), hand_v=s.v)
+    w2 = hand_wrench(P, s, np.zeros(3), np.eye(3), v_hand=s.v)
     np.testing.assert_allclose(w2, np.zeros(6), atol=1e-15)
 
 
