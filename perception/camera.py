@@ -42,8 +42,8 @@ import numpy.typing as npt
 import pinocchio as pin
 
 from control.camera_model import CameraIntrinsics
-from control.errors import ParameterError
 from control.rotations import exp_so3, matrix_to_quat, quat_to_matrix
+from perception.errors import ParameterError, RenderError, UnknownNameError
 from scenes import Scene
 
 __all__ = [
@@ -72,7 +72,7 @@ MJ_TO_CV = np.diag([1.0, -1.0, -1.0])
 
 def _camera_id(scene: Scene, camera: str) -> int:
     if camera not in scene.cameras:
-        raise KeyError(f"unknown camera {camera!r}; cameras: {sorted(scene.cameras)}")
+        raise UnknownNameError(f"unknown camera {camera!r}; cameras: {sorted(scene.cameras)}")
     return scene.cameras[camera]
 
 
@@ -153,7 +153,7 @@ class _MujocoBackend:
 
     def render(self, data: mujoco.MjData) -> npt.NDArray[np.uint8]:
         if self._con is None:
-            raise RuntimeError("render called after close()")
+            raise RenderError("render called after close()")
         with self._ctx.as_current():
             mujoco.mjv_updateScene(self._model, data, self._opt, None, self._cam, mujoco.mjtCatBit.mjCAT_ALL, self._scn)
             mujoco.mjr_render(self._rect, self._scn, self._con)
@@ -163,7 +163,7 @@ class _MujocoBackend:
     def render_segmentation(self, data: mujoco.MjData) -> npt.NDArray[np.int32]:
         """Geom ids (H, W), −1 where no geom (MuJoCo's segmentation rendering)."""
         if self._con is None:
-            raise RuntimeError("render called after close()")
+            raise RenderError("render called after close()")
         flags = self._scn.flags.copy()
         try:
             self._scn.flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = True
@@ -250,7 +250,7 @@ class CameraImageSource:
                     with contextlib.suppress(Exception):
                         gl.close()
                 if backend != "auto":
-                    raise RuntimeError(f"camera backend {name!r} is unavailable: {exc}") from exc
+                    raise RenderError(f"camera backend {name!r} is unavailable: {exc}") from exc
                 reasons.append(f"{name}: {type(exc).__name__}: {exc}")
                 continue
             self._gl = gl
@@ -291,7 +291,7 @@ class CameraImageSource:
             return self._projected.render(d)
 
     def close(self) -> None:
-        """Free the GL context (if any); rendering afterwards raises ``RuntimeError``."""
+        """Free the GL context (if any); rendering afterwards raises :class:`~perception.errors.RenderError`."""
         with self._lock:
             if self._gl is not None:
                 self._gl.close()
@@ -852,10 +852,10 @@ def ibvs_points_w(
     its centre (its geoms' mean position carried by the estimated body pose). A target never
     seen gives no row, except the gripper when ``gripper_prior_w`` (3,) m is given (e.g. the TCP
     from arm 1's forward kinematics: at the cell's home pose the gripper is beside the camera,
-    out of view). Raises ``KeyError`` for an unknown target.
+    out of view). Raises :class:`~perception.errors.UnknownNameError` (a ``KeyError``) for an unknown target.
     """
     if target not in estimates or target == "gripper":
-        raise KeyError(f"unknown target {target!r}; objects: {[n for n in estimates if n != 'gripper']}")
+        raise UnknownNameError(f"unknown target {target!r}; objects: {[n for n in estimates if n != 'gripper']}")
     pts: list[FloatArray] = []
     g = estimates["gripper"]
     if np.all(np.isfinite(g.p_w)):

@@ -81,10 +81,10 @@ from scipy.spatial import cKDTree
 from control import constraints
 from control.ik import IkParams, solve_ik
 from control.rotations import quat_to_matrix
+from perception.errors import GraspError
 from scenes import Scene
 
 __all__ = [
-    "GraspError",
     "GraspParams",
     "GraspSet",
     "HandGeometry",
@@ -108,10 +108,6 @@ R_TOP_DOWN.setflags(write=False)
 _RZ_PI = np.diag([-1.0, -1.0, 1.0])
 _UP = np.array([0.0, 0.0, 1.0])
 _FAR = 1e3  # coordinate of the padding point: outside every region of the hand
-
-
-class GraspError(ValueError):
-    """Invalid input to the grasp detector; the message says what was wrong and what is allowed."""
 
 
 # --------------------------------------------------------------------------------------------

@@ -85,6 +85,7 @@ from scipy.spatial import cKDTree
 
 import scenes
 from control.rotations import exp_so3, log_so3
+from perception.errors import ScanError
 from scenes import ArmModel, Scene
 
 __all__ = [
@@ -92,7 +93,6 @@ __all__ = [
     "FORMAT_VERSION",
     "PinholeCamera",
     "Registration",
-    "ScanError",
     "ScanParams",
     "ScanResult",
     "ViewReport",
@@ -132,10 +132,6 @@ class _ViewClouds(NamedTuple):
 
 
 _reg = o3d.pipelines.registration
-
-
-class ScanError(ValueError):
-    """Bad scan parameters or inputs; the message says what was wrong and what is allowed."""
 
 
 # --------------------------------------------------------------------------------------------

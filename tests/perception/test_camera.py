@@ -15,9 +15,9 @@ import scenes
 from control import ibvs
 from control.camera_model import CameraIntrinsics
 from control.dls import limit_joint_velocity
-from control.errors import ParameterError
 from control.rotations import quat_to_matrix
 from perception import camera as cam
+from perception.errors import ParameterError
 from scenes import Scene
 
 

@@ -21,8 +21,8 @@ import pytest
 import scenes
 from control import constraints
 from control.ik import solve_ik
+from perception.errors import GraspError
 from perception.grasps import (
-    GraspError,
     GraspParams,
     GraspSet,
     HandGeometry,

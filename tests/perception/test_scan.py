@@ -17,6 +17,7 @@ import pytest
 import scenes
 from control.rotations import exp_so3
 from perception import scan as S
+from perception.errors import ScanError
 
 
 @pytest.fixture(scope="module")
@@ -66,17 +67,17 @@ def _box_distance(scene: scenes.Scene, data: mujoco.MjData, g: int, points: np.n
     ],
 )
 def test_bad_params_raise_a_clear_error(kwargs: dict[str, object], field: str) -> None:
-    with pytest.raises(S.ScanError, match=field) as info:
+    with pytest.raises(ScanError, match=field) as info:
         S.ScanParams(**kwargs)  # type: ignore[arg-type]
     assert isinstance(info.value, ValueError)
 
 
 def test_bad_inputs_raise(scene: scenes.Scene) -> None:
-    with pytest.raises(S.ScanError, match="q must be"):
+    with pytest.raises(ScanError, match="q must be"):
         S.camera_pose(scene, np.zeros(5))
-    with pytest.raises(S.ScanError, match="MjData"):
+    with pytest.raises(ScanError, match="MjData"):
         S.scan(scene, data="not data", use_cache=False)  # type: ignore[arg-type]
-    with pytest.raises(S.ScanError, match="poses"):
+    with pytest.raises(ScanError, match="poses"):
         S.register_views([np.zeros((10, 3))] * 2, np.eye(4)[None], S.ScanParams())
 
 
