@@ -44,6 +44,7 @@ import pinocchio as pin
 from control.camera_model import CameraIntrinsics
 from control.rotations import exp_so3, matrix_to_quat, quat_to_matrix
 from perception.errors import ParameterError, RenderError, UnknownNameError
+from perception.geom_mesh import geom_mesh
 from scenes import Scene
 
 __all__ = [
@@ -306,58 +307,6 @@ class CameraImageSource:
 # -- the projected fallback ------------------------------------------------------------------
 
 
-def _lathe(profile: list[tuple[float, float]], n: int) -> tuple[FloatArray, npt.NDArray[np.int_]]:
-    """Vertices and quads of a surface of revolution about z: rings ``(r_k, z_k)`` bottom to top.
-
-    Ring ``k`` has ``n`` vertices (coincident where ``r = 0``); the quads between rings ``k`` and
-    ``k + 1`` are counter-clockwise seen from outside (degenerate ones are triangles).
-    """
-    a = np.linspace(0.0, 2.0 * math.pi, n, endpoint=False)
-    ca, sa = np.cos(a), np.sin(a)
-    verts = np.concatenate([np.column_stack((r * ca, r * sa, np.full(n, z))) for r, z in profile])
-    quads = []
-    for k in range(len(profile) - 1):
-        for j in range(n):
-            j1 = (j + 1) % n
-            quads.append((k * n + j, k * n + j1, (k + 1) * n + j1, (k + 1) * n + j))
-    return verts, np.asarray(quads, dtype=np.int_)
-
-
-def _geom_mesh(model: mujoco.MjModel, g: int) -> tuple[FloatArray, npt.NDArray[np.int_]] | None:
-    """Local vertices (V, 3) m and quads (F, 4) of geom ``g`` (None: not drawn as a mesh)."""
-    t = int(model.geom_type[g])
-    size = np.asarray(model.geom_size[g], dtype=np.float64)
-    G = mujoco.mjtGeom
-    if t == G.mjGEOM_BOX:
-        sx, sy, sz = size
-        v = np.array([[x, y, z] for z in (-sz, sz) for y in (-sy, sy) for x in (-sx, sx)])
-        f = np.array([[0, 2, 3, 1], [4, 5, 7, 6], [0, 1, 5, 4], [2, 6, 7, 3], [0, 4, 6, 2], [1, 3, 7, 5]])
-        return v, f
-    if t in (G.mjGEOM_SPHERE, G.mjGEOM_ELLIPSOID, G.mjGEOM_CAPSULE):
-        r = float(size[0])
-        half = float(size[1]) if t == G.mjGEOM_CAPSULE else 0.0
-        lats = np.linspace(-0.5 * math.pi, 0.5 * math.pi, 7)
-        prof = [(r * math.cos(la), r * math.sin(la) + (half if la > 0 else -half)) for la in lats]
-        if t == G.mjGEOM_CAPSULE:  # equator twice: the cylinder band
-            prof.insert(4, (r, half))
-            prof[3] = (r, -half)
-        v, f = _lathe(prof, 12)
-        if t == G.mjGEOM_ELLIPSOID:
-            v = v * (size / r)
-        return v, f
-    if t == G.mjGEOM_CYLINDER:
-        r, h = float(size[0]), float(size[1])
-        return _lathe([(0.0, -h), (r, -h), (r, h), (0.0, h)], 16)
-    if t == G.mjGEOM_MESH:
-        mid = int(model.geom_dataid[g])
-        va, vn = int(model.mesh_vertadr[mid]), int(model.mesh_vertnum[mid])
-        fa, fn = int(model.mesh_faceadr[mid]), int(model.mesh_facenum[mid])
-        v = np.asarray(model.mesh_vert[va : va + vn], dtype=np.float64)
-        tri = np.asarray(model.mesh_face[fa : fa + fn], dtype=np.int_)
-        return v, np.column_stack((tri, tri[:, 2]))
-    return None  # planes are ray-cast; hfields and SDFs are not drawn
-
-
 def _clip_near(poly: FloatArray, near: float) -> FloatArray:
     """Sutherland-Hodgman clip of a polygon (K, 3) in C against the plane ``Z = near``."""
     out = []
@@ -403,7 +352,9 @@ class ProjectedRenderer:
         base = 0
         self._geom_of_vertex: list[int] = []
         for g in drawable:
-            mesh = _geom_mesh(m, g)
+            # tessellation of the round shapes: 12 around (16 for cylinders), 7 latitude rings
+            segments = 16 if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_CYLINDER else 12
+            mesh = geom_mesh(m, g, segments=segments, rings=7)
             if mesh is None:
                 continue
             v, f = mesh

@@ -86,6 +86,7 @@ from scipy.spatial import cKDTree
 import scenes
 from control.rotations import exp_so3, log_so3
 from perception.errors import ScanError
+from perception.geom_mesh import geom_mesh
 from scenes import ArmModel, Scene
 
 __all__ = [
@@ -982,51 +983,6 @@ def _merge(
 # --------------------------------------------------------------------------------------------
 # evaluation against the true geometry (the simulator's truth; never used to make the cloud)
 # --------------------------------------------------------------------------------------------
-def _triangles(vertices: FloatArray, faces: NDArray[np.int_]) -> o3d.geometry.TriangleMesh:
-    mesh = o3d.geometry.TriangleMesh()
-    mesh.vertices = o3d.utility.Vector3dVector(np.ascontiguousarray(vertices, dtype=float))
-    mesh.triangles = o3d.utility.Vector3iVector(np.ascontiguousarray(faces, dtype=np.int32))
-    return mesh
-
-
-def _geom_mesh(m: mujoco.MjModel, d: mujoco.MjData, g: int) -> o3d.geometry.TriangleMesh | None:
-    """Triangle mesh of geom ``g`` in W (boxes and planes exact; round shapes tessellated)."""
-    t, size = int(m.geom_type[g]), np.asarray(m.geom_size[g], dtype=float)
-    G = mujoco.mjtGeom
-    TM = o3d.geometry.TriangleMesh
-    if t == G.mjGEOM_BOX:
-        mesh = TM.create_box(*(2 * size))
-        mesh.translate(-size)
-    elif t == G.mjGEOM_PLANE:
-        hx = size[0] if size[0] > 0 else 10.0
-        hy = size[1] if size[1] > 0 else 10.0
-        corners = np.array([[-hx, -hy, 0.0], [hx, -hy, 0.0], [hx, hy, 0.0], [-hx, hy, 0.0]])
-        mesh = _triangles(corners, np.array([[0, 1, 2], [0, 2, 3]]))
-    elif t in (G.mjGEOM_SPHERE, G.mjGEOM_ELLIPSOID):
-        unit = TM.create_sphere(1.0, resolution=24)
-        scale = np.full(3, size[0]) if t == G.mjGEOM_SPHERE else size
-        mesh = _triangles(np.asarray(unit.vertices) * scale, np.asarray(unit.triangles))
-    elif t == G.mjGEOM_CYLINDER:
-        mesh = TM.create_cylinder(size[0], 2 * size[1], resolution=48)
-    elif t == G.mjGEOM_CAPSULE:
-        mesh = TM.create_cylinder(size[0], 2 * size[1], resolution=48)
-        for sign in (-1.0, 1.0):
-            cap = TM.create_sphere(size[0], resolution=24)
-            cap.translate(np.array([0.0, 0.0, sign * size[1]]))
-            mesh += cap
-    elif t == G.mjGEOM_MESH:
-        mid = int(m.geom_dataid[g])
-        v0, nv = int(m.mesh_vertadr[mid]), int(m.mesh_vertnum[mid])
-        f0, nf = int(m.mesh_faceadr[mid]), int(m.mesh_facenum[mid])
-        mesh = _triangles(np.asarray(m.mesh_vert[v0 : v0 + nv]), np.asarray(m.mesh_face[f0 : f0 + nf]))
-    else:  # pragma: no cover - heightfields, SDFs, flexes: not in the cells
-        return None
-    mesh.transform(
-        _pose(np.asarray(d.geom_xmat[g], dtype=float).reshape(3, 3), np.asarray(d.geom_xpos[g], dtype=float))
-    )
-    return mesh
-
-
 class _Truth:
     """Unsigned distance to the true surfaces of every geom but the gripper arm's."""
 
@@ -1040,9 +996,15 @@ class _Truth:
         for g in range(m.ngeom):
             if g in arm:
                 continue
-            mesh = _geom_mesh(m, d, g)
-            if mesh is not None:
-                self.rc.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
+            mesh = geom_mesh(m, g, segments=48, rings=25, plane_half_m=10.0)
+            if mesh is None:
+                continue
+            R = np.asarray(d.geom_xmat[g], dtype=float).reshape(3, 3)
+            v = mesh.vertices @ R.T + np.asarray(d.geom_xpos[g], dtype=float)
+            self.rc.add_triangles(
+                o3d.core.Tensor(np.ascontiguousarray(v, dtype=np.float32)),
+                o3d.core.Tensor(np.ascontiguousarray(mesh.triangles, dtype=np.uint32)),
+            )
 
     def distance(self, points: FloatArray) -> FloatArray:
         if len(points) == 0:

@@ -17,8 +17,9 @@ from dataclasses import dataclass
 
 import mujoco
 import numpy as np
-import trimesh
 from numpy.typing import NDArray
+
+from perception.geom_mesh import geom_mesh
 
 __all__ = ["GeomDrawing", "drawings", "HIDDEN_GROUP_MIN", "PLANE_DEFAULT_HALF_M"]
 
@@ -77,30 +78,10 @@ def _geom_rgba(model: mujoco.MjModel, g: int) -> NDArray[np.float64]:
     return rgba
 
 
-def _mesh_of(model: mujoco.MjModel, g: int, kind: str) -> tuple[NDArray, NDArray]:
-    size = np.asarray(model.geom_size[g], dtype=np.float64)
-    if kind == "plane":
-        hx = size[0] if size[0] > 0 else PLANE_DEFAULT_HALF_M
-        hy = size[1] if size[1] > 0 else PLANE_DEFAULT_HALF_M
-        v = np.array([[-hx, -hy, 0.0], [hx, -hy, 0.0], [hx, hy, 0.0], [-hx, hy, 0.0]])
-        return v, np.array([[0, 1, 2], [0, 2, 3]])
-    if kind == "box":
-        m = trimesh.creation.box(extents=2.0 * size)
-    elif kind == "sphere":
-        m = trimesh.creation.icosphere(subdivisions=3, radius=size[0])
-    elif kind == "ellipsoid":
-        m = trimesh.creation.icosphere(subdivisions=3, radius=1.0)
-        m.apply_scale(size)
-    elif kind == "capsule":  # radius size[0], half-length of the cylinder part size[1], along z
-        m = trimesh.creation.capsule(height=2.0 * size[1], radius=size[0], count=[24, 24])
-    elif kind == "cylinder":  # radius size[0], half-height size[1], along z
-        m = trimesh.creation.cylinder(radius=size[0], height=2.0 * size[1], sections=32)
-    else:  # mesh
-        mid = int(model.geom_dataid[g])
-        va, vn = int(model.mesh_vertadr[mid]), int(model.mesh_vertnum[mid])
-        fa, fn = int(model.mesh_faceadr[mid]), int(model.mesh_facenum[mid])
-        return model.mesh_vert[va : va + vn], model.mesh_face[fa : fa + fn]
-    return m.vertices, m.faces
+def _mesh_of(model: mujoco.MjModel, g: int) -> tuple[NDArray, NDArray]:
+    mesh = geom_mesh(model, g, segments=32, rings=17, plane_half_m=PLANE_DEFAULT_HALF_M)
+    assert mesh is not None, g  # every kind in _KIND has a mesh
+    return mesh.vertices, mesh.triangles
 
 
 def _is_static(model: mujoco.MjModel, g: int) -> bool:
@@ -118,7 +99,7 @@ def drawings(model: mujoco.MjModel, *, root: str = "/cell") -> list[GeomDrawing]
         rgba = _geom_rgba(model, g)
         if rgba[3] <= 0.0:
             continue
-        vertices, faces = _mesh_of(model, g, kind)
+        vertices, faces = _mesh_of(model, g)
         name = model.geom(g).name or f"{model.body(int(model.geom_bodyid[g])).name}_{kind}"
         safe = "".join(c if c.isalnum() or c in "_-" else "_" for c in name)
         out.append(
