@@ -23,7 +23,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import scenes  # noqa: E402
 from control import ibvs  # noqa: E402
-from perception.camera import CameraImageSource, Tracker  # noqa: E402
+from perception.camera import CameraImageSource  # noqa: E402
+from perception.tracker import Tracker  # noqa: E402
 
 #: Arm 2 looking across the table at arm 1's wrist (reached by the IBVS from home).
 Q_SIDE_VIEW = np.array([0.06, -2.37, 4.11, -0.18, 0.23, 0.22])

@@ -3,7 +3,7 @@
 Every ``EVERY_N_TICKS`` ticks the cell calls :meth:`CameraArm.update`, which submits one
 :func:`camera_step` job (``server.jobs``; in a worker process in realtime):
 
-1. the 30 Hz tracker (``perception.camera.Tracker``) gives the camera's *estimates* of the
+1. the 30 Hz tracker (``perception.tracker.Tracker``) gives the camera's *estimates* of the
    gripper and object poses (image noise, depth noise growing with distance, held between
    refreshes, lost when out of view or occluded); until the gripper has been seen once, arm 1's
    forward kinematics stands in for it (at the cell's home pose it is beside the camera);
@@ -45,8 +45,8 @@ class CameraStep:
     """What one :func:`camera_step` returns (picklable)."""
 
     generation: int
-    tracker_state: Any  # perception.camera.TrackerState
-    estimates: dict[str, Any]  # name -> perception.camera.PoseEstimate
+    tracker_state: Any  # perception.tracker.TrackerState
+    estimates: dict[str, Any]  # name -> perception.tracker.PoseEstimate
     target: str | None
     q_des: np.ndarray | None  # (6,) arm 2's new servo targets, rad, or None (nothing to track)
     in_margin: bool | None
@@ -56,17 +56,17 @@ class _Kit:
     """The per-process, per-scene tools of :func:`camera_step` (a scratch MjData, Pinocchio data)."""
 
     def __init__(self, scene: Scene) -> None:
-        from perception import camera as cam
+        from perception import cameras, tracker
 
         self.scene = scene
         self.arm = scene.camera_arm
         self.data = mujoco.MjData(scene.mj_model)
         self.pin_data = self.arm.model.createData()
-        self.tracker = cam.Tracker(scene, seed=0)
-        K = cam.camera_intrinsics(scene, 320, 240)
+        self.tracker = tracker.Tracker(scene, seed=0)
+        K = cameras.camera_intrinsics(scene, 320, 240)
         self.params = ibvs.IbvsParams.from_intrinsics(K, margin_px=MARGIN_PX)
-        self.T_fc = cam.tcp_to_camera(scene)
-        self.points_w = cam.ibvs_points_w
+        _, self.T_fc = cameras.camera_mount(scene, cameras.CAMERA)
+        self.points_w = tracker.ibvs_points_w
 
 
 @functools.lru_cache(maxsize=4)
@@ -119,13 +119,13 @@ class CameraArm:
     """IBVS camera-arm controller of one cell (the tick owns it; the work runs as jobs)."""
 
     def __init__(self, scene: Scene, jobs: jobs_mod.JobRunner, seed: int = 0) -> None:
-        from perception import camera as cam
+        from perception import tracker
 
         self.scene = scene
         self.jobs = jobs
         self.arm = scene.camera_arm
-        self._fresh_state = cam.Tracker(scene, seed=0).state
-        self.tracker_state = cam.Tracker(scene, seed=seed).state()
+        self._fresh_state = tracker.Tracker(scene, seed=0).state
+        self.tracker_state = tracker.Tracker(scene, seed=seed).state()
         self.estimates: dict[str, Any] = {}
         self.target: str | None = None
         self.in_margin = False

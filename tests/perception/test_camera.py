@@ -17,6 +17,7 @@ from control.camera_model import CameraIntrinsics
 from control.dls import limit_joint_velocity
 from control.rotations import quat_to_matrix
 from perception import camera as cam
+from perception import cameras, tracker
 from perception.errors import ParameterError
 from scenes import Scene
 
@@ -43,7 +44,7 @@ def _random_q(rng: np.random.Generator) -> np.ndarray:
 
 
 def test_tcp_to_camera_is_the_identity() -> None:
-    np.testing.assert_allclose(cam.tcp_to_camera(_scene()), np.eye(4), atol=1e-9)
+    np.testing.assert_allclose(cameras.camera_mount(_scene(), cameras.CAMERA)[1], np.eye(4), atol=1e-9)
 
 
 @pytest.mark.parametrize("seed", range(4))
@@ -53,8 +54,9 @@ def test_pinocchio_camera_fk_agrees_with_mujoco(seed: int) -> None:
     rng = np.random.default_rng(seed)
     q = rng.uniform(arm.q_min, arm.q_max) if seed else np.asarray(arm.q_home)
     data = _data_at(scene, q)
-    T_mj = cam.camera_pose(scene, data)
-    T_pin, _ = ibvs.camera_jacobian(arm.model, arm.model.createData(), arm.tcp_frame_id, q, cam.tcp_to_camera(scene))
+    T_mj = cameras.camera_pose(scene, data)
+    _, T_fc = cameras.camera_mount(scene, cameras.CAMERA)
+    T_pin, _ = ibvs.camera_jacobian(arm.model, arm.model.createData(), arm.tcp_frame_id, q, T_fc)
     np.testing.assert_allclose(T_pin[:3, 3], T_mj[:3, 3], atol=1e-5)  # shared/notes: 1e-5 m between the two
     np.testing.assert_allclose(T_pin[:3, :3], T_mj[:3, :3], atol=1e-5)
 
@@ -62,14 +64,14 @@ def test_pinocchio_camera_fk_agrees_with_mujoco(seed: int) -> None:
 def test_camera_pose_is_opencv_and_looks_down_at_home() -> None:
     scene = _scene()
     data = _data_at(scene)
-    T = cam.camera_pose(scene, data)
+    T = cameras.camera_pose(scene, data)
     np.testing.assert_allclose(T[:3, 2], [0.0, 0.0, -1.0], atol=1e-4)  # z forward: down
     R_mj = np.asarray(data.cam_xmat[scene.cameras["a2_camera"]]).reshape(3, 3)
     np.testing.assert_allclose(T[:3, :3], R_mj @ np.diag([1.0, -1.0, -1.0]))
     xy, Z = ibvs.project(T[:3, 3] + 0.5 * T[:3, 2], T)
     np.testing.assert_allclose(xy, [[0.0, 0.0]], atol=1e-12)
     assert Z[0] == pytest.approx(0.5)
-    K = cam.camera_intrinsics(scene, 320, 240)
+    K = cameras.camera_intrinsics(scene, 320, 240)
     assert K.fy_px == pytest.approx(120.0 / math.tan(math.radians(30.0)))
 
 
@@ -78,7 +80,7 @@ def test_camera_pose_is_opencv_and_looks_down_at_home() -> None:
 
 def _object_pixels(scene: Scene, data: mujoco.MjData, K: CameraIntrinsics) -> dict[int, tuple[int, int]]:
     """Pixel (row, col) of each object geom's centre that lies inside the image."""
-    T = cam.camera_pose(scene, data)
+    T = cameras.camera_pose(scene, data)
     out = {}
     for obj in scene.objects:
         for g in obj.geom_ids:
@@ -168,7 +170,7 @@ def test_source_validation() -> None:
 def test_tracker_refreshes_at_30_hz_and_holds_in_between() -> None:
     scene = _scene()
     data = _data_at(scene)
-    tr = cam.Tracker(scene, seed=3)
+    tr = tracker.Tracker(scene, seed=3)
     first = tr.update(0.0, data)
     assert first["wooden_cube"].visible and first["wooden_cube"].t_meas_s == 0.0
     for t in (0.005, 0.02, 0.033):
@@ -185,7 +187,7 @@ def test_tracker_refreshes_at_30_hz_and_holds_in_between() -> None:
 def test_tracker_is_seeded() -> None:
     scene = _scene()
     data = _data_at(scene)
-    a, b, c = cam.Tracker(scene, seed=1), cam.Tracker(scene, seed=1), cam.Tracker(scene, seed=2)
+    a, b, c = tracker.Tracker(scene, seed=1), tracker.Tracker(scene, seed=1), tracker.Tracker(scene, seed=2)
     for t in np.arange(0.0, 0.3, 0.01):
         ea, eb, ec = a.update(t, data), b.update(t, data), c.update(t, data)
     np.testing.assert_array_equal(ea["wooden_cube"].p_w, eb["wooden_cube"].p_w)
@@ -195,9 +197,9 @@ def test_tracker_is_seeded() -> None:
 def test_tracker_noise_matches_its_model() -> None:
     scene = _scene()
     data = _data_at(scene)
-    params = cam.TrackerParams(pixel_noise_px=1.0, depth_noise_m=0.002, depth_noise_per_m=0.01)
-    tr = cam.Tracker(scene, params, seed=0)
-    T = cam.camera_pose(scene, data)
+    params = tracker.TrackerParams(pixel_noise_px=1.0, depth_noise_m=0.002, depth_noise_per_m=0.01)
+    tr = tracker.Tracker(scene, params, seed=0)
+    T = cameras.camera_pose(scene, data)
     R_wc, t_wc = T[:3, :3], T[:3, 3]
     obj = scene.object("wooden_cube")
     p_true = np.array(data.xpos[obj.body_id])
@@ -225,9 +227,8 @@ def test_tracker_noise_matches_its_model() -> None:
 def test_tracker_loses_targets_out_of_view_and_occluded_and_holds_them() -> None:
     scene = _scene()
     data = _data_at(scene)
-    tr = cam.Tracker(
-        scene, cam.TrackerParams(pixel_noise_px=0.0, depth_noise_m=0.0, depth_noise_per_m=0.0, rotation_noise_rad=0.0)
-    )
+    exact = tracker.TrackerParams(pixel_noise_px=0.0, depth_noise_m=0.0, depth_noise_per_m=0.0, rotation_noise_rad=0.0)
+    tr = tracker.Tracker(scene, exact)
     e0 = tr.update(0.0, data)
     # at home the gripper is beside the camera (Z < the near plane): never seen, NaN
     assert not e0["gripper"].visible and np.all(np.isnan(e0["gripper"].p_w)) and e0["gripper"].t_meas_s == -math.inf
@@ -246,7 +247,7 @@ def test_tracker_loses_targets_out_of_view_and_occluded_and_holds_them() -> None
     e2 = tr.update(0.1, data)
     assert not any(e.visible for e in e2.values())
     np.testing.assert_array_equal(e2["cardboard_container"].p_w, e1["cardboard_container"].p_w)
-    without = cam.Tracker(scene, cam.TrackerParams(occlusion=False))
+    without = tracker.Tracker(scene, tracker.TrackerParams(occlusion=False))
     data = _data_at(scene)
     data.qpos[box.qpos_adr : box.qpos_adr + 3] = on_ray - [0.0, 0.0, 0.02]
     mujoco.mj_forward(scene.mj_model, data)
@@ -256,36 +257,35 @@ def test_tracker_loses_targets_out_of_view_and_occluded_and_holds_them() -> None
 def test_tracker_dropouts() -> None:
     scene = _scene()
     data = _data_at(scene)
-    tr = cam.Tracker(scene, cam.TrackerParams(dropout_probability=0.3), seed=5)
+    tr = tracker.Tracker(scene, tracker.TrackerParams(dropout_probability=0.3), seed=5)
     seen = [tr.update(k / 30.0, data)["wooden_cube"].visible for k in range(1000)]
     assert np.mean(seen) == pytest.approx(0.7, abs=0.05)
 
 
 def test_tracker_params_validation() -> None:
     with pytest.raises(ParameterError, match="rate_hz"):
-        cam.TrackerParams(rate_hz=0.0)
+        tracker.TrackerParams(rate_hz=0.0)
     with pytest.raises(ParameterError, match="pixel_noise_px"):
-        cam.TrackerParams(pixel_noise_px=-1.0)
+        tracker.TrackerParams(pixel_noise_px=-1.0)
     with pytest.raises(ParameterError, match="dropout_probability"):
-        cam.TrackerParams(dropout_probability=1.0)
+        tracker.TrackerParams(dropout_probability=1.0)
 
 
 def test_ibvs_points_from_estimates() -> None:
     scene = _scene()
     data = _data_at(scene)
-    tr = cam.Tracker(
-        scene, cam.TrackerParams(pixel_noise_px=0.0, depth_noise_m=0.0, depth_noise_per_m=0.0, rotation_noise_rad=0.0)
-    )
+    exact = tracker.TrackerParams(pixel_noise_px=0.0, depth_noise_m=0.0, depth_noise_per_m=0.0, rotation_noise_rad=0.0)
+    tr = tracker.Tracker(scene, exact)
     est = tr.update(0.0, data)
-    only_cube = cam.ibvs_points_w(scene, est, "wooden_cube")
+    only_cube = tracker.ibvs_points_w(scene, est, "wooden_cube")
     assert only_cube.shape == (1, 3)
     centre = data.geom_xpos[scene.object("wooden_cube").geom_ids[0]]
     np.testing.assert_allclose(only_cube[0], centre, atol=1e-9)
     tcp = data.site_xpos[scene.gripper_arm.tcp_site_id]
-    with_prior = cam.ibvs_points_w(scene, est, "wooden_cube", gripper_prior_w=tcp)
+    with_prior = tracker.ibvs_points_w(scene, est, "wooden_cube", gripper_prior_w=tcp)
     assert with_prior.shape == (2, 3)
     with pytest.raises(KeyError, match="objects"):
-        cam.ibvs_points_w(scene, est, "gripper")
+        tracker.ibvs_points_w(scene, est, "gripper")
 
 
 def test_camera_arm_finds_gripper_and_cube_through_the_tracker() -> None:
@@ -299,13 +299,13 @@ def test_camera_arm_finds_gripper_and_cube_through_the_tracker() -> None:
     arm = scene.camera_arm
     pdata = arm.model.createData()
     params = ibvs.IbvsParams()
-    tr = cam.Tracker(scene, seed=0)
+    tr = tracker.Tracker(scene, seed=0)
     q = np.array(arm.q_home)
     dt = 0.01
     seen_both = []
     for k in range(600):
         est = tr.update(k * dt, data)
-        pts = cam.ibvs_points_w(
+        pts = tracker.ibvs_points_w(
             scene, est, "wooden_cube", gripper_prior_w=data.site_xpos[scene.gripper_arm.tcp_site_id]
         )
         cmd = ibvs.camera_arm_qdot(params, arm.model, pdata, arm.tcp_frame_id, q, pts)
