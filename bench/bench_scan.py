@@ -19,6 +19,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import scenes  # noqa: E402
 from perception import scan as scan_mod  # noqa: E402
+from perception.scan_params import ScanParams  # noqa: E402
 
 
 def main() -> None:
@@ -28,7 +29,7 @@ def main() -> None:
     args = parser.parse_args()
 
     scene = scenes.load("romans_cell")
-    params = scan_mod.ScanParams(n_views=args.views)
+    params = ScanParams(n_views=args.views)
     walls, cpus, results = [], [], []
     for k in range(args.runs):
         t0, c0 = time.perf_counter(), time.process_time()

@@ -14,8 +14,8 @@ Camera frame C (OpenCV / ViSP convention)
 looks along its own ``−z`` with ``y`` up, so ``R_wc = R_mj · diag(1, −1, −1)`` with ``R_mj`` its
 ``cam_xmat`` (the x axes agree, y and z flip). For ``a2_camera`` (``xyaxes="1 0 0 0 -1 0"`` in
 ``a2_camera_body``) C coincides with the ``a2_tcp`` frame of the Pinocchio arm model: the
-constant ``T_fc`` below is the identity (:func:`perception.camera.tcp_to_camera` computes it
-from MuJoCo).
+constant ``T_fc`` below is the identity (:func:`perception.cameras.camera_mount` reads it from
+the MJCF).
 
 Image points (C&H eq. 6-11)
 ---------------------------

@@ -15,9 +15,15 @@ import numpy as np
 import pytest
 
 import scenes
+from control.camera_model import CameraIntrinsics
 from control.rotations import exp_so3
+from perception import cameras, registration, scan_cache, scoring, workspace
+from perception import depth as dp
 from perception import scan as S
-from perception.errors import ScanError
+from perception import viewpoints as vp
+from perception.errors import ParameterError, ScanError
+from perception.scan_params import ScanParams
+from perception.scan_result import ScanResult
 
 
 @pytest.fixture(scope="module")
@@ -31,7 +37,7 @@ def cache_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def full_scan(scene: scenes.Scene, cache_dir: Path) -> tuple[S.ScanResult, list[tuple[int, int, str]], np.ndarray]:
+def full_scan(scene: scenes.Scene, cache_dir: Path) -> tuple[ScanResult, list[tuple[int, int, str]], np.ndarray]:
     data = scene.make_data()
     qpos_before = data.qpos.copy()
     calls: list[tuple[int, int, str]] = []
@@ -68,22 +74,22 @@ def _box_distance(scene: scenes.Scene, data: mujoco.MjData, g: int, points: np.n
 )
 def test_bad_params_raise_a_clear_error(kwargs: dict[str, object], field: str) -> None:
     with pytest.raises(ScanError, match=field) as info:
-        S.ScanParams(**kwargs)  # type: ignore[arg-type]
+        ScanParams(**kwargs)  # type: ignore[arg-type]
     assert isinstance(info.value, ValueError)
 
 
 def test_bad_inputs_raise(scene: scenes.Scene) -> None:
-    with pytest.raises(ScanError, match="q must be"):
-        S.camera_pose(scene, np.zeros(5))
+    with pytest.raises(ParameterError, match="q must be"):
+        cameras.arm_camera_pose(scene, np.zeros(5), cameras.wrist_camera(scene))
     with pytest.raises(ScanError, match="MjData"):
         S.scan(scene, data="not data", use_cache=False)  # type: ignore[arg-type]
     with pytest.raises(ScanError, match="poses"):
-        S.register_views([np.zeros((10, 3))] * 2, np.eye(4)[None], S.ScanParams())
+        registration.register_views([np.zeros((10, 3))] * 2, np.eye(4)[None], ScanParams())
 
 
 # --- camera model -------------------------------------------------------------------------------
 def test_backprojection_inverts_projection() -> None:
-    cam = S.PinholeCamera.from_fovy(32, 24, math.radians(55.0))
+    cam = CameraIntrinsics.from_fovy(fovy_rad=math.radians(55.0), width_px=32, height_px=24)
     assert cam.fy_px == pytest.approx(12.0 / math.tan(math.radians(27.5)))
     depth = np.random.default_rng(0).uniform(0.2, 1.5, (24, 32))
     pts = cam.backproject(depth)
@@ -105,13 +111,13 @@ def test_camera_pose_matches_mujoco(scene: scenes.Scene) -> None:
         d.qpos[arm.qpos_adr] = q
         mujoco.mj_kinematics(m, d)
         mujoco.mj_camlight(m, d)
-        T = S.camera_pose(scene, q)
+        T = cameras.arm_camera_pose(scene, q, cameras.wrist_camera(scene))
         np.testing.assert_allclose(T[:3, 3], d.cam_xpos[cam], atol=1e-9)
         np.testing.assert_allclose(T[:3, :3], d.cam_xmat[cam].reshape(3, 3) @ np.diag([1.0, -1.0, -1.0]), atol=1e-9)
 
 
 # --- depth rendering ----------------------------------------------------------------------------
-def _pixel_depth_on_plane(cam: S.PinholeCamera, T: np.ndarray, u: int, v: int, height: float) -> float:
+def _pixel_depth_on_plane(cam: CameraIntrinsics, T: np.ndarray, u: int, v: int, height: float) -> float:
     """Analytic z-depth of pixel (u, v) on the horizontal plane z = height: z = (h − c_z)/(R r)_z."""
     r = np.array([(u - cam.cx_px) / cam.fx_px, (v - cam.cy_px) / cam.fy_px, 1.0])
     return float((height - T[2, 3]) / (T[:3, :3] @ r)[2])
@@ -120,11 +126,11 @@ def _pixel_depth_on_plane(cam: S.PinholeCamera, T: np.ndarray, u: int, v: int, h
 @pytest.mark.parametrize("view", ["home", "tilted"])
 def test_depth_of_the_table_and_the_cube_top_is_analytic(scene: scenes.Scene, view: str) -> None:
     data = scene.make_data()
-    params = S.ScanParams()
-    q = np.array(scene.gripper_arm.q_home) if view == "home" else S.viewpoints(scene, params)[3]
-    T = S.camera_pose(scene, q)
-    cam = S.camera_model(scene, params)
-    depth = S.render_depth(scene, data, q, params, rng=None)
+    params = ScanParams()
+    q = np.array(scene.gripper_arm.q_home) if view == "home" else vp.viewpoints(scene, params)[3]
+    T = cameras.arm_camera_pose(scene, q, cameras.wrist_camera(scene))
+    cam = dp.scan_camera(scene, params)
+    depth = dp.render_depth(scene, data, q, params, rng=None)
     assert depth.shape == (240, 320)
     cube = scene.object("wooden_cube")
     top = float(data.geom_xpos[cube.geom_ids[0]][2] + scene.mj_model.geom_size[cube.geom_ids[0]][2])
@@ -147,10 +153,10 @@ def test_depth_of_the_table_and_the_cube_top_is_analytic(scene: scenes.Scene, vi
 def test_sensor_model_noise_dropouts_and_grazing_angles(scene: scenes.Scene) -> None:
     data = scene.make_data()
     q = np.array(scene.gripper_arm.q_home)
-    params = S.ScanParams(noise_k_per_m=5e-3, dropout_prob=0.05)
-    exact = S.render_depth(scene, data, q, params, rng=None)
-    noisy = S.render_depth(scene, data, q, params, rng=np.random.default_rng(3))
-    again = S.render_depth(scene, data, q, params, rng=np.random.default_rng(3))
+    params = ScanParams(noise_k_per_m=5e-3, dropout_prob=0.05)
+    exact = dp.render_depth(scene, data, q, params, rng=None)
+    noisy = dp.render_depth(scene, data, q, params, rng=np.random.default_rng(3))
+    again = dp.render_depth(scene, data, q, params, rng=np.random.default_rng(3))
     np.testing.assert_array_equal(noisy, again)  # seeded: reproducible
     both = np.isfinite(exact) & np.isfinite(noisy)
     dropped = np.isfinite(exact) & ~np.isfinite(noisy)
@@ -159,23 +165,23 @@ def test_sensor_model_noise_dropouts_and_grazing_angles(scene: scenes.Scene) -> 
     assert err.mean() == pytest.approx(0.0, abs=0.02)
     assert err.std() == pytest.approx(1.0, rel=0.03)  # σ_z = k z²
     # a tilted view of the table: incidence about 45°, so a 30° cutoff removes the table
-    qt = S.viewpoints(scene, S.ScanParams())[3]
-    wide = S.render_depth(scene, data, qt, S.ScanParams(), rng=None)
-    narrow = S.render_depth(scene, data, qt, S.ScanParams(max_incidence_rad=math.radians(30.0)), rng=None)
+    qt = vp.viewpoints(scene, ScanParams())[3]
+    wide = dp.render_depth(scene, data, qt, ScanParams(), rng=None)
+    narrow = dp.render_depth(scene, data, qt, ScanParams(max_incidence_rad=math.radians(30.0)), rng=None)
     assert np.isfinite(wide).mean() > 0.8
     assert np.isfinite(narrow).mean() < 0.5 * np.isfinite(wide).mean()
 
 
 def test_viewpoints_are_reachable_and_look_at_the_table(scene: scenes.Scene) -> None:
-    params = S.ScanParams()
-    views, notes = S.plan_viewpoints(scene, params)
+    params = ScanParams()
+    views, notes = vp.plan_viewpoints(scene, params)
     assert len(views) == 18
     x0, x1, y0, y1 = scene.spec.layout_region
     look_at = np.array([(x0 + x1) / 2, (y0 + y1) / 2, 0.0])
     arm = scene.gripper_arm
     for v in views:
         assert np.all(v.q >= arm.q_min) and np.all(v.q <= arm.q_max)
-        T = S.camera_pose(scene, v.q)
+        T = cameras.arm_camera_pose(scene, v.q, cameras.wrist_camera(scene))
         np.testing.assert_allclose(T[:3, 3], v.position_m, atol=2e-4)
         axis = (look_at - T[:3, 3]) / np.linalg.norm(look_at - T[:3, 3])
         assert float(T[:3, 2] @ axis) > math.cos(2e-3)
@@ -226,11 +232,11 @@ def test_registration_recovers_a_perturbed_pose() -> None:
     delta[:3, 3] = [0.006, -0.008, 0.0]  # 1 cm
     believed = poses.copy()
     believed[1] = poses[1] @ delta
-    before = S._pose_error(believed[1], poses[1])
+    before = scoring.pose_error(believed[1], poses[1])
     assert before[0] == pytest.approx(0.01) and before[1] == pytest.approx(2.0)
-    params = S.ScanParams(icp_coarse_m=0.05, loop_neighbours=0)
-    reg = S.register_views(views, believed, params, reference=0)
-    dt, dr = S._pose_error(reg.poses[1], poses[1])
+    params = ScanParams(icp_coarse_m=0.05, loop_neighbours=0)
+    reg = registration.register_views(views, believed, params, reference=0)
+    dt, dr = scoring.pose_error(reg.poses[1], poses[1])
     assert dt < 0.002 and dr < 0.3, (dt, dr)
     np.testing.assert_allclose(reg.poses[0], poses[0], atol=1e-9)  # the reference stays put
     assert reg.edges.tolist() == [[0, 1]]
@@ -249,8 +255,8 @@ def test_scan_has_points_on_every_object(scene: scenes.Scene, full_scan: tuple) 
     for obj in scene.objects:
         d = np.min([_box_distance(scene, data, g, res.points) for g in obj.geom_ids], axis=0)
         assert np.count_nonzero(d < 0.005) >= 150, obj.name
-    box = S.default_crop_box(scene)
-    assert np.all(S._in_box(res.points, box))
+    box = workspace.default_crop_box(scene)
+    assert np.all(workspace.in_box(res.points, box))
 
 
 def test_scan_normals_are_unit_and_outward(scene: scenes.Scene, full_scan: tuple) -> None:
@@ -316,22 +322,22 @@ def test_second_scan_loads_from_cache(scene: scenes.Scene, full_scan: tuple, cac
 
 def test_cache_key_follows_layout_and_params(scene: scenes.Scene) -> None:
     data = scene.make_data()
-    key = S.cache_key(scene, data, S.ScanParams())
-    assert key == S.cache_key(scene, scene.make_data(), S.ScanParams())
+    key = scan_cache.cache_key(scene, data, ScanParams())
+    assert key == scan_cache.cache_key(scene, scene.make_data(), ScanParams())
     moved = scene.make_data()
     arm = scene.gripper_arm
     moved.qpos[arm.qpos_adr] += 0.1  # the scan sets the arm itself: same key
-    assert S.cache_key(scene, moved, S.ScanParams()) == key
+    assert scan_cache.cache_key(scene, moved, ScanParams()) == key
     scenes.relayout(scene, moved, 5)
-    assert S.cache_key(scene, moved, S.ScanParams()) != key
-    assert S.cache_key(scene, data, S.ScanParams(seed=1)) != key
+    assert scan_cache.cache_key(scene, moved, ScanParams()) != key
+    assert scan_cache.cache_key(scene, data, ScanParams(seed=1)) != key
 
 
 def test_default_cache_dir_honours_the_environment(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
     monkeypatch.setenv("TELEOP_CONSOLE_CACHE", str(tmp_path))
-    assert S.default_cache_dir() == tmp_path / "scans"
+    assert scan_cache.default_cache_dir() == tmp_path / "scans"
     monkeypatch.delenv("TELEOP_CONSOLE_CACHE")
-    assert S.default_cache_dir() == Path.home() / ".cache" / "teleop-console" / "scans"
+    assert scan_cache.default_cache_dir() == Path.home() / ".cache" / "teleop-console" / "scans"
 
 
 def test_cli_prints_the_report(capsys: pytest.CaptureFixture[str], full_scan: tuple, cache_dir: Path) -> None:
@@ -358,10 +364,10 @@ def test_scan_of_relaid_objects(scene: scenes.Scene, layout_seed: int) -> None:
 
 
 def test_cache_keeps_the_newest_entries(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(S, "CACHE_MAX_ENTRIES", 3)
+    monkeypatch.setattr(scan_cache, "CACHE_MAX_ENTRIES", 3)
     for k in range(5):
         (tmp_path / f"old{k}.npz").write_bytes(b"x")
         t = 1_000_000 + k
         os.utime(tmp_path / f"old{k}.npz", (t, t))
-    S._evict(tmp_path, keep=tmp_path / "old0.npz")
+    scan_cache._evict(tmp_path, keep=tmp_path / "old0.npz")
     assert sorted(p.name for p in tmp_path.glob("*.npz")) == ["old0.npz", "old2.npz", "old3.npz", "old4.npz"]
