@@ -18,7 +18,7 @@ Three layers, each public (the other modules use them; nothing here is copied el
   ``_batch``: products, conjugates, normalisation, matrices, exponential and logarithm of
   quaternions and rotations, cross products, skew matrices, the left Jacobian of SO(3)) for the
   planning code that evaluates many samples at once (:mod:`control.quatspline`,
-  :mod:`control.plan`, :mod:`control.arm_kinematics`). They broadcast leading shapes and do
+  :mod:`control.trajectory`, :mod:`control.arm_kinematics`). They broadcast leading shapes and do
   not validate (inner numeric code: the public entry points of those modules check shapes).
 
 - ``exp_so3``: Rodrigues, ``R = I + (sin θ/θ)[u]× θ + ((1 − cos θ)/θ²)([θu]×)²``, with Taylor
