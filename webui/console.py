@@ -55,7 +55,7 @@ import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Final
 
 import numpy as np
 import viser
@@ -107,7 +107,7 @@ CLOUD_POINT_M = 0.0025
 # shadow passes make the page take 20-60 s to warm up and then draw a few frames a second
 # (bench/bench_page.py measures both). Each tab can switch in its "View" folder.
 RENDERINGS = ("full", "fast")
-FULL_HDRI = "city"  # viser's built-in default environment map
+FULL_HDRI: Final = "city"  # viser's built-in default environment map
 FILL_SKY_RGB = (255, 255, 255)
 FILL_GROUND_RGB = (110, 110, 120)
 FILL_INTENSITY = 2.2

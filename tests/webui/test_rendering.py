@@ -7,6 +7,7 @@ map off for the tab before anything else; switching a tab back sends the default
 
 from __future__ import annotations
 
+import contextlib
 import time
 from collections.abc import Iterator
 from typing import Any
@@ -36,6 +37,7 @@ def session(manager: Any) -> Iterator[Any]:
     manager.delete(s.id)
 
 
+@contextlib.contextmanager
 def _tab(session: Any, rendering: str) -> Iterator[tuple[ConsoleUI, WireClient]]:
     ui = ConsoleUI(session, port=free_port(), rendering=rendering)
     ui.start()
@@ -56,7 +58,7 @@ def _shadows_and_map(messages: list[dict[str, Any]]) -> tuple[bool | None, bool 
 
 
 def test_fast_rendering_turns_shadows_and_the_map_off_and_back(session: Any) -> None:
-    for ui, client in _tab(session, "fast"):
+    with _tab(session, "fast") as (ui, client):
         assert wait_until(lambda: _shadows_and_map(client.lighting_messages()) == (False, False), 20.0), (
             client.lighting_messages()
         )
@@ -67,7 +69,7 @@ def test_fast_rendering_turns_shadows_and_the_map_off_and_back(session: Any) -> 
 
 
 def test_full_rendering_sends_viser_defaults_untouched(session: Any) -> None:
-    for ui, client in _tab(session, "full"):
+    with _tab(session, "full") as (ui, client):
         tab = next(iter(ui._tabs.values()))
         assert wait_until(lambda: client.frames > 5, 20.0)
         assert tab.h["fast_render"].value is False
