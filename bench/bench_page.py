@@ -3,6 +3,7 @@ Prints its figures; asserts nothing.
 
     python bench/bench_page.py                # one tab, 20 s
     python bench/bench_page.py --seconds 60 --tabs 2
+    python bench/bench_page.py --rendering full,fast  # both lightings, one after the other
 
 A realtime session whose hand a session client moves along a path at 50 Hz (cues, arrows and the
 gizmo change all the time), a ConsoleUI on it and headless Chromium tabs (Debian's, software
@@ -12,7 +13,11 @@ WebGL) on the page; after a 5 s warm-up, for ``--seconds``:
 - ``page updates``: websocket frames received per second by the first tab, and the heartbeat
   badges it applied per second (``data-seq`` of the badge, re-sent by every slow refresh, 10 Hz);
   how often the badge showed "updates stalled" when sampled twice a second;
-- ``page health``: ``ConsoleUI.page_stats`` (failed frames, lost wake-ups repaired, stalls).
+- ``page health``: ``ConsoleUI.page_stats`` (failed frames, lost wake-ups repaired, stalls);
+- ``browser``: how long the first tab took from loading to its status panel, and the frames per
+  second it draws (``requestAnimationFrame`` callbacks counted over 3 s, at the start of the
+  measurement and at its end), for each ``--rendering`` (``webui.console.RENDERINGS``: headless
+  Chromium renders WebGL in software, where "full"'s shadow passes cost most).
 Targets: frame cost mean < 30 ms (a 30 Hz frame is 33 ms; this figure was a test assertion,
 which a loaded machine failed), median well below it; badges 10/s; the badge never stalled.
 """
@@ -32,7 +37,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from server import protocol as P  # noqa: E402
 from server.harness import free_port  # noqa: E402
 from server.sessions import SessionManager  # noqa: E402
-from webui.console import ConsoleUI  # noqa: E402
+from webui.console import RENDERINGS, ConsoleUI  # noqa: E402
 from webui.headless import CHROMIUM, CHROMIUM_ARGS  # noqa: E402
 
 DOWN = [0.0, 0.0, 1.0, 0.0]
@@ -59,11 +64,18 @@ def badge_stalled(page: Any) -> bool:
     )
 
 
+FPS_JS = (
+    "new Promise(r => { let n = 0; const t0 = performance.now();"
+    " function f() { n++; if (performance.now() - t0 < 3000) requestAnimationFrame(f);"
+    " else r(n * 1000 / (performance.now() - t0)); } requestAnimationFrame(f); })"
+)
+
+
 def count(counter: list[int]) -> None:
     counter[0] += 1
 
 
-def bench_page(seconds: float, tabs: int) -> None:
+def bench_page(seconds: float, tabs: int, rendering: str) -> None:
     from playwright.sync_api import sync_playwright
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -72,13 +84,14 @@ def bench_page(seconds: float, tabs: int) -> None:
         s = manager.create(scene="romans_cell", clock="realtime")
         cid = s.connect()
         s.handle(cid, P.TakeControl(type="take_control"))
-        ui = ConsoleUI(s, port=free_port())
+        ui = ConsoleUI(s, port=free_port(), rendering=rendering)
         ui.start()
         pw = sync_playwright().start()
         browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
         frames_received = [0]
         try:
             pages = []
+            load0 = time.perf_counter()
             for k in range(tabs):
                 page = browser.new_page(viewport=VIEWPORT)
                 if k == 0:
@@ -88,13 +101,16 @@ def bench_page(seconds: float, tabs: int) -> None:
                 pages.append(page)
             page = pages[0]
             wall0 = time.perf_counter()
-            while badge_seq(page) is None and time.perf_counter() - wall0 < 60.0:
+            while badge_seq(page) is None and time.perf_counter() - wall0 < 120.0:
                 time.sleep(0.2)
+            page.wait_for_selector(".sim-time", timeout=120_000)
+            load_s = time.perf_counter() - load0
             end_warmup = time.perf_counter() + WARMUP_S
             while time.perf_counter() < end_warmup:
                 s.handle(cid, P.HandPose(type="hand_pose", position=hand_at(time.perf_counter()), wxyz=DOWN))
                 time.sleep(0.02)
 
+            fps_start = float(page.evaluate(FPS_JS))
             seq0, ws0, t0 = badge_seq(page) or 0, frames_received[0], time.perf_counter()
             stalled_samples, samples = 0, 0
             next_sample = t0 + 0.5
@@ -106,6 +122,7 @@ def bench_page(seconds: float, tabs: int) -> None:
                     stalled_samples += badge_stalled(page)
                     next_sample += 0.5
             seq1, ws1, t1 = badge_seq(page) or 0, frames_received[0], time.perf_counter()
+            fps_end = float(page.evaluate(FPS_JS))
             stats = ui.frame_stats()
             health = ui.page_stats()
             tick_p99_ms = s.snapshot().health.tick_p99_s * 1e3
@@ -116,6 +133,10 @@ def bench_page(seconds: float, tabs: int) -> None:
             manager.stop()
 
     dt = t1 - t0
+    print(
+        f"browser [{rendering}]: status panel {load_s:.1f} s after loading; "
+        f"{fps_start:.1f} frames/s drawn at the start, {fps_end:.1f} at the end"
+    )
     print(
         f"frame cost ({tabs} tab{'s' if tabs > 1 else ''}, last {stats['frames']:.0f} frames): "
         f"median {stats['p50_ms']:.2f} ms, p95 {stats['p95_ms']:.2f} ms, p99 {stats['p99_ms']:.2f} ms, "
@@ -134,8 +155,10 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--tabs", type=int, default=1)
+    ap.add_argument("--rendering", default="fast", help=f"comma-separated, of {', '.join(RENDERINGS)}")
     args = ap.parse_args()
-    bench_page(args.seconds, max(1, args.tabs))
+    for rendering in args.rendering.split(","):
+        bench_page(args.seconds, max(1, args.tabs), rendering)
 
 
 if __name__ == "__main__":

@@ -48,6 +48,7 @@ import numpy.typing as npt
 import pinocchio as pin
 from scipy.linalg import lapack
 
+from control import kernels
 from control.errors import ParameterError, ShapeError
 from control.rotations import cross_batch
 
@@ -229,8 +230,23 @@ _EYE6.setflags(write=False)
 def det_and_gradient(J_w: FloatArray) -> tuple[float, list[float]]:
     """``det J_w`` and ``∂det/∂q`` (6 floats) from the world (spatial) Jacobian ``J_w`` (6, 6) of a 6R chain.
 
-    A float kernel (the 1 ms tick calls it through :func:`control.constraints.constraint_cost`;
-    about 10 µs). Derivation in the module docstring: Cramer's rule turns each determinant of
+    Computed by the compiled kernel :func:`control.kernels.det_and_gradient` (the tick calls it
+    through :func:`control.constraints.constraint_cost`); :func:`_det_and_gradient_reference`
+    (below: the derivation, LAPACK ``dgesv``) is the reference it is tested against. At an
+    exactly singular (zero pivot) or non-finite ``J_w`` the 15 determinants are evaluated
+    directly (:func:`_det_and_gradient_cofactors`).
+    """
+    det, grad, ok = kernels.det_and_gradient(J_w)
+    if not ok:
+        return _det_and_gradient_cofactors(J_w)
+    return det, grad.tolist()
+
+
+def _det_and_gradient_reference(J_w: FloatArray) -> tuple[float, list[float]]:
+    """``det J_w`` and ``∂det/∂q`` (6 floats) from the world (spatial) Jacobian ``J_w`` (6, 6) of a 6R chain.
+
+    The reference of the compiled kernel (float arithmetic on lists, about 10 µs). Derivation in
+    the module docstring: Cramer's rule turns each determinant of
     Jacobi's formula into a row of the adjugate: ``det(J_w with column i replaced by b) = adj(J_w)_i b``. With that row
     ``[a_i; b_i]`` and the bracket ``[ξ_k, ξ_i] = [ω_k × v_i + v_k × ω_i; ω_k × ω_i]``, the
     scalar triple product moves ``ξ_k`` out:

@@ -60,6 +60,7 @@ import pinocchio as pin
 from scipy.linalg import blas, lapack
 from scipy.optimize import brentq
 
+from control import kernels
 from control.arm_kinematics import det_and_gradient
 from control.dls import VIPER_Q_MAX_RAD, VIPER_Q_MIN_RAD
 from control.errors import ParameterError, ShapeError
@@ -444,12 +445,22 @@ def constraint_cue(params: ConstraintParams, dH_dq: npt.ArrayLike, J: npt.ArrayL
     world-aligned ``J`` (6, 6) (eq. 9's ``R_s`` is built in, see the module docstring), then the
     force and torque parts are saturated at ``max_force_N`` / ``max_torque_Nm`` keeping their
     directions. Moving the slave along ``τ_c`` lowers ``H`` (also after saturation: the two
-    parts are only shrunk). Any non-finite input gives the zero wrench.
+    parts are only shrunk). Any non-finite input gives the zero wrench. Computed by the compiled
+    kernel :func:`control.kernels.cue_wrench`; :func:`_cue_reference` (BLAS ``dsyrk``, LAPACK
+    ``dposv``) is the reference it is tested against.
     """
     g = np.asarray(dH_dq, dtype=np.float64)
     Ja = np.asarray(J, dtype=np.float64)
     if g.shape != (6,) or Ja.shape != (6, 6):
         raise ShapeError(f"dH_dq must be (6,) and J (6, 6), got {g.shape} and {Ja.shape}")
+    out: FloatArray = kernels.cue_wrench(
+        Ja, g, params.jpinv_damping, params.nu_c, params.max_force_N, params.max_torque_Nm
+    )
+    return out
+
+
+def _cue_reference(params: ConstraintParams, g: FloatArray, Ja: FloatArray) -> FloatArray:
+    """:func:`constraint_cue` by SciPy BLAS/LAPACK: the reference of ``kernels.cue_wrench``."""
     # J Jᵀ + μ² I by BLAS dsyrk (of Jᵀ, transposed: no copy of a C-ordered J): its upper
     # triangle, the only part dposv reads
     A = blas.dsyrk(1.0, Ja.T, beta=params.jpinv_damping * params.jpinv_damping, c=_EYE6, trans=1)

@@ -33,6 +33,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.linalg import blas, lapack
 
+from control import kernels
 from control.errors import ParameterError, ShapeError
 
 __all__ = [
@@ -82,7 +83,9 @@ def dls_joint_velocity(
     ``q̇ = Jᵀ (J Jᵀ + λ² I)⁻¹ v`` with ``J`` (6, 6) world-aligned (``v = J q̇``) and ``λ²`` from
     :func:`dls_damping` (``σ_min`` from the eigenvalues of ``J Jᵀ``). Exact inverse kinematics
     (``λ = 0``) away from singularities. A non-finite ``J`` or ``v`` gives ``q̇ = 0``.
-    ``J Jᵀ`` is formed by BLAS ``dsyrk`` as its upper triangle, the only part LAPACK reads.
+    Computed by the compiled kernel :func:`control.kernels.dls_qdot`; :func:`_dls_reference`
+    (BLAS ``dsyrk`` for the upper triangle of ``J Jᵀ``, LAPACK ``dsyevd`` and ``dposv``) is the
+    reference it is tested against.
     """
     Ja = np.asarray(J, dtype=np.float64)
     va = np.asarray(v, dtype=np.float64)
@@ -92,6 +95,12 @@ def dls_joint_velocity(
         raise ParameterError(f"damping_max must be finite and in (0, inf), got {damping_max!r}")
     if not (sigma_threshold > 0.0 and math.isfinite(sigma_threshold)):
         raise ParameterError(f"sigma_threshold must be finite and in (0, inf), got {sigma_threshold!r}")
+    out: FloatArray = kernels.dls_qdot(Ja, va, float(damping_max), float(sigma_threshold))
+    return out
+
+
+def _dls_reference(Ja: FloatArray, va: FloatArray, damping_max: float, sigma_threshold: float) -> FloatArray:
+    """:func:`dls_joint_velocity` by SciPy BLAS/LAPACK: the reference of ``kernels.dls_qdot``."""
     # upper triangle of J Jᵀ (the lower one stays 0), Fortran order; dsyrk of Jᵀ, transposed,
     # takes a C-ordered J without a copy
     A = blas.dsyrk(1.0, Ja.T, trans=1)

@@ -33,6 +33,11 @@ class Simulation:
         self.pin_data = self.arm.model.createData()
         self.q_des = np.zeros(6)
         self.gripper_target_m = 0.08
+        # the arm's qpos/qvel/ctrl addresses as slices where they are consecutive (MJCF order):
+        # a slice is read without numpy's fancy-indexing overhead, every tick
+        self._q_at = _as_slice(self.arm.qpos_adr)
+        self._qdot_at = _as_slice(self.arm.dof_adr)
+        self._ctrl_at = _as_slice(self.arm.actuator_ids)
         self._geom_body = np.array(self.model.geom_bodyid, dtype=int)
         self._geom_quat_local = np.array(self.model.geom_quat, dtype=float)
         body_name = [str(self.model.body(int(self.model.geom_bodyid[g])).name) for g in range(self.model.ngeom)]
@@ -67,8 +72,8 @@ class Simulation:
 
     def set_joint_target(self, q_des: FloatArray) -> None:
         """Joint-space servo target of the gripper arm (rad), clipped to the joint limits."""
-        np.clip(q_des, self.arm.q_min, self.arm.q_max, out=self.q_des)
-        self.data.ctrl[self.arm.actuator_ids] = self.q_des
+        np.minimum(np.maximum(q_des, self.arm.q_min), self.arm.q_max, out=self.q_des)
+        self.data.ctrl[self._ctrl_at] = self.q_des
 
     def set_gripper_width(self, width_m: float) -> None:
         """Opening target 0..max width (m); the finger servos are force-limited in the MJCF."""
@@ -94,11 +99,11 @@ class Simulation:
 
     @property
     def q(self) -> FloatArray:
-        return np.array(self.data.qpos[self.arm.qpos_adr], dtype=float)
+        return self.data.qpos[self._q_at].copy()
 
     @property
     def qdot(self) -> FloatArray:
-        return np.array(self.data.qvel[self.arm.dof_adr], dtype=float)
+        return self.data.qvel[self._qdot_at].copy()
 
     def tcp_pose(self) -> tuple[FloatArray, FloatArray]:
         """(p_s (3,), R_s (3, 3)) of the TCP frame S in W, from Pinocchio at the measured q."""
@@ -128,3 +133,11 @@ class Simulation:
         q = quat_multiply_batch(self.data.xquat[self._geom_body], self._geom_quat_local)
         q *= np.sign(q[:, :1] + (q[:, :1] == 0.0))  # w ≥ 0, as mju_mat2Quat gives
         return self.data.geom_xpos.copy(), q
+
+
+def _as_slice(idx: np.ndarray) -> slice | np.ndarray:
+    """``idx`` as a slice if its entries are consecutive and increasing, else ``idx`` itself."""
+    a = np.asarray(idx, dtype=int).ravel()
+    if len(a) > 0 and np.array_equal(a, np.arange(a[0], a[0] + len(a))):
+        return slice(int(a[0]), int(a[0]) + len(a))
+    return a

@@ -14,7 +14,19 @@ CONTROL = Path(__file__).resolve().parents[2] / "control"
 MODULES = sorted(p.stem for p in CONTROL.glob("*.py") if p.stem != "__init__")
 
 # collections: collections.abc's Mapping for annotations (control/params.py)
-ALLOWED_ROOTS = {"__future__", "collections", "control", "dataclasses", "math", "numpy", "pinocchio", "scipy", "typing"}
+# numba: the compiled kernels of control.kernels (pure functions of arrays, compiled at import)
+ALLOWED_ROOTS = {
+    "__future__",
+    "collections",
+    "control",
+    "dataclasses",
+    "math",
+    "numba",
+    "numpy",
+    "pinocchio",
+    "scipy",
+    "typing",
+}
 # Must never be loaded by importing control (numpy/scipy/pinocchio do pull threading, time, ...
 # internally, so those are checked statically below instead).
 FORBIDDEN_LOADED = (

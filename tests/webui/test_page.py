@@ -25,6 +25,10 @@ pytestmark = [
     pytest.mark.e2e,
 ]
 
+# How long a tab may take to show its status panel: a wait, not a figure (software WebGL on a
+# loaded 2-core machine can take a minute to warm up; bench/bench_page.py measures it).
+PAGE_READY_MS = 180_000
+
 VIEWPORT = {"width": 1440, "height": 860}
 HAND_FAR_M = (0.85, 0.45, 0.85)  # far and high: romans_cell draws a large, mostly downward cue
 HAND_MID_M = (0.48, 0.0, 0.45)  # above the table, clear of the panels and the notifications
@@ -42,7 +46,7 @@ def wait_until(pred: Any, timeout_s: float = 10.0, period_s: float = 0.05) -> bo
 def open_page(browser: Any, url: str) -> Any:
     page = browser.new_page(viewport=VIEWPORT)
     page.goto(url)
-    page.wait_for_selector("canvas", timeout=30_000)
+    page.wait_for_selector("canvas", timeout=PAGE_READY_MS)
     return page
 
 
@@ -117,7 +121,7 @@ def test_page_is_live_and_takes_control(console: tuple[Any, ConsoleUI], browser:
     session, ui = console
     page = open_page(browser, ui.url)
     try:
-        page.wait_for_selector(".sim-time", timeout=30_000)
+        page.wait_for_selector(".sim-time", timeout=PAGE_READY_MS)
         assert page.locator("canvas").count() >= 1
         t1 = status(page, "sim-time")
         assert wait_until(lambda: status(page, "sim-time") != t1, 5.0), "sim time does not advance"
@@ -164,8 +168,8 @@ def test_second_tab_sees_another_tab_and_gets_an_error(console: tuple[Any, Conso
     session, ui = console
     first, second = open_page(browser, ui.url), open_page(browser, ui.url)
     try:
-        first.wait_for_selector(".sim-time", timeout=30_000)
-        second.wait_for_selector(".sim-time", timeout=30_000)
+        first.wait_for_selector(".sim-time", timeout=PAGE_READY_MS)
+        second.wait_for_selector(".sim-time", timeout=PAGE_READY_MS)
         first.get_by_role("button", name="Take control").click()
         assert wait_until(lambda: status(first, "control") == "you", 5.0)
         assert wait_until(lambda: status(second, "control") == "another tab", 5.0)
@@ -239,7 +243,7 @@ def test_token_is_required(manager: Any, browser: Any) -> None:
         assert wait_until(lambda: page.locator(".sim-time").count() > 0, 15.0)
         # The token is remembered by the tab's browser: a reload goes straight in.
         page.reload()
-        page.wait_for_selector("canvas", timeout=30_000)
+        page.wait_for_selector("canvas", timeout=PAGE_READY_MS)
         assert wait_until(lambda: page.locator(".sim-time").count() > 0, 30.0)
         assert page.get_by_role("dialog").count() == 0
     finally:

@@ -16,7 +16,7 @@ import pytest
 
 from server import protocol as P
 from server.harness import free_port
-from tests.webui.test_page import close_notifications, move_hand, open_page, settle, status, wait_until
+from tests.webui.test_page import PAGE_READY_MS, close_notifications, move_hand, open_page, settle, status, wait_until
 from webui import ConsoleUI
 
 pytestmark = [
@@ -57,7 +57,7 @@ def test_guided_page_draws_cloud_and_candidates(manager: Any, browser: Any, tmp_
     ui.start()
     page = open_page(browser, ui.url)
     try:
-        page.wait_for_selector(".sim-time", timeout=30_000)
+        page.wait_for_selector(".sim-time", timeout=PAGE_READY_MS)
         assert wait_until(lambda: "candidates" in status(page, "scan"), 10.0), status(page, "scan")
         take_control_as_tab(ui, session)
         assert wait_until(lambda: status(page, "control") == "you", 10.0)
@@ -105,7 +105,7 @@ def test_integral_page_draws_the_plan(manager: Any, browser: Any, tmp_path: Path
     ui.start()
     page = open_page(browser, ui.url)
     try:
-        page.wait_for_selector(".sim-time", timeout=30_000)
+        page.wait_for_selector(".sim-time", timeout=PAGE_READY_MS)
         assert wait_until(lambda: session.snapshot().plan is not None, 10.0)
         assert wait_until(lambda: ui._shared is not None and ui._shared.plan_current.visible, 10.0)
         take_control_as_tab(ui, session)
