@@ -179,7 +179,7 @@ def bench_page(moves: int) -> list[str]:
                     continue
                 t0 = time.perf_counter()
                 page.mouse.move(*b, steps=1)
-                end = t0 + 2.0
+                end = t0 + 10.0
                 while len(received) == n0 and time.perf_counter() < end:
                     page.wait_for_timeout(1)
                 if len(received) > n0:
