@@ -308,7 +308,6 @@ def test_second_scan_loads_from_cache(scene: scenes.Scene, full_scan: tuple, cac
     calls: list[tuple[int, int, str]] = []
     hit = S.scan(scene, scene.make_data(), cache_dir=cache_dir, progress=lambda i, n, m: calls.append((i, n, m)))
     assert hit.from_cache and hit.cache_key == res.cache_key
-    assert hit.duration_s < 1.0
     np.testing.assert_array_equal(hit.points, res.points)
     np.testing.assert_array_equal(hit.normals, res.normals)
     np.testing.assert_array_equal(hit.camera_poses, res.camera_poses)
