@@ -168,13 +168,19 @@ class _Host:
         self._out.put(None)
         self._sender.join(2.0)
 
+    def _paused(self) -> bool:
+        """While paused: publish, wait up to 0.1 s for a command, and say so (the loop skips its tick)."""
+        if self.running:
+            return False
+        self.publish()
+        self._drain(block_s=0.1)
+        return True
+
     def _run_fast(self) -> None:
         cell, meter = self.cell, self.cell.meter
         last_pub = 0.0
         while self.stopping is None:
-            if not self.running:
-                self.publish()
-                self._drain(block_s=0.1)
+            if self._paused():
                 continue
             if self._resync:
                 meter.reset_window(cell.sim.t)
@@ -193,9 +199,7 @@ class _Host:
         perf, sleep = time.perf_counter, time.sleep
         t0, k = perf(), 0
         while self.stopping is None:
-            if not self.running:
-                self.publish()
-                self._drain(block_s=0.1)
+            if self._paused():
                 continue
             if self._resync:
                 t0, k = perf(), 0
