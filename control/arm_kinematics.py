@@ -48,7 +48,6 @@ import numpy.typing as npt
 import pinocchio as pin
 from scipy.linalg import lapack
 
-from control import kernels
 from control.errors import ParameterError, ShapeError
 from control.rotations import cross_batch
 
@@ -236,6 +235,8 @@ def det_and_gradient(J_w: FloatArray) -> tuple[float, list[float]]:
     exactly singular (zero pivot) or non-finite ``J_w`` the 15 determinants are evaluated
     directly (:func:`_det_and_gradient_cofactors`).
     """
+    from control import kernels  # numba: loaded by the processes that tick (see control.kernels)
+
     det, grad, ok = kernels.det_and_gradient(J_w)
     if not ok:
         return _det_and_gradient_cofactors(J_w)

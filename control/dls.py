@@ -33,7 +33,6 @@ import numpy as np
 import numpy.typing as npt
 from scipy.linalg import blas, lapack
 
-from control import kernels
 from control.errors import ParameterError, ShapeError
 
 __all__ = [
@@ -95,6 +94,8 @@ def dls_joint_velocity(
         raise ParameterError(f"damping_max must be finite and in (0, inf), got {damping_max!r}")
     if not (sigma_threshold > 0.0 and math.isfinite(sigma_threshold)):
         raise ParameterError(f"sigma_threshold must be finite and in (0, inf), got {sigma_threshold!r}")
+    from control import kernels  # numba: loaded by the processes that tick (see control.kernels)
+
     out: FloatArray = kernels.dls_qdot(Ja, va, float(damping_max), float(sigma_threshold))
     return out
 

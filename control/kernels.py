@@ -17,8 +17,12 @@ pivot, as ``dgesv``) where it calls ``dgesv``, and LAPACK's symmetric eigenvalue
 
 The signatures are declared, so the kernels are compiled when this module is imported (and
 ``cache=True`` keeps the machine code under ``__pycache__``; a later import loads it), never in
-the middle of a tick. Arguments: float64 arrays of any layout (Pinocchio returns Fortran-ordered
-Jacobians) and floats.
+the middle of a tick. Their callers (dls_joint_velocity, constraint_cue, det_and_gradient) import
+this module when first called, so a process
+that never ticks (the API and page process) does not load numba and LLVM (about 140 MB); the cell
+processes get it from the fork server, which preloads it (``server.procs.PRELOAD``).
+
+Arguments: float64 arrays of any layout (Pinocchio returns Fortran-ordered Jacobians) and floats.
 """
 
 from __future__ import annotations

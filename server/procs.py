@@ -24,7 +24,7 @@ import signal
 import threading
 from multiprocessing.context import BaseContext
 
-PRELOAD = ["server.cell_host"]
+PRELOAD = ["server.cell_host", "control.kernels"]  # the kernels: compiled/loaded once, shared by every cell
 REALTIME_PRIORITY = 5
 REALTIME_NICE = -10
 _PR_SET_PDEATHSIG = 1
