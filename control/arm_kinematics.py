@@ -229,7 +229,7 @@ _EYE6.setflags(write=False)
 def det_and_gradient(J_w: FloatArray) -> tuple[float, list[float]]:
     """``det J_w`` and ``∂det/∂q`` (6 floats) from the world (spatial) Jacobian ``J_w`` (6, 6) of a 6R chain.
 
-    Computed by the compiled kernel :func:`control.kernels.det_and_gradient` (the tick calls it
+    Computed by the compiled kernel :func:`control.kernels.det_grad` (the tick calls it
     through :func:`control.constraints.constraint_cost`); :func:`_det_and_gradient_reference`
     (below: the derivation, LAPACK ``dgesv``) is the reference it is tested against. At an
     exactly singular (zero pivot) or non-finite ``J_w`` the 15 determinants are evaluated
@@ -237,7 +237,7 @@ def det_and_gradient(J_w: FloatArray) -> tuple[float, list[float]]:
     """
     from control import kernels  # numba: loaded by the processes that tick (see control.kernels)
 
-    det, grad, ok = kernels.det_and_gradient(J_w)
+    det, grad, ok = kernels.det_grad(J_w)
     if not ok:
         return _det_and_gradient_cofactors(J_w)
     return det, grad.tolist()

@@ -6,7 +6,7 @@ LAPACK, the one the docstrings derive) stays beside it and is what the tests com
 
 - :func:`dls_qdot` — :func:`control.dls.dls_joint_velocity` (``_dls_reference``);
 - :func:`cue_wrench` — :func:`control.constraints.constraint_cue` (``_cue_reference``);
-- :func:`det_and_gradient` — :func:`control.arm_kinematics.det_and_gradient` (``_det_and_gradient_reference``).
+- :func:`det_grad` — :func:`control.arm_kinematics.det_and_gradient` (``_det_and_gradient_reference``).
 
 Why compiled: in the tick these are a handful of 6×6 operations each, and the cost of calling
 SciPy's LAPACK wrappers (argument checks, array creation, several calls per kernel) was about
@@ -32,7 +32,7 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["cue_wrench", "det_and_gradient", "dls_qdot", "chol_solve6"]
+__all__ = ["chol_solve6", "cue_wrench", "det_grad", "dls_qdot"]
 
 
 @njit("Tuple((f8[::1], b1))(f8[:, ::1], f8[::1])", cache=True, nogil=True)
@@ -170,7 +170,7 @@ def cue_wrench(J, g, mu, nu_c, max_force, max_torque):  # type: ignore[no-untype
 
 
 @njit("Tuple((f8, f8[::1], b1))(f8[:, :])", cache=True, nogil=True)
-def det_and_gradient(J_w):  # type: ignore[no-untyped-def]
+def det_grad(J_w):  # type: ignore[no-untyped-def]
     """``det J_w`` and ``∂det/∂q`` (6,) of a 6R chain's world Jacobian (derivation in
     :mod:`control.arm_kinematics`); ``ok`` False at an exactly zero pivot or a non-finite
     determinant, where the caller evaluates the determinants directly.

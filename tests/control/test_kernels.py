@@ -90,11 +90,11 @@ def test_hostile_inputs_take_the_same_fallbacks() -> None:
         np.testing.assert_array_equal(dls_joint_velocity(J, v), _dls_reference(J, v, 0.05, 0.05))
         np.testing.assert_array_equal(constraint_cue(params, v, J), _cue_reference(params, v, J))
         if not math.isfinite(bad):
-            det, grad, ok = kernels.det_and_gradient(J)
+            det, grad, ok = kernels.det_grad(J)
             assert not ok
     # rank-deficient J: the DLS falls back to damping, both sides alike
     np.testing.assert_allclose(dls_joint_velocity(singular, v), _dls_reference(singular, v, 0.05, 0.05), atol=1e-9)
-    det, grad, ok = kernels.det_and_gradient(singular)
+    det, grad, ok = kernels.det_grad(singular)
     assert not ok
     assert det_and_gradient(singular) == _det_and_gradient_cofactors(singular)
 

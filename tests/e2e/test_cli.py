@@ -53,8 +53,12 @@ def test_serve_headless_answers_and_stops_on_sigint(tmp_path) -> None:
         from server.client import ConsoleClient
 
         with ConsoleClient(f"http://127.0.0.1:{port}").connect("default"):
-            time.sleep(1.0)
+            # (polled: how many ticks a second a loaded machine runs is not this test's business)
+            end = time.monotonic() + 60.0
             info = _get(port, "/sessions/default")
+            while not (info["status"] == "running" and info["tick"] > 1000) and time.monotonic() < end:
+                time.sleep(0.2)
+                info = _get(port, "/sessions/default")
             assert info["status"] == "running" and info["tick"] > 1000, info
         time.sleep(0.5)
         tick = _get(port, "/sessions/default")["tick"]

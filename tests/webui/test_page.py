@@ -131,9 +131,10 @@ def test_page_is_live_and_takes_control(console: tuple[Any, ConsoleUI], browser:
         assert wait_until(lambda: status(page, "control") == "you", 5.0)
         cids = {tab.cid for tab in ui._tabs.values()}
         assert session.snapshot().controller in cids
-        # The page keeps the 200 ms watchdog fed with pings while it holds control.
+        # The page keeps the 200 ms watchdog fed with pings while it holds control (polled: on a
+        # loaded machine a ping can come late and the watchdog hold for a moment).
         time.sleep(1.0)
-        assert not session.snapshot().watchdog_hold
+        assert wait_until(lambda: not session.snapshot().watchdog_hold, 10.0)
         # (the panel is re-rendered at 10 Hz and may still show the hold of the moment before)
         assert wait_until(lambda: status(page, "watchdog") == "ok", 5.0), status(page, "watchdog")
 
@@ -201,9 +202,15 @@ def test_page_shows_when_updates_stall(console: tuple[Any, ConsoleUI], browser: 
     page = open_page(browser, ui.url)
     try:
         # (polled, not wait_for_selector: the badge is replaced 10 times a second)
-        assert wait_until(lambda: page.locator(".hb-tab .hb-live").first.is_visible(), 30.0), "badge not live"
-        assert not page.locator(".hb-tab .hb-stalled").first.is_visible()
-        assert not page.locator(".hb-tab ~ .hb-banner").first.is_visible()
+        # (and together: on a loaded machine a slow tab may show a short stall before it is live)
+        assert wait_until(
+            lambda: (
+                page.locator(".hb-tab .hb-live").first.is_visible()
+                and not page.locator(".hb-tab .hb-stalled").first.is_visible()
+                and not page.locator(".hb-tab ~ .hb-banner").first.is_visible()
+            ),
+            60.0,
+        ), "badge not live"
         assert wait_until(lambda: bool(ui._tabs), 10.0)
         tab = next(iter(ui._tabs.values()))
         server = ui._server
@@ -216,9 +223,14 @@ def test_page_shows_when_updates_stall(console: tuple[Any, ConsoleUI], browser: 
             assert page.locator(".hb-tab ~ .hb-banner").first.is_visible()
             assert page.locator(".hb-shared .hb-banner").first.is_visible()  # the shared scene's banner too
             assert "stalled" in page.locator(".hb-tab").first.inner_text()
-        assert wait_until(lambda: page.locator(".hb-tab .hb-live").first.is_visible(), 20.0), "badge not live again"
-        assert not page.locator(".hb-tab ~ .hb-banner").first.is_visible()
-        assert not page.locator(".hb-shared .hb-banner").first.is_visible()
+        assert wait_until(
+            lambda: (
+                page.locator(".hb-tab .hb-live").first.is_visible()
+                and not page.locator(".hb-tab ~ .hb-banner").first.is_visible()
+                and not page.locator(".hb-shared .hb-banner").first.is_visible()
+            ),
+            60.0,
+        ), "badge not live again"
     finally:
         page.close()
 
