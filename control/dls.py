@@ -96,6 +96,8 @@ def dls_joint_velocity(
         raise ParameterError(f"sigma_threshold must be finite and in (0, inf), got {sigma_threshold!r}")
     from control import kernels  # numba: loaded by the processes that tick (see control.kernels)
 
+    # (the kernels' signatures take writable arrays: a read-only view is copied)
+    Ja, va = np.require(Ja, requirements="W"), np.require(va, requirements="W")
     out: FloatArray = kernels.dls_qdot(Ja, va, float(damping_max), float(sigma_threshold))
     return out
 

@@ -99,6 +99,19 @@ def test_hostile_inputs_take_the_same_fallbacks() -> None:
     assert det_and_gradient(singular) == _det_and_gradient_cofactors(singular)
 
 
+def test_read_only_and_non_float64_inputs_are_taken() -> None:
+    J = _viper_jacobians(1)[0]
+    v = np.arange(6.0)
+    ref_q, ref_c, ref_d = dls_joint_velocity(J, v), constraint_cue(ConstraintParams(), v, J), det_and_gradient(J)
+    J_ro, v_ro = J.copy(), v.copy()
+    J_ro.setflags(write=False)
+    v_ro.setflags(write=False)
+    np.testing.assert_array_equal(dls_joint_velocity(J_ro, v_ro), ref_q)
+    np.testing.assert_array_equal(constraint_cue(ConstraintParams(), v_ro, J_ro), ref_c)
+    assert det_and_gradient(J_ro) == ref_d
+    assert det_and_gradient(np.eye(6, dtype=np.float32)) == det_and_gradient(np.eye(6))
+
+
 def test_cholesky_refuses_what_is_not_positive_definite() -> None:
     A = np.array([[1.0, 2.0], [2.0, 1.0]])  # eigenvalues 3 and -1
     x, ok = kernels.chol_solve6(A.copy(), np.ones(2))
