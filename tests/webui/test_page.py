@@ -28,6 +28,8 @@ pytestmark = [
 # How long a tab may take to show its status panel: a wait, not a figure (software WebGL on a
 # loaded 2-core machine can take a minute to warm up; bench/bench_page.py measures it).
 PAGE_READY_MS = 180_000
+# How long a condition the page shows may take to appear once the tab is up (the same reason).
+PAGE_WAIT_S = 60.0
 
 VIEWPORT = {"width": 1440, "height": 860}
 HAND_FAR_M = (0.85, 0.45, 0.85)  # far and high: romans_cell draws a large, mostly downward cue
@@ -45,13 +47,18 @@ def wait_until(pred: Any, timeout_s: float = 10.0, period_s: float = 0.05) -> bo
 
 def open_page(browser: Any, url: str) -> Any:
     page = browser.new_page(viewport=VIEWPORT)
+    # Every Playwright action and navigation may wait as long as a tab's warm-up: with a CPU
+    # burner beside two software-rendered tabs, a click's "scheduled navigations" check and the
+    # first load were seen to take over 30 s (Playwright's default).
+    page.set_default_timeout(PAGE_READY_MS)
+    page.set_default_navigation_timeout(PAGE_READY_MS)
     page.goto(url)
     page.wait_for_selector("canvas", timeout=PAGE_READY_MS)
     return page
 
 
 def status(page: Any, key: str) -> str:
-    return str(page.locator(f".status-{key}").first.inner_text(timeout=30_000))
+    return str(page.locator(f".status-{key}").first.inner_text(timeout=PAGE_READY_MS))
 
 
 def close_notifications(page: Any) -> None:
@@ -124,24 +131,24 @@ def test_page_is_live_and_takes_control(console: tuple[Any, ConsoleUI], browser:
         page.wait_for_selector(".sim-time", timeout=PAGE_READY_MS)
         assert page.locator("canvas").count() >= 1
         t1 = status(page, "sim-time")
-        assert wait_until(lambda: status(page, "sim-time") != t1, 5.0), "sim time does not advance"
+        assert wait_until(lambda: status(page, "sim-time") != t1, PAGE_WAIT_S), "sim time does not advance"
         assert status(page, "control") == "nobody"
 
         page.get_by_role("button", name="Take control").click()
-        assert wait_until(lambda: status(page, "control") == "you", 5.0)
+        assert wait_until(lambda: status(page, "control") == "you", PAGE_WAIT_S)
         cids = {tab.cid for tab in ui._tabs.values()}
         assert session.snapshot().controller in cids
         # The page keeps the 200 ms watchdog fed with pings while it holds control (polled: on a
         # loaded machine a ping can come late and the watchdog hold for a moment).
         time.sleep(1.0)
-        assert wait_until(lambda: not session.snapshot().watchdog_hold, 10.0)
+        assert wait_until(lambda: not session.snapshot().watchdog_hold, PAGE_WAIT_S)
         # (the panel is re-rendered at 10 Hz and may still show the hold of the moment before)
-        assert wait_until(lambda: status(page, "watchdog") == "ok", 5.0), status(page, "watchdog")
+        assert wait_until(lambda: status(page, "watchdog") == "ok", PAGE_WAIT_S), status(page, "watchdog")
 
         # Drag the gizmo: the page sends the hand pose.
         hand0 = np.array(session.snapshot().hand.position)
         drag_gizmo_y(ui, page, hand0, 0.1)
-        assert wait_until(lambda: session.snapshot().hand.position[1] - hand0[1] > 0.05, 5.0), (
+        assert wait_until(lambda: session.snapshot().hand.position[1] - hand0[1] > 0.05, PAGE_WAIT_S), (
             f"hand did not follow the drag: {hand0} -> {session.snapshot().hand.position}"
         )
 
@@ -151,7 +158,7 @@ def test_page_is_live_and_takes_control(console: tuple[Any, ConsoleUI], browser:
         # Move the hand (as the gizmo would, with the page's client id) far and high, where the
         # arm nears a singularity: the cue pulls the handle back.
         move_hand(session, HAND_FAR_M)
-        assert wait_until(lambda: np.linalg.norm(session.snapshot().tau_c[:3]) > 1.0, 5.0)
+        assert wait_until(lambda: np.linalg.norm(session.snapshot().tau_c[:3]) > 1.0, PAGE_WAIT_S)
 
         close_notifications(page)
         settle(page, 2.5)
@@ -160,7 +167,7 @@ def test_page_is_live_and_takes_control(console: tuple[Any, ConsoleUI], browser:
         assert Path(shot).stat().st_size > 20_000
 
         page.get_by_role("button", name="Release control").click()
-        assert wait_until(lambda: session.snapshot().controller is None, 5.0)
+        assert wait_until(lambda: session.snapshot().controller is None, PAGE_WAIT_S)
     finally:
         page.close()
 
@@ -172,10 +179,10 @@ def test_second_tab_sees_another_tab_and_gets_an_error(console: tuple[Any, Conso
         first.wait_for_selector(".sim-time", timeout=PAGE_READY_MS)
         second.wait_for_selector(".sim-time", timeout=PAGE_READY_MS)
         first.get_by_role("button", name="Take control").click()
-        assert wait_until(lambda: status(first, "control") == "you", 5.0)
-        assert wait_until(lambda: status(second, "control") == "another tab", 5.0)
+        assert wait_until(lambda: status(first, "control") == "you", PAGE_WAIT_S)
+        assert wait_until(lambda: status(second, "control") == "another tab", PAGE_WAIT_S)
         second.get_by_role("button", name="Take control").click()
-        second.get_by_text("control_taken").first.wait_for(timeout=10_000)  # the transient notification
+        second.get_by_text("control_taken").first.wait_for(timeout=PAGE_READY_MS)  # the transient notification
         assert status(first, "control") == "you"
         # Dragging the gizmo in a tab that does not hold control moves nothing.
         move_hand(session, HAND_MID_M)
@@ -191,7 +198,7 @@ def test_second_tab_sees_another_tab_and_gets_an_error(console: tuple[Any, Conso
         first.close()
         second.close()
     # Closing the tabs disconnects their session clients, which releases control.
-    assert wait_until(lambda: session.snapshot().controller is None, 5.0)
+    assert wait_until(lambda: session.snapshot().controller is None, PAGE_WAIT_S)
 
 
 def test_page_shows_when_updates_stall(console: tuple[Any, ConsoleUI], browser: Any, tmp_path: Path) -> None:
@@ -211,7 +218,7 @@ def test_page_shows_when_updates_stall(console: tuple[Any, ConsoleUI], browser: 
             ),
             60.0,
         ), "badge not live"
-        assert wait_until(lambda: bool(ui._tabs), 10.0)
+        assert wait_until(lambda: bool(ui._tabs), PAGE_WAIT_S)
         tab = next(iter(ui._tabs.values()))
         server = ui._server
         assert server is not None
@@ -242,12 +249,12 @@ def test_token_is_required(manager: Any, browser: Any) -> None:
     page = open_page(browser, ui.url)
     try:
         dialog = page.get_by_role("dialog")
-        dialog.wait_for(timeout=30_000)
+        dialog.wait_for(timeout=PAGE_READY_MS)
         assert page.locator(".sim-time").count() == 0
         field = dialog.locator("input").first
         field.fill("wrong")
         dialog.get_by_role("button", name="Enter").click()
-        page.get_by_text("Wrong token").first.wait_for(timeout=5_000)
+        page.get_by_text("Wrong token").first.wait_for(timeout=PAGE_READY_MS)
         assert page.locator(".sim-time").count() == 0
         field.fill("s3cret-token")
         dialog.get_by_role("button", name="Enter").click()

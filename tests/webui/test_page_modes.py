@@ -16,7 +16,16 @@ import pytest
 
 from server import protocol as P
 from server.harness import free_port
-from tests.webui.test_page import PAGE_READY_MS, close_notifications, move_hand, open_page, settle, status, wait_until
+from tests.webui.test_page import (
+    PAGE_READY_MS,
+    PAGE_WAIT_S,
+    close_notifications,
+    move_hand,
+    open_page,
+    settle,
+    status,
+    wait_until,
+)
 from webui import ConsoleUI
 
 pytestmark = [
@@ -29,7 +38,7 @@ def take_control_as_tab(ui: ConsoleUI, session: Any) -> None:
     """Take control with the page tab's session client (the button click itself is tested in
     test_page_is_live_and_takes_control; here a second realtime session and page share the two
     cores and a click can wait for the starved renderer longer than Playwright's timeout)."""
-    assert wait_until(lambda: bool(ui._tabs), 10.0)
+    assert wait_until(lambda: bool(ui._tabs), PAGE_WAIT_S)
     tab = next(iter(ui._tabs.values()))
     session.handle(tab.cid, P.TakeControl(type="take_control"))
     tab.holds_control = True
@@ -58,9 +67,9 @@ def test_guided_page_draws_cloud_and_candidates(manager: Any, browser: Any, tmp_
     page = open_page(browser, ui.url)
     try:
         page.wait_for_selector(".sim-time", timeout=PAGE_READY_MS)
-        assert wait_until(lambda: "candidates" in status(page, "scan"), 10.0), status(page, "scan")
+        assert wait_until(lambda: "candidates" in status(page, "scan"), PAGE_WAIT_S), status(page, "scan")
         take_control_as_tab(ui, session)
-        assert wait_until(lambda: status(page, "control") == "you", 10.0)
+        assert wait_until(lambda: status(page, "control") == "you", PAGE_WAIT_S)
         # bring the gripper 2 cm above the cube's best candidate: it starts guiding
         i = max((k for k, o in enumerate(per.grasp_object) if o == "wooden_cube"), key=lambda k: per.scores[k])
         target = per.grasp_p[i] - 0.02 * per.grasp_R[i][:, 2]
@@ -73,7 +82,7 @@ def test_guided_page_draws_cloud_and_candidates(manager: Any, browser: Any, tmp_
             p = start + (target - start) * k / 30
             session.handle(cid, P.HandPose(type="hand_pose", position=tuple(p), wxyz=q))
             time.sleep(0.05)
-        assert wait_until(lambda: session.snapshot().guide_index is not None, 10.0)
+        assert wait_until(lambda: session.snapshot().guide_index is not None, PAGE_WAIT_S)
         assert wait_until(lambda: "guiding" in status(page, "scan"), 30.0), status(page, "scan")
         close_notifications(page)
         settle(page, 2.5)
@@ -84,7 +93,7 @@ def test_guided_page_draws_cloud_and_candidates(manager: Any, browser: Any, tmp_
         for view in ui._views(tab):  # what the two checkboxes do (see take_control_as_tab on clicks)
             view.show_grasps = False
             view.show_cloud = False
-        assert wait_until(lambda: ui._shared is not None and not ui._shared.grasps.visible, 5.0)
+        assert wait_until(lambda: ui._shared is not None and not ui._shared.grasps.visible, PAGE_WAIT_S)
         settle(page, 2.0)
         bare = tmp_path / "guided_hidden.png"
         page.screenshot(path=str(bare))
@@ -106,11 +115,11 @@ def test_integral_page_draws_the_plan(manager: Any, browser: Any, tmp_path: Path
     page = open_page(browser, ui.url)
     try:
         page.wait_for_selector(".sim-time", timeout=PAGE_READY_MS)
-        assert wait_until(lambda: session.snapshot().plan is not None, 10.0)
-        assert wait_until(lambda: ui._shared is not None and ui._shared.plan_current.visible, 10.0)
+        assert wait_until(lambda: session.snapshot().plan is not None, PAGE_WAIT_S)
+        assert wait_until(lambda: ui._shared is not None and ui._shared.plan_current.visible, PAGE_WAIT_S)
         take_control_as_tab(ui, session)
-        assert wait_until(lambda: status(page, "control") == "you", 10.0)
-        assert wait_until(lambda: "future H" in status(page, "plan"), 10.0)
+        assert wait_until(lambda: status(page, "control") == "you", PAGE_WAIT_S)
+        assert wait_until(lambda: "future H" in status(page, "plan"), PAGE_WAIT_S)
         move_hand(session, tuple(np.array(session.snapshot().hand.position) + [0.06, 0.0, 0.0]))
         close_notifications(page)
         settle(page, 2.5)
