@@ -116,18 +116,9 @@ def _moves_master(raw: Any, dz: Any) -> bool:
 
 def _project(ui: Any, page: Any, p_w: np.ndarray) -> tuple[float, float]:
     """Page pixel of the world point ``p_w`` seen from the page's initial camera (+z up)."""
-    cam = ui._server.initial_camera
-    pos, look = np.asarray(cam.position, dtype=float), np.asarray(cam.look_at, dtype=float)
-    fwd = (look - pos) / np.linalg.norm(look - pos)
-    right = np.cross(fwd, [0.0, 0.0, 1.0])
-    right /= np.linalg.norm(right)
-    up = np.cross(right, fwd)
-    d = np.asarray(p_w, dtype=float) - pos
-    box = page.locator("canvas").first.bounding_box()
-    t = np.tan(cam.fov / 2.0)
-    ndc_x = (d @ right) / ((d @ fwd) * t * box["width"] / box["height"])
-    ndc_y = (d @ up) / ((d @ fwd) * t)
-    return box["x"] + (ndc_x + 1.0) / 2.0 * box["width"], box["y"] + (1.0 - ndc_y) / 2.0 * box["height"]
+    from webui.headless import page_pixel
+
+    return page_pixel(ui._server.initial_camera, page.locator("canvas").first.bounding_box(), p_w)
 
 
 def bench_page(moves: int) -> list[str]:

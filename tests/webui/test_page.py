@@ -19,6 +19,7 @@ import pytest
 from server import protocol as P
 from server.harness import free_port
 from webui import ConsoleUI
+from webui.headless import page_pixel
 
 pytestmark = [
     pytest.mark.slow,
@@ -69,17 +70,7 @@ def project(ui: ConsoleUI, page: Any, p_w: np.ndarray) -> tuple[float, float]:
     """Page pixel of the world point ``p_w`` (m) seen from the page's initial camera (+z up)."""
     cam = ui._server.initial_camera if ui._server is not None else None
     assert cam is not None
-    pos, look = np.asarray(cam.position, dtype=float), np.asarray(cam.look_at, dtype=float)
-    fwd = (look - pos) / np.linalg.norm(look - pos)
-    right = np.cross(fwd, [0.0, 0.0, 1.0])
-    right /= np.linalg.norm(right)
-    up = np.cross(right, fwd)
-    d = np.asarray(p_w, dtype=float) - pos
-    box = page.locator("canvas").first.bounding_box()
-    t = np.tan(cam.fov / 2.0)
-    ndc_x = (d @ right) / ((d @ fwd) * t * box["width"] / box["height"])
-    ndc_y = (d @ up) / ((d @ fwd) * t)
-    return box["x"] + (ndc_x + 1.0) / 2.0 * box["width"], box["y"] + (1.0 - ndc_y) / 2.0 * box["height"]
+    return page_pixel(cam, page.locator("canvas").first.bounding_box(), p_w)
 
 
 def drag_gizmo_y(ui: ConsoleUI, page: Any, hand: np.ndarray, dy_m: float) -> None:

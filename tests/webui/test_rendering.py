@@ -8,26 +8,17 @@ map off for the tab before anything else; switching a tab back sends the default
 from __future__ import annotations
 
 import contextlib
-import time
 from collections.abc import Iterator
 from typing import Any
 
 import pytest
 
 from server.harness import free_port
+from tests.webui.test_page import wait_until
 from tests.webui.wire import WireClient
 from webui import ConsoleUI
 
 pytestmark = [pytest.mark.slow, pytest.mark.e2e]
-
-
-def wait_until(pred: Any, timeout_s: float, period_s: float = 0.02) -> bool:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(period_s)
-    return bool(pred())
 
 
 @pytest.fixture
