@@ -55,7 +55,7 @@ def _make_gl_context(kind: str, width: int, height: int) -> Any:
     elif kind == "osmesa":
         from mujoco.osmesa import GLContext  # type: ignore[no-redef]
     else:  # pragma: no cover - internal
-        raise ValueError(kind)
+        raise ParameterError(f"GL context kind must be 'egl' or 'osmesa', got {kind!r}")
     return GLContext(width, height)
 
 

@@ -21,6 +21,7 @@ import mujoco
 import numpy as np
 import open3d as o3d
 
+from perception.errors import ScanError
 from perception.scan_params import ScanParams
 from perception.scan_result import ScanResult, ViewReport
 from scenes import Scene
@@ -186,11 +187,11 @@ def _evict(directory: Path, keep: Path) -> None:
 
 
 def load_scan(path: Path, key: str) -> ScanResult:
-    """The scan stored at ``path`` (``from_cache=True``); ``ValueError`` if it is stale or of another key."""
+    """The scan stored at ``path`` (``from_cache=True``); ``ScanError`` if it is stale or of another key."""
     with np.load(path, allow_pickle=False) as z:
         meta = json.loads(str(z["meta"]))
         if meta.get("format") != FORMAT_VERSION or meta.get("cache_key") != key:
-            raise ValueError("stale cache entry")
+            raise ScanError("stale cache entry")
         views = []
         for k in range(len(z["view_index"])):
             fl = dict(zip(_VIEW_FLOATS, (float(x) for x in z["view_floats"][k]), strict=True))

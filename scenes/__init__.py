@@ -21,19 +21,45 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import NDArray
 
-__all__ = ["Scene", "ArmModel", "SceneObject", "UnknownSceneError", "load", "names", "relayout"]
+__all__ = [
+    "ArmModel",
+    "Scene",
+    "SceneError",
+    "SceneModelError",
+    "SceneObject",
+    "UnknownObjectError",
+    "UnknownSceneError",
+    "load",
+    "names",
+    "relayout",
+]
 
 HERE = Path(__file__).resolve().parent
 FloatArray = NDArray[np.float64]
 
 
-class UnknownSceneError(KeyError):
+class SceneError(Exception):
+    """Base class of every error raised by ``scenes``."""
+
+
+class UnknownSceneError(SceneError, KeyError):
     """An unknown scene name; the message lists the available scenes."""
 
     code = "unknown_scene"
 
     def __str__(self) -> str:
         return str(self.args[0])
+
+
+class UnknownObjectError(SceneError, KeyError):
+    """An unknown object name; the message lists the scene's objects."""
+
+    def __str__(self) -> str:
+        return str(self.args[0])
+
+
+class SceneModelError(SceneError, RuntimeError):
+    """A scene whose files cannot be used (arm model, joint limits, object layout)."""
 
 
 @dataclass(frozen=True)
@@ -140,7 +166,7 @@ class Scene:
         for o in self.objects:
             if o.name == name:
                 return o
-        raise KeyError(f"unknown object {name!r}; objects: {[o.name for o in self.objects]}")
+        raise UnknownObjectError(f"unknown object {name!r}; objects: {[o.name for o in self.objects]}")
 
     def make_data(self) -> mujoco.MjData:
         """A fresh MjData at the home keyframe."""
@@ -155,7 +181,7 @@ def _arm_model(mj: mujoco.MjModel, spec_path: Path, prefix: str, home_qpos: Floa
     lock = [j for j in range(1, full.njoints) if full.names[j].startswith(prefix + "finger")]
     model = pin.buildReducedModel(full, lock, pin.neutral(full)) if lock else full
     if model.nq != 6:
-        raise RuntimeError(f"{spec_path.name}: expected a 6-DoF arm, Pinocchio read nq={model.nq}")
+        raise SceneModelError(f"{spec_path.name}: expected a 6-DoF arm, Pinocchio read nq={model.nq}")
     # Put back the root body's placement that the MJCF loader drops.
     base = mj.body(prefix + "base")
     quat = np.array(mj.body_quat[base.id], dtype=float)  # wxyz
@@ -177,7 +203,7 @@ def _arm_model(mj: mujoco.MjModel, spec_path: Path, prefix: str, home_qpos: Floa
     for name, arr in (("lower", model.lowerPositionLimit), ("upper", model.upperPositionLimit)):
         ref = q_min if name == "lower" else q_max
         if not np.allclose(arr, ref):
-            raise RuntimeError(f"{spec_path.name}: Pinocchio and MuJoCo disagree on {name} joint limits")
+            raise SceneModelError(f"{spec_path.name}: Pinocchio and MuJoCo disagree on {name} joint limits")
     q_min.setflags(write=False)
     q_max.setflags(write=False)
     q_home = np.array(home_qpos[qpos_adr], dtype=float)
@@ -291,7 +317,7 @@ def relayout(scene: Scene, data: mujoco.MjData, seed: int) -> None:
         if poses is not None:
             break
     if poses is None:  # pragma: no cover - the region is large enough for the four objects
-        raise RuntimeError("could not lay the objects without overlap")
+        raise SceneModelError("could not lay the objects without overlap")
     for obj, (origin, yaw) in zip(scene.objects, poses, strict=True):
         adr = obj.qpos_adr
         data.qpos[adr : adr + 3] = [origin[0], origin[1], 0.0005]

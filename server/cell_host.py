@@ -46,6 +46,7 @@ from typing import Any
 
 from server import procs
 from server.cell import Cell, CellSpec
+from server.errors import CellGone
 from server.jobs import JobRunner, worker_main
 from server.jobs import scene as job_scene
 from server.loop import DT, MAX_LAG_TICKS
@@ -57,10 +58,6 @@ PUBLISH_EVERY_TICKS = 4  # realtime: 250 snapshots/s
 PUBLISH_EVERY_S = 0.004  # fast: at most 250 snapshots/s of wall time
 START_TIMEOUT_S = 120.0
 STOP_TIMEOUT_S = 10.0
-
-
-class CellGone(RuntimeError):
-    """The cell process is not running (it crashed or was stopped)."""
 
 
 # ====================================================================== the cell's process

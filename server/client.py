@@ -35,17 +35,20 @@ from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import ClientConnection
 from websockets.sync.client import connect as ws_connect
 
+from server.errors import ConsoleError
+
 DEFAULT_URL = "http://127.0.0.1:8000"
 
 
 SLOW_CALL_TIMEOUT_S = 120.0  # creating or deleting a session (a cell process starts or stops)
 
 
-class ClientError(Exception):
+class ClientError(ConsoleError):
     """The server answered with an error (``code`` as in docs/protocol.md).
 
     ``code`` is a server error code, or ``"closed"`` when the connection closed
-    (``close_code`` then holds the websocket close code, e.g. 4404, 4401).
+    (``close_code`` then holds the websocket close code, e.g. 4404, 4401). Under the server
+    layer's one root, :class:`server.errors.ConsoleError`.
     """
 
     def __init__(
@@ -57,8 +60,7 @@ class ClientError(Exception):
         close_code: int | None = None,
         of: str | None = None,
     ) -> None:
-        super().__init__(f"{code}: {message}")
-        self.code = code
+        super().__init__(f"{code}: {message}", code=code)
         self.message = message
         self.status = status
         self.close_code = close_code
@@ -69,10 +71,17 @@ class ClientError(Exception):
         return cls(str(msg.get("code")), str(msg.get("message")), of=msg.get("of"))
 
 
+class ClientUsageError(ClientError, ValueError):
+    """A call that would send a malformed message (code ``bad_message``); raised before anything is sent."""
+
+    def __init__(self, message: str) -> None:
+        super().__init__("bad_message", message)
+
+
 def _floats(v: Sequence[float], n: int, name: str) -> list[float]:
     out = [float(x) for x in v]
     if len(out) != n:
-        raise ValueError(f"{name} needs {n} numbers, got {len(out)}")
+        raise ClientUsageError(f"{name} needs {n} numbers, got {len(out)}")
     return out
 
 
@@ -310,7 +319,7 @@ class ConsoleConnection:
     def gripper(self, command: str | None = None, width_m: float | None = None) -> None:
         """``command`` "open"/"close", or ``width_m`` in [0, 0.10] (exactly one)."""
         if (command is None) == (width_m is None):
-            raise ValueError("give exactly one of command and width_m")
+            raise ClientUsageError("give exactly one of command and width_m")
         msg: dict[str, Any] = {"type": "gripper"}
         if command is not None:
             msg["command"] = command

@@ -1,7 +1,14 @@
-"""Typed errors of the console, all under one base.
+"""Typed errors of the server layer (``server``, ``webui`` and the client), all under one base.
 
 Every error carries a stable ``code`` (the wire-level ``error.code`` of ``docs/protocol.md``)
-and a message saying what was wrong and what is allowed.
+and a message saying what was wrong and what is allowed. The errors a client receives are the
+subclasses below with their wire codes; :class:`ConfigError` (a bad setting given to the server
+or the page at start-up) and :class:`ServerFault` (an internal failure: a cell process gone, a
+snapshot that does not fit, a tunable declared twice) never reach the wire with a code of their
+own (a fault is reported as ``internal`` or, for a dead cell, as ``cell_crashed``). The client
+(:class:`server.client.ClientError`) raises under the same base. The other layers have one root
+each: ``control.errors.ControlError``, ``perception.errors.PerceptionError`` and
+``scenes.SceneError``.
 """
 
 from __future__ import annotations
@@ -14,12 +21,21 @@ class ConsoleError(Exception):
 
     def __init__(self, message: str, *, code: str | None = None) -> None:
         super().__init__(message)
+        self.message = message
         if code is not None:
             self.code = code
 
-    @property
-    def message(self) -> str:
-        return str(self.args[0]) if self.args else self.code
+
+class ConfigError(ConsoleError, ValueError):
+    """A bad setting given to the server or the page (a constructor or CLI argument)."""
+
+    code = "bad_config"
+
+
+class ServerFault(ConsoleError, RuntimeError):
+    """An internal failure of the server, not caused by the client's message."""
+
+    code = "internal"
 
 
 class BadMessage(ConsoleError):
@@ -92,6 +108,19 @@ class CellCrashed(ConsoleError):
     """The session's cell process died; ``reset`` starts a fresh one."""
 
     code = "cell_crashed"
+
+
+class CellGone(ServerFault):
+    """Inside the server: the cell process is not running (it crashed or was stopped).
+
+    The session turns it into :class:`CellCrashed` for its clients.
+    """
+
+    code = "cell_crashed"
+
+
+class SnapshotTooLarge(ServerFault, ValueError):
+    """A snapshot larger than the shared-memory slot it must fit in."""
 
 
 class SessionClosing(ConsoleError):

@@ -15,6 +15,7 @@ from collections.abc import Iterator
 import uvicorn
 
 from server.app import MAX_MESSAGES_PER_S, create_app
+from server.errors import ServerFault
 from server.sessions import SessionManager
 
 
@@ -42,7 +43,7 @@ def serve_in_thread(
     deadline = time.monotonic() + 30
     while not server.started:
         if not thread.is_alive() or time.monotonic() > deadline:
-            raise RuntimeError(f"uvicorn did not start on {host}:{port}")
+            raise ServerFault(f"uvicorn did not start on {host}:{port}")
         time.sleep(0.02)
     try:
         yield f"http://{host}:{port}"

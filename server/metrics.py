@@ -26,6 +26,7 @@ from numpy.typing import NDArray
 
 from control.rotations import log_so3
 from scenes import Scene
+from server.errors import ConfigError
 
 FloatArray = NDArray[np.float64]
 
@@ -104,7 +105,7 @@ class Trial:
         present: tuple[str, ...] | None = None,
     ) -> None:
         if task not in TASKS:
-            raise ValueError(f"unknown task {task!r}; tasks: {sorted(TASKS)}")
+            raise ConfigError(f"unknown task {task!r}; tasks: {sorted(TASKS)}")
         names = TASKS[task] or (present if present is not None else tuple(o.name for o in scene.objects))
         self.task = task
         self.index = index

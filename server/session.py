@@ -43,10 +43,11 @@ import scenes
 from server import protocol as P
 from server import tuning as tuning_mod
 from server.cell import CellSpec, SetControlled, SetTuning, SetWatchdog, default_master_params
-from server.cell_host import CellGone, CellProcess
+from server.cell_host import CellProcess
 from server.errors import (
     BadMessage,
     CellCrashed,
+    CellGone,
     ControlTaken,
     EStopEngaged,
     NotController,

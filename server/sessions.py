@@ -17,7 +17,7 @@ from typing import Any
 
 from scenes import Scene, UnknownSceneError, load, names
 from server import procs
-from server.errors import BadMessage, TooManySessions, UnknownScene, UnknownSession
+from server.errors import BadMessage, ConfigError, TooManySessions, UnknownScene, UnknownSession
 from server.loop import CLOCKS
 from server.session import Session
 
@@ -43,9 +43,9 @@ class SessionManager:
         idle_timeout_s: float = IDLE_TIMEOUT_S,
     ) -> None:
         if max_sessions is not None and max_sessions < 1:
-            raise ValueError("max_sessions must be at least 1")
+            raise ConfigError("max_sessions must be at least 1")
         if not idle_timeout_s > 0:
-            raise ValueError("idle_timeout_s must be > 0")
+            raise ConfigError("idle_timeout_s must be > 0")
         self._sessions: dict[str, Session] = {}
         self._reserved = 0
         self._scenes: dict[str, Scene] = {}

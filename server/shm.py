@@ -26,13 +26,11 @@ from typing import Any
 
 import numpy as np
 
+from server.errors import ServerFault, SnapshotTooLarge
+
 HEADER_BYTES = 64
 DEFAULT_SLOT_BYTES = 1 << 20
 _LATEST, _SEQ0, _LEN0 = 0, 1, 3
-
-
-class SnapshotTooLarge(ValueError):
-    """A snapshot whose pickle exceeds the slot size."""
 
 
 class SnapshotBuffer:
@@ -95,7 +93,7 @@ class SnapshotBuffer:
             if int(hdr[_SEQ0 + slot]) == s1:
                 return 2 * s1 + slot, data
             self.retries += 1
-        raise RuntimeError("snapshot buffer: the writer lapped every read")
+        raise ServerFault("snapshot buffer: the writer lapped every read")
 
     def read(self) -> tuple[int, Any] | None:
         got = self.read_bytes()

@@ -31,7 +31,7 @@ from typing import Any
 from control import constraints, feedback, guidance, plan_cost, shared_fixed, trajectory
 from control.errors import ParameterError
 from control.params import Tunable, TuneValue, tunable_fields
-from server.errors import BadMessage, OutOfRange
+from server.errors import BadMessage, OutOfRange, ServerFault
 from server.modes import MODES
 from server.modes.guided import GuidedModeParams
 from server.modes.integral import IntegralModeParams
@@ -59,12 +59,12 @@ def _collect() -> tuple[dict[str, Tunable], dict[str, tuple[str, ...]]]:
     if declared != set(SOURCES):
         missing = sorted(c.__qualname__ for c in declared - set(SOURCES))
         unused = sorted(c.__qualname__ for c in set(SOURCES) - declared)
-        raise RuntimeError(f"server.tuning.SOURCES: add {missing}, remove {unused}")
+        raise ServerFault(f"server.tuning.SOURCES: add {missing}, remove {unused}")
     out: dict[str, Tunable] = {}
     for owner in SOURCES:
         for t in tunable_fields(owner):
             if t.name in out:
-                raise RuntimeError(f"tunable {t.name!r} declared twice: {out[t.name].target} and {t.target}")
+                raise ServerFault(f"tunable {t.name!r} declared twice: {out[t.name].target} and {t.target}")
             out[t.name] = t
     readers = {
         name: tuple(m for m, cls in MODES.items() if t.owner in cls.tuned_params.values()) for name, t in out.items()
