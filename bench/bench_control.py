@@ -42,9 +42,9 @@ def main() -> None:
 
     mp = master.MasterParams()
     state = master.MasterState(p=np.array([0.01, 0.02, -0.01]), R=exp_so3([0.1, 0.2, 0.3]), v=np.full(6, 0.1))
-    hand_p, hand_R = np.array([0.05, 0.0, 0.0]), exp_so3([0.0, 0.1, 0.0])
+    p_hand, R_hand = np.array([0.05, 0.0, 0.0]), exp_so3([0.0, 0.1, 0.0])
     tau = np.array([1.0, 2.0, 3.0, 0.1, 0.2, 0.3])
-    tau_h = master.hand_wrench(mp, state, hand_p, hand_R)
+    tau_h = master.hand_wrench(mp, state, p_hand, R_hand)
 
     cp = coupling.CouplingParams()
     anc = coupling.anchor(np.zeros(3), np.eye(3), np.array([0.5, 0.0, 0.4]), exp_so3([3.0, 0.0, 0.0]))
@@ -63,7 +63,7 @@ def main() -> None:
 
     cases: list[tuple[str, Callable[[], object]]] = [
         ("master.step", lambda: master.step(mp, state, tau, tau_h, 1e-3)),
-        ("master.hand_wrench", lambda: master.hand_wrench(mp, state, hand_p, hand_R)),
+        ("master.hand_wrench", lambda: master.hand_wrench(mp, state, p_hand, R_hand)),
         ("coupling.slave_twist", lambda: coupling.slave_twist(cp, anc, state.p, state.R, state.v, anc.p_s0, R_s)),
         ("constraints.constraint_cost", lambda: constraints.constraint_cost(kp, model, data, q, tcp)),
         ("constraints.constraint_cue", lambda: constraints.constraint_cue(kp, ev.dH_dq, ev.J)),

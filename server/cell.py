@@ -248,7 +248,7 @@ class Cell:
         p_s, R_s = self.sim.tcp_pose()
         self.master_params = default_master_params(p_s, R_s)
         self.master_state = master.MasterState(p=p_s.copy(), R=R_s.copy(), v=np.zeros(6))
-        self.hand_p, self.hand_R = p_s.copy(), R_s.copy()
+        self.p_hand, self.R_hand = p_s.copy(), R_s.copy()
         self.hand_wrench_override: np.ndarray | None = None
         self.tau_h = np.zeros(6)
         self.tau_prev = np.zeros(6)
@@ -293,7 +293,7 @@ class Cell:
             p_m=ms.p,
             R_m=ms.R,
             v_m=ms.v,
-            R_hand=self.hand_R,
+            R_hand=self.R_hand,
             decoupled=decoupled,
             pin_model=sim.arm.model,
             pin_data=sim.pin_data,
@@ -307,8 +307,8 @@ class Cell:
 
     def _apply(self, msg: Any) -> None:
         if isinstance(msg, P.HandPose):
-            self.hand_p = np.array(msg.position, dtype=float)
-            self.hand_R = quat_to_matrix(np.asarray(msg.wxyz, dtype=float) / np.linalg.norm(msg.wxyz))
+            self.p_hand = np.array(msg.position, dtype=float)
+            self.R_hand = quat_to_matrix(np.asarray(msg.wxyz, dtype=float) / np.linalg.norm(msg.wxyz))
             self.hand_wrench_override = None
         elif isinstance(msg, P.HandWrench):
             self.hand_wrench_override = np.array([*msg.force, *msg.torque], dtype=float)
@@ -369,7 +369,7 @@ class Cell:
         if self.hand_wrench_override is not None:
             tau_h = self.hand_wrench_override
         else:
-            tau_h = master.hand_wrench(self.master_params, self.master_state, self.hand_p, self.hand_R)
+            tau_h = master.hand_wrench(self.master_params, self.master_state, self.p_hand, self.R_hand)
         self.tau_h = tau_h
         self.master_state = master.step(self.master_params, self.master_state, self.tau_prev, tau_h, DT)
         # 2) the mode: slave twist and next feedback
@@ -501,7 +501,7 @@ class Cell:
             q=frozen_array(sim.q),
             slave=Pose(frozen_array(p_s), frozen_array(matrix_to_quat(R_s))),
             master=Pose(frozen_array(ms.p), frozen_array(matrix_to_quat(ms.R))),
-            hand=Pose(frozen_array(self.hand_p), frozen_array(matrix_to_quat(self.hand_R))),
+            hand=Pose(frozen_array(self.p_hand), frozen_array(matrix_to_quat(self.R_hand))),
             H=float(out.H),
             H_terms=dict(out.H_terms),
             tau_c=frozen_array(out.tau_c),

@@ -15,9 +15,9 @@ DT = 1e-3
 P = MasterParams()
 
 
-def _run(params: MasterParams, state: MasterState, hand_p, hand_R, tau, n: int) -> MasterState:
+def _run(params: MasterParams, state: MasterState, p_hand, R_hand, tau, n: int) -> MasterState:
     for _ in range(n):
-        state = step(params, state, tau, hand_wrench(params, state, hand_p, hand_R), DT)
+        state = step(params, state, tau, hand_wrench(params, state, p_hand, R_hand), DT)
     return state
 
 
@@ -51,8 +51,8 @@ def test_saturate_non_finite_gives_zero(bad: float) -> None:
 
 def test_hand_wrench_is_spring_damper_toward_hand() -> None:
     s = MasterState(p=np.zeros(3), R=np.eye(3), v=np.array([0.1, 0, 0, 0, 0, 0.2]))
-    hand_R = exp_so3([0.0, 0.0, 0.1])
-    w = hand_wrench(P, s, np.array([0.01, 0.0, 0.0]), hand_R)
+    R_hand = exp_so3([0.0, 0.0, 0.1])
+    w = hand_wrench(P, s, np.array([0.01, 0.0, 0.0]), R_hand)
     np.testing.assert_allclose(w[:3], [300 * 0.01 - 15 * 0.1, 0, 0])
     np.testing.assert_allclose(w[3:], [0, 0, 10 * 0.1 - 0.3 * 0.2], atol=1e-15)
     # Moving hand: damping acts on the relative velocity.
@@ -71,22 +71,22 @@ def test_hand_wrench_capped_and_nan_safe() -> None:
 
 def test_equilibrium_offset_is_feedback_over_hand_stiffness() -> None:
     """Under a constant cue the handle is pulled off the hand by τ / K_hand."""
-    hand_p = np.array([0.05, -0.02, 0.03])
-    hand_R = exp_so3([0.2, -0.1, 0.3])
+    p_hand = np.array([0.05, -0.02, 0.03])
+    R_hand = exp_so3([0.2, -0.1, 0.3])
     F = np.array([6.0, -9.0, 12.0])  # 16.2 N < 30 N
     Mq = np.array([0.5, 0.0, -1.0])  # 1.1 N·m < 3 N·m
-    s = MasterState(p=hand_p.copy(), R=hand_R.copy(), v=np.zeros(6))
-    s = _run(P, s, hand_p, hand_R, np.concatenate([F, Mq]), 4000)
-    np.testing.assert_allclose(s.p - hand_p, F / P.hand_stiffness_N_per_m, atol=1e-6)
+    s = MasterState(p=p_hand.copy(), R=R_hand.copy(), v=np.zeros(6))
+    s = _run(P, s, p_hand, R_hand, np.concatenate([F, Mq]), 4000)
+    np.testing.assert_allclose(s.p - p_hand, F / P.hand_stiffness_N_per_m, atol=1e-6)
     # K_r log(R_hand R_mᵀ) + m = 0  ⇒  R_m = exp(m / K_r) R_hand.
-    np.testing.assert_allclose(log_so3(s.R @ hand_R.T), Mq / P.hand_rot_stiffness_Nm_per_rad, atol=1e-6)
+    np.testing.assert_allclose(log_so3(s.R @ R_hand.T), Mq / P.hand_rot_stiffness_Nm_per_rad, atol=1e-6)
     np.testing.assert_allclose(s.v, np.zeros(6), atol=1e-6)
 
 
 def test_feedback_is_saturated_at_device_limits() -> None:
-    hand_p = np.zeros(3)
+    p_hand = np.zeros(3)
     s = MasterState.at_rest(P)
-    s = _run(P, s, hand_p, np.eye(3), np.array([0.0, 0.0, 500.0, 50.0, 0.0, 0.0]), 4000)
+    s = _run(P, s, p_hand, np.eye(3), np.array([0.0, 0.0, 500.0, 50.0, 0.0, 0.0]), 4000)
     np.testing.assert_allclose(s.p, [0.0, 0.0, P.max_force_N / P.hand_stiffness_N_per_m], atol=1e-6)
     np.testing.assert_allclose(log_so3(s.R), [P.max_torque_Nm / P.hand_rot_stiffness_Nm_per_rad, 0, 0], atol=1e-6)
 
@@ -95,9 +95,9 @@ def test_handle_follows_moving_hand() -> None:
     s = MasterState.at_rest(P)
     t = np.arange(2000) * DT
     for ti in t:
-        hand_p = np.array([0.05 * math.sin(2 * ti), 0.0, 0.0])
+        p_hand = np.array([0.05 * math.sin(2 * ti), 0.0, 0.0])
         hand_v = np.array([0.1 * math.cos(2 * ti), 0, 0, 0, 0, 0])
-        s = step(P, s, np.zeros(6), hand_wrench(P, s, hand_p, np.eye(3), hand_v), DT)
+        s = step(P, s, np.zeros(6), hand_wrench(P, s, p_hand, np.eye(3), hand_v), DT)
     assert abs(s.p[0] - 0.05 * math.sin(2 * t[-1])) < 2e-3
 
 
@@ -107,14 +107,14 @@ def test_handle_follows_moving_hand() -> None:
 def test_workspace_box_and_tilt_hold() -> None:
     params = MasterParams(workspace_center_m=(0.1, 0.0, 0.2), workspace_half_extents_m=(0.1, 0.15, 0.2))
     s = MasterState.at_rest(params)
-    hand_p = np.array([2.0, -3.0, 5.0])  # far outside
-    hand_R = exp_so3([0.0, 2.5, 0.0])  # beyond 60° tilt
+    p_hand = np.array([2.0, -3.0, 5.0])  # far outside
+    R_hand = exp_so3([0.0, 2.5, 0.0])  # beyond 60° tilt
     push = np.array([20.0, -20.0, 0.0, 0.0, 3.0, 0.0])  # the cue pushes outward too
     lo = np.array(params.workspace_center_m) - np.array(params.workspace_half_extents_m)
     hi = np.array(params.workspace_center_m) + np.array(params.workspace_half_extents_m)
     worst_p, worst_r = 0.0, 0.0
     for _ in range(3000):
-        s = step(params, s, push, hand_wrench(params, s, hand_p, hand_R), DT)
+        s = step(params, s, push, hand_wrench(params, s, p_hand, R_hand), DT)
         worst_p = max(worst_p, float(np.max(s.p - hi)), float(np.max(lo - s.p)))
         worst_r = max(worst_r, float(np.linalg.norm(log_so3(s.R))) - params.max_tilt_rad)
     # Never beyond the hard end stops, even at the impact.
@@ -204,10 +204,10 @@ def test_nan_never_propagates() -> None:
 
 def test_stable_at_the_largest_allowed_dt() -> None:
     s = MasterState.at_rest(P)
-    hand_p = np.array([1.0, 0.0, 0.0])
+    p_hand = np.array([1.0, 0.0, 0.0])
     dt = P.max_stable_dt_s
     for _ in range(2000):
-        s = step(P, s, np.zeros(6), hand_wrench(P, s, hand_p, exp_so3([2.0, 0, 0])), dt)
+        s = step(P, s, np.zeros(6), hand_wrench(P, s, p_hand, exp_so3([2.0, 0, 0])), dt)
     assert np.linalg.norm(s.v) < 1e-3
     assert s.p[0] < 0.2 + 0.01
 
