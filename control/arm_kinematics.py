@@ -237,7 +237,7 @@ def det_and_gradient(J_w: FloatArray) -> tuple[float, list[float]]:
     """
     from control import kernels  # numba: loaded by the processes that tick (see control.kernels)
 
-    det, grad, ok = kernels.det_grad(np.require(J_w, dtype=np.float64, requirements="W"))
+    det, grad, ok = kernels.det_grad(kernels.writable(np.asarray(J_w, dtype=np.float64)))
     if not ok:
         return _det_and_gradient_cofactors(J_w)
     return det, grad.tolist()

@@ -454,7 +454,7 @@ def constraint_cue(params: ConstraintParams, dH_dq: npt.ArrayLike, J: npt.ArrayL
         raise ShapeError(f"dH_dq must be (6,) and J (6, 6), got {g.shape} and {Ja.shape}")
     from control import kernels  # numba: loaded by the processes that tick (see control.kernels)
 
-    Ja, g = np.require(Ja, requirements="W"), np.require(g, requirements="W")  # kernels take writable arrays
+    Ja, g = kernels.writable(Ja), kernels.writable(g)  # kernels take writable arrays
     out: FloatArray = kernels.cue_wrench(
         Ja, g, params.jpinv_damping, params.nu_c, params.max_force_N, params.max_torque_Nm
     )

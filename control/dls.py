@@ -23,11 +23,18 @@ within a few degrees of a singularity.
 :func:`limit_joint_velocity` then enforces the joint limits of the next step (with a margin)
 and the joint speed limits (Viper s850: 250/250/250/375/375/600 °/s). The Viper s850's limits
 are declared here once: :data:`VIPER_QDOT_MAX_RAD_S`, :data:`VIPER_Q_MIN_RAD`, :data:`VIPER_Q_MAX_RAD`.
+
+The tick's slave command is the three in one call, :func:`slave_joint_velocity` with its
+:class:`SlaveLimits`: the DLS, :func:`block_deeper` (above a cost ``H_block`` the slave may not
+move further up the cost ``H`` of seed 001 eq. 4-6) and the limits, computed by one compiled
+kernel (:func:`control.kernels.slave_qdot`; :func:`_slave_reference` is the composition of the
+reference functions it is tested against).
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
@@ -39,9 +46,12 @@ __all__ = [
     "VIPER_QDOT_MAX_RAD_S",
     "VIPER_Q_MAX_RAD",
     "VIPER_Q_MIN_RAD",
+    "SlaveLimits",
+    "block_deeper",
     "dls_damping",
     "dls_joint_velocity",
     "limit_joint_velocity",
+    "slave_joint_velocity",
 ]
 
 FloatArray = npt.NDArray[np.float64]
@@ -97,7 +107,7 @@ def dls_joint_velocity(
     from control import kernels  # numba: loaded by the processes that tick (see control.kernels)
 
     # (the kernels' signatures take writable arrays: a read-only view is copied)
-    Ja, va = np.require(Ja, requirements="W"), np.require(va, requirements="W")
+    Ja, va = kernels.writable(Ja), kernels.writable(va)
     out: FloatArray = kernels.dls_qdot(Ja, va, float(damping_max), float(sigma_threshold))
     return out
 
@@ -204,3 +214,129 @@ def _vec6(name: str, a: npt.ArrayLike) -> list[float]:
         raise ShapeError(f"{name} must have shape (6,), got {arr.shape}")
     out: list[float] = arr.tolist()
     return out
+
+
+def block_deeper(qdot: npt.ArrayLike, H: float, dH_dq: npt.ArrayLike | None, H_block: float) -> FloatArray:
+    """Slave-side safety: above ``H_block`` the slave may not move further up the cost ``H``.
+
+    The component of ``q̇`` (6,) along ``∂H/∂q`` (6,) is removed when it would increase ``H``
+    (``g·q̇ > 0``); motion that lowers ``H`` or keeps it level is untouched. The operator still
+    feels the cue; this only stops a hand that overpowers the device (the hand's 60 N beat the
+    device's 30 N) from driving the arm into a joint limit or through a singularity, where the
+    cue direction flips and the coupled loop chatters.
+    """
+    qd = np.asarray(qdot, dtype=np.float64)
+    if dH_dq is None or H <= H_block:
+        return qd
+    g = np.asarray(dH_dq, dtype=np.float64)
+    g2 = float(g @ g)
+    gq = float(g @ qd)
+    if gq <= 0.0 or g2 <= 0.0 or not np.isfinite(g2):
+        return qd
+    out: FloatArray = qd - (gq / g2) * g
+    return out
+
+
+@dataclass(frozen=True)
+class SlaveLimits:
+    """What bounds the slave's joint command in :func:`slave_joint_velocity` (units in the names).
+
+    ``q_min_rad`` / ``q_max_rad`` (6,) joint limits, kept ``margin_rad`` away from; ``qdot_max_rad_s``
+    (6,) speed limits; ``dt_s`` the tick; ``H_block`` the cost above which the slave may not move
+    further up ``H`` (:func:`block_deeper`); ``damping_max`` and ``sigma_threshold`` the DLS
+    schedule (:func:`dls_damping`).
+    """
+
+    q_min_rad: tuple[float, ...] = VIPER_Q_MIN_RAD
+    q_max_rad: tuple[float, ...] = VIPER_Q_MAX_RAD
+    qdot_max_rad_s: tuple[float, ...] = VIPER_QDOT_MAX_RAD_S
+    margin_rad: float = math.radians(0.5)
+    dt_s: float = 1e-3
+    H_block: float = 0.3
+    damping_max: float = 0.05
+    sigma_threshold: float = 0.05
+    # Derived (not init, not compared): the kernel's arrays, the margin inside the limits.
+    _lo: FloatArray = field(init=False, repr=False, compare=False)
+    _hi: FloatArray = field(init=False, repr=False, compare=False)
+    _vmax: FloatArray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        lo, hi, vmax = (np.array(x, dtype=np.float64) for x in (self.q_min_rad, self.q_max_rad, self.qdot_max_rad_s))
+        if lo.shape != (6,) or hi.shape != (6,) or vmax.shape != (6,):
+            raise ShapeError(
+                f"q_min_rad, q_max_rad and qdot_max_rad_s need 6 values each, got {lo.shape}, {hi.shape}, {vmax.shape}"
+            )
+        if not (self.margin_rad >= 0.0 and math.isfinite(self.margin_rad)):
+            raise ParameterError(f"margin_rad must be finite and in [0, inf), got {self.margin_rad!r}")
+        if not np.all(lo + self.margin_rad < hi - self.margin_rad):
+            raise ParameterError("q_min_rad + margin_rad must be < q_max_rad - margin_rad for every joint")
+        if not np.all(vmax > 0.0) or not np.all(np.isfinite(vmax)):
+            raise ParameterError(f"qdot_max_rad_s must be finite and > 0 for every joint, got {self.qdot_max_rad_s!r}")
+        for name in ("dt_s", "damping_max", "sigma_threshold"):
+            value = getattr(self, name)
+            if not (value > 0.0 and math.isfinite(value)):
+                raise ParameterError(f"{name} must be finite and in (0, inf), got {value!r}")
+        if math.isnan(self.H_block):
+            raise ParameterError("H_block must be a number (inf: never block)")
+        # (left writable, as the kernel's signature wants: private, never written)
+        for name, arr in (("_lo", lo + self.margin_rad), ("_hi", hi - self.margin_rad), ("_vmax", vmax)):
+            object.__setattr__(self, name, arr)
+
+
+_ZERO6 = np.zeros(6)  # the gradient when there is none (writable for the kernel; never written)
+
+
+def slave_joint_velocity(
+    limits: SlaveLimits,
+    J: npt.ArrayLike,
+    v_s: npt.ArrayLike,
+    H: float,
+    dH_dq: npt.ArrayLike | None,
+    q: npt.ArrayLike,
+) -> FloatArray:
+    """The slave's joint velocities ``q̇`` (6,) rad/s for the twist ``v_s`` (6,) at joints ``q`` (6,) rad.
+
+    ``limit_joint_velocity(q, block_deeper(dls_joint_velocity(J, v_s), H, dH_dq, H_block), …)``
+    with the limits and the DLS schedule of ``limits``; ``J`` (6, 6) world-aligned, ``H`` the
+    constraint cost and ``dH_dq`` (6,) its gradient (``None``: no block). One compiled kernel
+    (:func:`control.kernels.slave_qdot`); :func:`_slave_reference` is its reference.
+    """
+    Ja = np.asarray(J, dtype=np.float64)
+    va = np.asarray(v_s, dtype=np.float64)
+    qa = np.asarray(q, dtype=np.float64)
+    g = _ZERO6 if dH_dq is None else np.asarray(dH_dq, dtype=np.float64)
+    if Ja.shape != (6, 6) or va.shape != (6,) or qa.shape != (6,) or g.shape != (6,):
+        raise ShapeError(
+            f"J must be (6, 6), v_s, q and dH_dq (6,), got {Ja.shape}, {va.shape}, {qa.shape} and {g.shape}"
+        )
+    from control import kernels  # numba: loaded by the processes that tick (see control.kernels)
+
+    w = kernels.writable
+    out: FloatArray = kernels.slave_qdot(
+        w(Ja),
+        w(va),
+        g if g is _ZERO6 else w(g),
+        -math.inf if dH_dq is None else float(H),
+        limits.H_block,
+        w(qa),
+        limits._lo,
+        limits._hi,
+        limits._vmax,
+        limits.dt_s,
+        limits.damping_max,
+        limits.sigma_threshold,
+    )
+    return out
+
+
+def _slave_reference(
+    limits: SlaveLimits, J: FloatArray, v_s: FloatArray, H: float, dH_dq: FloatArray | None, q: FloatArray
+) -> FloatArray:
+    """:func:`slave_joint_velocity` composed of the reference functions: the reference of ``kernels.slave_qdot``."""
+    qdot = _dls_reference(
+        np.asarray(J, dtype=np.float64), np.asarray(v_s, dtype=np.float64), limits.damping_max, limits.sigma_threshold
+    )
+    qdot = block_deeper(qdot, H, dH_dq, limits.H_block)
+    return limit_joint_velocity(
+        q, qdot, limits.q_min_rad, limits.q_max_rad, limits.dt_s, limits.margin_rad, limits.qdot_max_rad_s
+    )

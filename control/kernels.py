@@ -6,7 +6,9 @@ LAPACK, the one the docstrings derive) stays beside it and is what the tests com
 
 - :func:`dls_qdot` — :func:`control.dls.dls_joint_velocity` (``_dls_reference``);
 - :func:`cue_wrench` — :func:`control.constraints.constraint_cue` (``_cue_reference``);
-- :func:`det_grad` — :func:`control.arm_kinematics.det_and_gradient` (``_det_and_gradient_reference``).
+- :func:`det_grad` — :func:`control.arm_kinematics.det_and_gradient` (``_det_and_gradient_reference``);
+- :func:`slave_qdot` — :func:`control.dls.slave_joint_velocity` (``_slave_reference``: the
+  reference DLS, :func:`control.dls.block_deeper` and :func:`control.dls.limit_joint_velocity`).
 
 Why compiled: in the tick these are a handful of 6×6 operations each, and the cost of calling
 SciPy's LAPACK wrappers (argument checks, array creation, several calls per kernel) was about
@@ -32,7 +34,14 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["chol_solve6", "cue_wrench", "det_grad", "dls_qdot"]
+__all__ = ["chol_solve6", "cue_wrench", "det_grad", "dls_qdot", "slave_qdot", "writable"]
+
+
+def writable(a: np.ndarray) -> np.ndarray:
+    """``a`` (float64) itself if it is writable, else a copy: the kernels' signatures take writable
+    arrays. (``np.require(a, requirements="W")`` does the same at about ten times the cost, which
+    in the tick was 3 % of a teleop tick over its three calls.)"""
+    return a if a.flags.writeable else a.copy()
 
 
 @njit("Tuple((f8[::1], b1))(f8[:, ::1], f8[::1])", cache=True, nogil=True)
@@ -244,3 +253,46 @@ def det_grad(J_w):  # type: ignore[no-untyped-def]
         w0, w1, w2 = J_w[3, k - 1], J_w[4, k - 1], J_w[5, k - 1]
         grad[k - 1] = det * (v0 * s0 + v1 * s1 + v2 * s2 + w0 * s3 + w1 * s4 + w2 * s5)
     return det, grad, True
+
+
+@njit("f8[::1](f8[:, :], f8[:], f8[:], f8, f8, f8[:], f8[:], f8[:], f8[:], f8, f8, f8)", cache=True, nogil=True)
+def slave_qdot(J, v, g, H, H_block, q, lo, hi, vmax, dt, damping_max, sigma_threshold):  # type: ignore[no-untyped-def]
+    """The slave's joint velocities (6,) of one tick: DLS, then the cost block, then the limits.
+
+    The numeric core of :func:`control.dls.slave_joint_velocity`: :func:`dls_qdot` of ``J``
+    (6, 6) and ``v`` (6,); above ``H_block`` the component along ``g = ∂H/∂q`` (6,) that would
+    raise ``H`` is removed (:func:`control.dls.block_deeper`); then the speed scale and the
+    per-joint position clip of :func:`control.dls.limit_joint_velocity` at ``q`` (6,) with the
+    margin already inside ``lo``/``hi`` (6,) and speed limits ``vmax`` (6,)."""
+    x = dls_qdot(J, v, damping_max, sigma_threshold)
+    if not H <= H_block:  # (NaN H also blocks, as block_deeper does)
+        g2 = 0.0
+        gq = 0.0
+        for i in range(6):
+            g2 += g[i] * g[i]
+            gq += g[i] * x[i]
+        if gq > 0.0 and g2 > 0.0 and math.isfinite(g2):
+            r = gq / g2
+            for i in range(6):
+                x[i] -= r * g[i]
+    scale = 1.0
+    for i in range(6):
+        if not math.isfinite(x[i]):
+            x[i] = 0.0
+        if abs(x[i]) * scale > vmax[i]:
+            scale = vmax[i] / abs(x[i])
+    inv_dt = 1.0 / dt
+    for i in range(6):
+        upper = (hi[i] - q[i]) * inv_dt
+        lower = (lo[i] - q[i]) * inv_dt
+        if not lower < 0.0:
+            lower = 0.0
+        if not upper > 0.0:
+            upper = 0.0
+        xi = x[i] * scale
+        if xi < lower:
+            xi = lower
+        if xi > upper:
+            xi = upper
+        x[i] = xi
+    return x

@@ -53,9 +53,7 @@ from server.sim import Simulation
 from server.snapshot import Pose, Snapshot, TrialStatus, frozen_array
 
 logger = logging.getLogger(__name__)
-H_BLOCK = 0.3  # cost above which the slave may not move further up H (block_deeper)
-# Slave joint velocity limits of the Viper s850 (deg/s, ARTE parameters).
-QDOT_MAX = np.radians([250.0, 250.0, 250.0, 375.0, 375.0, 600.0])
+H_BLOCK = 0.3  # cost above which the slave may not move further up H (control.dls.block_deeper)
 JOINT_MARGIN_RAD = float(np.radians(0.5))
 PERCEPTION_CHECK_TICKS = 100  # every 0.1 s: drop the candidates of objects that moved
 TASK_OBJECTS = {"cube": ("wooden_cube",), "all": None}
@@ -128,24 +126,6 @@ def default_master_params(p_s: np.ndarray, R_s: np.ndarray) -> master.MasterPara
     )
 
 
-def block_deeper(qdot: np.ndarray, H: float, dH_dq: np.ndarray | None, H_block: float) -> np.ndarray:
-    """Slave-side safety: above ``H_block`` the slave may not move further up the cost H.
-
-    The component of ``q̇`` along ``∂H/∂q`` is removed when it would increase H (``g·q̇ > 0``);
-    motion that lowers H or keeps it level is untouched. The operator still feels the cue; this
-    only stops a hand that overpowers the device (the hand's 60 N beat the device's 30 N) from
-    driving the arm into a joint limit or through a singularity, where the cue direction flips
-    and the coupled loop chatters.
-    """
-    if dH_dq is None or H <= H_block:
-        return qdot
-    g2 = float(dH_dq @ dH_dq)
-    gq = float(dH_dq @ qdot)
-    if gq <= 0.0 or g2 <= 0.0 or not np.isfinite(g2):
-        return qdot
-    return qdot - (gq / g2) * dH_dq
-
-
 class Cell:
     """One simulated cell with its master, mode, camera arm, perception and trials (single-threaded)."""
 
@@ -163,7 +143,15 @@ class Cell:
         self.jobs = jobs if jobs is not None else JobRunner()
         self._inbox: deque[Any] = deque()
         self.meter = HealthMeter()
-        self.H_block = H_BLOCK
+        arm = scene.gripper_arm
+        # the slave's command bounds: the arm's joint limits, the Viper s850's speed limits (control.dls)
+        self.slave_limits = dls.SlaveLimits(
+            q_min_rad=tuple(arm.q_min.tolist()),
+            q_max_rad=tuple(arm.q_max.tolist()),
+            margin_rad=JOINT_MARGIN_RAD,
+            dt_s=DT,
+            H_block=H_BLOCK,
+        )
         self.events: list[tuple[str, Any]] = []
         self._trial_counter = spec.first_trial_index
         self._trial_seq = 0
@@ -385,11 +373,7 @@ class Cell:
         self.tau_prev = out.tau
         # 3) slave: twist → joint velocities (damped least squares) → joint servo targets
         if not decoupled:
-            qdot = dls.dls_joint_velocity(inp.J, out.v_s)
-            qdot = block_deeper(qdot, out.H, out.dH_dq, self.H_block)
-            qdot = dls.limit_joint_velocity(
-                sim.q_des, qdot, sim.arm.q_min, sim.arm.q_max, DT, JOINT_MARGIN_RAD, QDOT_MAX
-            )
+            qdot = dls.slave_joint_velocity(self.slave_limits, inp.J, out.v_s, out.H, out.dH_dq, sim.q_des)
             sim.set_joint_target(sim.q_des + qdot * DT)
         sim.step()
         self.tick_count += 1

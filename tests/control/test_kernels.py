@@ -16,7 +16,8 @@ import pytest
 from control import kernels
 from control.arm_kinematics import _det_and_gradient_cofactors, _det_and_gradient_reference, det_and_gradient
 from control.constraints import ConstraintParams, _cue_reference, constraint_cue
-from control.dls import _dls_reference, dls_joint_velocity
+from control.dls import SlaveLimits, _dls_reference, _slave_reference, dls_joint_velocity, slave_joint_velocity
+from control.errors import ParameterError, ShapeError
 from tests.control.viper_model import build_viper
 
 RNG_SEED = 20261217
@@ -120,3 +121,80 @@ def test_cholesky_refuses_what_is_not_positive_definite() -> None:
     x, ok = kernels.chol_solve6(S.copy(), np.array([1.0, 2.0]))
     assert ok
     np.testing.assert_allclose(S @ x, [1.0, 2.0], atol=1e-14)
+
+
+def _slave_cases() -> list[tuple[np.ndarray, np.ndarray, float, np.ndarray | None, np.ndarray]]:
+    """(J, v_s, H, dH_dq, q): random twists and gradients, costs below and above the block, joints at
+    and beyond their limits, fast twists that hit the speed limits."""
+    rng = np.random.default_rng(RNG_SEED + 2)
+    lim = SlaveLimits()
+    lo, hi = np.array(lim.q_min_rad), np.array(lim.q_max_rad)
+    cases = []
+    for k, J in enumerate(_viper_jacobians(25) + _viper_jacobians(5, wrist_q5=0.0)):
+        v = rng.normal(size=6) * (10.0 if k % 3 == 0 else 0.2)
+        g = rng.normal(size=6)
+        H = (0.1, 0.5, 5.0)[k % 3]
+        q = rng.uniform(lo, hi)
+        if k % 5 == 0:
+            q[k % 6] = hi[k % 6] - 1e-4  # at the upper limit (inside the margin)
+        if k % 7 == 0:
+            q[(k + 1) % 6] = lo[(k + 1) % 6] - 0.01  # beyond the lower limit
+        cases.append((J, v, H, g if k % 4 else None, q))
+    return cases
+
+
+def test_slave_kernel_matches_the_reference_composition() -> None:
+    lim = SlaveLimits()
+    for J, v, H, g, q in _slave_cases():
+        got = slave_joint_velocity(lim, J, v, H, g, q)
+        ref = _slave_reference(lim, J, v, H, g, q)
+        np.testing.assert_allclose(got, ref, rtol=1e-9, atol=1e-9 * _scale(ref))
+        assert np.all(np.abs(got) <= np.array(lim.qdot_max_rad_s) * (1 + 1e-12))
+        nxt = q + got * lim.dt_s  # the next step stays inside the limits (or does not move outward)
+        assert np.all((nxt <= lim._hi + 1e-12) | (got <= 0.0)) and np.all((nxt >= lim._lo - 1e-12) | (got >= 0.0))
+
+
+def test_slave_kernel_blocks_only_what_raises_the_cost() -> None:
+    lim = SlaveLimits(H_block=0.3)
+    J, q = np.eye(6), np.zeros(6)
+    g = np.array([1.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    up, down = np.array([0.1, 0.1, 0, 0, 0, 0]), np.array([-0.1, 0.1, 0, 0, 0, 0])
+    np.testing.assert_allclose(slave_joint_velocity(lim, J, up, 1.0, g, q), [0.0, 0.1, 0, 0, 0, 0], atol=1e-15)
+    np.testing.assert_allclose(slave_joint_velocity(lim, J, down, 1.0, g, q), down, atol=1e-15)
+    np.testing.assert_allclose(slave_joint_velocity(lim, J, up, 0.2, g, q), up, atol=1e-15)  # below the block
+    np.testing.assert_allclose(slave_joint_velocity(lim, J, up, 1.0, None, q), up, atol=1e-15)  # no gradient
+
+
+def test_slave_kernel_hostile_inputs() -> None:
+    lim = SlaveLimits()
+    J, q = _viper_jacobians(1)[0], np.zeros(6)
+    for bad in (np.nan, np.inf):
+        v = np.ones(6)
+        v[2] = bad
+        np.testing.assert_array_equal(slave_joint_velocity(lim, J, v, 0.0, None, q), np.zeros(6))
+        np.testing.assert_array_equal(_slave_reference(lim, J, v, 0.0, None, q), np.zeros(6))
+        g = np.ones(6)
+        g[0] = bad  # a broken gradient never blocks (nor moves) more than the reference does
+        np.testing.assert_allclose(
+            slave_joint_velocity(lim, J, np.full(6, 0.1), 1.0, g, q),
+            _slave_reference(lim, J, np.full(6, 0.1), 1.0, g, q),
+        )
+    ro = np.full(6, 0.1)
+    ro.setflags(write=False)
+    np.testing.assert_array_equal(
+        slave_joint_velocity(lim, J, ro, 0.0, ro, ro),
+        slave_joint_velocity(lim, J, ro.copy(), 0.0, ro.copy(), ro.copy()),
+    )
+    with pytest.raises(ShapeError):
+        slave_joint_velocity(lim, J, np.zeros(5), 0.0, None, q)
+    for bad_limits in (
+        {"margin_rad": -1.0},
+        {"margin_rad": 4.0},
+        {"qdot_max_rad_s": (1.0, 1.0, 1.0, 1.0, 1.0, 0.0)},
+        {"dt_s": 0.0},
+        {"H_block": math.nan},
+    ):
+        with pytest.raises(ParameterError):
+            SlaveLimits(**bad_limits)  # type: ignore[arg-type]
+    with pytest.raises(ShapeError):
+        SlaveLimits(q_min_rad=(0.0,) * 5)
