@@ -157,7 +157,8 @@ def slave_twist(
     ``v_s = λ [s_t Δp_m − Δp_s ; e_R] + [s_t ṗ_m ; s_r ω_m]`` with
     ``e_R = log_so3(exp_so3(s_r log_so3(R_m R_m0ᵀ)) R_s0 R_sᵀ)`` (see the module docstring).
     ``p_m``, ``p_s`` (3,) m and ``R_m``, ``R_s`` (3, 3) world-from-local are the current poses,
-    ``v_m`` (6,) the master twist in W. Zero while ``clutch_engaged``.
+    ``v_m`` (6,) the master twist in W. Zero while ``clutch_engaged``. Computed by the compiled
+    kernel :func:`control.kernels.coupling_twist`; :func:`_slave_twist_reference` is its reference.
     """
     pm = _check("p_m", p_m, (3,))
     Rm = _check("R_m", R_m, (3, 3))
@@ -166,6 +167,36 @@ def slave_twist(
     Rs = _check("R_s", R_s, (3, 3))
     if clutch_engaged:
         return np.zeros(6)
+    from control import kernels  # numba: loaded by the processes that tick (see control.kernels)
+
+    w = kernels.writable
+    out: FloatArray = kernels.coupling_twist(
+        w(pm),
+        w(Rm),
+        w(vm),
+        w(ps),
+        w(Rs),
+        w(anchor.p_m0),
+        w(anchor.R_m0),
+        w(anchor.p_s0),
+        w(anchor.R_s0),
+        float(params.gain_lambda_per_s),
+        float(params.scale_translation),
+        float(params.scale_rotation),
+    )
+    return out
+
+
+def _slave_twist_reference(
+    params: CouplingParams,
+    anchor: CouplingAnchor,
+    pm: FloatArray,
+    Rm: FloatArray,
+    vm: FloatArray,
+    ps: FloatArray,
+    Rs: FloatArray,
+) -> FloatArray:
+    """:func:`slave_twist` (clutch released) in scalar Python: the reference of ``kernels.coupling_twist``."""
     lam, st, sr = params.gain_lambda_per_s, params.scale_translation, params.scale_rotation
     # Python-float kernels (row-major 9-tuples) instead of 3×3 numpy temporaries.
     delta = mul_abt_flat(to_flat(Rm), to_flat(anchor.R_m0))  # Δ = R_m R_m0ᵀ

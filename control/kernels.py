@@ -8,7 +8,12 @@ LAPACK, the one the docstrings derive) stays beside it and is what the tests com
 - :func:`cue_wrench` — :func:`control.constraints.constraint_cue` (``_cue_reference``);
 - :func:`det_grad` — :func:`control.arm_kinematics.det_and_gradient` (``_det_and_gradient_reference``);
 - :func:`slave_qdot` — :func:`control.dls.slave_joint_velocity` (``_slave_reference``: the
-  reference DLS, :func:`control.dls.block_deeper` and :func:`control.dls.limit_joint_velocity`).
+  reference DLS, :func:`control.dls.block_deeper` and :func:`control.dls.limit_joint_velocity`);
+- :func:`master_step` and :func:`master_hand_wrench` — :func:`control.master.step` and
+  :func:`control.master.hand_wrench` (``_step_reference``, ``_hand_wrench_reference``: the scalar
+  Python of the same operations). The 3×3 rotation helpers they use are those of
+  :mod:`control.rotations` (row-major 9-tuples), compiled from the same source;
+- :func:`coupling_twist` — :func:`control.coupling.slave_twist` (``_slave_twist_reference``).
 
 Why compiled: in the tick these are a handful of 6×6 operations each, and the cost of calling
 SciPy's LAPACK wrappers (argument checks, array creation, several calls per kernel) was about
@@ -30,11 +35,25 @@ Arguments: float64 arrays of any layout (Pinocchio returns Fortran-ordered Jacob
 from __future__ import annotations
 
 import math
+import types
 
 import numpy as np
 from numba import njit
 
-__all__ = ["chol_solve6", "cue_wrench", "det_grad", "dls_qdot", "slave_qdot", "writable"]
+from control import rotations
+from control.master import PACKED_FIELDS
+
+__all__ = [
+    "chol_solve6",
+    "coupling_twist",
+    "cue_wrench",
+    "det_grad",
+    "dls_qdot",
+    "master_hand_wrench",
+    "master_step",
+    "slave_qdot",
+    "writable",
+]
 
 
 def writable(a: np.ndarray) -> np.ndarray:
@@ -296,3 +315,232 @@ def slave_qdot(J, v, g, H, H_block, q, lo, hi, vmax, dt, damping_max, sigma_thre
             xi = upper
         x[i] = xi
     return x
+
+
+# ---------------------------------------------------------------- the master (seed 001, eq. 1)
+def _compile_flat(fn, **deps):  # type: ignore[no-untyped-def]
+    """A row-major 9-tuple helper of :mod:`control.rotations` compiled as it is written there (one
+    source for the Python reference and the kernels), its calls to other helpers bound to their
+    compiled versions ``deps``."""
+    g = dict(fn.__globals__)
+    g.update(deps)
+    f = types.FunctionType(fn.__code__, g, fn.__name__, fn.__defaults__, fn.__closure__)
+    f.__qualname__, f.__module__ = fn.__qualname__, fn.__module__
+    return njit(cache=True, nogil=True)(f)
+
+
+_quat9 = _compile_flat(rotations.quat_flat)
+_log9 = _compile_flat(rotations.log_flat, quat_flat=_quat9)
+_exp9 = _compile_flat(rotations.exp_flat)
+_mul9 = _compile_flat(rotations.mul_flat)
+_mul_abt9 = _compile_flat(rotations.mul_abt_flat)
+_trace_abt9 = _compile_flat(rotations.trace_abt_flat)
+
+_P = {name: k for k, name in enumerate(PACKED_FIELDS)}
+_MASS, _IX, _IY, _IZ = _P["mass_kg"], _P["inertia_x"], _P["inertia_y"], _P["inertia_z"]
+_DT, _DR, _FMAX, _MMAX = _P["damping_Ns_per_m"], _P["rot_damping_Nms_per_rad"], _P["max_force_N"], _P["max_torque_Nm"]
+_C0, _H0, _RR0 = _P["center_x"], _P["half_x"], _P["R_rest_00"]
+_TILT, _COS_TILT, _COS_STOP = _P["max_tilt_rad"], _P["cos_tilt_x2_plus_1"], _P["cos_stop_x2_plus_1"]
+_WK, _WC, _WKR, _WCR = (
+    _P["wall_stiffness_N_per_m"],
+    _P["wall_damping_Ns_per_m"],
+    _P["wall_rot_stiffness_Nm_per_rad"],
+    _P["wall_rot_damping_Nms_per_rad"],
+)
+_HK, _HC, _HKR, _HCR = (
+    _P["hand_stiffness_N_per_m"],
+    _P["hand_damping_Ns_per_m"],
+    _P["hand_rot_stiffness_Nm_per_rad"],
+    _P["hand_rot_damping_Nms_per_rad"],
+)
+_HFMAX, _HMMAX, _STOP_M, _STOP_RAD = (
+    _P["hand_max_force_N"],
+    _P["hand_max_torque_Nm"],
+    _P["wall_hard_stop_m"],
+    _P["wall_hard_stop_rad"],
+)
+
+
+@njit(cache=True, nogil=True)
+def _r9(R):  # type: ignore[no-untyped-def]
+    return (R[0, 0], R[0, 1], R[0, 2], R[1, 0], R[1, 1], R[1, 2], R[2, 0], R[2, 1], R[2, 2])
+
+
+@njit(cache=True, nogil=True)
+def _rest9(P):  # type: ignore[no-untyped-def]
+    k = _RR0
+    return (P[k], P[k + 1], P[k + 2], P[k + 3], P[k + 4], P[k + 5], P[k + 6], P[k + 7], P[k + 8])
+
+
+@njit(cache=True, nogil=True)
+def _saturate6(t, max_force, max_torque):  # type: ignore[no-untyped-def]
+    """:func:`control.master._saturate` on a (6,) array, in place."""
+    nf = math.sqrt(t[0] * t[0] + t[1] * t[1] + t[2] * t[2])
+    nm = math.sqrt(t[3] * t[3] + t[4] * t[4] + t[5] * t[5])
+    if not (math.isfinite(nf) and math.isfinite(nm)):
+        for i in range(6):
+            t[i] = 0.0
+        return
+    sf = max_force / nf if nf > max_force else 1.0
+    sm = max_torque / nm if nm > max_torque else 1.0
+    for i in range(3):
+        t[i] *= sf
+        t[i + 3] *= sm
+
+
+@njit("f8[::1](f8[::1], f8[:], f8[:, :], f8[:], f8[:], f8[:, :])", cache=True, nogil=True)
+def master_hand_wrench(P, p, R, v, p_hand, R_hand):  # type: ignore[no-untyped-def]
+    """``τ_h`` (6,) of :func:`control.master.hand_wrench` (a still hand) for packed params ``P``,
+    the handle state ``p`` (3,), ``R`` (3, 3), ``v`` (6,) and the hand pose ``p_hand``, ``R_hand``."""
+    out = np.zeros(6)
+    Rh = _r9(R_hand)
+    s = p_hand[0] + p_hand[1] + p_hand[2]
+    for k in range(9):
+        s += Rh[k]
+    if not math.isfinite(s):
+        return out
+    rx, ry, rz = _log9(_mul_abt9(Rh, _r9(R)))
+    k, c_t, kr, c_r = P[_HK], P[_HC], P[_HKR], P[_HCR]
+    for i in range(3):
+        out[i] = k * (p_hand[i] - p[i]) - c_t * v[i]
+    out[3] = kr * rx - c_r * v[3]
+    out[4] = kr * ry - c_r * v[4]
+    out[5] = kr * rz - c_r * v[5]
+    _saturate6(out, P[_HFMAX], P[_HMMAX])
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _wall(P, p, R9, v, out):  # type: ignore[no-untyped-def]
+    """:func:`control.master._wall`: the workspace walls' wrench added to ``out`` (6,)."""
+    inside = True
+    for i in range(3):
+        if not abs(p[i] - P[_C0 + i]) <= P[_H0 + i]:
+            inside = False
+    if not inside:
+        for i in range(3):  # (not inside the box, or NaN)
+            e = p[i] - P[_C0 + i]
+            pen = abs(e) - P[_H0 + i]
+            if pen > 0.0:
+                s = 1.0 if e > 0.0 else -1.0
+                out[i] += -s * max(0.0, P[_WK] * pen + P[_WC] * s * v[i])
+    rest = _rest9(P)
+    if _trace_abt9(R9, rest) >= P[_COS_TILT]:
+        return
+    x, y, z = _log9(_mul_abt9(R9, rest))
+    theta = math.sqrt(x * x + y * y + z * z)
+    if theta > P[_TILT]:
+        ux, uy, uz = x / theta, y / theta, z / theta
+        rate = ux * v[3] + uy * v[4] + uz * v[5]
+        mag = max(0.0, P[_WKR] * (theta - P[_TILT]) + P[_WCR] * rate)
+        out[3] += -mag * ux
+        out[4] += -mag * uy
+        out[5] += -mag * uz
+
+
+@njit(
+    "Tuple((f8[::1], f8[:, ::1], f8[::1], b1))(f8[::1], f8[:], f8[:, :], f8[:], f8[:], f8[:], f8)",
+    cache=True,
+    nogil=True,
+)
+def master_step(P, p, R, v, tau, tau_h, dt):  # type: ignore[no-untyped-def]
+    """One step of :func:`control.master.step` (seed 001, eq. 1) for packed params ``P``: the new
+    ``p`` (3,), ``R`` (3, 3), ``v`` (6,) and ``ok`` (False when the state went non-finite: the
+    caller recovers as the reference does). ``dt`` is checked by the caller."""
+    f = tau.copy()
+    _saturate6(f, P[_FMAX], P[_MMAX])
+    th = tau_h[0] + tau_h[1] + tau_h[2] + tau_h[3] + tau_h[4] + tau_h[5]
+    if math.isfinite(th):
+        for i in range(6):
+            f[i] += tau_h[i]
+    R9 = _r9(R)
+    tw = np.zeros(6)
+    _wall(P, p, R9, v, tw)
+    fx, fy, fz, mx, my, mz = f[0] + tw[0], f[1] + tw[1], f[2] + tw[2], f[3] + tw[3], f[4] + tw[4], f[5] + tw[5]
+    vx, vy, vz, wx, wy, wz = v[0], v[1], v[2], v[3], v[4], v[5]
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = R9
+    ix, iy, iz = P[_IX], P[_IY], P[_IZ]
+    d_t, d_r = P[_DT], P[_DR]
+    h = dt / P[_MASS]
+    vx += h * (fx - d_t * vx)
+    vy += h * (fy - d_t * vy)
+    vz += h * (fz - d_t * vz)
+    mx -= d_r * wx
+    my -= d_r * wy
+    mz -= d_r * wz
+    bx = r00 * wx + r10 * wy + r20 * wz
+    by = r01 * wx + r11 * wy + r21 * wz
+    bz = r02 * wx + r12 * wy + r22 * wz
+    nx = r00 * mx + r10 * my + r20 * mz
+    ny = r01 * mx + r11 * my + r21 * mz
+    nz = r02 * mx + r12 * my + r22 * mz
+    lx, ly, lz = ix * bx, iy * by, iz * bz
+    ke = lx * bx + ly * by + lz * bz
+    gx = bx - dt * (by * lz - bz * ly) / ix
+    gy = by - dt * (bz * lx - bx * lz) / iy
+    gz = bz - dt * (bx * ly - by * lx) / iz
+    ke_g = ix * gx * gx + iy * gy * gy + iz * gz * gz
+    if ke_g > 0.0:
+        r = math.sqrt(ke / ke_g)
+        gx, gy, gz = r * gx, r * gy, r * gz
+    bx = gx + dt * nx / ix
+    by = gy + dt * ny / iy
+    bz = gz + dt * nz / iz
+    wx = r00 * bx + r01 * by + r02 * bz
+    wy = r10 * bx + r11 * by + r12 * bz
+    wz = r20 * bx + r21 * by + r22 * bz
+    p_new = np.empty(3)
+    p_new[0], p_new[1], p_new[2] = p[0] + dt * vx, p[1] + dt * vy, p[2] + dt * vz
+    v_new = np.empty(6)
+    R_out = np.empty((3, 3))
+    if not math.isfinite(vx + vy + vz + wx + wy + wz + p_new[0] + p_new[1] + p_new[2]):
+        return p_new, R_out, v_new, False
+    v_new[0], v_new[1], v_new[2] = vx, vy, vz
+    for i in range(3):  # hard stops beyond the spring walls: clamp, kill the outward velocity
+        lim = P[_H0 + i] + P[_STOP_M]
+        e = p_new[i] - P[_C0 + i]
+        if e > lim:
+            p_new[i] = P[_C0 + i] + lim
+            v_new[i] = min(v_new[i], 0.0)
+        elif e < -lim:
+            p_new[i] = P[_C0 + i] - lim
+            v_new[i] = max(v_new[i], 0.0)
+    R_new = _mul9(_exp9(dt * wx, dt * wy, dt * wz), R9)
+    rest = _rest9(P)
+    if _trace_abt9(R_new, rest) < P[_COS_STOP]:
+        x, y, z = _log9(_mul_abt9(R_new, rest))
+        theta = math.sqrt(x * x + y * y + z * z)
+        ux, uy, uz = x / theta, y / theta, z / theta
+        lim = P[_TILT] + P[_STOP_RAD]
+        R_new = _mul9(_exp9(lim * ux, lim * uy, lim * uz), rest)
+        out = ux * wx + uy * wy + uz * wz
+        if out > 0.0:
+            wx, wy, wz = wx - out * ux, wy - out * uy, wz - out * uz
+    v_new[3], v_new[4], v_new[5] = wx, wy, wz
+    for k in range(9):
+        R_out[k // 3, k % 3] = R_new[k]
+    return p_new, R_out, v_new, True
+
+
+# ---------------------------------------------------------------- the coupling (seed 001, eq. 3)
+@njit(
+    "f8[::1](f8[:], f8[:, :], f8[:], f8[:], f8[:, :], f8[:], f8[:, :], f8[:], f8[:, :], f8, f8, f8)",
+    cache=True,
+    nogil=True,
+)
+def coupling_twist(p_m, R_m, v_m, p_s, R_s, p_m0, R_m0, p_s0, R_s0, lam, st, sr):  # type: ignore[no-untyped-def]
+    """``v_s`` (6,) of :func:`control.coupling.slave_twist` (clutch released) from the current
+    poses, the master twist ``v_m`` (6,) and the anchor ``p_m0, R_m0, p_s0, R_s0``."""
+    delta = _mul_abt9(_r9(R_m), _r9(R_m0))
+    if sr != 1.0:
+        dx, dy, dz = _log9(delta)
+        delta = _exp9(sr * dx, sr * dy, sr * dz)
+    R_sd = _mul9(delta, _r9(R_s0))
+    ex, ey, ez = _log9(_mul_abt9(R_sd, _r9(R_s)))
+    out = np.empty(6)
+    for i in range(3):
+        out[i] = lam * (st * (p_m[i] - p_m0[i]) - (p_s[i] - p_s0[i])) + st * v_m[i]
+    out[3] = lam * ex + sr * v_m[3]
+    out[4] = lam * ey + sr * v_m[4]
+    out[5] = lam * ez + sr * v_m[5]
+    return out

@@ -65,6 +65,7 @@ from control.rotations import (
 )
 
 __all__ = [
+    "PACKED_FIELDS",
     "MasterParams",
     "MasterState",
     "hand_wrench",
@@ -74,6 +75,36 @@ __all__ = [
 ]
 
 FloatArray = npt.NDArray[np.float64]
+
+#: The layout of ``MasterParams._packed`` (float64, one entry per name), which the compiled
+#: kernels of the master (:func:`control.kernels.master_step`, :func:`control.kernels.master_hand_wrench`)
+#: read by index: the fields, the tuples by component, ``R_rest`` row-major and the two cosines.
+PACKED_FIELDS: tuple[str, ...] = (
+    "mass_kg",
+    *(f"inertia_{a}" for a in "xyz"),
+    "damping_Ns_per_m",
+    "rot_damping_Nms_per_rad",
+    "max_force_N",
+    "max_torque_Nm",
+    *(f"center_{a}" for a in "xyz"),
+    *(f"half_{a}" for a in "xyz"),
+    *(f"R_rest_{i}{j}" for i in range(3) for j in range(3)),
+    "max_tilt_rad",
+    "cos_tilt_x2_plus_1",
+    "cos_stop_x2_plus_1",
+    "wall_stiffness_N_per_m",
+    "wall_damping_Ns_per_m",
+    "wall_rot_stiffness_Nm_per_rad",
+    "wall_rot_damping_Nms_per_rad",
+    "hand_stiffness_N_per_m",
+    "hand_damping_Ns_per_m",
+    "hand_rot_stiffness_Nm_per_rad",
+    "hand_rot_damping_Nms_per_rad",
+    "hand_max_force_N",
+    "hand_max_torque_Nm",
+    "wall_hard_stop_m",
+    "wall_hard_stop_rad",
+)
 
 
 def _positive(name: str, value: float) -> None:
@@ -142,6 +173,8 @@ class MasterParams:
     _R_rest_f: Mat3Flat = field(init=False, repr=False, compare=False)
     _cos_stop_x2_plus_1: float = field(init=False, repr=False, compare=False)
     _cos_tilt_x2_plus_1: float = field(init=False, repr=False, compare=False)
+    # Everything the compiled kernels read, in the order of PACKED_FIELDS (writable for them; never written).
+    _packed: FloatArray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         for name in (
@@ -206,6 +239,16 @@ class MasterParams:
             value.setflags(write=False)
             object.__setattr__(self, name, value)
             object.__setattr__(self, name + "_f", tuple(value.ravel().tolist()))
+        derived = {
+            "cos_tilt_x2_plus_1": self._cos_tilt_x2_plus_1,
+            "cos_stop_x2_plus_1": self._cos_stop_x2_plus_1,
+            **{f"inertia_{a}": v for a, v in zip("xyz", self._inertia_f, strict=True)},
+            **{f"center_{a}": v for a, v in zip("xyz", self._center_f, strict=True)},
+            **{f"half_{a}": v for a, v in zip("xyz", self._half_f, strict=True)},
+            **{f"R_rest_{k // 3}{k % 3}": v for k, v in enumerate(self._R_rest_f)},
+        }
+        packed = np.array([derived[n] if n in derived else float(getattr(self, n)) for n in PACKED_FIELDS])
+        object.__setattr__(self, "_packed", packed)
 
 
 @dataclass(frozen=True, eq=False)
@@ -284,12 +327,27 @@ def hand_wrench(
     ``m = K_r log_so3(R_hand R_mᵀ) + D_r (ω_hand − ω_m)``, then capped at
     ``hand_max_force_N`` / ``hand_max_torque_Nm``. ``p_hand`` (3,) m and ``R_hand`` (3, 3)
     world-from-hand give the gizmo pose; ``v_hand`` (6,) its twist in W (default: still).
-    A non-finite hand pose gives the zero wrench.
+    A non-finite hand pose gives the zero wrench. Computed by the compiled kernel
+    :func:`control.kernels.master_hand_wrench` (a still hand; with ``v_hand`` by the reference,
+    :func:`_hand_wrench_reference`, which the kernel is tested against).
     """
     hp = np.asarray(p_hand, dtype=np.float64)
     hR = np.asarray(R_hand, dtype=np.float64)
     if hp.shape != (3,) or hR.shape != (3, 3):
         raise ShapeError(f"p_hand must be (3,) and R_hand (3, 3), got {hp.shape} and {hR.shape}")
+    if v_hand is not None:
+        return _hand_wrench_reference(params, state, hp, hR, v_hand)
+    from control import kernels  # numba: loaded by the processes that tick (see control.kernels)
+
+    w = kernels.writable
+    out: FloatArray = kernels.master_hand_wrench(params._packed, w(state.p), w(state.R), w(state.v), w(hp), w(hR))
+    return out
+
+
+def _hand_wrench_reference(
+    params: MasterParams, state: MasterState, hp: FloatArray, hR: FloatArray, v_hand: npt.ArrayLike | None = None
+) -> FloatArray:
+    """:func:`hand_wrench` in scalar Python: the reference of ``kernels.master_hand_wrench``."""
     hx, hy, hz = hp.tolist()
     Rh = to_flat(hR)
     if not math.isfinite(hx + hy + hz + sum(Rh)):
@@ -372,10 +430,33 @@ def step(
     part of the step is rescaled to keep the kinetic energy, as it does in continuous time);
     then ``p ← p + dt ṗ`` and ``R ← exp_so3(dt ω) R``, clamped at the hard end stops. ``sat`` caps ``τ`` at
     ``max_force_N`` / ``max_torque_Nm``; a non-finite ``tau`` or ``tau_h`` counts as zero.
-    Raises :class:`ParameterError` unless ``0 < dt ≤ params.max_stable_dt_s``.
+    Raises :class:`ParameterError` unless ``0 < dt ≤ params.max_stable_dt_s``. Computed by the
+    compiled kernel :func:`control.kernels.master_step`; :func:`_step_reference` (the same
+    operations in scalar Python) is the reference it is tested against.
     """
     if not (0.0 < dt <= params.max_stable_dt_s):
         raise ParameterError(f"dt must be in (0, {params.max_stable_dt_s:.6g}] s for these params, got {dt!r}")
+    t = np.asarray(tau, dtype=np.float64)
+    th = np.asarray(tau_h, dtype=np.float64)
+    if t.shape != (6,) or th.shape != (6,):
+        raise ShapeError(f"tau and tau_h must have shape (6,), got {t.shape} and {th.shape}")
+    from control import kernels  # numba: loaded by the processes that tick (see control.kernels)
+
+    w = kernels.writable
+    p, R, v, ok = kernels.master_step(params._packed, w(state.p), w(state.R), w(state.v), w(t), w(th), float(dt))
+    if not ok:
+        return _recover(params, state)
+    return MasterState._of_arrays(p, R, v)
+
+
+def _step_reference(
+    params: MasterParams,
+    state: MasterState,
+    tau: npt.ArrayLike,
+    tau_h: npt.ArrayLike,
+    dt: float,
+) -> MasterState:
+    """:func:`step` in scalar Python (``dt`` unchecked): the reference of ``kernels.master_step``."""
     th = _wrench6(tau_h, "tau_h")
     fx, fy, fz, mx, my, mz = _saturate(_wrench6(tau, "tau"), params.max_force_N, params.max_torque_Nm)
     if math.isfinite(sum(th)):

@@ -51,6 +51,7 @@ __all__ = [
     "mul_abt_flat",
     "mul_flat",
     "quat_conjugate_batch",
+    "quat_flat",
     "quat_from_rotvec_batch",
     "quat_multiply",
     "quat_multiply_batch",
@@ -71,6 +72,7 @@ FloatArray = npt.NDArray[np.float64]
 Mat3Flat = tuple[float, ...] | list[float]
 
 _SMALL_ANGLE_RAD = 1e-4
+_NAN9: Mat3Flat = (math.nan,) * 9
 _SMALL_LEFT_JACOBIAN_RAD = 1e-2  # below it the left Jacobian's coefficients use their Taylor series
 _EYE3 = np.eye(3)
 _EYE3.setflags(write=False)
@@ -145,7 +147,7 @@ def quat_to_matrix(q: npt.ArrayLike) -> FloatArray:
     )
 
 
-def _quat_flat(m: Mat3Flat) -> tuple[float, float, float, float]:
+def quat_flat(m: Mat3Flat) -> tuple[float, float, float, float]:
     """Unit quaternion ``(w, x, y, z)``, ``w ≥ 0``, of a row-major rotation 9-tuple (Shepperd)."""
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = m
     tr = r00 + r11 + r22
@@ -223,7 +225,7 @@ def exp_flat(x: float, y: float, z: float) -> Mat3Flat:
     """Row-major 9-tuple of ``exp_so3((x, y, z))`` (Rodrigues); nine NaN for a non-finite input."""
     t2 = x * x + y * y + z * z
     if not math.isfinite(t2):
-        return (math.nan,) * 9
+        return _NAN9
     if t2 < _SMALL_ANGLE_RAD * _SMALL_ANGLE_RAD:
         a = 1.0 - t2 / 6.0
         b = 0.5 - t2 / 24.0
@@ -247,7 +249,7 @@ def exp_flat(x: float, y: float, z: float) -> Mat3Flat:
 
 def log_flat(m: Mat3Flat) -> tuple[float, float, float]:
     """``log_so3`` of a row-major rotation 9-tuple: ``θu = 2 atan2(‖v‖, w) v/‖v‖`` from the quaternion."""
-    w, x, y, z = _quat_flat(m)
+    w, x, y, z = quat_flat(m)
     n = math.sqrt(x * x + y * y + z * z)
     if n < 1e-12:
         # θ = 2 atan2(n, w) ≈ 2 n / w (1 − n²/(3w²)); w ≈ 1 here.
@@ -263,7 +265,7 @@ def matrix_to_quat(R: npt.ArrayLike) -> FloatArray:
     Shepperd's method (branch on the largest of the trace and the diagonal), so it is accurate
     for every rotation including angles near π; ``R`` is assumed orthonormal.
     """
-    return np.array(_quat_flat(to_flat(_mat3(R, "R"))))
+    return np.array(quat_flat(to_flat(_mat3(R, "R"))))
 
 
 def exp_so3(rotvec: npt.ArrayLike) -> FloatArray:

@@ -87,11 +87,21 @@ class Simulation:
 
     # -- readings ------------------------------------------------------------------------
     def update_kinematics(self) -> None:
-        """Pinocchio FK and world-aligned TCP Jacobian at the measured q."""
-        m, d = self.arm.model, self.pin_data
-        q = self.q
+        """Pinocchio FK and world-aligned TCP Jacobian at the measured q.
+
+        The readings of the step (``q``, the TCP pose, its Jacobian) are taken here once, as
+        read-only arrays, and returned by :attr:`q`, :meth:`tcp_pose` and :meth:`tcp_jacobian`
+        until the next step (the tick reads each of them several times)."""
+        m, d, fid = self.arm.model, self.pin_data, self.arm.tcp_frame_id
+        q = self.data.qpos[self._q_at].copy()
         pin.computeJointJacobians(m, d, q)
-        pin.updateFramePlacement(m, d, self.arm.tcp_frame_id)
+        pin.updateFramePlacement(m, d, fid)
+        oMf = d.oMf[fid]
+        p_s, R_s = oMf.translation.copy(), oMf.rotation.copy()
+        J = pin.getFrameJacobian(m, d, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+        for a in (q, p_s, R_s, J):
+            a.setflags(write=False)
+        self._q, self._p_s, self._R_s, self._J = q, p_s, R_s, J
 
     @property
     def t(self) -> float:
@@ -99,22 +109,20 @@ class Simulation:
 
     @property
     def q(self) -> FloatArray:
-        return self.data.qpos[self._q_at].copy()
+        """(6,) rad, the gripper arm's measured joints at the last step (read-only)."""
+        return self._q
 
     @property
     def qdot(self) -> FloatArray:
         return self.data.qvel[self._qdot_at].copy()
 
     def tcp_pose(self) -> tuple[FloatArray, FloatArray]:
-        """(p_s (3,), R_s (3, 3)) of the TCP frame S in W, from Pinocchio at the measured q."""
-        oMf = self.pin_data.oMf[self.arm.tcp_frame_id]
-        return oMf.translation.copy(), oMf.rotation.copy()
+        """(p_s (3,), R_s (3, 3)) of the TCP frame S in W, from Pinocchio at the measured q (read-only)."""
+        return self._p_s, self._R_s
 
     def tcp_jacobian(self) -> FloatArray:
-        """(6, 6) TCP Jacobian, LOCAL_WORLD_ALIGNED: rows [v; ω] in W at the TCP point."""
-        return pin.getFrameJacobian(
-            self.arm.model, self.pin_data, self.arm.tcp_frame_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
-        )
+        """(6, 6) TCP Jacobian, LOCAL_WORLD_ALIGNED: rows [v; ω] in W at the TCP point (read-only)."""
+        return self._J
 
     @property
     def gripper_width_m(self) -> float:

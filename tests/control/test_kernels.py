@@ -16,8 +16,11 @@ import pytest
 from control import kernels
 from control.arm_kinematics import _det_and_gradient_cofactors, _det_and_gradient_reference, det_and_gradient
 from control.constraints import ConstraintParams, _cue_reference, constraint_cue
+from control.coupling import CouplingParams, _slave_twist_reference, anchor, slave_twist
 from control.dls import SlaveLimits, _dls_reference, _slave_reference, dls_joint_velocity, slave_joint_velocity
 from control.errors import ParameterError, ShapeError
+from control.master import MasterParams, MasterState, _hand_wrench_reference, _step_reference, hand_wrench, step
+from control.rotations import exp_so3
 from tests.control.viper_model import build_viper
 
 RNG_SEED = 20261217
@@ -198,3 +201,89 @@ def test_slave_kernel_hostile_inputs() -> None:
             SlaveLimits(**bad_limits)  # type: ignore[arg-type]
     with pytest.raises(ShapeError):
         SlaveLimits(q_min_rad=(0.0,) * 5)
+
+
+def _master_cases() -> list[tuple[MasterParams, MasterState, np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+    """(params, state, tau, tau_h, p_hand, R_hand): inside the workspace, in the spring walls, past the
+    hard stops, tilted past the tilt wall and its stop, spinning with an anisotropic inertia, and
+    with saturating and non-finite wrenches."""
+    rng = np.random.default_rng(RNG_SEED + 3)
+    params = [
+        MasterParams(),
+        MasterParams(
+            inertia_kgm2=(0.004, 0.007, 0.01),
+            workspace_center_m=(0.55, -0.15, 0.32),
+            workspace_half_extents_m=(0.45, 0.62, 0.42),
+            rest_orientation_wxyz=(0.0, 1.0, 0.0, 0.0),
+            max_tilt_rad=math.radians(150.0),
+        ),
+    ]
+    out = []
+    for k in range(120):
+        prm = params[k % 2]
+        c, h = np.array(prm.workspace_center_m), np.array(prm.workspace_half_extents_m)
+        reach = (0.5, 1.01, 1.03, 1.2)[k % 4]  # inside, in the wall, near and past the hard stop
+        p = c + rng.uniform(-1, 1, 3) * h * reach
+        tilt = (0.3, 1.0, 1.02, 1.3)[(k // 4) % 4] * (prm.max_tilt_rad + prm.wall_hard_stop_rad)
+        axis = rng.normal(size=3)
+        R = exp_so3(tilt * axis / np.linalg.norm(axis)) @ prm._R_rest
+        v = rng.normal(size=6) * (0.2, 0.2, 0.2, 3.0, 3.0, 3.0)
+        tau = rng.normal(size=6) * (40.0 if k % 3 == 0 else 5.0)
+        tau_h = rng.normal(size=6) * 10.0
+        if k % 17 == 0:
+            tau[k % 6] = math.nan
+        if k % 19 == 0:
+            tau_h[(k + 2) % 6] = math.inf
+        p_hand = p + rng.normal(size=3) * 0.05
+        R_hand = exp_so3(rng.normal(size=3) * 0.5) @ R
+        if k % 23 == 0:
+            p_hand[1] = math.nan
+        out.append((prm, MasterState(p=p, R=R, v=v), tau, tau_h, p_hand, R_hand))
+    return out
+
+
+def test_master_kernels_match_the_scalar_reference() -> None:
+    dt = 1e-3
+    for prm, st, tau, tau_h, p_hand, R_hand in _master_cases():
+        np.testing.assert_allclose(
+            hand_wrench(prm, st, p_hand, R_hand),
+            _hand_wrench_reference(prm, st, p_hand, R_hand),
+            rtol=1e-12,
+            atol=1e-12,
+        )
+        got, ref = step(prm, st, tau, tau_h, dt), _step_reference(prm, st, tau, tau_h, dt)
+        for a, b in ((got.p, ref.p), (got.R, ref.R), (got.v, ref.v)):
+            np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+
+
+def test_master_kernel_recovers_as_the_reference_does() -> None:
+    prm = MasterParams()
+    broken = MasterState(p=np.array([0.0, math.nan, 0.0]), R=np.eye(3), v=np.zeros(6))
+    got, ref = (
+        step(prm, broken, np.zeros(6), np.zeros(6), 1e-3),
+        _step_reference(prm, broken, np.zeros(6), np.zeros(6), 1e-3),
+    )
+    for a, b in ((got.p, ref.p), (got.R, ref.R), (got.v, ref.v)):
+        np.testing.assert_array_equal(a, b)
+    ro = np.ones(6)
+    ro.setflags(write=False)
+    st = MasterState.at_rest(prm)
+    np.testing.assert_array_equal(step(prm, st, ro, ro, 1e-3).v, _step_reference(prm, st, ro, ro, 1e-3).v)
+    with pytest.raises(ShapeError):
+        step(prm, st, np.zeros(5), np.zeros(6), 1e-3)
+
+
+@pytest.mark.parametrize("st,sr", [(1.0, 1.0), (0.5, 2.0), (2.0, 0.3)])
+def test_coupling_kernel_matches_the_scalar_reference(st: float, sr: float) -> None:
+    rng = np.random.default_rng(RNG_SEED + 4)
+    params = CouplingParams(scale_translation=st, scale_rotation=sr)
+    for k in range(60):
+        big = math.pi - 1e-6 if k % 10 == 0 else 1.0  # near-half-turn offsets too
+        rot = [exp_so3(rng.normal(size=3) * big / math.sqrt(3)) for _ in range(4)]
+        p = [rng.normal(size=3) for _ in range(4)]
+        a = anchor(p[0], rot[0], p[1], rot[1])
+        v_m = rng.normal(size=6)
+        got = slave_twist(params, a, p[2], rot[2], v_m, p[3], rot[3])
+        ref = _slave_twist_reference(params, a, p[2], rot[2], v_m, p[3], rot[3])
+        np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(slave_twist(params, a, p[2], rot[2], v_m, p[3], rot[3], clutch_engaged=True), 0.0)
