@@ -49,6 +49,7 @@ import pinocchio as pin
 from scipy.linalg import lapack
 
 from control.errors import ParameterError, ShapeError
+from control.lazy import kernels
 from control.rotations import cross_batch
 
 __all__ = [
@@ -235,9 +236,8 @@ def det_and_gradient(J_w: FloatArray) -> tuple[float, list[float]]:
     exactly singular (zero pivot) or non-finite ``J_w`` the 15 determinants are evaluated
     directly (:func:`_det_and_gradient_cofactors`).
     """
-    from control import kernels  # numba: loaded by the processes that tick (see control.kernels)
-
-    det, grad, ok = kernels.det_grad(kernels.writable(np.asarray(J_w, dtype=np.float64)))
+    k = kernels()  # numba: loaded on first use (control.lazy)
+    det, grad, ok = k.det_grad(np.asarray(J_w, dtype=np.float64))
     if not ok:
         return _det_and_gradient_cofactors(J_w)
     return det, grad.tolist()

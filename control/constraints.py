@@ -63,6 +63,7 @@ from scipy.optimize import brentq
 from control.arm_kinematics import det_and_gradient
 from control.dls import VIPER_Q_MAX_RAD, VIPER_Q_MIN_RAD
 from control.errors import ParameterError, ShapeError
+from control.lazy import kernels
 from control.params import PageWidget, tunable
 
 __all__ = [
@@ -452,12 +453,8 @@ def constraint_cue(params: ConstraintParams, dH_dq: npt.ArrayLike, J: npt.ArrayL
     Ja = np.asarray(J, dtype=np.float64)
     if g.shape != (6,) or Ja.shape != (6, 6):
         raise ShapeError(f"dH_dq must be (6,) and J (6, 6), got {g.shape} and {Ja.shape}")
-    from control import kernels  # numba: loaded by the processes that tick (see control.kernels)
-
-    Ja, g = kernels.writable(Ja), kernels.writable(g)  # kernels take writable arrays
-    out: FloatArray = kernels.cue_wrench(
-        Ja, g, params.jpinv_damping, params.nu_c, params.max_force_N, params.max_torque_Nm
-    )
+    k = kernels()  # numba: loaded on first use (control.lazy)
+    out: FloatArray = k.cue_wrench(Ja, g, params.jpinv_damping, params.nu_c, params.max_force_N, params.max_torque_Nm)
     return out
 
 

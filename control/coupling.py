@@ -47,6 +47,7 @@ import numpy as np
 import numpy.typing as npt
 
 from control.errors import ParameterError, ShapeError
+from control.lazy import kernels
 from control.rotations import exp_flat, exp_so3, log_flat, log_so3, mul_abt_flat, mul_flat, to_flat
 
 __all__ = ["CouplingAnchor", "CouplingParams", "anchor", "clutch_update", "slave_twist"]
@@ -167,19 +168,17 @@ def slave_twist(
     Rs = _check("R_s", R_s, (3, 3))
     if clutch_engaged:
         return np.zeros(6)
-    from control import kernels  # numba: loaded by the processes that tick (see control.kernels)
-
-    w = kernels.writable
-    out: FloatArray = kernels.coupling_twist(
-        w(pm),
-        w(Rm),
-        w(vm),
-        w(ps),
-        w(Rs),
-        w(anchor.p_m0),
-        w(anchor.R_m0),
-        w(anchor.p_s0),
-        w(anchor.R_s0),
+    k = kernels()  # numba: loaded on first use (control.lazy)
+    out: FloatArray = k.coupling_twist(
+        pm,
+        Rm,
+        vm,
+        ps,
+        Rs,
+        anchor.p_m0,
+        anchor.R_m0,
+        anchor.p_s0,
+        anchor.R_s0,
         float(params.gain_lambda_per_s),
         float(params.scale_translation),
         float(params.scale_rotation),

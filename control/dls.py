@@ -41,6 +41,7 @@ import numpy.typing as npt
 from scipy.linalg import blas, lapack
 
 from control.errors import ParameterError, ShapeError
+from control.lazy import kernels
 
 __all__ = [
     "VIPER_QDOT_MAX_RAD_S",
@@ -104,11 +105,8 @@ def dls_joint_velocity(
         raise ParameterError(f"damping_max must be finite and in (0, inf), got {damping_max!r}")
     if not (sigma_threshold > 0.0 and math.isfinite(sigma_threshold)):
         raise ParameterError(f"sigma_threshold must be finite and in (0, inf), got {sigma_threshold!r}")
-    from control import kernels  # numba: loaded by the processes that tick (see control.kernels)
-
-    # (the kernels' signatures take writable arrays: a read-only view is copied)
-    Ja, va = kernels.writable(Ja), kernels.writable(va)
-    out: FloatArray = kernels.dls_qdot(Ja, va, float(damping_max), float(sigma_threshold))
+    k = kernels()  # numba: loaded on first use (control.lazy)
+    out: FloatArray = k.dls_qdot(Ja, va, float(damping_max), float(sigma_threshold))
     return out
 
 
@@ -278,12 +276,12 @@ class SlaveLimits:
                 raise ParameterError(f"{name} must be finite and in (0, inf), got {value!r}")
         if math.isnan(self.H_block):
             raise ParameterError("H_block must be a number (inf: never block)")
-        # (left writable, as the kernel's signature wants: private, never written)
         for name, arr in (("_lo", lo + self.margin_rad), ("_hi", hi - self.margin_rad), ("_vmax", vmax)):
             object.__setattr__(self, name, arr)
 
 
-_ZERO6 = np.zeros(6)  # the gradient when there is none (writable for the kernel; never written)
+_ZERO6 = np.zeros(6)  # the gradient when there is none
+_ZERO6.setflags(write=False)
 
 
 def slave_joint_velocity(
@@ -309,16 +307,14 @@ def slave_joint_velocity(
         raise ShapeError(
             f"J must be (6, 6), v_s, q and dH_dq (6,), got {Ja.shape}, {va.shape}, {qa.shape} and {g.shape}"
         )
-    from control import kernels  # numba: loaded by the processes that tick (see control.kernels)
-
-    w = kernels.writable
-    out: FloatArray = kernels.slave_qdot(
-        w(Ja),
-        w(va),
-        g if g is _ZERO6 else w(g),
+    k = kernels()  # numba: loaded on first use (control.lazy)
+    out: FloatArray = k.slave_qdot(
+        Ja,
+        va,
+        g,
         -math.inf if dH_dq is None else float(H),
         limits.H_block,
-        w(qa),
+        qa,
         limits._lo,
         limits._hi,
         limits._vmax,

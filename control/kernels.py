@@ -29,7 +29,8 @@ this module when first called, so a process
 that never ticks (the API and page process) does not load numba and LLVM (about 140 MB); the cell
 processes get it from the fork server, which preloads it (``server.procs.PRELOAD``).
 
-Arguments: float64 arrays of any layout (Pinocchio returns Fortran-ordered Jacobians) and floats.
+Arguments: float64 arrays of any layout (Pinocchio returns Fortran-ordered Jacobians), read-only or
+not (the signatures take read-only views), and floats.
 """
 
 from __future__ import annotations
@@ -39,6 +40,7 @@ import types
 
 import numpy as np
 from numba import njit
+from numba import types as nb
 
 from control import rotations
 from control.master import PACKED_FIELDS
@@ -52,18 +54,19 @@ __all__ = [
     "master_hand_wrench",
     "master_step",
     "slave_qdot",
-    "writable",
 ]
 
 
-def writable(a: np.ndarray) -> np.ndarray:
-    """``a`` (float64) itself if it is writable, else a copy: the kernels' signatures take writable
-    arrays. (``np.require(a, requirements="W")`` does the same at about ten times the cost, which
-    in the tick was 3 % of a teleop tick over its three calls.)"""
-    return a if a.flags.writeable else a.copy()
+# Signature types: inputs are read-only views of any layout (writable arrays convert to them, so
+# callers pass Pinocchio's Fortran-ordered and frozen arrays as they are), outputs fresh C arrays.
+_RO1 = nb.Array(nb.float64, 1, "A", readonly=True)
+_RO2 = nb.Array(nb.float64, 2, "A", readonly=True)
+_C1 = nb.Array(nb.float64, 1, "C")
+_C2 = nb.Array(nb.float64, 2, "C")
+_F8, _B1 = nb.float64, nb.boolean
 
 
-@njit("Tuple((f8[::1], b1))(f8[:, ::1], f8[::1])", cache=True, nogil=True)
+@njit(nb.Tuple((_C1, _B1))(_C2, _RO1), cache=True, nogil=True)
 def chol_solve6(A, b):  # type: ignore[no-untyped-def]
     """``x`` solving ``A x = b`` for a symmetric positive definite ``A`` (n, n) by Cholesky
     (``A = L Lᵀ``, as LAPACK ``dposv``); ``ok`` False (and ``x`` zeros) when a pivot is not
@@ -97,7 +100,7 @@ def chol_solve6(A, b):  # type: ignore[no-untyped-def]
     return x, True
 
 
-@njit("f8[:, ::1](f8[:, :], f8)", cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def _gram_plus(J, mu2):  # type: ignore[no-untyped-def]
     """``J Jᵀ + mu2 I`` (6, 6), C-ordered."""
     A = np.empty((6, 6))
@@ -112,7 +115,7 @@ def _gram_plus(J, mu2):  # type: ignore[no-untyped-def]
     return A
 
 
-@njit("b1(f8[:, :], f8[:])", cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def _finite(J, v):  # type: ignore[no-untyped-def]
     s = 0.0
     for i in range(6):
@@ -122,7 +125,7 @@ def _finite(J, v):  # type: ignore[no-untyped-def]
     return math.isfinite(s)
 
 
-@njit("f8[::1](f8[:, :], f8[:], f8, f8)", cache=True, nogil=True)
+@njit(_C1(_RO2, _RO1, _F8, _F8), cache=True, nogil=True)
 def dls_qdot(J, v, damping_max, sigma_threshold):  # type: ignore[no-untyped-def]
     """``q̇ = Jᵀ (J Jᵀ + λ² I)⁻¹ v`` (6,) with ``λ²`` of :func:`control.dls.dls_damping`.
 
@@ -141,7 +144,7 @@ def dls_qdot(J, v, damping_max, sigma_threshold):  # type: ignore[no-untyped-def
     if sigma_min < sigma_threshold:
         r = sigma_min / sigma_threshold
         lam2 = (1.0 - r * r) * damping_max * damping_max
-    vc = np.ascontiguousarray(v)
+    vc = v
     M = A.copy()
     for i in range(6):
         M[i, i] += lam2
@@ -161,7 +164,7 @@ def dls_qdot(J, v, damping_max, sigma_threshold):  # type: ignore[no-untyped-def
     return out
 
 
-@njit("f8[::1](f8[:, :], f8[:], f8, f8, f8, f8)", cache=True, nogil=True)
+@njit(_C1(_RO2, _RO1, _F8, _F8, _F8, _F8), cache=True, nogil=True)
 def cue_wrench(J, g, mu, nu_c, max_force, max_torque):  # type: ignore[no-untyped-def]
     """``τ_c = −ν_c (J Jᵀ + μ² I)⁻¹ J g`` (6,) with its force and torque parts saturated.
 
@@ -197,7 +200,7 @@ def cue_wrench(J, g, mu, nu_c, max_force, max_torque):  # type: ignore[no-untype
     return out
 
 
-@njit("Tuple((f8, f8[::1], b1))(f8[:, :])", cache=True, nogil=True)
+@njit(nb.Tuple((_F8, _C1, _B1))(_RO2), cache=True, nogil=True)
 def det_grad(J_w):  # type: ignore[no-untyped-def]
     """``det J_w`` and ``∂det/∂q`` (6,) of a 6R chain's world Jacobian (derivation in
     :mod:`control.arm_kinematics`); ``ok`` False at an exactly zero pivot or a non-finite
@@ -274,7 +277,7 @@ def det_grad(J_w):  # type: ignore[no-untyped-def]
     return det, grad, True
 
 
-@njit("f8[::1](f8[:, :], f8[:], f8[:], f8, f8, f8[:], f8[:], f8[:], f8[:], f8, f8, f8)", cache=True, nogil=True)
+@njit(_C1(_RO2, _RO1, _RO1, _F8, _F8, _RO1, _RO1, _RO1, _RO1, _F8, _F8, _F8), cache=True, nogil=True)
 def slave_qdot(J, v, g, H, H_block, q, lo, hi, vmax, dt, damping_max, sigma_threshold):  # type: ignore[no-untyped-def]
     """The slave's joint velocities (6,) of one tick: DLS, then the cost block, then the limits.
 
@@ -388,7 +391,7 @@ def _saturate6(t, max_force, max_torque):  # type: ignore[no-untyped-def]
         t[i + 3] *= sm
 
 
-@njit("f8[::1](f8[::1], f8[:], f8[:, :], f8[:], f8[:], f8[:, :])", cache=True, nogil=True)
+@njit(_C1(_RO1, _RO1, _RO2, _RO1, _RO1, _RO2), cache=True, nogil=True)
 def master_hand_wrench(P, p, R, v, p_hand, R_hand):  # type: ignore[no-untyped-def]
     """``τ_h`` (6,) of :func:`control.master.hand_wrench` (a still hand) for packed params ``P``,
     the handle state ``p`` (3,), ``R`` (3, 3), ``v`` (6,) and the hand pose ``p_hand``, ``R_hand``."""
@@ -438,16 +441,14 @@ def _wall(P, p, R9, v, out):  # type: ignore[no-untyped-def]
         out[5] += -mag * uz
 
 
-@njit(
-    "Tuple((f8[::1], f8[:, ::1], f8[::1], b1))(f8[::1], f8[:], f8[:, :], f8[:], f8[:], f8[:], f8)",
-    cache=True,
-    nogil=True,
-)
+@njit(nb.Tuple((_C1, _C2, _C1, _B1))(_RO1, _RO1, _RO2, _RO1, _RO1, _RO1, _F8), cache=True, nogil=True)
 def master_step(P, p, R, v, tau, tau_h, dt):  # type: ignore[no-untyped-def]
     """One step of :func:`control.master.step` (seed 001, eq. 1) for packed params ``P``: the new
     ``p`` (3,), ``R`` (3, 3), ``v`` (6,) and ``ok`` (False when the state went non-finite: the
     caller recovers as the reference does). ``dt`` is checked by the caller."""
-    f = tau.copy()
+    f = np.empty(6)
+    for i in range(6):
+        f[i] = tau[i]
     _saturate6(f, P[_FMAX], P[_MMAX])
     th = tau_h[0] + tau_h[1] + tau_h[2] + tau_h[3] + tau_h[4] + tau_h[5]
     if math.isfinite(th):
@@ -523,11 +524,7 @@ def master_step(P, p, R, v, tau, tau_h, dt):  # type: ignore[no-untyped-def]
 
 
 # ---------------------------------------------------------------- the coupling (seed 001, eq. 3)
-@njit(
-    "f8[::1](f8[:], f8[:, :], f8[:], f8[:], f8[:, :], f8[:], f8[:, :], f8[:], f8[:, :], f8, f8, f8)",
-    cache=True,
-    nogil=True,
-)
+@njit(_C1(_RO1, _RO2, _RO1, _RO1, _RO2, _RO1, _RO2, _RO1, _RO2, _F8, _F8, _F8), cache=True, nogil=True)
 def coupling_twist(p_m, R_m, v_m, p_s, R_s, p_m0, R_m0, p_s0, R_s0, lam, st, sr):  # type: ignore[no-untyped-def]
     """``v_s`` (6,) of :func:`control.coupling.slave_twist` (clutch released) from the current
     poses, the master twist ``v_m`` (6,) and the anchor ``p_m0, R_m0, p_s0, R_s0``."""

@@ -53,6 +53,7 @@ import numpy as np
 import numpy.typing as npt
 
 from control.errors import ParameterError, ShapeError
+from control.lazy import kernels
 from control.rotations import (
     Mat3Flat,
     exp_flat,
@@ -173,7 +174,7 @@ class MasterParams:
     _R_rest_f: Mat3Flat = field(init=False, repr=False, compare=False)
     _cos_stop_x2_plus_1: float = field(init=False, repr=False, compare=False)
     _cos_tilt_x2_plus_1: float = field(init=False, repr=False, compare=False)
-    # Everything the compiled kernels read, in the order of PACKED_FIELDS (writable for them; never written).
+    # Everything the compiled kernels read, in the order of PACKED_FIELDS.
     _packed: FloatArray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -337,10 +338,8 @@ def hand_wrench(
         raise ShapeError(f"p_hand must be (3,) and R_hand (3, 3), got {hp.shape} and {hR.shape}")
     if v_hand is not None:
         return _hand_wrench_reference(params, state, hp, hR, v_hand)
-    from control import kernels  # numba: loaded by the processes that tick (see control.kernels)
-
-    w = kernels.writable
-    out: FloatArray = kernels.master_hand_wrench(params._packed, w(state.p), w(state.R), w(state.v), w(hp), w(hR))
+    k = kernels()  # numba: loaded on first use (control.lazy)
+    out: FloatArray = k.master_hand_wrench(params._packed, state.p, state.R, state.v, hp, hR)
     return out
 
 
@@ -440,10 +439,8 @@ def step(
     th = np.asarray(tau_h, dtype=np.float64)
     if t.shape != (6,) or th.shape != (6,):
         raise ShapeError(f"tau and tau_h must have shape (6,), got {t.shape} and {th.shape}")
-    from control import kernels  # numba: loaded by the processes that tick (see control.kernels)
-
-    w = kernels.writable
-    p, R, v, ok = kernels.master_step(params._packed, w(state.p), w(state.R), w(state.v), w(t), w(th), float(dt))
+    k = kernels()  # numba: loaded on first use (control.lazy)
+    p, R, v, ok = k.master_step(params._packed, state.p, state.R, state.v, t, th, float(dt))
     if not ok:
         return _recover(params, state)
     return MasterState._of_arrays(p, R, v)

@@ -15,6 +15,8 @@ MODULES = sorted(p.stem for p in CONTROL.glob("*.py") if p.stem != "__init__")
 
 # collections: collections.abc's Mapping for annotations (control/params.py)
 # numba: the compiled kernels of control.kernels (pure functions of arrays, compiled at import)
+# types: control.kernels compiles control.rotations' helpers from their code objects (and
+#   control.lazy annotates with ModuleType)
 ALLOWED_ROOTS = {
     "__future__",
     "collections",
@@ -25,6 +27,7 @@ ALLOWED_ROOTS = {
     "numpy",
     "pinocchio",
     "scipy",
+    "types",
     "typing",
 }
 # Must never be loaded by importing control (numpy/scipy/pinocchio do pull threading, time, ...

@@ -1,0 +1,26 @@
+"""Lazy access to the compiled kernels (:mod:`control.kernels`, numba).
+
+A process that never ticks (the API and page process) should not load numba and LLVM (about
+140 MB), so the modules of ``control`` do not import :mod:`control.kernels` at import time; they
+call :func:`kernels` when a kernel is first needed. The tick calls it often: after the first call
+it is one global read (a function-level ``from control import kernels`` costs about 1 µs each time
+through importlib's ``_handle_fromlist``).
+"""
+
+from __future__ import annotations
+
+from types import ModuleType
+
+__all__ = ["kernels"]
+
+_module: ModuleType | None = None
+
+
+def kernels() -> ModuleType:
+    """The module :mod:`control.kernels`, imported (and its kernels compiled or loaded) on first use."""
+    global _module
+    if _module is None:
+        from control import kernels as module
+
+        _module = module
+    return _module
