@@ -13,7 +13,9 @@ LAPACK, the one the docstrings derive) stays beside it and is what the tests com
   :func:`control.master.hand_wrench` (``_step_reference``, ``_hand_wrench_reference``: the scalar
   Python of the same operations). The 3×3 rotation helpers they use are those of
   :mod:`control.rotations` (row-major 9-tuples), compiled from the same source;
-- :func:`coupling_twist` — :func:`control.coupling.slave_twist` (``_slave_twist_reference``).
+- :func:`coupling_twist` — :func:`control.coupling.slave_twist` (``_slave_twist_reference``);
+- :func:`geom_quats` — the world orientations of the page's geoms (``server.sim``), against
+  :func:`control.rotations.quat_multiply_batch`.
 
 Why compiled: in the tick these are a handful of 6×6 operations each, and the cost of calling
 SciPy's LAPACK wrappers (argument checks, array creation, several calls per kernel) was about
@@ -51,6 +53,7 @@ __all__ = [
     "cue_wrench",
     "det_grad",
     "dls_qdot",
+    "geom_quats",
     "master_hand_wrench",
     "master_step",
     "slave_qdot",
@@ -540,4 +543,24 @@ def coupling_twist(p_m, R_m, v_m, p_s, R_s, p_m0, R_m0, p_s0, R_s0, lam, st, sr)
     out[3] = lam * ex + sr * v_m[3]
     out[4] = lam * ey + sr * v_m[4]
     out[5] = lam * ez + sr * v_m[5]
+    return out
+
+
+# ---------------------------------------------------------------- the page's geoms
+@njit(_C2(_RO2, nb.Array(nb.int64, 1, "A", readonly=True), _RO2), cache=True, nogil=True)
+def geom_quats(xquat, geom_body, geom_quat):  # type: ignore[no-untyped-def]
+    """World orientations (G, 4) wxyz, ``w ≥ 0``, of G geoms: ``xquat[geom_body[g]] ⊗ geom_quat[g]``
+    (:func:`control.rotations.quat_multiply_batch` of the rows, then the sign with ``w ≥ 0``)."""
+    n = geom_body.shape[0]
+    out = np.empty((n, 4))
+    for g in range(n):
+        i = geom_body[g]
+        aw, ax, ay, az = xquat[i, 0], xquat[i, 1], xquat[i, 2], xquat[i, 3]
+        bw, bx, by, bz = geom_quat[g, 0], geom_quat[g, 1], geom_quat[g, 2], geom_quat[g, 3]
+        w = aw * bw - ax * bx - ay * by - az * bz
+        x = aw * bx + ax * bw + ay * bz - az * by
+        y = aw * by - ax * bz + ay * bw + az * bx
+        z = aw * bz + ax * by - ay * bx + az * bw
+        s = -1.0 if w < 0.0 else 1.0
+        out[g, 0], out[g, 1], out[g, 2], out[g, 3] = s * w, s * x, s * y, s * z
     return out

@@ -14,7 +14,7 @@ import pinocchio as pin
 from numpy.typing import NDArray
 
 import scenes
-from control.rotations import quat_multiply_batch
+from control.lazy import kernels
 from scenes import Scene
 
 FloatArray = NDArray[np.float64]
@@ -38,7 +38,7 @@ class Simulation:
         self._q_at = _as_slice(self.arm.qpos_adr)
         self._qdot_at = _as_slice(self.arm.dof_adr)
         self._ctrl_at = _as_slice(self.arm.actuator_ids)
-        self._geom_body = np.array(self.model.geom_bodyid, dtype=int)
+        self._geom_body = np.array(self.model.geom_bodyid, dtype=np.int64)
         self._geom_quat_local = np.array(self.model.geom_quat, dtype=float)
         body_name = [str(self.model.body(int(self.model.geom_bodyid[g])).name) for g in range(self.model.ngeom)]
         self.left_finger_geoms = frozenset(g for g in scene.finger_geom_ids if "left" in body_name[g])
@@ -137,8 +137,9 @@ class Simulation:
         A geom's world orientation is its body's times its own in the body (``xquat ⊗ geom_quat``),
         the product MuJoCo forms for ``geom_xmat``; one batched product instead of G conversions.
         """
-        q = quat_multiply_batch(self.data.xquat[self._geom_body], self._geom_quat_local)
-        q *= np.sign(q[:, :1] + (q[:, :1] == 0.0))  # w ≥ 0, as mju_mat2Quat gives
+        # w ≥ 0, as mju_mat2Quat gives; compiled (control.kernels.geom_quats): the numpy version
+        # (control.rotations.quat_multiply_batch) took about 15 times as long, 250 times a second
+        q: FloatArray = kernels().geom_quats(self.data.xquat, self._geom_body, self._geom_quat_local)
         return self.data.geom_xpos.copy(), q
 
 

@@ -20,7 +20,7 @@ from control.coupling import CouplingParams, _slave_twist_reference, anchor, sla
 from control.dls import SlaveLimits, _dls_reference, _slave_reference, dls_joint_velocity, slave_joint_velocity
 from control.errors import ParameterError, ShapeError
 from control.master import MasterParams, MasterState, _hand_wrench_reference, _step_reference, hand_wrench, step
-from control.rotations import exp_so3
+from control.rotations import exp_so3, quat_multiply_batch
 from tests.control.viper_model import build_viper
 
 RNG_SEED = 20261217
@@ -287,3 +287,20 @@ def test_coupling_kernel_matches_the_scalar_reference(st: float, sr: float) -> N
         ref = _slave_twist_reference(params, a, p[2], rot[2], v_m, p[3], rot[3])
         np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-12)
     np.testing.assert_array_equal(slave_twist(params, a, p[2], rot[2], v_m, p[3], rot[3], clutch_engaged=True), 0.0)
+
+
+def test_geom_quat_kernel_matches_the_batched_product() -> None:
+    rng = np.random.default_rng(RNG_SEED + 5)
+    xquat = rng.normal(size=(12, 4))
+    xquat /= np.linalg.norm(xquat, axis=1, keepdims=True)
+    xquat[0] = (1.0, 0.0, 0.0, 0.0)
+    xquat[1] = (0.0, 1.0, 0.0, 0.0)  # a half turn: w = 0 in the product with the identity
+    body = rng.integers(0, 12, size=40).astype(np.int64)
+    body[:2] = (0, 1)
+    local = rng.normal(size=(40, 4))
+    local /= np.linalg.norm(local, axis=1, keepdims=True)
+    local[:2] = (1.0, 0.0, 0.0, 0.0)
+    ref = quat_multiply_batch(xquat[body], local)
+    ref *= np.sign(ref[:, :1] + (ref[:, :1] == 0.0))
+    np.testing.assert_allclose(kernels.geom_quats(xquat, body, local), ref, rtol=0, atol=1e-15)
+    assert kernels.geom_quats(xquat, body[:0], local[:0]).shape == (0, 4)
