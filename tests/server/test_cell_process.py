@@ -97,6 +97,30 @@ def test_a_reader_hammering_the_snapshot_never_sees_a_torn_one() -> None:
     assert reader.read()[1][0] == 19_999  # type: ignore[index]
 
 
+def test_snapshot_pickling_keeps_every_array_and_freezes_them() -> None:
+    """The buffer's pickler (arrays as raw bytes) gives back what it was given, arrays read-only."""
+    obj = {
+        "f8": np.arange(12.0).reshape(3, 4),
+        "fortran": np.asfortranarray(np.arange(6.0).reshape(2, 3)),
+        "view": np.arange(10.0)[::3],
+        "i8": np.array([1, -2, 3], dtype=np.int64),
+        "b": np.array([True, False]),
+        "empty": np.zeros((0, 4)),
+        "scalar": np.float64(2.5),
+        "obj": np.array([None, "x"], dtype=object),
+        "nested": [(np.ones(3), "s", 1.0)],
+    }
+    buf = SnapshotBuffer.create(slot_bytes=8192)
+    buf.write(obj)
+    got = buf.read()[1]  # type: ignore[index]
+    for key in ("f8", "fortran", "view", "i8", "b", "empty"):
+        np.testing.assert_array_equal(got[key], obj[key])
+        assert got[key].dtype == obj[key].dtype and got[key].shape == obj[key].shape
+        assert not got[key].flags.writeable
+    assert got["scalar"] == 2.5 and list(got["obj"]) == [None, "x"]
+    np.testing.assert_array_equal(got["nested"][0][0], np.ones(3))
+
+
 def test_a_torn_write_is_never_returned() -> None:
     """A writer that died half-way (sequence left odd) leaves the last whole snapshot readable."""
     buf = SnapshotBuffer.create(slot_bytes=4096)
