@@ -4,7 +4,7 @@ Run: ``python bench/bench_grasps.py [--runs N] [--voxel M] [--seed S] [--scan [-
 The cloud is built from the true MuJoCo geometry of the objects on a table patch at the given
 spacing (``tests/perception/test_grasps.py::scene_cloud``), or, with ``--scan``, taken from
 ``perception.scan.scan`` (virtual RGB-D scan merged by ICP; cached). Prints the median wall and
-CPU time of :func:`perception.grasps.detect_grasps` (GPD, ten Pas et al. 2017) and of
+CPU time of :func:`perception.grasp_detection.detect_grasps` (GPD, ten Pas et al. 2017) and of
 :func:`perception.grasps.filter_grasps` (seed 001 §3.1: IK, constraint cost, spread), the
 number of raw and kept candidates, and the kept candidates per object. Target: detect + filter
 under 5 s on the 2-core machine.
@@ -23,7 +23,10 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import scenes  # noqa: E402
-from perception import grasps  # noqa: E402
+from perception.grasp_detection import detect_grasps  # noqa: E402
+from perception.grasp_params import GraspParams, HandGeometry  # noqa: E402
+from perception.grasps import filter_grasps  # noqa: E402
+from perception.segmentation import workspace_crop  # noqa: E402
 from tests.perception import test_grasps as helpers  # noqa: E402
 
 
@@ -52,18 +55,18 @@ def main() -> None:
     else:
         P, N = helpers.scene_cloud(scene, data, spacing=args.voxel)
         source = f"true geometry at {args.voxel * 1e3:.1f} mm"
-    hand = grasps.HandGeometry.from_scene(scene)
-    params = grasps.GraspParams()
-    mask = grasps.workspace_crop(P, scene)
+    hand = HandGeometry.from_scene(scene)
+    params = GraspParams()
+    mask = workspace_crop(P, scene)
     Pw, Nw = P[mask], N[mask]
 
     t_det, t_fil, c_det, c_fil = [], [], [], []
     raw = kept = None
     for _ in range(args.runs):
         w0, c0 = time.perf_counter(), time.process_time()
-        raw = grasps.detect_grasps(Pw, Nw, hand, params)
+        raw = detect_grasps(Pw, Nw, hand, params)
         w1, c1 = time.perf_counter(), time.process_time()
-        kept = grasps.filter_grasps(raw, scene, params)
+        kept = filter_grasps(raw, scene, params)
         w2, c2 = time.perf_counter(), time.process_time()
         t_det.append(w1 - w0)
         t_fil.append(w2 - w1)

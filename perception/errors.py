@@ -4,8 +4,8 @@ Every error that ``perception`` raises on purpose is a :class:`PerceptionError`;
 class also derives from the built-in a caller would catch (``ValueError``, ``KeyError``,
 ``RuntimeError``). :class:`ScanError` and :class:`GraspError` are the parameter errors of the
 scan (:mod:`perception.scan` and its stages) and of the grasp detector
-(:mod:`perception.grasps`); the errors of ``control`` (:mod:`control.errors`) and of ``scenes``
-that a perception function lets through keep their own types.
+(:mod:`perception.grasps` and its stages); the errors of ``control`` (:mod:`control.errors`) and
+of ``scenes`` that a perception function lets through keep their own types.
 """
 
 from __future__ import annotations

@@ -99,14 +99,14 @@ class PerceptionState:
 def grasp_params() -> Any:
     """The detector's parameters; ``$TELEOP_GRASP_MAX_TILT_DEG`` limits the approach tilt from
     straight down (default 45°; used by the study ablation in docs/studies.md)."""
-    import perception.grasps as G
+    from perception.grasp_params import GraspParams
 
     tilt = os.environ.get("TELEOP_GRASP_MAX_TILT_DEG")
     if tilt:
         import math
 
-        return G.GraspParams(max_approach_tilt_rad=math.radians(float(tilt)))
-    return G.GraspParams()
+        return GraspParams(max_approach_tilt_rad=math.radians(float(tilt)))
+    return GraspParams()
 
 
 def cache_dir() -> Path:

@@ -1,4 +1,5 @@
-"""Tests of the GPD-style grasp detector and the seed 001 §3.1 filter (perception/grasps.py).
+"""Tests of the GPD-style grasp detector and the seed 001 §3.1 filter (perception/grasps.py and the
+modules it composes: grasp_params.py, grasp_set.py, segmentation.py, grasp_detection.py).
 
 Clouds are built here from exact geometry (box faces and spheres with outward normals, a table
 patch, a little noise), the way a merged scan of the cell would look, so that these tests do not
@@ -22,18 +23,11 @@ import scenes
 from control import constraints
 from control.ik import solve_ik
 from perception.errors import GraspError
-from perception.grasps import (
-    GraspParams,
-    GraspSet,
-    HandGeometry,
-    cluster_objects,
-    detect_grasps,
-    filter_grasps,
-    grasp_candidates,
-    grasp_distance,
-    segment_table,
-    workspace_crop,
-)
+from perception.grasp_detection import detect_grasps
+from perception.grasp_params import GraspParams, HandGeometry
+from perception.grasp_set import GraspSet, grasp_distance
+from perception.grasps import filter_grasps, grasp_candidates
+from perception.segmentation import cluster_objects, segment_table, workspace_crop
 
 FloatArray = np.ndarray
 HAND = HandGeometry()

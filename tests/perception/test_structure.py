@@ -2,8 +2,10 @@
 
 Checked on the sources (:mod:`tests.structure`): the camera pose, mount and intrinsics, the
 MuJoCo-to-OpenCV axes and the geom-to-mesh converter each have one home (webui/geoms.py imports
-the converter), the old names are gone, every error derives from ``PerceptionError``, the
-transform names follow ``control/__init__.py`` and only one-concept files pass 800 lines.
+the converter), so does every name of the grasp pipeline, every importer imports a shared name
+from its home (no re-exports), the old names are gone, every error derives from
+``PerceptionError``, the transform names follow ``control/__init__.py`` and no module passes 800
+lines.
 """
 
 from __future__ import annotations
@@ -34,6 +36,21 @@ HOMES = {
     "ScanResult": "perception.scan_result",
     "cache_key": "perception.scan_cache",
     "Tracker": "perception.tracker",
+    "HandGeometry": "perception.grasp_params",
+    "GraspParams": "perception.grasp_params",
+    "GraspSet": "perception.grasp_set",
+    "R_TOP_DOWN": "perception.grasp_set",
+    "canonical_flip": "perception.grasp_set",
+    "grasp_angle": "perception.grasp_set",
+    "grasp_distance": "perception.grasp_set",
+    "TablePlane": "perception.segmentation",
+    "check_cloud": "perception.segmentation",
+    "workspace_crop": "perception.segmentation",
+    "segment_table": "perception.segmentation",
+    "cluster_objects": "perception.segmentation",
+    "detect_grasps": "perception.grasp_detection",
+    "filter_grasps": "perception.grasps",
+    "grasp_candidates": "perception.grasps",
 }
 
 GONE = (
@@ -49,10 +66,12 @@ GONE = (
     "_pose_error",
     "_in_box",
     "_arm_geoms",
+    "_check_cloud",
+    "_canonical",
 )
 
-#: Files over 800 lines that hold one concept (named in the restructuring's report).
-ONE_CONCEPT = {"grasps.py"}  # GPD-style detection of seed 001 §3.1 and its filter
+#: No perception module passes this many lines (house style: one concept per module).
+MAX_LINES = 800
 
 
 @pytest.mark.parametrize(("name", "home"), sorted(HOMES.items()))
@@ -64,6 +83,17 @@ def test_each_shared_helper_has_one_home(name: str, home: str) -> None:
 @pytest.mark.parametrize("name", GONE)
 def test_the_copies_are_gone(name: str) -> None:
     assert definitions(name, *PACKAGES) == []
+
+
+def test_each_shared_helper_is_imported_from_its_home() -> None:
+    users = [p for d in (*PACKAGES, "tests", "bench", "examples") for p in sorted((ROOT / d).rglob("*.py"))]
+    bad = [
+        (str(path.relative_to(ROOT)), module, name)
+        for path in users
+        for module, name in imports_from(path)
+        if module.split(".")[0] == "perception" and name in HOMES and module != HOMES[name]
+    ]
+    assert bad == []
 
 
 def test_webui_draws_the_shared_meshes() -> None:
@@ -94,6 +124,6 @@ def test_transform_names_follow_the_notation() -> None:
             assert old not in text, f"{path.name}: {old}"
 
 
-def test_only_one_concept_files_pass_800_lines() -> None:
-    long = {p.name for p in sources("perception") if line_count(p) > 800}
-    assert long <= ONE_CONCEPT, long
+def test_no_perception_module_passes_800_lines() -> None:
+    long = {p.name: line_count(p) for p in sources("perception") if line_count(p) > MAX_LINES}
+    assert long == {}, long
