@@ -16,7 +16,7 @@ WebGL) on the page; after a 5 s warm-up, for ``--seconds``:
 - ``page health``: ``ConsoleUI.page_stats`` (failed frames, lost wake-ups repaired, stalls);
 - ``browser``: how long the first tab took from loading to its status panel, and the frames per
   second it draws (``requestAnimationFrame`` callbacks counted over 3 s, at the start of the
-  measurement and at its end), for each ``--rendering`` (``webui.console.RENDERINGS``: headless
+  measurement and at its end), for each ``--rendering`` (``webui.rendering.RENDERINGS``: headless
   Chromium renders WebGL in software, where "full"'s shadow passes cost most).
 Targets: frame cost mean < 30 ms (a 30 Hz frame is 33 ms; this figure was a test assertion,
 which a loaded machine failed), median well below it; badges 10/s; the badge never stalled.
@@ -37,8 +37,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from server import protocol as P  # noqa: E402
 from server.harness import free_port  # noqa: E402
 from server.sessions import SessionManager  # noqa: E402
-from webui.console import RENDERINGS, ConsoleUI  # noqa: E402
+from webui.console import ConsoleUI  # noqa: E402
 from webui.headless import CHROMIUM, CHROMIUM_ARGS  # noqa: E402
+from webui.rendering import RENDERINGS  # noqa: E402
 
 DOWN = [0.0, 0.0, 1.0, 0.0]
 VIEWPORT = {"width": 1440, "height": 860}

@@ -18,7 +18,7 @@ from typing import Any
 import scenes
 from server.loop import CLOCKS
 from server.sessions import IDLE_TIMEOUT_S, SESSIONS_PER_CORE, SessionManager, default_max_sessions
-from webui.console import RENDERINGS
+from webui.rendering import RENDERINGS
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -15,7 +15,7 @@ their declarations into :data:`TUNABLES` and derives everything else from them:
   ``BadMessage`` / ``OutOfRange`` and changes nothing: one bad entry refuses the whole message;
 - :func:`table`: the rows of ``GET /tunables``; :func:`markdown`: the table in
   ``docs/protocol.md`` (``python -m server.tuning`` prints it);
-- the page's tuning folder (``webui.console``) reads :data:`TUNABLES` (labels, slider ranges,
+- the page's tuning folder (``webui.tuning_folder``) reads :data:`TUNABLES` (labels, slider ranges,
   steps and display scales are in the declarations' ``page`` widgets).
 
 A session keeps one validated :data:`Tuning` (name -> value) across mode switches and hands it

@@ -148,7 +148,7 @@ class LoopSafety:
     ``install()`` from any thread; ``stop()`` before the server stops. ``stall_after_s``: a
     connection whose sender has queued messages and sent none for that long is listed in
     ``stalled()`` and counted (logged once it lasts LOG_STALL_AFTER_S); the page itself shows it
-    too (``webui.console``).
+    too (``webui.heartbeat``).
     """
 
     server: Any

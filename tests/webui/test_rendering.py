@@ -1,4 +1,4 @@
-"""The page's two lightings (``webui.console.RENDERINGS``) as they reach a tab on the wire.
+"""The page's two lightings (``webui.rendering.RENDERINGS``) as they reach a tab on the wire.
 
 "full" is viser's default (environment map and cascaded shadows): the page sends nothing for
 it. "fast" (for browsers without a GPU) turns the default lights' shadows and the environment
@@ -17,6 +17,7 @@ from server.harness import free_port
 from tests.webui.test_page import wait_until
 from tests.webui.wire import WireClient
 from webui import ConsoleUI
+from webui.rendering import apply_rendering
 
 pytestmark = [pytest.mark.slow, pytest.mark.e2e]
 
@@ -55,7 +56,7 @@ def test_fast_rendering_turns_shadows_and_the_map_off_and_back(session: Any) -> 
         )
         tab = next(iter(ui._tabs.values()))
         assert tab.h["fast_render"].value is True
-        ui._apply_rendering(tab.client, "full")  # what the tab's "Fast rendering" checkbox does
+        apply_rendering(tab.client, "full")  # what the tab's "Fast rendering" checkbox does
         assert wait_until(lambda: _shadows_and_map(client.lighting_messages()) == (True, True), 20.0)
 
 

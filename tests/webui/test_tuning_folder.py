@@ -1,8 +1,9 @@
 """The page's tuning folder is derived from the tunables' declarations and looks as it did.
 
-``ConsoleUI._build_tuning`` runs against a recording stand-in for viser's GUI API (no server, no
-browser): the widgets, their labels, ranges, steps and order are the ones the page showed
-before the declarations moved onto the parameter dataclasses, and a slider sends SI values.
+``webui.tuning_folder.build_tuning_folder`` runs against a recording stand-in for viser's GUI API
+(no server, no browser): the widgets, their labels, ranges, steps and order are the ones the page
+showed before the declarations moved onto the parameter dataclasses, and a slider sends SI values
+(``webui.panel`` sends each as a ``server.protocol.Tune``).
 """
 
 from __future__ import annotations
@@ -11,9 +12,8 @@ import math
 from types import SimpleNamespace
 from typing import Any
 
-from server import protocol
 from server import tuning as tuning_mod
-from webui.console import ConsoleUI
+from webui.tuning_folder import build_tuning_folder
 
 DEG = 180.0 / math.pi
 
@@ -74,24 +74,17 @@ class _Gui:
         return h
 
 
-def _build(tuning: dict[str, Any]) -> tuple[_Gui, Any, list[dict[str, Any]]]:
+def _build(tuning: dict[str, Any]) -> tuple[_Gui, dict[str, Any], list[dict[str, Any]]]:
+    """The folder built on a recording GUI: (the GUI, name -> widget, the params sent)."""
     sent: list[dict[str, Any]] = []
-
-    def send(tab: Any, cls: Any, **fields: Any) -> bool:
-        assert cls is protocol.Tune
-        sent.append(fields["params"])
-        return True
-
     gui = _Gui()
-    tab = SimpleNamespace(client=SimpleNamespace(gui=gui), h={})
-    ui = SimpleNamespace(_session=SimpleNamespace(tuning=tuning), _send=send, _TUNE_GUI=ConsoleUI._TUNE_GUI)
-    ConsoleUI._build_tuning(ui, tab)  # type: ignore[arg-type]
-    return gui, tab, sent
+    widgets = build_tuning_folder(gui, tuning, sent.append)  # type: ignore[arg-type]
+    return gui, widgets, sent
 
 
 def test_the_tuning_folder_looks_as_before() -> None:
     d = tuning_mod.defaults()
-    gui, tab, _ = _build(d)
+    gui, widgets, _ = _build(d)
     got = [(w.kind, w.label) for w in gui.widgets]
     want = (
         [("slider", s[1]) for s in SLIDERS]
@@ -102,15 +95,14 @@ def test_the_tuning_folder_looks_as_before() -> None:
     for w, (name, _label, lo, hi, step, k) in zip(gui.widgets, SLIDERS, strict=False):
         assert (w.kw["min"], w.kw["max"], w.kw["step"]) == (lo, hi, step), name
         assert math.isclose(w.value, min(max(float(d[name]) * k, lo), hi), rel_tol=1e-12), name
-        assert tab.h["tune"][name] is w
+        assert widgets[name] is w
     for w, (name, _label, options) in zip(gui.widgets[len(SLIDERS) :], DROPDOWNS, strict=False):
         assert w.kw["options"] == options and w.value == d[name], name
     assert gui.widgets[-1].value is True
 
 
 def test_widgets_send_si_values_inside_the_range() -> None:
-    gui, tab, sent = _build({**tuning_mod.defaults(), "d0_m": 0.01})
-    h = tab.h["tune"]
+    _, h, sent = _build({**tuning_mod.defaults(), "d0_m": 0.01})
     assert math.isclose(h["d0_m"].value, 10.0)  # shown in mm
     h["d0_m"].user_sets(7.5)
     h["theta_max_rad"].user_sets(180.0)  # degrees: exactly π, never above the range

@@ -1,0 +1,382 @@
+"""Each tab's panels: the status and controls on the right, the cues on the left.
+
+Owns the widgets of one tab's panels, their callbacks and their refreshes from a snapshot. On
+the right: the heartbeat badge (``webui.heartbeat``), the status table (``webui.status``) and the
+controls (take / release control, clutch, mode, e-stop, gripper, scene reset, trial, rescan,
+re-plan, target object, what the view shows, lighting, the tuning folder of
+``webui.tuning_folder``); on the left: the four bracelet vibration meters and plots of H and of
+|f|, |f_c|, |f_g| over the last 10 s, and the camera arm's image (``webui.camera_view``). Controls
+that the session accepts only from the controlling client are disabled in the other tabs; the
+e-stop is always enabled (anyone may engage it). Every control acts through
+``webui.commands.send``: a refused command shows the session's error code and message as a
+transient notification. GUI events with ``client`` None come from programmatic sets and are
+ignored. Refreshes run under ``Tab.lock`` (update thread vs callbacks): the meters and the
+gizmo every frame, the rest at ~10 Hz, the heartbeat badge last.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import KW_ONLY, dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import viser
+import viser.uplot
+
+from server import protocol
+
+from .camera_view import add_camera_widgets
+from .cell_view import CellView
+from .commands import send
+from .hand import follow_hand
+from .heartbeat import HEARTBEAT_STYLE_HTML, heartbeat_html
+from .history import History
+from .rendering import apply_rendering
+from .session_view import SessionView
+from .status import status_html
+from .tab import Tab
+from .tuning_folder import build_tuning_folder
+
+if TYPE_CHECKING:
+    from server.snapshot import Snapshot
+
+__all__ = ["PANEL_WIDTH_PX", "Panel", "mode_names", "vib_html"]
+
+PANEL_WIDTH_PX = 340
+MODE_USER_HOLD_S = 1.0  # the mode dropdown does not follow the snapshot this long after the operator set it
+
+# Plot scales, set once (viser 1.1's plot keeps its x window relative to the data's x span, and
+# under a starved browser a changing span or changed options make it drift; so the x data is a
+# fixed grid of ages, see History.resampled). y: at least [0, 1], growing with the data.
+_PLOT_SCALES: dict[str, Any] = {
+    "x": viser.uplot.Scale(time=False, auto=True),
+    "y": viser.uplot.Scale(
+        auto=True,
+        range={"min": {"pad": 0.1, "soft": 0.0, "mode": 2}, "max": {"pad": 0.1, "soft": 1.0, "mode": 2}},
+    ),
+}
+
+
+def mode_names() -> tuple[str, ...]:
+    """The session modes offered in the mode dropdown (``server.modes.MODE_NAMES``)."""
+    try:
+        from server.modes import MODE_NAMES
+    except ImportError:
+        return ("teleop",)
+    return tuple(MODE_NAMES) or ("teleop",)
+
+
+def vib_html(i: int, x: float) -> str:
+    """The label of bracelet motor ``i`` (0-based) at level ``x`` (0..1)."""
+    return (
+        f"<div class='vib-label' style='font-size:0.8em;display:flex;justify-content:space-between;"
+        f"margin:0 6px -4px 6px'><span>bracelet motor {i + 1}</span><b>{x:.2f}</b></div>"
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class Panel:
+    """Builds and refreshes the panels of every tab of one session's page.
+
+    ``history``: the plotted signals (cleared when a tab resets the scene); ``modes``: the mode
+    dropdown's choices; ``object_names``: the target dropdown's; ``rendering``: the lighting a
+    tab starts with (``webui.rendering.RENDERINGS``); ``views(tab)``: the cell views whose
+    show-flags the tab's checkboxes set; ``rate_hz()``: the update thread's frame rate (shown in
+    the heartbeat badge).
+    """
+
+    session: SessionView
+    history: History
+    _: KW_ONLY
+    modes: tuple[str, ...]
+    object_names: tuple[str, ...]
+    rendering: str
+    views: Callable[[Tab], list[CellView]]
+    rate_hz: Callable[[], float]
+
+    def _send(self, tab: Tab, cls: type[protocol.ClientModel], **fields: Any) -> bool:
+        return send(self.session, tab, cls, **fields)
+
+    def build(self, tab: Tab) -> None:
+        """Add the tab's panels and their callbacks (``tab.h``: name -> widget handle)."""
+        gui = tab.client.gui
+        h = tab.h
+        gui.add_html(HEARTBEAT_STYLE_HTML, order=-2)
+        h["heartbeat"] = gui.add_html(heartbeat_html(0, 0.0), order=-1)
+        h["status"] = gui.add_html("<div>connecting…</div>", order=0)
+
+        with gui.add_folder("Control", order=1):
+            h["take"] = gui.add_button("Take control", icon=viser.Icon.HAND_GRAB)
+            h["release"] = gui.add_button("Release control", icon=viser.Icon.HAND_OFF)
+            h["clutch"] = gui.add_checkbox(
+                "Clutch", False, hint="Engaged: the hand is decoupled, the slave holds still."
+            )
+            h["mode"] = gui.add_dropdown("Mode", self.modes, initial_value=self.modes[0])
+            h["estop"] = gui.add_button(
+                "EMERGENCY STOP",
+                color="red",
+                icon=viser.Icon.ALERT_OCTAGON,
+                hint="Toggle the emergency stop.",
+            )
+
+        with gui.add_folder("Gripper", order=2):
+            h["open"] = gui.add_button("Open gripper", icon=viser.Icon.ARROWS_HORIZONTAL)
+            h["close"] = gui.add_button("Close gripper", icon=viser.Icon.ARROWS_MINIMIZE)
+            h["width"] = gui.add_slider("Width (m)", min=0.0, max=0.10, step=0.001, initial_value=0.08)
+
+        with gui.add_folder("Scene & trial", order=3):
+            h["reset"] = gui.add_button("Reset scene", icon=viser.Icon.REFRESH)
+            h["task"] = gui.add_dropdown("Trial task", ("cube", "all"), initial_value="cube")
+            h["trial_start"] = gui.add_button("Start trial", icon=viser.Icon.PLAYER_PLAY)
+            h["trial_stop"] = gui.add_button("Stop trial", icon=viser.Icon.PLAYER_STOP)
+
+        with gui.add_folder("Grasps & guidance", order=4):
+            h["scan"] = gui.add_button("Rescan the cell", icon=viser.Icon.SCAN)
+            h["replan"] = gui.add_button(
+                "Re-plan (integral)", icon=viser.Icon.ROUTE, hint="Mode integral: a new plan from the gripper's pose."
+            )
+            h["target"] = gui.add_dropdown(
+                "Target object",
+                ("—", *self.object_names),
+                initial_value="—",
+                hint="The object mode fixed points the approach axis at (or click the object).",
+            )
+            h["show_guidance"] = gui.add_checkbox(
+                "Show guidance",
+                True,
+                hint="The τ_g arrow and the red guiding candidate (off: as in the paper's study).",
+            )
+            h["show_grasps"] = gui.add_checkbox("Show candidates", True)
+            h["show_cloud"] = gui.add_checkbox("Show point cloud", True)
+
+        with gui.add_folder("View", order=4.5, expand_by_default=False):
+            h["fast_render"] = gui.add_checkbox(
+                "Fast rendering",
+                self.rendering == "fast",
+                hint="No shadows and no environment lighting: for a browser without a GPU "
+                "(software WebGL), where it draws several times more frames a second.",
+            )
+
+        with gui.add_folder("Tuning", order=5, expand_by_default=False):
+            h["tune"] = build_tuning_folder(
+                gui, self.session.tuning, lambda params: self._send(tab, protocol.Tune, params=params)
+            )
+
+        # The cues (meters, plots) in their own panel on the left, the controls on the right.
+        gui.main_panel.dock_right()
+        gui.main_panel.set_width(PANEL_WIDTH_PX)
+        cues = gui.add_panel()
+        h["cues_panel"] = cues
+        with cues.add_tab("Cues", icon=viser.Icon.ACTIVITY):
+            with gui.add_folder("Vibration", order=1):
+                h["vib_label"], h["vib"] = [], []
+                for i in range(4):
+                    h["vib_label"].append(gui.add_html(vib_html(i, 0.0)))
+                    h["vib"].append(gui.add_progress_bar(0.0, color="teal"))
+
+            with gui.add_folder("Plots (last 10 s)", order=2):
+                age = np.linspace(-self.history.window_s, 0.0, 2)
+                h["plot_H"] = gui.add_uplot(
+                    (age, np.zeros(2)),
+                    (
+                        viser.uplot.Series(label="t − now (s)"),
+                        viser.uplot.Series(label="H", stroke="#c0392b", width=2),
+                    ),
+                    title="Constraint cost H",
+                    scales=_PLOT_SCALES,
+                    legend=viser.uplot.Legend(show=True),
+                    aspect=2.2,
+                )
+                h["plot_f"] = gui.add_uplot(
+                    (age, np.zeros(2), np.zeros(2), np.zeros(2)),
+                    (
+                        viser.uplot.Series(label="t − now (s)"),
+                        viser.uplot.Series(label="|f| total (N)", stroke="#1e8cff", width=2),
+                        viser.uplot.Series(label="|f_c| cue (N)", stroke="#ff8c00", width=2),
+                        viser.uplot.Series(label="|f_g| guidance (N)", stroke="#28c85a", width=2),
+                    ),
+                    title="Feedback force |τ| (force part)",
+                    scales=_PLOT_SCALES,
+                    legend=viser.uplot.Legend(show=True),
+                    aspect=2.2,
+                )
+        with cues.add_tab("Camera", icon=viser.Icon.CAMERA):
+            add_camera_widgets(gui, h)
+        cues.dock_left()
+        cues.set_width(PANEL_WIDTH_PX)
+
+        # Callbacks: GUI events with ``client`` None come from programmatic sets: ignore them.
+        @h["take"].on_click
+        def _(event: Any) -> None:
+            if self._send(tab, protocol.TakeControl):
+                tab.holds_control = True
+                tab.took_control_at = time.monotonic()
+                tab.last_ping = 0.0
+                snap = self.session.snapshot()
+                tab.gizmo.position = snap.hand.position  # start from where the hand is
+                tab.gizmo.wxyz = snap.hand.wxyz
+                self.refresh_slow(tab, snap)
+
+        @h["release"].on_click
+        def _(event: Any) -> None:
+            tab.holds_control = False
+            self._send(tab, protocol.ReleaseControl)
+            self.refresh_slow(tab, self.session.snapshot())
+
+        @h["clutch"].on_update
+        def _(event: Any) -> None:
+            if event.client is None:
+                return
+            self._send(tab, protocol.Clutch, engaged=bool(h["clutch"].value))
+
+        @h["mode"].on_update
+        def _(event: Any) -> None:
+            if event.client is None:
+                return
+            tab.mode_user_set_at = time.monotonic()
+            self._send(tab, protocol.Mode, mode=str(h["mode"].value))
+
+        @h["estop"].on_click
+        def _(event: Any) -> None:
+            engaged = not bool(self.session.snapshot().estop)
+            self._send(tab, protocol.EStop, engaged=engaged)
+
+        @h["open"].on_click
+        def _(event: Any) -> None:
+            self._send(tab, protocol.Gripper, command="open")
+
+        @h["close"].on_click
+        def _(event: Any) -> None:
+            self._send(tab, protocol.Gripper, command="close")
+
+        @h["width"].on_update
+        def _(event: Any) -> None:
+            if event.client is None:
+                return
+            self._send(tab, protocol.Gripper, width_m=float(h["width"].value))
+
+        @h["reset"].on_click
+        def _(event: Any) -> None:
+            if self._send(tab, protocol.Reset):
+                self.history.clear()
+
+        @h["trial_start"].on_click
+        def _(event: Any) -> None:
+            self._send(tab, protocol.TrialStart, task=str(h["task"].value))
+
+        @h["trial_stop"].on_click
+        def _(event: Any) -> None:
+            self._send(tab, protocol.TrialStop)
+
+        @h["scan"].on_click
+        def _(event: Any) -> None:
+            self._send(tab, protocol.Scan)
+
+        @h["replan"].on_click
+        def _(event: Any) -> None:
+            self._send(tab, protocol.PlanReset)
+
+        @h["target"].on_update
+        def _(event: Any) -> None:
+            if event.client is None or h["target"].value == "—":
+                return
+            self._send(tab, protocol.SelectObject, object=str(h["target"].value))
+
+        @h["fast_render"].on_update
+        def _(event: Any) -> None:
+            if event.client is not None:
+                apply_rendering(tab.client, "fast" if h["fast_render"].value else "full")
+
+        for key, attr in (
+            ("show_guidance", "show_guidance"),
+            ("show_grasps", "show_grasps"),
+            ("show_cloud", "show_cloud"),
+        ):
+
+            def toggle(event: Any, key: str = key, attr: str = attr) -> None:
+                if event.client is None:
+                    return
+                for view in self.views(tab):
+                    setattr(view, attr, bool(h[key].value))
+
+            h[key].on_update(toggle)
+
+    # ----------------------------------------------------------------------- per-frame updates
+
+    def refresh_fast(self, tab: Tab, snap: Snapshot) -> None:
+        """Gizmo follow and vibration meters (every frame)."""
+        with tab.lock:
+            self._refresh_fast_locked(tab, snap)
+
+    def _refresh_fast_locked(self, tab: Tab, snap: Snapshot) -> None:
+        follow_hand(tab, snap)
+        vib = np.clip(np.asarray(snap.vibration, dtype=np.float64), 0.0, 1.0)
+        if np.abs(vib - tab.last_vib).max() >= 0.01:
+            for i, x in enumerate(vib):
+                if abs(x - tab.last_vib[i]) >= 0.01:
+                    tab.h["vib"][i].value = float(round(100.0 * x, 1))
+                    tab.h["vib_label"][i].content = vib_html(i, float(x))
+            tab.last_vib = vib
+
+    def refresh_slow(self, tab: Tab, snap: Snapshot) -> None:
+        """Status, enabled states, mode dropdown and plots (~10 Hz)."""
+        with tab.lock:
+            self._refresh_slow_locked(tab, snap)
+
+    def _refresh_slow_locked(self, tab: Tab, snap: Snapshot) -> None:
+        h = tab.h
+        if not h:
+            return
+        you = tab.in_control(snap)
+        if snap.controller is not None and snap.controller != tab.cid:
+            tab.holds_control = False
+        status = status_html(snap, you=tab.in_control(snap), status=self.session.status)
+        if status != tab.last_status:
+            h["status"].content = status
+            tab.last_status = status
+        flags = {
+            "you": you,
+            "estop": bool(snap.estop),
+            "clutch": bool(snap.clutch),
+            "mode": snap.mode,
+        }
+        old = tab.flags
+        tab.flags = {}  # until all of them are applied (a failure half way re-sends them all)
+        if old.get("you") != you:
+            h["take"].disabled = you
+            h["release"].disabled = not you
+            h["clutch"].disabled = not you
+            h["open"].disabled = not you
+            h["close"].disabled = not you
+            h["width"].disabled = not you
+            h["mode"].disabled = not you
+            h["reset"].disabled = not you
+            h["trial_start"].disabled = not you
+            h["trial_stop"].disabled = not you
+            h["scan"].disabled = not you
+            h["replan"].disabled = not you
+            h["target"].disabled = not you
+            for handle in h.get("tune", {}).values():
+                handle.disabled = not you
+            if tab.gizmo is not None:
+                tab.gizmo.opacity = 1.0 if you else 0.45
+        if old.get("estop") != flags["estop"]:
+            h["estop"].label = "RELEASE E-STOP" if snap.estop else "EMERGENCY STOP"
+        if old.get("clutch") != flags["clutch"] and h["clutch"].value != snap.clutch:
+            h["clutch"].value = bool(snap.clutch)
+        if (
+            h["mode"].value != snap.mode
+            and snap.mode in self.modes
+            and time.monotonic() - tab.mode_user_set_at > MODE_USER_HOLD_S
+        ):
+            h["mode"].value = snap.mode
+        tab.flags = flags
+
+        age, H, f, f_c, f_g = self.history.resampled()
+        h["plot_H"].data = (age, H)
+        h["plot_f"].data = (age, f, f_c, f_g)
+        # Last: a badge that arrives says that the whole refresh before it did.
+        tab.heartbeats += 1
+        h["heartbeat"].content = heartbeat_html(tab.heartbeats, self.rate_hz())

@@ -1,0 +1,63 @@
+"""How the 3D view is lit (``RENDERINGS``) and where its camera starts.
+
+Owns the two lightings of a tab's view and the initial viewpoint of every tab. "full": viser's
+defaults, the built-in environment map and cascaded shadows from the default lights (shadows are
+a depth cue worth having on a GPU). "fast": no environment map and no shadows, a hemisphere fill
+light instead; for browsers that render WebGL in software (no GPU: viser then warns "Software
+WebGL rendering detected"), where the shadow passes make the page take 20-60 s to warm up and
+then draw a few frames a second (bench/bench_page.py measures both). Each tab can switch in its
+"View" folder. The initial camera looks at the table from the operator's side (world frame W,
++z up, metres).
+"""
+
+from __future__ import annotations
+
+from typing import Final
+
+import mujoco
+import numpy as np
+import viser
+
+from .geoms import GeomDrawing
+
+__all__ = ["CAMERA_OFFSET_M", "RENDERINGS", "apply_rendering", "set_initial_camera"]
+
+RENDERINGS = ("full", "fast")
+FULL_HDRI: Final = "city"  # viser's built-in default environment map
+FILL_SKY_RGB = (255, 255, 255)
+FILL_GROUND_RGB = (110, 110, 120)
+FILL_INTENSITY = 2.2
+CAMERA_OFFSET_M = (-1.1, -0.8, 1.0)  # initial camera position from the table centre, m
+
+
+def apply_rendering(client: viser.ClientHandle, rendering: str) -> None:
+    """Light this tab's 3D view the ``rendering`` way (see ``RENDERINGS``)."""
+    fast = rendering == "fast"
+    scene = client.scene
+    scene.configure_default_lights(enabled=True, cast_shadow=not fast)
+    scene.configure_environment_map(None if fast else FULL_HDRI)
+    scene.add_light_hemisphere(
+        "/view/fill",
+        sky_color=FILL_SKY_RGB,
+        ground_color=FILL_GROUND_RGB,
+        intensity=FILL_INTENSITY,
+        position=(0.0, 0.0, 1.0),  # three.js lights the hemisphere from its position: +z is the sky
+        visible=fast,
+    )
+
+
+def set_initial_camera(server: viser.ViserServer, model: mujoco.MjModel, geoms: list[GeomDrawing]) -> None:
+    """Look at the table from the operator's side: behind, beside (the bin's side, -y) and
+    above the gripper arm, aimed at the centre of the geom named ``table`` (or of the cell's
+    static geoms, ``geoms`` as drawn, when there is none)."""
+    data = mujoco.MjData(model)
+    mujoco.mj_kinematics(model, data)
+    table = next((g for g in range(model.ngeom) if model.geom(g).name == "table"), -1)
+    if table >= 0:
+        look_at = np.array(data.geom_xpos[table])
+    else:
+        static = [d.geom_id for d in geoms if d.static and d.kind != "plane"]
+        look_at = np.mean(data.geom_xpos[static], axis=0) if static else np.zeros(3)
+    server.initial_camera.position = tuple(look_at + np.asarray(CAMERA_OFFSET_M))
+    server.initial_camera.look_at = tuple(look_at)
+    server.initial_camera.up = (0.0, 0.0, 1.0)
