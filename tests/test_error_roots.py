@@ -1,9 +1,10 @@
 """One error root per layer: every exception class a layer defines derives from that layer's base.
 
 The roots: ``control.errors.ControlError``, ``perception.errors.PerceptionError``,
-``scenes.SceneError`` and, for the server layer (``server`` with its client and ``webui``),
-``server.errors.ConsoleError``. The classes are found by importing every module of each package
-and reading the exception classes it defines (not the ones it imports).
+``scenes.SceneError`` and, for the server layer (``server`` with its client, and ``webui``),
+``server.errors.ConsoleError``. No module of these raises a bare built-in error either. The
+classes are found by importing every module of each package and reading the exception classes
+it defines (not the ones it imports).
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ from __future__ import annotations
 import importlib
 import inspect
 import pkgutil
+from pathlib import Path
 from types import ModuleType
 
 import pytest
@@ -19,6 +21,7 @@ import control
 import perception
 import scenes
 import server
+import webui
 from control.errors import ControlError
 from perception.errors import PerceptionError
 from scenes import SceneError
@@ -29,6 +32,7 @@ LAYERS: dict[str, tuple[ModuleType, type[Exception]]] = {
     "perception": (perception, PerceptionError),
     "scenes": (scenes, SceneError),
     "server": (server, ConsoleError),
+    "webui": (webui, ConsoleError),
 }
 SKIP_PREFIXES = ("server.study",)  # the study harness: a client package of its own
 
@@ -54,7 +58,8 @@ def _exceptions_defined(mod: ModuleType) -> list[type[BaseException]]:
 def test_every_exception_of_a_layer_derives_from_its_root(layer: str) -> None:
     pkg, root = LAYERS[layer]
     found = [exc for mod in _modules(pkg) for exc in _exceptions_defined(mod)]
-    assert root in found
+    if root.__module__.split(".")[0] == pkg.__name__:  # (webui raises the server's errors)
+        assert root in found
     strays = sorted(f"{e.__module__}.{e.__qualname__}" for e in found if not issubclass(e, root))
     assert not strays, f"{layer}: exceptions outside {root.__qualname__}: {strays}"
 
@@ -71,3 +76,20 @@ def test_the_client_and_the_internal_faults_keep_their_wire_codes() -> None:
     assert CellGone("x").code == "cell_crashed" and issubclass(CellGone, ServerFault)
     assert issubclass(SnapshotTooLarge, ValueError) and issubclass(ConfigError, ValueError)
     assert ServerFault("x").code == "internal"
+
+
+@pytest.mark.parametrize("layer", sorted(LAYERS))
+def test_no_module_raises_a_bare_builtin_error(layer: str) -> None:
+    pkg, _ = LAYERS[layer]
+    root = Path(pkg.__file__).parent  # type: ignore[arg-type]
+    allowed = {("server/app.py", "TypeError")}  # json's default= hook must raise TypeError (json's protocol)
+    bad = []
+    for path in sorted(root.rglob("*.py")):
+        rel = f"{root.name}/{path.relative_to(root)}"
+        if rel.startswith(SKIP_PREFIXES[0].replace(".", "/")):
+            continue
+        text = path.read_text(encoding="utf-8")
+        for builtin in ("ValueError", "TypeError", "KeyError", "RuntimeError", "Exception"):
+            if f"raise {builtin}(" in text and (rel, builtin) not in allowed:
+                bad.append((rel, builtin))
+    assert bad == []

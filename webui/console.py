@@ -51,6 +51,7 @@ import numpy as np
 import viser
 
 from server import protocol
+from server.errors import ConfigError
 
 from .camera_view import CameraFeed
 from .cell_view import CellView
@@ -61,7 +62,7 @@ from .heartbeat import STALL_AFTER_S, scene_heartbeat_html
 from .history import History
 from .loopsafe import LoopSafety
 from .panel import Panel, mode_names
-from .rendering import RENDERINGS, apply_rendering, set_initial_camera
+from .rendering import RENDERINGS, Rendering, apply_rendering, set_initial_camera
 from .session_view import SessionView
 from .tab import Tab
 
@@ -94,15 +95,15 @@ class ConsoleUI:
         port: int = 8080,
         token: str | None = None,
         rate_hz: float = 30.0,
-        rendering: str = "full",
+        rendering: Rendering = "full",
     ) -> None:
         if not (1.0 <= rate_hz <= 120.0):
-            raise ValueError(f"rate_hz must be in [1, 120], got {rate_hz}")
+            raise ConfigError(f"rate_hz must be in [1, 120], got {rate_hz}")
         if rendering not in RENDERINGS:
-            raise ValueError(f"rendering must be one of {RENDERINGS}, got {rendering!r}")
+            raise ConfigError(f"rendering must be one of {RENDERINGS}, got {rendering!r}")
         self._rendering = rendering
         if token is not None and not token:
-            raise ValueError("token must be a non-empty string or None")
+            raise ConfigError("token must be a non-empty string or None")
         self._session = session
         self._host = host
         self._port = port

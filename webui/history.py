@@ -20,6 +20,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from server.errors import ConfigError
+
 __all__ = ["History"]
 
 
@@ -28,7 +30,7 @@ class History:
 
     def __init__(self, *, window_s: float = 10.0, capacity: int = 2048, reset_tol_s: float = 1e-9):
         if not (window_s > 0.0 and capacity >= 2):
-            raise ValueError(f"window_s must be > 0 and capacity >= 2, got {window_s}, {capacity}")
+            raise ConfigError(f"window_s must be > 0 and capacity >= 2, got {window_s}, {capacity}")
         self.window_s = float(window_s)
         self._reset_tol_s = reset_tol_s
         self._buf = np.full((capacity, 5), np.nan)

@@ -33,7 +33,7 @@ from .commands import send
 from .hand import follow_hand
 from .heartbeat import HEARTBEAT_STYLE_HTML, heartbeat_html
 from .history import History
-from .rendering import apply_rendering
+from .rendering import Rendering, apply_rendering
 from .session_view import SessionView
 from .status import status_html
 from .tab import Tab
@@ -92,7 +92,7 @@ class Panel:
     _: KW_ONLY
     modes: tuple[str, ...]
     object_names: tuple[str, ...]
-    rendering: str
+    rendering: Rendering
     views: Callable[[Tab], list[CellView]]
     rate_hz: Callable[[], float]
 

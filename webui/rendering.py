@@ -12,7 +12,7 @@ then draw a few frames a second (bench/bench_page.py measures both). Each tab ca
 
 from __future__ import annotations
 
-from typing import Final
+from typing import Final, Literal, get_args
 
 import mujoco
 import numpy as np
@@ -20,9 +20,10 @@ import viser
 
 from .geoms import GeomDrawing
 
-__all__ = ["CAMERA_OFFSET_M", "RENDERINGS", "apply_rendering", "set_initial_camera"]
+__all__ = ["CAMERA_OFFSET_M", "RENDERINGS", "Rendering", "apply_rendering", "set_initial_camera"]
 
-RENDERINGS = ("full", "fast")
+Rendering = Literal["full", "fast"]
+RENDERINGS: tuple[Rendering, ...] = get_args(Rendering)
 FULL_HDRI: Final = "city"  # viser's built-in default environment map
 FILL_SKY_RGB = (255, 255, 255)
 FILL_GROUND_RGB = (110, 110, 120)
@@ -30,7 +31,7 @@ FILL_INTENSITY = 2.2
 CAMERA_OFFSET_M = (-1.1, -0.8, 1.0)  # initial camera position from the table centre, m
 
 
-def apply_rendering(client: viser.ClientHandle, rendering: str) -> None:
+def apply_rendering(client: viser.ClientHandle, rendering: Rendering) -> None:
     """Light this tab's 3D view the ``rendering`` way (see ``RENDERINGS``)."""
     fast = rendering == "fast"
     scene = client.scene
