@@ -19,8 +19,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from server.study.report import write_report  # noqa: E402
-from server.study.runner import StudyConfig, run_study  # noqa: E402
+from study.report import write_report  # noqa: E402
+from study.runner import StudyConfig, run_study  # noqa: E402
 
 
 def main() -> int:

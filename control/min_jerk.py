@@ -3,8 +3,8 @@
 This module owns ``s(τ) = 10τ³ − 15τ⁴ + 6τ⁵`` on ``τ = t/T ∈ [0, 1]`` (:func:`min_jerk`) and its
 rate ``ds/dτ`` (:func:`min_jerk_rate`): the hand moves from ``h₀`` to ``h₀ + Δh`` as
 ``h(t) = h₀ + s(t/T) Δh``, with velocity ``Δh · ds/dτ / T``. It is not from the seed papers: the
-scripted pick (``server.operator``) and the virtual operator of the studies
-(``server.study.operator_model``) use it to move the hand as a person would.
+scripted pick (``study.scripted``) and the virtual operator of the studies
+(``study.operator_model``) use it to move the hand as a person would.
 """
 
 from __future__ import annotations

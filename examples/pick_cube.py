@@ -2,7 +2,7 @@
 
 Uses only hand poses, the clutch and gripper commands, like an operator at the page.
 
-    python examples/pick_cube.py                 # starts its own headless server
+    python examples/pick_cube.py                 # starts its own headless console (a child process)
     python examples/pick_cube.py --url http://127.0.0.1:8000   # on a running console
 
 Exits 0 only when the cube is in the bin; prints the trial summary last.
@@ -11,16 +11,15 @@ Exits 0 only when the cube is in the bin; prints the trial summary last.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import sys
-import tempfile
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from server.client import ConsoleClient  # noqa: E402
-from server.operator import ScriptedOperator  # noqa: E402
+from study.console import ConsoleProcess  # noqa: E402
+from study.scripted import ScriptedOperator  # noqa: E402
 
 
 def run(url: str, seed: int = 0, verbose: bool = True) -> dict:
@@ -56,12 +55,8 @@ def main() -> int:
     if args.url:
         summary = run(args.url, args.seed)
     else:
-        from server.harness import serve_in_thread
-        from server.sessions import SessionManager
-
-        with tempfile.TemporaryDirectory() as tmp, contextlib.ExitStack() as stack:
-            url = stack.enter_context(serve_in_thread(SessionManager(data_dir=Path(tmp))))
-            summary = run(url, args.seed)
+        with ConsoleProcess(clock="lockstep") as console:
+            summary = run(console.url, args.seed)
     print(json.dumps(summary, indent=2))
     return 0 if summary.get("success") else 1
 

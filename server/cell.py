@@ -128,6 +128,27 @@ def default_master_params(p_s: np.ndarray, R_s: np.ndarray) -> master.MasterPara
     )
 
 
+def scene_regions(scene: scenes.Scene) -> dict[str, dict[str, list[float]]]:
+    """The wire ``regions`` of a scene (``hello`` and the session summary, ``docs/protocol.md``): boxes in W, m.
+
+    ``bin``: the scene's bin region (its site ``SceneSpec.bin_site``, what counts as in the bin);
+    ``workspace``: the virtual master's workspace (:func:`default_master_params`), felt as walls.
+    Each is ``{"center_m": [x, y, z], "half_m": [hx, hy, hz]}``.
+    """
+    data = scene.make_data()
+    s = scene.bin_site_id
+    R = np.asarray(data.site_xmat[s], dtype=float).reshape(3, 3)
+    bin_half = np.abs(R) @ np.asarray(scene.mj_model.site_size[s], dtype=float)
+    mp = default_master_params(np.zeros(3), np.eye(3))
+    return {
+        "bin": {"center_m": [float(x) for x in data.site_xpos[s]], "half_m": [float(x) for x in bin_half]},
+        "workspace": {
+            "center_m": [float(x) for x in mp.workspace_center_m],
+            "half_m": [float(x) for x in mp.workspace_half_extents_m],
+        },
+    }
+
+
 def block_deeper(qdot: np.ndarray, H: float, dH_dq: np.ndarray | None, H_block: float) -> np.ndarray:
     """Slave-side safety: above ``H_block`` the slave may not move further up the cost H.
 

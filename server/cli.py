@@ -2,14 +2,19 @@
 
 ``teleop-console serve [--scene NAME] [--host 127.0.0.1] [--ui-port 8080] [--api-port 8000]
 [--clock realtime|fast|lockstep] [--headless] [--rendering full|fast] [--token T] [--seed N] [--max-sessions N]
-[--idle-timeout-s S]`` creates the session
+[--idle-timeout-s S] [--stop-on-stdin-eof]`` creates the session
 ``default`` and serves the API (uvicorn) and, unless ``--headless``, the viser page.
 Binding to anything but loopback needs a token (``--token`` or ``TELEOP_CONSOLE_TOKEN``).
+A supervisor that starts the console as a child (the study harness, ``study/console.py``) passes
+``--stop-on-stdin-eof`` and holds the console's stdin: when the supervisor ends, even by
+``kill -9``, the pipe closes and the console stops (SIGINT, SIGKILL ``STDIN_EOF_GRACE_S`` later).
+``python -m server.cli`` is the same as the ``teleop-console`` script.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import sys
 from pathlib import Path
@@ -19,6 +24,8 @@ import scenes
 from server.loop import CLOCKS
 from server.sessions import IDLE_TIMEOUT_S, SESSIONS_PER_CORE, SessionManager, default_max_sessions
 from webui.console import RENDERINGS
+
+STDIN_EOF_GRACE_S = 30.0  # --stop-on-stdin-eof: SIGINT at EOF, SIGKILL this long after
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -57,6 +64,11 @@ def build_parser() -> argparse.ArgumentParser:
         default=IDLE_TIMEOUT_S,
         help="close a session (not 'default') with no client for this long; its trial ends as abandoned",
     )
+    s.add_argument(
+        "--stop-on-stdin-eof",
+        action="store_true",
+        help="stop when standard input closes (a supervising process that holds the pipe ends)",
+    )
     sub.add_parser("scenes", help="list the scenes")
     return p
 
@@ -67,6 +79,8 @@ def serve(args: argparse.Namespace) -> int:
     from server.app import create_app, require_token_for_host
     from server.errors import ConsoleError
 
+    if args.stop_on_stdin_eof:
+        stop_on_stdin_eof()
     if args.scene not in scenes.names():
         print(f"teleop-console: unknown scene {args.scene!r}; scenes: {', '.join(scenes.names())}", file=sys.stderr)
         return 2
@@ -113,6 +127,31 @@ def serve(args: argparse.Namespace) -> int:
             ui.stop()
         manager.stop()
     return 0
+
+
+def stop_on_stdin_eof(grace_s: float = STDIN_EOF_GRACE_S) -> None:
+    """Stop this process when its standard input reaches end of file (call from the main thread).
+
+    A thread reads stdin until EOF, then sends SIGINT (the graceful stop of ``serve``) and, if the
+    process still runs ``grace_s`` later, SIGKILL (the cells and workers die with the console,
+    ``server/procs.py``). SIGINT is given its default handler first: a child of a background job
+    inherits it ignored.
+    """
+    import signal
+    import threading
+    import time
+
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+
+    def watch() -> None:
+        with contextlib.suppress(OSError, ValueError, AttributeError):  # no stdin at all: as if closed
+            while sys.stdin.buffer.read(4096):
+                pass
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(grace_s)
+        os.kill(os.getpid(), signal.SIGKILL)
+
+    threading.Thread(target=watch, name="stdin-eof", daemon=True).start()
 
 
 def _scan_with_progress(session: Any) -> None:

@@ -81,6 +81,9 @@ class ConsoleConnection:
 
     Attributes:
         session_id, client_id, clock: from the server's ``hello``.
+        regions: the session's ``bin`` and master ``workspace`` boxes from the ``hello``
+            (``{"bin": {"center_m": [3], "half_m": [3]}, "workspace": {...}}``, m, W), or None
+            from a server that does not send them.
         errors: ``error`` messages not yet consumed by a helper, oldest first.
         trials: every ``trial`` summary received (dicts), oldest first.
         last_state: the newest ``state`` message received, or None.
@@ -110,6 +113,7 @@ class ConsoleConnection:
         self.session_id: str = hello["session_id"]
         self.client_id: str = hello["client_id"]
         self.clock: str = hello["clock"]
+        self.regions: dict[str, Any] | None = hello.get("regions")
 
     # --- raw I/O -----------------------------------------------------------------------
 

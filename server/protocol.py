@@ -765,6 +765,20 @@ class Limits(ServerModel):
     max_messages_per_s: float = Field(description="sustained message rate limit")
 
 
+class WireBox(ServerModel):
+    """A box axis-aligned in W."""
+
+    center_m: tuple[float, float, float] = Field(description="centre, m, W")
+    half_m: tuple[float, float, float] = Field(description="half sizes along x, y, z of W, m")
+
+
+class WireRegions(ServerModel):
+    """Regions of the cell that a client needs (additive: older servers do not send them)."""
+
+    bin: WireBox = Field(description="the bin region: an object inside it counts as in the bin")
+    workspace: WireBox = Field(description="the virtual master's workspace (master and hand coupled 1:1 in W)")
+
+
 class Hello(ServerModel):
     """First message on every accepted connection."""
 
@@ -773,6 +787,7 @@ class Hello(ServerModel):
     session_id: str
     client_id: str
     clock: Literal["realtime", "fast", "lockstep"]
+    regions: WireRegions | None = Field(default=None, description="the session's bin and master workspace")
     limits: Limits
 
 

@@ -42,7 +42,7 @@ from typing import Any, Literal
 import scenes
 from server import protocol as P
 from server import tuning as tuning_mod
-from server.cell import CellSpec, SetControlled, SetTuning, SetWatchdog, default_master_params
+from server.cell import CellSpec, SetControlled, SetTuning, SetWatchdog, default_master_params, scene_regions
 from server.cell_host import CellGone, CellProcess
 from server.errors import (
     BadMessage,
@@ -109,6 +109,7 @@ class Session:
         self.clock = clock
         self.seed = int(seed)
         self.data_dir = data_dir
+        self.regions = scene_regions(scene)  # bin and master workspace, for clients (hello, summary)
         self._ctl_lock = threading.RLock()  # guards clients, control and the forwarded state
         self._clients: set[str] = set()
         self._client_ids = itertools.count(1)
@@ -514,6 +515,7 @@ class Session:
             "loop_alive": self._cell.alive if self.clock != "lockstep" else None,
             "trials": len(self.trial_summaries),
             "objects": list(self.present),
+            "regions": self.regions,
             "perception": self._perception.wire_status(),
             "processes": {"cell": self._cell.pid, "worker": self._cell.worker_pid, **self._cell.info},
             "idle_s": self.idle_s(),

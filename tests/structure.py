@@ -12,7 +12,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("control", "perception", "scenes", "server", "webui")
+PACKAGES = ("control", "perception", "scenes", "server", "study", "webui")
 
 
 def sources(*packages: str) -> Iterator[Path]:

@@ -87,8 +87,8 @@ def test_the_copies_are_gone(name: str) -> None:
 
 def test_the_old_modules_are_gone() -> None:
     assert not (ROOT / "control" / "integral.py").exists()  # split into trajectory, plan_cost, corrector, ...
-    # the server's copies of the minimum-jerk profile import the one in control
-    for path in sources("server"):
+    # the server's and the study's copies of the minimum-jerk profile import the one in control
+    for path in sources("server", "study"):
         if "min_jerk" in path.read_text(encoding="utf-8"):
             assert ("control.min_jerk", "min_jerk") in imports_from(path), path
 

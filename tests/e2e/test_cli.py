@@ -14,6 +14,7 @@ import urllib.request
 import pytest
 
 from server.harness import free_port
+from tests.procs import alive
 
 pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 
@@ -77,18 +78,6 @@ def _get(port: int, path: str) -> dict:
         return json.loads(r.read())
 
 
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    try:  # a zombie (not yet reaped by its parent) is dead too
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().split(")")[-1].split()[0] != "Z"
-    except OSError:
-        return False
-
-
 def test_kill_9_of_the_console_leaves_no_process_and_no_shared_memory(tmp_path) -> None:
     port = free_port()
     shm_before = set(os.listdir("/dev/shm")) if os.path.isdir("/dev/shm") else set()
@@ -110,7 +99,7 @@ def test_kill_9_of_the_console_leaves_no_process_and_no_shared_memory(tmp_path) 
                 time.sleep(0.2)
         assert info is not None, "the API did not come up"
         pids = [info["processes"]["cell"], info["processes"]["worker"]]
-        assert all(isinstance(p, int) for p in pids) and all(_alive(p) for p in pids)
+        assert all(isinstance(p, int) for p in pids) and all(alive(p) for p in pids)
         import psutil
 
         family = [c.pid for c in psutil.Process(proc.pid).children(recursive=True)]
@@ -118,9 +107,9 @@ def test_kill_9_of_the_console_leaves_no_process_and_no_shared_memory(tmp_path) 
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(10)
         deadline = time.monotonic() + 15
-        while time.monotonic() < deadline and any(_alive(p) for p in family):
+        while time.monotonic() < deadline and any(alive(p) for p in family):
             time.sleep(0.1)
-        assert not [p for p in family if _alive(p)], "processes of the console outlived it"
+        assert not [p for p in family if alive(p)], "processes of the console outlived it"
         shm_after = set(os.listdir("/dev/shm")) if os.path.isdir("/dev/shm") else set()
         assert not {n for n in shm_after - shm_before if "teleop" in n or n.startswith("psm_")}
     finally:

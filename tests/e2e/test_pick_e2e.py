@@ -9,7 +9,8 @@ import pytest
 
 from server.client import ConsoleClient
 from server.metrics import read_series
-from server.operator import ScriptedOperator
+from server.protocol import Hello
+from study.scripted import ScriptedOperator
 
 pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 
@@ -18,8 +19,10 @@ def test_pick_cube_into_bin_over_websocket(api_url: str) -> None:
     client = ConsoleClient(api_url)
     sid = client.create_session(clock="lockstep", seed=0)
     with client.connect(sid) as conn:
+        Hello.model_validate(conn.hello)
+        assert conn.regions is not None and conn.regions == client.get_session(sid)["regions"]
         conn.take_control()
-        op = ScriptedOperator(conn)
+        op = ScriptedOperator(conn)  # drops above the centre of regions["bin"]
         conn.trial_start("cube")
         op.pick_and_place("wooden_cube")
         for _ in range(10):

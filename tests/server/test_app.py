@@ -62,6 +62,10 @@ _BASE = Snapshot(
     geom_xpos=np.zeros((0, 3)),
     geom_wxyz=np.zeros((0, 4)),
 )
+REGIONS = {
+    "bin": {"center_m": [0.4, -0.58, 0.1], "half_m": [0.13, 0.13, 0.1]},
+    "workspace": {"center_m": [0.55, -0.15, 0.32], "half_m": [0.45, 0.62, 0.42]},
+}
 MOTION = (P.HandPose, P.HandWrench, P.Clutch, P.Gripper, P.Mode, P.Reset, P.TrialStart, P.TrialStop)
 
 
@@ -71,6 +75,7 @@ class FakeSession:
     def __init__(self, sid: str, clock: str) -> None:
         self.id = sid
         self.clock = clock
+        self.regions = REGIONS
         self.clients: set[str] = set()
         self.controller: str | None = None
         self.handled: list[tuple[str, Any]] = []
@@ -365,6 +370,8 @@ def test_lockstep_subscribe_and_step(client: TestClient, manager: FakeManager) -
     with client.websocket_connect("/ws/s1") as ws:
         hello = _hello(ws)
         assert hello["clock"] == "lockstep" and hello["session_id"] == "s1"
+        assert hello["regions"] == REGIONS  # the session's bin and master workspace (additive field)
+        P.Hello.model_validate(hello)
         ws.send_json({"type": "subscribe", "rate_hz": 60})
         assert ws.receive_json() == {"type": "ack", "of": "subscribe"}
         state = ws.receive_json()
@@ -477,7 +484,7 @@ def test_client_end_to_end_over_a_fake_session(server_url: tuple[str, FakeManage
     sid = client.create_session(seed=2)
     assert mgr.created[-1] == {"scene": "romans_cell", "clock": "lockstep", "seed": 2}
     with client.connect(sid) as conn, client.connect(sid) as other:
-        assert conn.clock == "lockstep"
+        assert conn.clock == "lockstep" and conn.regions == REGIONS
         assert conn.request_state()["tick"] == 0
         conn.hand_pose([0.1, 0.0, 0.2], [1, 0, 0, 0])  # not the controller yet: async error
         conn.take_control()

@@ -17,8 +17,8 @@ from server import protocol as P
 from server.cell import Cell, CellSpec
 from server.jobs import Job, JobRunner, worker_main
 from server.modes import TeleopMode, TickInput
-from server.operator import ScriptedOperator
 from server.session import Session
+from study.scripted import ScriptedOperator
 
 
 class InProcessConnection:
@@ -50,7 +50,7 @@ def test_cube_stays_in_the_gripper_when_lifted(scene: scenes.Scene, tmp_path: Pa
     op = ScriptedOperator(conn)  # type: ignore[arg-type]
     cube = np.array(op.state["objects"]["wooden_cube"]["position"])
     R = op.hand_R
-    from server.operator import grasp_orientation
+    from study.scripted import grasp_orientation
 
     Rg = grasp_orientation(R, np.array(op.state["objects"]["wooden_cube"]["wxyz"]))
     centre = cube + [0, 0, 0.02]

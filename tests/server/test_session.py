@@ -10,6 +10,7 @@ import pytest
 
 import scenes
 from server import protocol as P
+from server.cell import default_master_params, scene_regions
 from server.errors import ControlTaken, NotController, UnknownMode, WrongClock
 from server.session import Session
 
@@ -41,6 +42,18 @@ def test_home_pose_and_snapshot(scene: scenes.Scene, tmp_path: Path) -> None:
     assert snap.geom_xpos.shape == (scene.mj_model.ngeom, 3)
     with pytest.raises(ValueError):
         snap.q[0] = 1.0  # snapshots are read-only
+    assert s.summary()["regions"] == s.regions == scene_regions(scene)
+
+
+def test_regions_are_the_bin_site_and_the_master_workspace(scene: scenes.Scene) -> None:
+    r = scene_regions(scene)
+    P.WireRegions.model_validate(r)
+    data = scene.make_data()
+    np.testing.assert_allclose(r["bin"]["center_m"], data.site_xpos[scene.bin_site_id])
+    assert r["bin"]["center_m"] == pytest.approx([0.40, -0.58, 0.10])  # cell.xml: bin body + bin_region site
+    assert r["bin"]["half_m"] == pytest.approx([0.13, 0.13, 0.10])
+    mp = default_master_params(np.zeros(3), np.eye(3))
+    assert r["workspace"] == {"center_m": list(mp.workspace_center_m), "half_m": list(mp.workspace_half_extents_m)}
 
 
 def test_slave_follows_the_hand(scene: scenes.Scene, tmp_path: Path) -> None:

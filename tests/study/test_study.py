@@ -1,4 +1,4 @@
-"""The virtual user study (server/study): operator model, trial plan, statistics, plots, one real trial.
+"""The virtual user study (study/): operator model, trial plan, statistics, plots, one real trial.
 
 Statistics are checked against hand-worked values (a 4 × 3 repeated-measures ANOVA whose F is
 exactly 78), a published Mauchly example (R package superb, ``MauchlySphericityTest``:
@@ -17,9 +17,10 @@ import numpy as np
 import pytest
 from scipy import stats as sps
 
-from server.study import operator_model as om
-from server.study import runner, stats
-from server.study.plots import plot_metrics
+from study import operator_model as om
+from study import runner, stats
+from study.errors import RegionsMissing
+from study.plots import plot_metrics
 
 # ----------------------------------------------------------------------------------------
 # minimum jerk and Fitts
@@ -134,8 +135,30 @@ def test_subject_distributions_match_their_documentation() -> None:
 
 
 @pytest.fixture(scope="module")
-def view() -> om.SceneView:
-    return om.SceneView.from_scene("romans_cell")
+def regions() -> dict[str, Any]:
+    """The wire ``regions`` a console sends for the scene (what ``ConsoleConnection.regions`` holds)."""
+    import scenes
+    from server.cell import scene_regions
+
+    return scene_regions(scenes.load("romans_cell"))
+
+
+@pytest.fixture(scope="module")
+def view(regions: dict[str, Any]) -> om.SceneView:
+    return om.SceneView.from_scene("romans_cell", regions)
+
+
+def test_scene_view_takes_the_bin_and_workspace_from_the_regions(view: om.SceneView, regions: dict[str, Any]) -> None:
+    assert view.bin_center_m == pytest.approx((0.40, -0.58, 0.10))
+    assert view.bin_half_m == pytest.approx((0.13, 0.13))
+    assert view.workspace_center_m == tuple(regions["workspace"]["center_m"])
+    assert view.workspace_half_m == tuple(regions["workspace"]["half_m"])
+    moved = {**regions, "bin": {"center_m": [0.1, 0.2, 0.0], "half_m": [0.05, 0.06, 0.1]}}
+    other = om.SceneView.from_scene("romans_cell", moved)
+    assert other.bin_center_m == (0.1, 0.2, 0.0) and other.bin_half_m == (0.05, 0.06)
+    assert other.parts == view.parts  # the shapes come from the scene
+    with pytest.raises(RegionsMissing, match="regions"):
+        om.SceneView.from_scene("romans_cell", None)
 
 
 def test_scene_view_camera_and_axes(view: om.SceneView) -> None:

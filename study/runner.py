@@ -2,7 +2,7 @@
 
 One trial is one fresh session on a seeded object layout, created through the REST API
 (``clock="lockstep"``: reproducible; or ``"fast"``), its mode set by a ``mode`` message,
-``trial_start`` with the experiment's task, and a :class:`~server.study.operator_model.VirtualOperator`
+``trial_start`` with the experiment's task, and a :class:`~study.operator_model.VirtualOperator`
 that works until the server's ``trial`` summary arrives (success) or the trial times out (then
 ``trial_stop`` and the summary of the stopped trial). The metrics are the server's
 (``server/metrics.py``: completion time, linear path, angular motion), the counts (retries,
@@ -26,10 +26,14 @@ operator noise ``[S, 4, e, i, c, r]`` (``e`` experiment, ``c`` condition index).
 is therefore the same whatever the number of workers or their scheduling.
 
 Parallelism: ``workers`` processes (``concurrent.futures.ProcessPoolExecutor``, spawn), each of
-which starts its **own** server (``server.harness.serve_in_thread``) on first use, so trials do
-not share one interpreter's GIL; with ``url`` all workers use that server instead. With
-``ray_address`` the same trial function runs as Ray tasks (``pip install -e .[ray]``; Ray is
-imported only then). Results go to ``results.jsonl`` as trials finish (a rerun with the same
+which starts its **own** console as a child process on first use
+(:class:`~study.console.ConsoleProcess`: ``python -m server.cli serve --headless``), so trials
+do not share one console's processes; with ``url`` all workers use that console instead. The
+harness is a client: it talks to the console only through ``server.client`` (the bin and the
+master workspace come in the ``hello``'s ``regions``). Before the trials the conditions' modes
+are checked on the console the first trials use. With ``ray_address`` the same trial function
+runs as Ray tasks (``pip install -e .[ray]``; Ray is imported only then), each Ray worker process
+with its own console. Results go to ``results.jsonl`` as trials finish (a rerun with the same
 configuration resumes from it), then ``results.csv`` and ``results.json``.
 """
 
@@ -43,7 +47,6 @@ import json
 import multiprocessing
 import os
 import shutil
-import tempfile
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field
@@ -53,7 +56,9 @@ from typing import Any
 import numpy as np
 
 from server.client import ClientError, ConsoleClient
-from server.study.operator_model import SceneView, VirtualOperator, draw_subject
+from study.console import ConsoleProcess
+from study.errors import ModeUnavailable, StudyError
+from study.operator_model import SceneView, VirtualOperator, draw_subject
 
 __all__ = [
     "CONDITION_MODES",
@@ -106,14 +111,6 @@ RESULT_FIELDS = (
     "errors",
     "session",
 )
-
-
-class StudyError(Exception):
-    """A study cannot run as asked; the message says what is missing and what is allowed."""
-
-
-class ModeUnavailable(StudyError):
-    """A condition needs a mode that the server does not have."""
 
 
 @dataclass(frozen=True)
@@ -311,7 +308,7 @@ def run_trial(spec: TrialSpec, url: str, *, token: str | None = None) -> dict[st
                     n_cands = len(grasps.get("candidates", []))
                 if spec.mode == "fixed" and spec.objects and len(spec.objects) == 1:
                     conn.select_object(spec.objects[0])
-            view = SceneView.from_scene(spec.scene)
+            view = SceneView.from_scene(spec.scene, conn.regions)
             params = draw_subject(np.random.default_rng([spec.study_seed, 1, spec.subject]))
             rng = np.random.default_rng(spec.operator_entropy())
             task_objects = spec.objects if spec.objects is not None else None
@@ -373,33 +370,45 @@ def run_trial(spec: TrialSpec, url: str, *, token: str | None = None) -> dict[st
 # workers
 # ----------------------------------------------------------------------------------------
 
-_WORKER: dict[str, Any] = {}
+_WORKER: dict[str, ConsoleProcess] = {}
 
 
-def _local_server() -> tuple[str, Path]:
-    """This process's own server (started on first use, stopped at exit): (url, data dir)."""
-    if "url" not in _WORKER:
-        from server.harness import serve_in_thread
-        from server.sessions import SessionManager
+def _local_console() -> ConsoleProcess:
+    """This process's own console (started on first use, stopped at exit or by :func:`stop_local_console`)."""
+    console = _WORKER.get("console")
+    if console is not None and not console.alive():  # it died: reap it, start another
+        stop_local_console()
+        console = None
+    if console is None:
+        atexit.unregister(stop_local_console)  # registered once, however often the console restarts
+        atexit.register(stop_local_console)
+        console = ConsoleProcess(clock="lockstep")
+        console.start()
+        _WORKER["console"] = console
+    return console
 
-        data = Path(tempfile.mkdtemp(prefix="teleop-study-"))
-        stack = contextlib.ExitStack()
-        url = stack.enter_context(serve_in_thread(SessionManager(data_dir=data)))
-        atexit.register(shutil.rmtree, data, True)
-        atexit.register(stack.close)
-        _WORKER.update(url=url, data=data, stack=stack)
-    return str(_WORKER["url"]), Path(_WORKER["data"])
+
+def stop_local_console() -> None:
+    """Stop this process's own console, if it runs (idempotent)."""
+    console = _WORKER.pop("console", None)
+    if console is not None:
+        console.stop()
 
 
 def worker_trial(spec: TrialSpec, url: str | None = None, keep_series: str | None = None) -> dict[str, Any]:
     """Run one trial in a worker (process pool or Ray task).
 
-    ``url`` None: on this process's own server, whose per-tick series are then deleted (or moved
-    under ``keep_series``). Errors come back as a record with ``reason = "error: ..."`` so one bad
-    trial does not stop a study — except :class:`ModeUnavailable`, which is raised.
+    ``url`` None: on this process's own console (:func:`_local_console`), whose per-tick series
+    are then deleted (or moved under ``keep_series``). Errors come back as a record with
+    ``reason = "error: ..."`` so one bad trial does not stop a study — except
+    :class:`ModeUnavailable`, which is raised.
     """
     own = url is None
-    u, data = _local_server() if own else (str(url), None)
+    if own:
+        console = _local_console()
+        u, data = console.url, console.data_dir
+    else:
+        u, data = str(url), None
     try:
         rec = run_trial(spec, u)
     except ModeUnavailable:
@@ -433,20 +442,12 @@ def worker_trial(spec: TrialSpec, url: str | None = None, keep_series: str | Non
 def check_modes(conditions: Iterable[str], url: str | None = None) -> None:
     """Fail early, with the list of modes, when a condition's mode is missing.
 
-    Without ``url`` the in-process registry (``server.modes.MODES``) is checked; with one, a
-    throw-away session is asked (a ``mode`` message is validated before any tick runs).
+    A throw-away session of the console at ``url`` (None: this process's own console, which its
+    trials then reuse) is asked: a ``mode`` message is validated before any tick runs.
     """
     needed = [CONDITION_MODES[c] for c in conditions]
     if url is None:
-        from server.modes import MODES
-
-        missing = [m for m in needed if m not in MODES]
-        if missing:
-            raise ModeUnavailable(
-                f"mode(s) {', '.join(missing)} not available yet (modes: {', '.join(MODES)}); "
-                f"conditions need {', '.join(f'{c}={CONDITION_MODES[c]}' for c in conditions)}"
-            )
-        return
+        url = _local_console().url
     client = ConsoleClient(url, timeout=30.0)
     sid = client.create_session(clock="lockstep", seed=0)
     try:
@@ -542,14 +543,19 @@ def run_study(
 ) -> list[dict[str, Any]]:
     """Run (or resume) a study; returns its records sorted by subject, condition and repetition.
 
-    ``workers`` processes (default: one per core) on their own servers, or sharing ``url``; with
+    ``workers`` processes (default: one per core) on their own consoles, or sharing ``url``; with
     ``ray_address`` (e.g. ``"auto"`` or ``"ray://host:10001"``) Ray tasks instead.
+
+    Raises:
+        ModeUnavailable: a condition's mode is missing (checked before the trials, except under
+            Ray without ``url``, where the first trial of that condition raises it).
     """
     say = progress or (lambda _s: None)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     specs = plan_trials(config)
-    check_modes(config.condition_list, url)
+    if url is not None:
+        check_modes(config.condition_list, url)
     jsonl = out_dir / "results.jsonl"
     cid = _config_id(config)
     done: dict[str, dict[str, Any]] = {}
@@ -584,14 +590,27 @@ def run_study(
     if ray_address:
         _run_ray(todo, url, ray_address, series, on_result)
     elif n_workers <= 1 or len(todo) <= 1:
-        for s in todo:
-            on_result(worker_trial(s, url, series))
+        started_here = url is None and "console" not in _WORKER
+        try:
+            if url is None and todo:  # on this process's console, which the trials reuse
+                check_modes(config.condition_list)
+            for s in todo:
+                on_result(worker_trial(s, url, series))
+        finally:
+            if started_here:
+                stop_local_console()
     else:
         ctx = multiprocessing.get_context("spawn")
         with cf.ProcessPoolExecutor(max_workers=n_workers, mp_context=ctx) as pool:
-            futs = [pool.submit(worker_trial, s, url, series) for s in todo]
-            for fut in cf.as_completed(futs):
-                on_result(fut.result())
+            try:
+                if url is None:  # on the first worker's console, which its trials reuse
+                    pool.submit(check_modes, config.condition_list).result()
+                futs = [pool.submit(worker_trial, s, url, series) for s in todo]
+                for fut in cf.as_completed(futs):
+                    on_result(fut.result())
+            except BaseException:
+                pool.shutdown(wait=True, cancel_futures=True)  # the running trials finish, no new ones
+                raise
     records = [done[s.key] for s in sorted(specs, key=lambda s: (s.subject, s.condition, s.rep)) if s.key in done]
     write_results(out_dir, config, records)
     return records
@@ -604,7 +623,7 @@ def _run_ray(
     keep_series: str | None,
     on_result: Callable[[dict[str, Any]], None],
 ) -> None:
-    """Fan the trials out as Ray tasks (one CPU each); each Ray worker process runs its own server."""
+    """Fan the trials out as Ray tasks (one CPU each); each Ray worker process runs its own console."""
     try:
         import ray
     except ImportError:

@@ -1,10 +1,14 @@
 """Command line of the virtual user study (seed 001 §4).
 
-    python -m server.study exp1 --subjects 15 --reps 2 --seed 0 --out runs/study_exp1
-    python -m server.study exp2 --subjects 15 --reps 2 --seed 0 --out runs/study_exp2 --workers 2
-    python -m server.study exp1 ... --url http://127.0.0.1:8000      # every worker on one server
-    python -m server.study exp1 ... --ray-address auto              # Ray tasks (pip install -e .[ray])
-    python -m server.study report runs/study_exp1                    # re-analyse saved results
+    python -m study exp1 --subjects 15 --reps 2 --seed 0 --out runs/study_exp1
+    python -m study exp2 --subjects 15 --reps 2 --seed 0 --out runs/study_exp2 --workers 2
+    python -m study exp1 ... --url http://127.0.0.1:8000     # every worker on one running console
+    python -m study exp1 ... --ray-address auto              # Ray tasks (pip install -e .[ray])
+    python -m study report runs/study_exp1                   # re-analyse saved results
+
+Without ``--url`` each worker process starts its own headless lockstep console as a child,
+``python -m server.cli serve --headless`` with this interpreter (the ``teleop-console`` script
+need not be on ``PATH``), and stops it at the end; a console also stops when its worker dies.
 
 Prints one line per finished trial, then the statistics table; writes ``results.jsonl`` (as
 trials finish; rerunning the same command resumes), ``results.csv``, ``results.json``,
@@ -18,12 +22,12 @@ import argparse
 import sys
 from pathlib import Path
 
-from server.study.report import write_report
-from server.study.runner import EXPERIMENTS, StudyConfig, StudyError, load_results, run_study
+from study.report import write_report
+from study.runner import EXPERIMENTS, StudyConfig, StudyError, load_results, run_study
 
 
 def _parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="python -m server.study", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m study", description=__doc__.split("\n\n")[0])
     sub = ap.add_subparsers(dest="command", required=True)
     for name, exp in EXPERIMENTS.items():
         p = sub.add_parser(name, help=exp.description)
@@ -32,7 +36,7 @@ def _parser() -> argparse.ArgumentParser:
         p.add_argument("--seed", type=int, default=0, help="study seed: subjects, orders, layouts, noise")
         p.add_argument("--out", type=Path, required=True, help="output directory")
         p.add_argument("--workers", type=int, default=None, help="worker processes (default: one per core)")
-        p.add_argument("--url", default=None, help="use this running console's API instead of per-worker servers")
+        p.add_argument("--url", default=None, help="use this running console's API instead of per-worker consoles")
         p.add_argument("--ray-address", default=None, help="run the trials as Ray tasks on this cluster ('auto', ...)")
         p.add_argument("--clock", choices=("lockstep", "fast"), default="lockstep", help="lockstep is reproducible")
         p.add_argument(

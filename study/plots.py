@@ -18,7 +18,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from server.study.stats import MetricAnalysis  # noqa: E402
+from study.stats import MetricAnalysis  # noqa: E402
 
 __all__ = ["COLORS", "plot_metrics"]
 

@@ -1,15 +1,16 @@
 """A scripted operator that picks an object and drops it into the bin over the websocket API.
 
 It uses only what a person at the page has: hand poses (the gizmo), the clutch and the gripper
-buttons, plus the object and bin poses that the operator sees on screen (from ``state``). Hand
-motions are minimum-jerk segments; the hand is the *desired* TCP pose (scale 1, the master is
-mapped 1:1 into the world frame). Works in ``lockstep`` sessions (it calls ``step``).
+buttons, plus the object poses that the operator sees on screen (from ``state``) and the bin
+(the ``regions`` of the connection's ``hello``). Hand motions are minimum-jerk segments; the
+hand is the *desired* TCP pose (scale 1, the master is mapped 1:1 into the world frame). Works
+in ``lockstep`` sessions (it calls ``step``).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
@@ -17,8 +18,23 @@ import numpy as np
 from control.min_jerk import min_jerk
 from control.rotations import exp_so3, log_so3, matrix_to_quat, quat_to_matrix
 from server.client import ConsoleConnection
+from study.errors import RegionsMissing
 
-BIN_DROP = np.array([0.40, -0.58, 0.24])  # above the bin's centre (m, W)
+DROP_HEIGHT_M = 0.24  # height of the TCP at the release (z in W, m; the table top is z = 0)
+
+
+def bin_drop_point(regions: Mapping[str, Any] | None) -> np.ndarray:
+    """Where the gripper releases: above the bin's centre at ``DROP_HEIGHT_M`` (3,) m, W.
+
+    ``regions``: the session's wire ``regions`` (``ConsoleConnection.regions``).
+
+    Raises:
+        RegionsMissing: ``regions`` is None (a console that does not send them).
+    """
+    if regions is None:
+        raise RegionsMissing("the console sent no 'regions' (the bin) in its hello; docs/protocol.md")
+    c = regions["bin"]["center_m"]
+    return np.array([float(c[0]), float(c[1]), DROP_HEIGHT_M])
 
 
 def grasp_orientation(R_home: np.ndarray, object_wxyz: np.ndarray) -> np.ndarray:
@@ -76,7 +92,7 @@ class ScriptedOperator:
         say("lift")
         self.move(centre + [0, 0, 0.18], None, 1.2)
         say("to the bin")
-        self.move(BIN_DROP, None, 2.0)
+        self.move(bin_drop_point(self.conn.regions), None, 2.0)
         self.wait(0.3)
         say("release")
         self.conn.gripper(command="open")

@@ -60,7 +60,7 @@ Model, one mechanism per paragraph (parameters in :class:`OperatorParams`):
    the rest of that grasp attempt (co-contraction, Franklin et al. 2003); ``k = 1`` otherwise.
 5. **Grasp choice** (T and SH alike). Top-down, closing across a box part of the object that
    fits between the fingers, at the part's thin horizontal axis (so the cube's yaw counts
-   modulo 90°, as in ``server.operator.grasp_orientation``), the TCP at the perceived centre of
+   modulo 90°, as in ``study.scripted.grasp_orientation``), the TCP at the perceived centre of
    the part (or, for long parts, anywhere along it, preferring the point nearest the object's
    centre of mass; near the corner of an L the other plate blocks the fingers). L-shaped
    objects are grasped across one plate; the operator picks the plate that needs the least
@@ -94,7 +94,7 @@ from __future__ import annotations
 import functools
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
@@ -104,6 +104,7 @@ from numpy.typing import NDArray
 from control.min_jerk import min_jerk, min_jerk_rate
 from control.rotations import exp_so3, log_so3, matrix_to_quat, quat_to_matrix
 from server.client import ConsoleConnection
+from study.errors import RegionsMissing
 
 FloatArray = NDArray[np.float64]
 
@@ -483,65 +484,86 @@ class BoxPart:
     half_m: tuple[float, float, float]
 
 
+def _triple(v: Any) -> tuple[float, float, float]:
+    x, y, z = (float(c) for c in v)
+    return (x, y, z)
+
+
+@functools.lru_cache(maxsize=4)
+def _scene_geometry(
+    name: str,
+) -> tuple[tuple[float, float, float], dict[str, tuple[BoxPart, ...]], dict[str, tuple[float, float, float]]]:
+    """(camera "overview" position, box parts per object, centre of mass in O per object) of a scene."""
+    import mujoco
+
+    import scenes
+
+    sc = scenes.load(name)
+    mj = sc.mj_model
+    cam = sc.cameras.get("overview")
+    cam_pos = _triple(mj.cam_pos[cam]) if cam is not None else (-0.55, -0.95, 0.95)
+    parts: dict[str, tuple[BoxPart, ...]] = {}
+    coms: dict[str, tuple[float, float, float]] = {}
+    for o in sc.objects:
+        ps = []
+        for g in o.geom_ids:
+            if int(mj.geom_type[g]) != int(mujoco.mjtGeom.mjGEOM_BOX):
+                continue
+            R = quat_to_matrix(np.array(mj.geom_quat[g], dtype=float))
+            ps.append(
+                BoxPart(
+                    name=str(mj.geom(g).name),
+                    pos_O=_triple(mj.geom_pos[g]),
+                    R_O=tuple(_triple(row) for row in R),
+                    half_m=_triple(mj.geom_size[g]),
+                )
+            )
+        parts[o.name] = tuple(ps)
+        coms[o.name] = _triple(mj.body_ipos[o.body_id])
+    return cam_pos, parts, coms
+
+
 @dataclass(frozen=True)
 class SceneView:
     """What the operator sees of a cell: the overview camera, object shapes, the bin, the device.
 
     ``parts`` maps an object name to its box parts; ``com_O`` to its centre of mass in O.
-    ``workspace_center_m`` / ``workspace_half_m``: the master's workspace box in W (felt as
-    walls), ``server.session.default_master_params``.
+    ``bin_center_m`` (3,) and ``bin_half_m`` (its horizontal half sizes, 2,): the bin region;
+    ``workspace_center_m`` / ``workspace_half_m`` (3,): the master's workspace box (felt as
+    walls); all in W, m, from the session's wire ``regions`` (``hello``, docs/protocol.md).
     """
 
     camera_pos_m: tuple[float, float, float]
     parts: dict[str, tuple[BoxPart, ...]]
     com_O: dict[str, tuple[float, float, float]]
-    bin_center_m: tuple[float, float, float] = (0.40, -0.58, 0.0)
-    bin_half_m: tuple[float, float] = (0.13, 0.13)
-    workspace_center_m: tuple[float, float, float] = (0.55, -0.15, 0.32)
-    workspace_half_m: tuple[float, float, float] = (0.45, 0.62, 0.42)
+    bin_center_m: tuple[float, float, float]
+    bin_half_m: tuple[float, float]
+    workspace_center_m: tuple[float, float, float]
+    workspace_half_m: tuple[float, float, float]
 
     @classmethod
-    @functools.lru_cache(maxsize=4)
-    def from_scene(cls, name: str = "romans_cell") -> SceneView:
-        """Read the camera "overview", the objects' box geoms and the bin from ``scenes.load(name)``."""
-        import mujoco
+    def from_scene(cls, name: str, regions: Mapping[str, Any] | None) -> SceneView:
+        """The camera "overview" and the objects' box geoms of ``scenes.load(name)``, the bin and the
+        master workspace of the session's ``regions`` (``ConsoleConnection.regions``).
 
-        import scenes
-        from server.session import default_master_params
-
-        sc = scenes.load(name)
-        mj = sc.mj_model
-        cam = sc.cameras.get("overview")
-        cam_pos = tuple(float(x) for x in mj.cam_pos[cam]) if cam is not None else (-0.55, -0.95, 0.95)
-        parts: dict[str, tuple[BoxPart, ...]] = {}
-        coms: dict[str, tuple[float, float, float]] = {}
-        for o in sc.objects:
-            ps = []
-            for g in o.geom_ids:
-                if int(mj.geom_type[g]) != int(mujoco.mjtGeom.mjGEOM_BOX):
-                    continue
-                R = quat_to_matrix(np.array(mj.geom_quat[g], dtype=float))
-                ps.append(
-                    BoxPart(
-                        name=str(mj.geom(g).name),
-                        pos_O=tuple(float(x) for x in mj.geom_pos[g]),  # type: ignore[arg-type]
-                        R_O=tuple(tuple(float(x) for x in row) for row in R),  # type: ignore[misc]
-                        half_m=tuple(float(x) for x in mj.geom_size[g]),  # type: ignore[arg-type]
-                    )
-                )
-            parts[o.name] = tuple(ps)
-            coms[o.name] = tuple(float(x) for x in mj.body_ipos[o.body_id])  # type: ignore[assignment]
-        data = sc.make_data()
-        bin_c = tuple(float(x) for x in data.site_xpos[sc.bin_site_id])
-        mp = default_master_params(np.zeros(3), np.eye(3))
+        Raises:
+            RegionsMissing: ``regions`` is None (a console that does not send them).
+        """
+        if regions is None:
+            raise RegionsMissing(
+                "the console sent no 'regions' (bin and master workspace) in its hello, docs/protocol.md: "
+                "run the study against a console of the same version"
+            )
+        camera_pos, parts, coms = _scene_geometry(name)
+        b, w = regions["bin"], regions["workspace"]
         return cls(
-            camera_pos_m=cam_pos,  # type: ignore[arg-type]
+            camera_pos_m=camera_pos,
             parts=parts,
             com_O=coms,
-            bin_center_m=(bin_c[0], bin_c[1], 0.0),
-            bin_half_m=(float(mj.site_size[sc.bin_site_id][0]), float(mj.site_size[sc.bin_site_id][1])),
-            workspace_center_m=tuple(mp.workspace_center_m),  # type: ignore[arg-type]
-            workspace_half_m=tuple(mp.workspace_half_extents_m),  # type: ignore[arg-type]
+            bin_center_m=_triple(b["center_m"]),
+            bin_half_m=(float(b["half_m"][0]), float(b["half_m"][1])),
+            workspace_center_m=_triple(w["center_m"]),
+            workspace_half_m=_triple(w["half_m"]),
         )
 
     def view_axes(self, p: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:

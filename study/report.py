@@ -6,9 +6,9 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from server.study import stats
-from server.study.plots import plot_metrics
-from server.study.runner import EXPERIMENTS
+from study import stats
+from study.plots import plot_metrics
+from study.runner import EXPERIMENTS
 
 __all__ = ["write_report"]
 
