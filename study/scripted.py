@@ -54,23 +54,23 @@ class ScriptedOperator:
         self.conn = conn
         self.n = ticks_per_command
         self.state = conn.step(1)
-        self.hand_p = np.array(self.state["hand"]["position"])
-        self.hand_R = quat_to_matrix(np.array(self.state["hand"]["wxyz"]))
+        self.p_hand = np.array(self.state["hand"]["position"])
+        self.R_hand = quat_to_matrix(np.array(self.state["hand"]["wxyz"]))
 
     def wait(self, seconds: float) -> dict[str, Any]:
         self.state = self.conn.step(max(1, int(round(seconds * 1000))))
         return self.state
 
     def move(self, p: np.ndarray, R: np.ndarray | None = None, duration_s: float = 1.0) -> dict[str, Any]:
-        p0, R0 = self.hand_p.copy(), self.hand_R.copy()
+        p0, R0 = self.p_hand.copy(), self.R_hand.copy()
         R1 = R0 if R is None else R
         w = log_so3(R1 @ R0.T)
         steps = max(1, int(duration_s * 1000 / self.n))
         for k in range(1, steps + 1):
             s = min_jerk(k / steps)
-            self.hand_p = p0 + s * (np.asarray(p) - p0)
-            self.hand_R = exp_so3(s * w) @ R0
-            self.conn.hand_pose(self.hand_p.tolist(), matrix_to_quat(self.hand_R).tolist())
+            self.p_hand = p0 + s * (np.asarray(p) - p0)
+            self.R_hand = exp_so3(s * w) @ R0
+            self.conn.hand_pose(self.p_hand.tolist(), matrix_to_quat(self.R_hand).tolist())
             self.state = self.conn.step(self.n)
         return self.state
 
@@ -78,7 +78,7 @@ class ScriptedOperator:
         say = log or (lambda _m: None)
         obj = self.state["objects"][name]
         p_o = np.array(obj["position"])
-        R_g = grasp_orientation(self.hand_R, np.array(obj["wxyz"]))
+        R_g = grasp_orientation(self.R_hand, np.array(obj["wxyz"]))
         # grasp point: the object's centre, for a cube 2 cm above its bottom face
         centre = p_o + quat_to_matrix(np.array(obj["wxyz"])) @ np.array([0.0, 0.0, 0.02])
         say(f"approach {name} at {np.round(centre, 3).tolist()}")

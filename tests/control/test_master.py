@@ -96,8 +96,8 @@ def test_handle_follows_moving_hand() -> None:
     t = np.arange(2000) * DT
     for ti in t:
         p_hand = np.array([0.05 * math.sin(2 * ti), 0.0, 0.0])
-        hand_v = np.array([0.1 * math.cos(2 * ti), 0, 0, 0, 0, 0])
-        s = step(P, s, np.zeros(6), hand_wrench(P, s, p_hand, np.eye(3), hand_v), DT)
+        v_hand = np.array([0.1 * math.cos(2 * ti), 0, 0, 0, 0, 0])
+        s = step(P, s, np.zeros(6), hand_wrench(P, s, p_hand, np.eye(3), v_hand), DT)
     assert abs(s.p[0] - 0.05 * math.sin(2 * t[-1])) < 2e-3
 
 

@@ -9,6 +9,7 @@ derives from ``ControlError``, the notation's spellings are used, and no file pa
 from __future__ import annotations
 
 import importlib
+import re
 
 import pytest
 
@@ -121,6 +122,13 @@ def test_the_notation_of_control_init_is_used() -> None:
         text = path.read_text(encoding="utf-8")
         for old in ("hand_p", "hand_R", "hand_v", "p_object", "T_W_", "T_w_c", "T_s_c"):
             assert old not in text, f"{path.name}: {old}"
+
+
+def test_every_package_spells_the_hand_as_control_init_does() -> None:
+    """``p_hand`` / ``R_hand`` / ``v_hand`` (control/__init__.py) in the server, the page and the study too."""
+    pattern = re.compile(r"\bhand_[pRv]\b")
+    bad = [(str(path), m.group()) for path in sources(*PACKAGES) for m in pattern.finditer(path.read_text("utf-8"))]
+    assert bad == []
 
 
 def test_no_control_module_passes_800_lines() -> None:

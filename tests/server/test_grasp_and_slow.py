@@ -49,7 +49,7 @@ def test_cube_stays_in_the_gripper_when_lifted(scene: scenes.Scene, tmp_path: Pa
     conn = InProcessConnection(s)
     op = ScriptedOperator(conn)  # type: ignore[arg-type]
     cube = np.array(op.state["objects"]["wooden_cube"]["position"])
-    R = op.hand_R
+    R = op.R_hand
     from study.scripted import grasp_orientation
 
     Rg = grasp_orientation(R, np.array(op.state["objects"]["wooden_cube"]["wxyz"]))
