@@ -42,7 +42,7 @@ def _array(data: bytes, shape: tuple[int, ...], dtype: str) -> np.ndarray:
 
 def _reduce_array(a: np.ndarray) -> tuple[Any, ...]:
     if a.dtype.hasobject:
-        return a.__reduce_ex__(pickle.HIGHEST_PROTOCOL)  # type: ignore[no-any-return]
+        return a.__reduce_ex__(pickle.HIGHEST_PROTOCOL)  # type: ignore[return-value]
     return _array, (a.tobytes(), a.shape, a.dtype.str)
 
 
