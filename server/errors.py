@@ -27,9 +27,12 @@ class ConsoleError(Exception):
 
 
 class ConfigError(ConsoleError, ValueError):
-    """A bad setting given to the server or the page (a constructor or CLI argument)."""
+    """A bad setting given to the server or the page (a constructor or CLI argument).
 
-    code = "bad_config"
+    Raised at start-up, never in answer to a client: were one to reach a client, it is an
+    ``internal`` error of the server."""
+
+    code = "internal"
 
 
 class ServerFault(ConsoleError, RuntimeError):

@@ -216,7 +216,8 @@ def test_page_shows_when_updates_stall(console: tuple[Any, ConsoleUI], browser: 
         # viser sends nothing of an atomic block until it ends: the tab's own buffer and the
         # shared one are both held, while the update thread goes on pushing into them.
         with tab.client.atomic(), server.atomic():
-            assert wait_until(lambda: page.locator(".hb-tab .hb-stalled").first.is_visible(), 20.0), "no stall shown"
+            stalled = page.locator(".hb-tab .hb-stalled").first
+            assert wait_until(stalled.is_visible, PAGE_WAIT_S), "no stall shown"
             assert not page.locator(".hb-tab .hb-live").first.is_visible()
             assert page.locator(".hb-tab ~ .hb-banner").first.is_visible()
             assert page.locator(".hb-shared .hb-banner").first.is_visible()  # the shared scene's banner too
@@ -250,11 +251,11 @@ def test_token_is_required(manager: Any, browser: Any) -> None:
         field.fill("s3cret-token")
         dialog.get_by_role("button", name="Enter").click()
         # (polled: the status is re-rendered 10 times a second, which can starve wait_for_selector)
-        assert wait_until(lambda: page.locator(".sim-time").count() > 0, 15.0)
+        assert wait_until(lambda: page.locator(".sim-time").count() > 0, PAGE_WAIT_S)
         # The token is remembered by the tab's browser: a reload goes straight in.
         page.reload()
         page.wait_for_selector("canvas", timeout=PAGE_READY_MS)
-        assert wait_until(lambda: page.locator(".sim-time").count() > 0, 30.0)
+        assert wait_until(lambda: page.locator(".sim-time").count() > 0, PAGE_WAIT_S)
         assert page.get_by_role("dialog").count() == 0
     finally:
         page.close()
