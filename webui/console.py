@@ -76,6 +76,11 @@ log = logging.getLogger(__name__)
 PING_PERIOD_S = 0.1  # keep-alive period while a tab holds control (watchdog: 200 ms)
 SLOW_PERIOD_S = 0.1  # status text, plots, the heartbeat badge: ~10 Hz
 TOKEN_KEY = "haptic_console_token"
+# How long a connecting tab's browser may take to answer the read of its stored token. A tab that
+# has just (re)loaded the page on a loaded machine with software WebGL answered after more than
+# 3 s, and was then asked for the token again although it had it; a slow answer only delays
+# that one tab (this runs in viser's callback for it).
+TOKEN_READ_TIMEOUT_S = 20.0
 
 
 class ConsoleUI:
@@ -270,7 +275,7 @@ class ConsoleUI:
             self._authorise(client)
             return
         try:
-            stored = client.local_storage.get_item(TOKEN_KEY, timeout=3.0)
+            stored = client.local_storage.get_item(TOKEN_KEY, timeout=TOKEN_READ_TIMEOUT_S)
         except (RuntimeError, TimeoutError):
             stored = None
         if stored is not None and hmac.compare_digest(stored.encode(), self._token.encode()):
