@@ -7,5 +7,5 @@ cd "$(dirname "$0")/.."
 bash scripts/setup.sh --test
 .venv/bin/ruff check .
 .venv/bin/ruff format --check .
-.venv/bin/mypy control scenes perception server study webui
+.venv/bin/mypy control scenes perception records server study webui
 exec .venv/bin/python -m pytest -q "$@"
