@@ -667,3 +667,22 @@ def recovered_summary(rec: reader.Record, torn_bytes: int) -> dict[str, Any]:
         "torn_bytes_dropped": torn_bytes,
         "recovered": True,
     }
+
+
+_OPEN: dict[Path, Store] = {}
+_OPEN_LOCK = threading.Lock()
+
+
+def open_store(data_dir: Path | None = None) -> Store:
+    """The process's one :class:`Store` of ``data_dir`` (default :func:`default_data_dir`).
+
+    The first open in a process also recovers what a dead console left recording
+    (:meth:`Store.recover`).
+    """
+    path = Path(data_dir if data_dir is not None else default_data_dir()).resolve()
+    with _OPEN_LOCK:
+        s = _OPEN.get(path)
+        if s is None:
+            s = _OPEN[path] = Store(path)
+            s.recover()
+        return s

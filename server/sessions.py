@@ -15,6 +15,7 @@ import threading
 from pathlib import Path
 from typing import Any
 
+from records.store import Store, open_store
 from scenes import Scene, UnknownSceneError, load, names
 from server import procs
 from server.errors import BadMessage, ConfigError, TooManySessions, UnknownScene, UnknownSession
@@ -50,7 +51,8 @@ class SessionManager:
         self._reserved = 0
         self._scenes: dict[str, Scene] = {}
         self._lock = threading.Lock()
-        self.data_dir = data_dir
+        self.store: Store = open_store(data_dir)
+        self.data_dir = self.store.data_dir
         self.max_sessions = max_sessions if max_sessions is not None else default_max_sessions()
         self.idle_timeout_s = float(idle_timeout_s)
         self._started = False
