@@ -18,6 +18,13 @@ class RecordError(Exception):
         self.message = message
 
 
+class BadValue(RecordError, ValueError):
+    """One bad value of a filter or a name (collected, with the others, into a :class:`BadQuery`)."""
+
+    code = "bad_query"
+    status = 422
+
+
 class RecordCorrupt(RecordError):
     """A record file that is not a record, or a block that does not decode."""
 

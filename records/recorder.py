@@ -132,17 +132,27 @@ class Recorder:
             self._flush_events()
             self._pending.append(("blob", tick, kind, info, obj))
 
-    def close(self, summary: dict[str, Any] | None, timeout_s: float = 10.0) -> None:
-        """Write what is buffered and the END block (``summary``; None: no END block), then close."""
+    def close(self, summary: dict[str, Any] | None, *, wait: bool = True, timeout_s: float = 10.0) -> None:
+        """Write what is buffered and the END block (``summary``; None: no END block), then close.
+
+        ``wait=False`` returns at once (the realtime tick): the writer finishes within ``flush_s``.
+        """
         with self._lock:
             self._hand_over()
             if summary is not None:
                 self._pending.append(("end", summary))
             self._closing = True
         self._wake.set()
+        if wait:
+            self.wait_closed(timeout_s)
+
+    def wait_closed(self, timeout_s: float = 10.0) -> bool:
+        """Wait for the writer to finish after :meth:`close`; False (and failed) if it did not in time."""
         self._thread.join(timeout_s)
         if self._thread.is_alive():
             self._fail(OSError("the record writer did not finish in time"))
+            return False
+        return True
 
     # ------------------------------------------------------------------ under the lock
     def _flush_events(self) -> None:

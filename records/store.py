@@ -32,7 +32,7 @@ import shutil
 import sqlite3
 import threading
 import time
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -42,6 +42,7 @@ from records import reader
 from records.blockfile import Kind
 from records.errors import (
     BadQuery,
+    BadValue,
     Conflict,
     RecordCorrupt,
     StoreTooNew,
@@ -49,6 +50,7 @@ from records.errors import (
     UnknownOperator,
     UnknownTrial,
 )
+from records.jsonable import to_json
 
 DB_NAME = "console.db"
 RECORDS_DIR = "records"
@@ -185,19 +187,19 @@ def _parse_time(value: Any) -> float:
         try:
             d = dt.datetime.fromisoformat(value)
         except ValueError:
-            raise ValueError(f"{value!r} is not an ISO date or time (e.g. 2026-12-17T10:00:00Z)") from None
+            raise BadValue(f"{value!r} is not an ISO date or time (e.g. 2026-12-17T10:00:00Z)") from None
         if d.tzinfo is None:
             d = d.replace(tzinfo=dt.UTC)
         return d.timestamp()
-    raise ValueError(f"{value!r} is not a date")
+    raise BadValue(f"{value!r} is not a date")
 
 
 def check_name(value: Any, what: str) -> str:
     """A free-text name (tag, dataset, operator): non-empty, at most 200 characters, printable."""
     if not isinstance(value, str) or not value.strip():
-        raise ValueError(f"{what} must be a non-empty string")
+        raise BadValue(f"{what} must be a non-empty string")
     if len(value) > NAME_MAX or not value.isprintable():
-        raise ValueError(f"{what} must be at most {NAME_MAX} printable characters")
+        raise BadValue(f"{what} must be at most {NAME_MAX} printable characters")
     return value.strip()
 
 
@@ -219,11 +221,11 @@ def parse_query(raw: dict[str, Any]) -> TrialQuery:
                 out[key] = tuple(check_name(t, "tag") for t in tags)
             elif key == "status":
                 if value not in STATUSES:
-                    raise ValueError(f"must be one of {', '.join(STATUSES)}")
+                    raise BadValue(f"must be one of {', '.join(STATUSES)}")
                 out[key] = value
             elif key == "end_reason":
                 if value not in END_REASONS:
-                    raise ValueError(f"must be one of {', '.join(END_REASONS)}")
+                    raise BadValue(f"must be one of {', '.join(END_REASONS)}")
                 out[key] = value
             else:
                 out[key] = check_name(value, key)
@@ -236,23 +238,24 @@ def parse_query(raw: dict[str, Any]) -> TrialQuery:
     return TrialQuery(**out)
 
 
+def _int_or_none(v: Any) -> int | None:
+    if isinstance(v, bool):
+        return None
+    try:
+        return int(v)
+    except (TypeError, ValueError):
+        return None
+
+
 def parse_paging(limit: Any, offset: Any) -> tuple[int, int]:
+    """A validated page: ``limit`` in [1, MAX_PAGE], ``offset`` ≥ 0 (:class:`BadQuery` lists both if bad)."""
     bad = []
-    try:
-        lim = int(limit)
-        if not 1 <= lim <= MAX_PAGE:
-            raise ValueError
-    except (TypeError, ValueError):
+    lim, off = _int_or_none(limit), _int_or_none(offset)
+    if lim is None or not 1 <= lim <= MAX_PAGE:
         bad.append({"field": "limit", "message": f"must be an integer in [1, {MAX_PAGE}]"})
-        lim = 0
-    try:
-        off = int(offset)
-        if off < 0:
-            raise ValueError
-    except (TypeError, ValueError):
+    if off is None or off < 0:
         bad.append({"field": "offset", "message": "must be a non-negative integer"})
-        off = 0
-    if bad:
+    if bad or lim is None or off is None:
         raise BadQuery(bad)
     return lim, off
 
@@ -389,7 +392,7 @@ class Store:
             c.execute(
                 "UPDATE trials SET ended = ?, status = ?, end_reason = ?, summary = ?, record_bytes = ? "
                 "WHERE id = ? AND status = 'recording'",
-                (time.time(), status, summary.get("reason"), json.dumps(summary, default=_jsonable), size, trial_id),
+                (time.time(), status, summary.get("reason"), json.dumps(to_json(summary)), size, trial_id),
             )
 
     def recover_trial(self, trial_id: str, now: float | None = None) -> dict[str, Any]:
@@ -419,7 +422,7 @@ class Store:
                     time.time() if now is None else now,
                     status,
                     summary.get("reason", "interrupted"),
-                    json.dumps(summary, default=_jsonable),
+                    json.dumps(to_json(summary)),
                     path.stat().st_size if path.exists() else 0,
                     trial_id,
                 ),
@@ -643,13 +646,6 @@ def _alive(pid: int | None) -> bool:
     except PermissionError:
         return True
     return True
-
-
-def _jsonable(o: Any) -> Any:
-    tolist: Callable[[], Any] | None = getattr(o, "tolist", None)
-    if tolist is not None:
-        return tolist()
-    raise TypeError(f"not JSON-able: {type(o).__name__}")
 
 
 def recovered_summary(rec: reader.Record, torn_bytes: int) -> dict[str, Any]:

@@ -34,6 +34,7 @@ from server.errors import (
     ConsoleError,
     FrameTooLarge,
     RateLimited,
+    RecordingFailed,
     Unauthorized,
     UnknownSession,
     WrongClock,
@@ -267,14 +268,23 @@ class _Connection:
         session.add_listener(self._on_session_event)
 
     def _on_session_event(self, event: str, payload: Any) -> None:
-        """Session events (any thread): a crashed cell is reported to this client at once."""
-        if event != "crashed" or self._closed:
+        """Session events (any thread): a crashed cell or a failed recording is reported to this client at once."""
+        if self._closed:
             return
-        text = str(payload).strip().splitlines()
-        err = CellCrashed(
-            f"session {self.session.id!r}: the cell process crashed ({text[-1] if text else 'it ended'}); "
-            "send reset to start a fresh one"
-        )
+        err: ConsoleError
+        if event == "crashed":
+            text = str(payload).strip().splitlines()
+            err = CellCrashed(
+                f"session {self.session.id!r}: the cell process crashed ({text[-1] if text else 'it ended'}); "
+                "send reset to start a fresh one"
+            )
+        elif event == "recording_failed":
+            err = RecordingFailed(
+                f"trial {payload.get('trial_id')}: its record could not be written ({payload.get('message')}); "
+                "the loop goes on and the trial will end incomplete"
+            )
+        else:
+            return
 
         def report() -> None:
             task = asyncio.ensure_future(self.send_error(err))

@@ -41,6 +41,7 @@ import numpy as np
 import scenes
 from control import dls, master
 from control.rotations import matrix_to_quat, quat_to_matrix
+from records.store import default_data_dir, new_trial_id
 from server import camera_arm as camera_arm_mod
 from server import protocol as P
 from server import tuning as tuning_mod
@@ -49,8 +50,9 @@ from server.loop import DT, HealthMeter
 from server.metrics import ObjectMonitor, TickRecord, Trial
 from server.modes import MODES, Mode, ModeOutput, TickInput
 from server.perceive import PerceptionRunner
+from server.recording import TrialRecording, command_event, trial_meta
 from server.sim import Simulation
-from server.snapshot import Pose, Snapshot, TrialStatus, frozen_array
+from server.snapshot import Pose, RecordingStatus, Snapshot, TrialStatus, frozen_array
 
 logger = logging.getLogger(__name__)
 H_BLOCK = 0.3  # cost above which the slave may not move further up H (control.dls.block_deeper)
@@ -114,6 +116,7 @@ class CellSpec:
     tuning: dict[str, Any] = field(default_factory=dict)
     estop: bool = False
     first_trial_index: int = 0  # trials already recorded by this session (a restarted cell goes on counting)
+    owner_pid: int | None = None  # the console process whose store indexes this cell's records
 
 
 def default_master_params(p_s: np.ndarray, R_s: np.ndarray) -> master.MasterParams:
@@ -158,10 +161,14 @@ class Cell:
         self.clock = spec.clock
         self.seed = int(spec.seed)
         self.present = spec.objects if spec.objects is not None else tuple(o.name for o in scene.objects)
-        self.data_dir = (
-            spec.data_dir if spec.data_dir is not None else Path(os.environ.get("TELEOP_CONSOLE_DATA", "runs"))
-        )
+        self.data_dir = Path(spec.data_dir) if spec.data_dir is not None else default_data_dir()
+        self.dt = DT
+        self.owner_pid = spec.owner_pid if spec.owner_pid is not None else os.getpid()
+        self.recording: TrialRecording | None = None
+        self._recording_status = RecordingStatus()
+        self._failure_reported: str | None = None
         self.jobs = jobs if jobs is not None else JobRunner()
+        self.jobs.on_applied = self._on_job_applied
         self._inbox: deque[Any] = deque()
         self.meter = HealthMeter()
         arm = scene.gripper_arm
@@ -215,7 +222,19 @@ class Cell:
 
     def close(self, reason: str = "session_closed") -> None:
         if self.trial is not None:
-            self._finish_trial(reason)
+            self._finish_trial(reason, wait=True)
+
+    @property
+    def clutch(self) -> bool:
+        return self._clutch
+
+    @property
+    def estop(self) -> bool:
+        return self._estop
+
+    @property
+    def hold(self) -> bool:
+        return self._hold
 
     def _nearest_object(self) -> str | None:
         """The object on the table nearest to the gripper (horizontally), or None."""
@@ -315,6 +334,9 @@ class Cell:
         )
 
     def _apply(self, msg: Any) -> None:
+        rec = self.recording
+        if rec is not None:
+            rec.event(self.tick_count, "command", command_event(msg))
         if isinstance(msg, P.HandPose):
             self.p_hand = np.array(msg.position, dtype=float)
             self.R_hand = quat_to_matrix(np.asarray(msg.wxyz, dtype=float) / np.linalg.norm(msg.wxyz))
@@ -360,7 +382,7 @@ class Cell:
         elif isinstance(msg, P.TrialStart):
             if self.trial is not None:
                 self._finish_trial("restarted")
-            self._start_trial(msg.task)
+            self._start_trial(msg)
         elif isinstance(msg, P.TrialStop):
             if self.trial is not None:
                 self._finish_trial("stopped")
@@ -428,12 +450,39 @@ class Cell:
                 clutch=self._clutch,
                 dt=DT,
             )
-            self.trial.update(rec, grasped, lifted, in_bin)
-            if self.trial.success:
+            trial = self.trial
+            before = (trial.grasped, trial.lifted, trial.in_bin)
+            trial.update(rec, grasped, lifted, in_bin)
+            recording = self.recording
+            if recording is not None:
+                recording.row(self, out, tau_h, decoupled)
+                if (trial.grasped, trial.lifted, trial.in_bin) != before:
+                    self._object_events(recording, before, trial)
+            if trial.success:
                 self._finish_trial("completed")
 
     # ------------------------------------------------------------------ trials
-    def _start_trial(self, task: str) -> None:
+    def _object_events(self, rec: TrialRecording, before: tuple[set[str], ...], trial: Trial) -> None:
+        """grasp / release / lift / in_bin events of the objects whose state changed this tick."""
+        g0, l0, b0 = before
+        tick = self.tick_count
+        for name in sorted(trial.grasped - g0):
+            rec.event(tick, "grasp", {"object": name})
+        for name in sorted(g0 - trial.grasped):
+            rec.event(tick, "release", {"object": name, "in_bin": name in trial.in_bin})
+        for name in sorted(trial.lifted - l0):
+            rec.event(tick, "lift", {"object": name})
+        for name in sorted(trial.in_bin - b0):
+            rec.event(tick, "in_bin", {"object": name})
+
+    def _on_job_applied(self, kind: str, result: Any) -> None:
+        """Every slow-work result the tick applies goes into the record (exact re-execution)."""
+        rec = self.recording
+        if rec is not None:
+            rec.blob(self.tick_count, "job", {"job": kind, "type": type(result).__name__}, result)
+
+    def _start_trial(self, msg: P.TrialStart) -> None:
+        task = msg.task
         if task == "cube" and "wooden_cube" not in self.present:
             logger.error("cell %s: trial 'cube' without the cube ignored", self.id)
             return
@@ -452,15 +501,46 @@ class Cell:
             clutch=self._clutch,
             dt=DT,
         )
-        out_dir = self.data_dir / f"session_{self.id}" / f"trial_{self._trial_counter:03d}"
-        self.trial = Trial(self.scene, task, self._trial_counter, out_dir, first, present=self.present)
+        self.trial = Trial(self.scene, task, self._trial_counter, first, present=self.present)
+        trial_id = new_trial_id()
+        path = self.data_dir / "records" / f"{trial_id}.tcr"
+        extra = {
+            "index": self._trial_counter,
+            "operator": msg.operator,
+            "tags": list(msg.tags),
+            "assistance": self._assistance_json(),
+        }
+        meta = trial_meta(self, trial_id, task, path, extra)
+        self.recording = TrialRecording(self, trial_id, path, meta, self._out)
+        self._recording_status = RecordingStatus(state="recording", trial_id=trial_id)
+        self._failure_reported = None
+        self.recording.event(self.tick_count, "trial_start", {"task": task})
+        self.events.append(("trial_begun", meta))
 
-    def _finish_trial(self, reason: str) -> None:
+    def _assistance_json(self) -> dict[str, bool]:
+        return {k: bool(v) for k, v in self.tuning.items() if k.startswith("assist_")}
+
+    def _finish_trial(self, reason: str, *, wait: bool = False) -> None:
         assert self.trial is not None
         summary = self.trial.finish(self.sim.t, reason)
         summary["session"] = self.id
         summary["mode"] = self._mode_name
         summary["seed"] = self.seed
+        rec = self.recording
+        if rec is not None:
+            failed = rec.failed
+            summary["id"] = rec.trial_id
+            summary["record"] = str(rec.path)
+            summary["status"] = "incomplete" if failed else "complete"
+            if failed:
+                summary["recording_error"] = failed
+                summary["incomplete"] = True
+            rec.event(self.tick_count, "trial_end", {"reason": reason})
+            rec.close(summary, wait=wait or self.clock != "realtime")
+            self._recording_status = RecordingStatus(
+                state="failed" if failed else "off", trial_id=rec.trial_id, message=failed or ""
+            )
+        self.recording = None
         self.trial = None
         self.trial_summaries.append(summary)
         self._trial_summary = summary
@@ -493,6 +573,11 @@ class Cell:
             )
         else:
             status = TrialStatus()
+        rec = self.recording
+        if rec is not None and rec.failed is not None and self._failure_reported != rec.trial_id:
+            self._failure_reported = rec.trial_id
+            self._recording_status = RecordingStatus(state="failed", trial_id=rec.trial_id, message=rec.failed)
+            self.events.append(("recording_failed", {"trial_id": rec.trial_id, "message": rec.failed}))
         per = self.perception.state
         if per.seq != self._perception_seq:
             self._perception_seq = per.seq
@@ -538,6 +623,7 @@ class Cell:
             guide_index=out.guide_index,
             selected_object=self.selected_object,
             perception=per,
+            recording=self._recording_status,
         )
         return self.snapshot
 

@@ -113,6 +113,12 @@ class CellCrashed(ConsoleError):
     code = "cell_crashed"
 
 
+class RecordingFailed(ConsoleError):
+    """A trial's record could not be written; the loop goes on and the trial ends incomplete."""
+
+    code = "recording_failed"
+
+
 class CellGone(ServerFault):
     """Inside the server: the cell process is not running (it crashed or was stopped).
 

@@ -89,6 +89,8 @@ class JobRunner:
         self.skipped = 0
         self.applied = 0
         self.worker_lost = False  # the worker process died: slow work stops, the tick goes on
+        #: called with (kind, result) just before each result is applied (the cell records it)
+        self.on_applied: Callable[[str, Any], None] | None = None
 
     @property
     def synchronous(self) -> bool:
@@ -113,6 +115,8 @@ class JobRunner:
                 logger.exception("job %s failed", job.kind)
                 result = JobFailed(job.kind, f"{type(e).__name__}: {e}")
             self.applied += 1
+            if self.on_applied is not None:
+                self.on_applied(job.kind, result)
             on_result(result)
             return True
         if job.kind in self._pending or self.worker_lost:
@@ -157,6 +161,8 @@ class JobRunner:
                 continue
             del self._pending[kind]
             self.applied += 1
+            if self.on_applied is not None:
+                self.on_applied(kind, payload)
             p.on_result(payload)
 
     def forget(self, kind: str) -> None:

@@ -10,15 +10,12 @@ Per trial: success (every task object in the bin), completion time (from the fir
 i.e. the TCP 2 mm or 1° away from its pose at trial start, to the last release in the bin),
 linear path length Σ‖Δp_s‖ and angular motion Σ‖log(R_k R_{k-1}ᵀ)‖ of the end-effector,
 mean and peak operator force ‖f_h‖ (the hand's force on the master handle), time spent
-clutched. The per-tick time series is streamed to disk in chunks of ``CHUNK_TICKS`` rows
-(``.npy`` files plus ``columns.json``); only one chunk is ever held in memory.
+clutched. The per-tick record of a trial is ``server.recording`` / ``records``.
 """
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -31,19 +28,11 @@ from server.errors import ConfigError
 FloatArray = NDArray[np.float64]
 
 TASKS = {"cube": ("wooden_cube",), "all": None}  # None: every object of the scene
-CHUNK_TICKS = 2000
-COLUMNS = (
-    ["t", "p_s_x", "p_s_y", "p_s_z"]
-    + [f"q{i}" for i in range(1, 7)]
-    + ["p_m_x", "p_m_y", "p_m_z", "f_h_x", "f_h_y", "f_h_z"]
-    + [f"tau_{i}" for i in range(6)]
-    + ["H", "gripper_width_m", "clutch"]
-)
 
 
 @dataclass(frozen=True)
 class TickRecord:
-    """What the recorder needs from one tick (world frame, SI)."""
+    """What the trial's metrics need from one tick (world frame, SI)."""
 
     t: float
     p_s: FloatArray  # (3,)
@@ -58,40 +47,6 @@ class TickRecord:
     dt: float
 
 
-class ChunkWriter:
-    """Appends rows to ``dir/chunk_NNNNN.npy`` files, ``rows_per_chunk`` rows each."""
-
-    def __init__(self, directory: Path, columns: list[str], rows_per_chunk: int = CHUNK_TICKS) -> None:
-        self.dir = directory
-        self.dir.mkdir(parents=True, exist_ok=True)
-        (self.dir / "columns.json").write_text(json.dumps(columns))
-        self.buf = np.zeros((rows_per_chunk, len(columns)))
-        self.n = 0
-        self.chunks = 0
-        self.rows = 0
-
-    def append(self, row: FloatArray) -> None:
-        self.buf[self.n] = row
-        self.n += 1
-        self.rows += 1
-        if self.n == len(self.buf):
-            self.flush()
-
-    def flush(self) -> None:
-        if self.n:
-            np.save(self.dir / f"chunk_{self.chunks:05d}.npy", self.buf[: self.n])
-            self.chunks += 1
-            self.n = 0
-
-
-def read_series(directory: Path) -> dict[str, FloatArray]:
-    """Load a trial's time series back (concatenating its chunks)."""
-    cols = json.loads((directory / "columns.json").read_text())
-    parts = [np.load(p) for p in sorted(directory.glob("chunk_*.npy"))]
-    data = np.concatenate(parts) if parts else np.zeros((0, len(cols)))
-    return {c: data[:, i] for i, c in enumerate(cols)}
-
-
 class Trial:
     """One running trial; fed every tick by the session."""
 
@@ -100,7 +55,6 @@ class Trial:
         scene: Scene,
         task: str,
         index: int,
-        out_dir: Path | None,
         first: TickRecord,
         present: tuple[str, ...] | None = None,
     ) -> None:
@@ -124,8 +78,6 @@ class Trial:
         self.grasped: set[str] = set()
         self.lifted: set[str] = set()
         self.in_bin: set[str] = set()
-        self.writer = ChunkWriter(out_dir, list(COLUMNS)) if out_dir is not None else None
-        self.out_dir = out_dir
 
     def update(self, rec: TickRecord, grasped: set[str], lifted: set[str], in_bin: set[str]) -> None:
         dp = float(np.linalg.norm(rec.p_s - self.prev_p))
@@ -153,19 +105,6 @@ class Trial:
         self.grasped = grasped & task_names
         self.lifted |= lifted & task_names
         self.in_bin = in_bin & task_names
-        if self.writer is not None:
-            row = np.concatenate(
-                (
-                    [rec.t],
-                    rec.p_s,
-                    rec.q,
-                    rec.p_m,
-                    rec.f_h,
-                    rec.tau,
-                    [rec.H, rec.gripper_width_m, float(rec.clutch)],
-                )
-            )
-            self.writer.append(row)
 
     @property
     def success(self) -> bool:
@@ -175,8 +114,6 @@ class Trial:
         return t - self.t_start
 
     def finish(self, t: float, reason: str) -> dict[str, Any]:
-        if self.writer is not None:
-            self.writer.flush()
         start = self.t_motion if self.t_motion is not None else self.t_start
         end = self.t_last_release if (self.success and self.t_last_release is not None) else t
         summary: dict[str, Any] = {
@@ -196,10 +133,7 @@ class Trial:
             "ticks": self.ticks,
             "in_bin": sorted(self.in_bin),
             "lifted": sorted(self.lifted),
-            "series_dir": None if self.out_dir is None else str(self.out_dir),
         }
-        if self.out_dir is not None:
-            (self.out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
         return summary
 
 

@@ -72,6 +72,13 @@ class PerceptionState:
     scanned_positions: dict[str, FloatArray] = field(default_factory=dict, repr=False)
     report: dict[str, Any] = field(default_factory=dict, repr=False)
 
+    def grasp_set_id(self) -> str:
+        """A content id of the grasp set (the candidates' poses and objects): 12 hex digits."""
+        h = hashlib.sha1(np.ascontiguousarray(self.grasp_p).tobytes())
+        h.update(np.ascontiguousarray(self.grasp_R).tobytes())
+        h.update(repr(self.grasp_object).encode())
+        return h.hexdigest()[:12]
+
     def grasps_message(self) -> dict[str, Any]:
         """The wire ``grasps`` message (docs/protocol.md)."""
         cands = [

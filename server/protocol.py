@@ -30,6 +30,7 @@ from pydantic import (
     Field,
     TypeAdapter,
     ValidationError,
+    field_validator,
     model_validator,
 )
 from pydantic_core import PydanticCustomError
@@ -56,6 +57,8 @@ ERROR_CODES: dict[str, str] = {
     "unauthorized": "missing or wrong token, or a refused cross-origin request",
     "cell_crashed": "the session's cell process died; reset starts a fresh one",
     "session_closing": "the session is being closed",
+    "recording_failed": "the trial's record could not be written (disk full, unwritable data directory): "
+    "the loop goes on, the trial ends incomplete",
     "internal": "a server bug; the message says what failed",
 }
 ErrorCode = Literal[
@@ -74,6 +77,7 @@ ErrorCode = Literal[
     "unauthorized",
     "cell_crashed",
     "session_closing",
+    "recording_failed",
     "internal",
 ]
 
@@ -293,6 +297,23 @@ class TrialStart(ClientModel):
 
     type: Literal["trial_start"] = "trial_start"
     task: Literal["cube", "all"] = Field(description='"cube" or "all"')
+    operator: str | None = Field(
+        default=None,
+        min_length=1,
+        max_length=200,
+        description="the operator's name or id (a new name adds an operator to the store)",
+    )
+    tags: tuple[str, ...] = Field(
+        default=(), max_length=32, description="tags of the trial's record, e.g. demonstration, reference"
+    )
+
+    @field_validator("tags")
+    @classmethod
+    def _tags_are_names(cls, v: tuple[str, ...]) -> tuple[str, ...]:
+        for t in v:
+            if not t.strip() or len(t) > 200 or not t.isprintable():
+                raise PydanticCustomError("bad_message", "tag {tag}: 1 to 200 printable characters", {"tag": t})
+        return v
 
 
 class TrialStop(ClientModel):
@@ -626,6 +647,17 @@ class WireTrial(ServerModel):
     in_bin: list[str] = Field(description="objects inside the bin")
 
 
+class WireRecording(ServerModel):
+    """The record of the current (or last) trial."""
+
+    state: Literal["off", "recording", "failed"] = Field(
+        description="off: no trial recording; recording: the trial's record is being written; failed: it could "
+        "not be (the trial ends incomplete, an error recording_failed was sent)"
+    )
+    trial_id: str | None = Field(description="the trial's id in the store (GET /trials/{id})")
+    message: str = Field(description="why recording failed, else empty")
+
+
 class WireHealth(ServerModel):
     """Loop health."""
 
@@ -678,6 +710,7 @@ class State(ServerModel):
     controlled: bool = Field(description="some client holds control")
     watchdog_hold: bool = Field(description="realtime: the controller was silent > 200 ms, the slave holds still")
     trial: WireTrial
+    recording: WireRecording
     health: WireHealth
     objects: dict[str, WirePose] = Field(description="world pose of each waste object on the table")
     tau_g: tuple[float, float, float, float, float, float] = Field(

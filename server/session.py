@@ -31,6 +31,8 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import logging
+import os
+import sqlite3
 import threading
 import time
 import uuid
@@ -40,6 +42,8 @@ from pathlib import Path
 from typing import Any, Literal
 
 import scenes
+from records.errors import RecordError
+from records.store import Store, open_store
 from server import protocol as P
 from server import tuning as tuning_mod
 from server.cell import CellSpec, SetControlled, SetTuning, SetWatchdog, default_master_params, scene_regions
@@ -99,6 +103,7 @@ class Session:
         mode: str = "teleop",
         objects: tuple[str, ...] | None = None,
         scan: bool = False,
+        store: Store | None = None,
     ) -> None:
         if clock not in CLOCKS:
             raise BadMessage(f"unknown clock {clock!r}; clocks: {', '.join(CLOCKS)}")
@@ -109,7 +114,9 @@ class Session:
         self.present = self._check_objects(objects) if objects is not None else tuple(o.name for o in scene.objects)
         self.clock = clock
         self.seed = int(seed)
-        self.data_dir = data_dir
+        self.store = store if store is not None else open_store(data_dir)
+        self.data_dir = self.store.data_dir
+        self._recording_id: str | None = None  # the trial the cell is recording
         self.regions = scene_regions(scene)  # bin and master workspace, for clients (hello, summary)
         self._ctl_lock = threading.RLock()  # guards clients, control and the forwarded state
         self._clients: set[str] = set()
@@ -160,6 +167,7 @@ class Session:
             tuning=dict(self.tuning),
             estop=self._estop,
             first_trial_index=len(self.trial_summaries),
+            owner_pid=os.getpid(),
         )
         self._interrupt_reported = False
         cell = CellProcess(spec, self._on_event)
@@ -173,11 +181,47 @@ class Session:
             self._perception = payload
         elif kind == "plan":
             self._plan = payload
+        elif kind == "trial_begun":
+            self._trial_begun(payload)
         elif kind == "trial":
             self._interrupt_reported = payload.get("reason") == "interrupted"
+            self._trial_ended(payload)
             self._record_trial(payload)
+        elif kind == "recording_failed":
+            self._notify("recording_failed", payload)
         elif kind == "crashed":
             self._on_crash(str(payload))
+
+    def _trial_begun(self, meta: dict[str, Any]) -> None:
+        """Index the trial the cell started recording (``records.store``)."""
+        meta = dict(meta)
+        operator = meta.pop("operator", None)
+        try:
+            if operator is not None:
+                meta["operator_id"] = self.store.operator(operator, create=True)["id"]
+            self.store.trial_started(meta)
+            self._recording_id = meta["id"]
+        except (RecordError, sqlite3.Error) as exc:
+            logger.error("session %s: the store could not index trial %s: %s", self.id, meta.get("id"), exc)
+            self._notify("recording_failed", {"trial_id": meta.get("id"), "message": f"the store failed: {exc}"})
+
+    def _trial_ended(self, summary: dict[str, Any]) -> None:
+        tid = summary.get("id")
+        if tid is None:
+            return
+        if tid == self._recording_id:
+            self._recording_id = None
+        try:
+            self.store.trial_ended(tid, summary, summary.get("status", "complete"))
+        except (RecordError, sqlite3.Error) as exc:
+            logger.error("session %s: the store could not end trial %s: %s", self.id, tid, exc)
+
+    def _notify(self, event: str, payload: Any) -> None:
+        for fn in list(self._listeners):
+            try:
+                fn(event, payload)
+            except Exception:  # noqa: BLE001 - one listener must not stop the others
+                logger.exception("session %s: %s listener failed", self.id, event)
 
     def _record_trial(self, summary: dict[str, Any]) -> None:
         with self._ctl_lock:
@@ -190,6 +234,14 @@ class Session:
             return
         self.crash_text = text
         logger.error("session %s: the cell process died: %s", self.id, text.strip().splitlines()[-1] if text else "")
+        recovered: dict[str, Any] = {}
+        tid, self._recording_id = self._recording_id, None
+        if tid is not None:  # the record is whole up to its last block; the store says interrupted
+            try:
+                recovered = {"id": tid, "status": "interrupted", **self.store.recover_trial(tid)}
+                recovered["record"] = self.store.get_trial(tid)["record_path"]
+            except (RecordError, sqlite3.Error, OSError) as exc:
+                logger.error("session %s: recovering trial %s failed: %s", self.id, tid, exc)
         last = self._last_snap
         if (
             last is not None
@@ -209,13 +261,10 @@ class Session:
                     "session": self.id,
                     "mode": last.mode,
                     "seed": self.seed,
+                    **{k: v for k, v in recovered.items() if k not in ("reason", "task")},
                 }
             )
-        for fn in list(self._listeners):
-            try:
-                fn("crashed", text)
-            except Exception:  # noqa: BLE001 - one listener must not stop the others
-                logger.exception("session %s: crash listener failed", self.id)
+        self._notify("crashed", text)
 
     def _send(self, msg: tuple[Any, ...]) -> None:
         try:

@@ -100,6 +100,7 @@ class SessionManager:
                 seed=seed,
                 session_id=session_id,
                 data_dir=self.data_dir,
+                store=self.store,
                 mode=mode or "teleop",
                 objects=tuple(objects) if objects is not None else None,
                 scan=bool(scan),

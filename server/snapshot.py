@@ -38,6 +38,18 @@ class Pose:
 
 
 @dataclass(frozen=True)
+class RecordingStatus:
+    """The record of the current (or last) trial (``state.recording`` on the wire)."""
+
+    state: str = "off"  # off | recording | failed
+    trial_id: str | None = None
+    message: str = ""
+
+    def to_wire(self) -> dict[str, Any]:
+        return {"state": self.state, "trial_id": self.trial_id, "message": self.message}
+
+
+@dataclass(frozen=True)
 class TrialStatus:
     """Live trial status (``state.trial`` on the wire)."""
 
@@ -122,6 +134,7 @@ class Snapshot:
     perception: Any = field(default=None, repr=False)
     qpos: FloatArray | None = field(default=None, repr=False)  # the whole MuJoCo qpos (camera image)
     plan: dict[str, Any] | None = field(default=None, repr=False)  # mode integral's plan message
+    recording: RecordingStatus = field(default_factory=RecordingStatus)
 
     def state_message(self, client_id: str | None = None) -> dict[str, Any]:
         """The wire ``state`` message (docs/protocol.md); ``controller`` is from ``client_id``'s view."""
@@ -147,6 +160,7 @@ class Snapshot:
             "controlled": self.controller is not None,
             "watchdog_hold": self.watchdog_hold,
             "trial": self.trial.to_wire(),
+            "recording": self.recording.to_wire(),
             "health": self.health.to_wire(),
             "objects": {k: v.to_wire() for k, v in self.objects.items()},
             "tau_g": self.tau_g.tolist(),

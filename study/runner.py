@@ -286,7 +286,7 @@ def _wait_perception(conn: Any, timeout_s: float = 900.0) -> dict[str, Any]:
 
 
 def run_trial(spec: TrialSpec, url: str, *, token: str | None = None) -> dict[str, Any]:
-    """Run one trial on the server at ``url``; returns its result record (``RESULT_FIELDS`` + ``series_dir``).
+    """Run one trial on the server at ``url``; returns its result record (``RESULT_FIELDS`` + ``record``).
 
     Raises:
         ModeUnavailable: the server lacks the condition's mode.
@@ -361,7 +361,7 @@ def run_trial(spec: TrialSpec, url: str, *, token: str | None = None) -> dict[st
         "objects_on_table": ";".join(objects_on_table) + ("" if objects_applied else " (objects not supported)"),
         "errors": ";".join(report.errors),
         "session": sid,
-        "series_dir": summary.get("series_dir"),
+        "record": summary.get("record"),
     }
     return rec
 
@@ -399,7 +399,7 @@ def worker_trial(spec: TrialSpec, url: str | None = None, keep_series: str | Non
     """Run one trial in a worker (process pool or Ray task).
 
     ``url`` None: on this process's own console (:func:`_local_console`), whose per-tick series
-    are then deleted (or moved under ``keep_series``). Errors come back as a record with
+    are then deleted (or their record files moved under ``keep_series``). Errors come back as a record with
     ``reason = "error: ..."`` so one bad trial does not stop a study — except
     :class:`ModeUnavailable`, which is raised.
     """
@@ -427,15 +427,15 @@ def worker_trial(spec: TrialSpec, url: str | None = None, keep_series: str | Non
             reason=f"error: {type(e).__name__}: {e}",
         )
         return rec
-    series = rec.pop("series_dir", None)
-    if own and series and data is not None and Path(series).resolve().is_relative_to(data.resolve()):
-        trial_dir = Path(series)
-        if keep_series:
-            dest = Path(keep_series) / spec.key.replace("/", "_")
+    record = rec.pop("record", None)
+    if own and record and data is not None and Path(record).resolve().is_relative_to(data.resolve()):
+        path = Path(record)
+        if keep_series:  # the trial's record file (records.blockfile; read it with records.reader)
+            dest = Path(keep_series) / (spec.key.replace("/", "_") + path.suffix)
             dest.parent.mkdir(parents=True, exist_ok=True)
-            shutil.move(str(trial_dir), str(dest))
+            shutil.move(str(path), str(dest))
         else:
-            shutil.rmtree(trial_dir.parent, ignore_errors=True)  # the session's directory
+            path.unlink(missing_ok=True)
     return rec
 
 

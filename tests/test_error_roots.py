@@ -1,7 +1,8 @@
 """One error root per layer: every exception class a layer defines derives from that layer's base.
 
 The roots: ``control.errors.ControlError``, ``perception.errors.PerceptionError``,
-``scenes.SceneError`` and, for the server layer (``server`` with its client, and ``webui``),
+``scenes.SceneError``, ``records.errors.RecordError`` and, for the server layer (``server``
+with its client, and ``webui``),
 ``server.errors.ConsoleError``. No module of these raises a bare built-in error either. The
 classes are found by importing every module of each package and reading the exception classes
 it defines (not the ones it imports).
@@ -19,11 +20,13 @@ import pytest
 
 import control
 import perception
+import records
 import scenes
 import server
 import webui
 from control.errors import ControlError
 from perception.errors import PerceptionError
+from records.errors import RecordError
 from scenes import SceneError
 from server.errors import ConsoleError
 
@@ -31,6 +34,7 @@ LAYERS: dict[str, tuple[ModuleType, type[Exception]]] = {
     "control": (control, ControlError),
     "perception": (perception, PerceptionError),
     "scenes": (scenes, SceneError),
+    "records": (records, RecordError),
     "server": (server, ConsoleError),
     "webui": (webui, ConsoleError),
 }

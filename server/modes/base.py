@@ -108,6 +108,9 @@ class Mode(ABC):
     drawings: ClassVar[frozenset[Drawing]] = frozenset()
     #: attribute -> the frozen dataclass it holds, whose tunable fields :meth:`tune` sets
     tuned_params: ClassVar[Mapping[str, type]] = {}
+    #: the mode's own cue terms recorded every tick (``records.columns``): ``(extras key, length)``;
+    #: a key absent from a tick's ``ModeOutput.extras`` is recorded as NaN
+    record_fields: ClassVar[tuple[tuple[str, int], ...]] = ()
 
     def __init__(self, scene: Scene) -> None:
         self.scene = scene
@@ -149,6 +152,25 @@ class Mode(ABC):
         new = {attr: tunables.apply(getattr(self, attr), tuning) for attr in self.tuned_params}
         for attr, obj in new.items():
             setattr(self, attr, obj)
+
+    @classmethod
+    def record_columns(cls) -> tuple[str, ...]:
+        """The names of :attr:`record_fields`' columns: ``key`` (length 1) or ``key_0``, ``key_1``..."""
+        return tuple(k if n == 1 else f"{k}_{i}" for k, n in cls.record_fields for i in range(n))
+
+    def record_values(self, out: ModeOutput) -> list[float]:
+        """This tick's values of :meth:`record_columns` (from ``out.extras``)."""
+        vals: list[float] = []
+        ex = out.extras
+        for key, n in self.record_fields:
+            v = ex.get(key)
+            if v is None:
+                vals += [float("nan")] * n
+            elif n == 1:
+                vals.append(float(v))
+            else:
+                vals += [float(x) for x in v]
+        return vals
 
     @classmethod
     def tunable_names(cls) -> tuple[str, ...]:

@@ -46,6 +46,7 @@ class FixedMode(Mode):
         "damping": feedback.DampingParams,
         "sf_params": shared_fixed.SFParams,
     }
+    record_fields = (("alignment_rad", 1), ("distance_m", 1))
 
     def __init__(self, scene: Any) -> None:
         super().__init__(scene)

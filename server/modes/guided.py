@@ -73,6 +73,11 @@ class GuidedMode(TeleopMode):
         "guidance_params": guidance.GuidanceParams,
         "guided_params": GuidedModeParams,
     }
+    record_fields = (("guide_index", 1),)
+
+    def record_values(self, out: ModeOutput) -> list[float]:
+        """The guiding candidate's index (−1: none)."""
+        return [-1.0 if out.guide_index is None else float(out.guide_index)]
 
     def __init__(
         self,

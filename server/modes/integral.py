@@ -171,6 +171,7 @@ class IntegralMode(Mode):
         "cost_params": plan_cost.IntegralCostParams,
         "mode_params": IntegralModeParams,
     }
+    record_fields = (("lambda", 3), ("lambda_u", 1), ("f", 3), ("u", 1), ("plan_seq", 1))
 
     def __init__(
         self,

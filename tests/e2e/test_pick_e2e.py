@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from records.reader import read_record
 from server.client import ConsoleClient
-from server.metrics import read_series
 from server.protocol import Hello
 from study.scripted import ScriptedOperator
 
@@ -45,9 +45,9 @@ def test_pick_cube_into_bin_over_websocket(api_url: str) -> None:
     assert s["peak_operator_force_N"] <= 60.0 + 1e-9  # the hand wrench cap
     cube = np.array(state["objects"]["wooden_cube"]["position"])
     assert np.linalg.norm(cube[:2] - [0.40, -0.58]) < 0.13 and cube[2] < 0.05
-    series = read_series(Path(s["series_dir"]))
-    assert len(series["t"]) == s["ticks"]
-    assert np.all(np.diff(series["t"]) > 0)
+    rec = read_record(Path(s["record"]))
+    assert rec.rows == s["ticks"] and s["status"] == "complete"
+    assert np.all(np.diff(np.concatenate([seg.t for seg in rec.segments])) > 0)
 
 
 def test_lockstep_is_deterministic(api_url: str) -> None:

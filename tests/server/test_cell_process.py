@@ -142,7 +142,7 @@ def test_kill_9_of_a_cell_mid_trial(scene: scenes.Scene, tmp_path: Path) -> None
         crashed.handle(cid, P.TakeControl(type="take_control"))
         crashed.handle(cid, P.TrialStart(type="trial_start", task="cube"))
         crashed.handle(cid, P.HandPose(type="hand_pose", position=[0.5, 0.05, 0.5], wxyz=DOWN))
-        crashed.step(cid, 2500)  # a trial with 2.5 s recorded (one flushed chunk of 2,000 ticks)
+        crashed.step(cid, 2500)  # a trial with 2.5 s recorded
         os.kill(crashed.cell_pid, signal.SIGKILL)
         assert wait_until(lambda: crashed.status == "crashed")
         assert events == ["crashed"]
@@ -154,10 +154,13 @@ def test_kill_9_of_a_cell_mid_trial(scene: scenes.Scene, tmp_path: Path) -> None
         # the interrupted trial: its summary says so, and what was recorded is readable
         summary = crashed.trial_summaries[-1]
         assert summary["reason"] == "interrupted" and summary["index"] == 1
-        from server.metrics import read_series
+        from records.reader import read_record
 
-        series = read_series(tmp_path / f"session_{crashed.id}" / "trial_001")
-        assert len(series["t"]) == 2000 and np.all(np.diff(series["t"]) > 0)
+        # recovered to its last whole block (written at least every 50 ms of wall time)
+        assert summary["status"] == "interrupted" and crashed.store.get_trial(summary["id"])["status"] == "interrupted"
+        rec = read_record(Path(summary["record"]))
+        t = rec.segments[0].t
+        assert 0 < rec.rows <= 2500 and rec.rows == summary["ticks"] and np.all(np.diff(t) > 0)
         # the other session is unaffected
         ocid = other.connect()
         assert other.step(ocid, 10).tick == 10 and other.status == "running"

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 import scenes
+from records.reader import read_record
 from server import protocol as P
 from server.cell import default_master_params, scene_regions
 from server.errors import ControlTaken, NotController, UnknownMode, WrongClock
@@ -155,8 +156,9 @@ def test_trial_records_and_stops(scene: scenes.Scene, tmp_path: Path) -> None:
     assert summ["reason"] == "stopped" and not summ["success"]
     straight = np.hypot(0.02, 0.06)  # a step of the hand: the path overshoots a little
     assert straight - 2e-3 < summ["linear_path_m"] < 1.5 * straight
-    assert (Path(summ["series_dir"]) / "chunk_00000.npy").exists()
-    assert len(list(Path(summ["series_dir"]).glob("chunk_*.npy"))) == 3  # 5001 rows in 2000-row chunks
+    rec = read_record(Path(summ["record"]))  # every tick of the trial, in the store's record
+    assert rec.rows == summ["ticks"] and rec.summary is not None and rec.summary["reason"] == "stopped"
+    assert s.store.get_trial(summ["id"])["status"] == "complete"
 
 
 @pytest.mark.parametrize("hand", [[0.5, 0.45, 0.7], [0.9, 0.0, 0.3], [0.98, 0.0, 0.3], [1.0, -0.5, 0.1]])

@@ -1,0 +1,91 @@
+"""A trial's record from a real cell: every tick's row, the mode's segments, the commands, the events."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import scenes
+from control.rotations import quat_to_matrix
+from records import columns as rc
+from records.reader import read_record
+from server import protocol as P
+from server.cell import Cell, CellSpec, SetControlled
+
+DOWN = [0.0, 1.0, 0.0, 0.0]
+
+
+@pytest.fixture(scope="module")
+def scene() -> scenes.Scene:
+    return scenes.load("romans_cell")
+
+
+def _cell(scene: scenes.Scene, tmp_path: Path) -> Cell:
+    cell = Cell(scene, CellSpec(scene=scene.name, clock="lockstep", data_dir=tmp_path))
+    cell.submit(SetControlled(True))
+    return cell
+
+
+def test_every_tick_is_recorded_with_its_values(scene: scenes.Scene, tmp_path: Path) -> None:
+    cell = _cell(scene, tmp_path)
+    cell.submit(P.TrialStart(type="trial_start", task="cube", operator="ada", tags=("demonstration",)))
+    cell.submit(P.HandPose(type="hand_pose", position=[0.5, 0.05, 0.5], wxyz=DOWN))
+    snaps = []
+    for _ in range(300):
+        cell.tick()
+        snaps.append(cell.publish())
+    cell.submit(P.Mode(type="mode", mode="fixed"))  # a mode switch mid-trial: a new segment
+    cell.run(200)
+    cell.submit(P.TrialStop(type="trial_stop"))
+    cell.run(1)
+    begun = [p for k, p in cell.take_events() if k == "trial_begun"]
+    assert len(begun) == 1 and begun[0]["operator"] == "ada" and begun[0]["tags"] == ["demonstration"]
+    summary = cell.trial_summaries[-1]
+    assert summary["status"] == "complete" and summary["id"] == begun[0]["id"]
+    rec = read_record(Path(summary["record"]))
+    assert rec.summary is not None and rec.summary["reason"] == "stopped"
+    a, b = rec.segments
+    assert (a.mode, b.mode) == ("teleop", "fixed")
+    assert b.columns[-2:] == ["mode_alignment_rad", "mode_distance_m"]
+    assert a.columns[: len(rc.base_columns())] == rc.base_columns()
+    assert len(a.ticks) == 300 and len(b.ticks) == 200 and b.ticks[0] == a.ticks[-1] + 1
+    assert rec.rows == summary["ticks"]
+    # the row of tick k holds the snapshot of tick k (float32)
+    k = 150
+    s = snaps[k]
+    i = int(np.searchsorted(a.ticks, s.tick))
+    assert a.ticks[i] == s.tick
+
+    def col(name: str) -> float:
+        return float(a.column(name)[i])
+
+    assert np.allclose([col(f"q{j}") for j in range(1, 7)], s.q, atol=1e-6)
+    assert np.allclose([col(c) for c in rc.pose("slave")[:3]], s.slave.position, atol=1e-6)
+    q_rec = np.array([col(c) for c in rc.pose("master")[3:]])
+    assert np.allclose(quat_to_matrix(q_rec), quat_to_matrix(np.asarray(s.master.wxyz)), atol=1e-5)
+    assert np.allclose([col(c) for c in rc.wrench("tau_c")], s.tau_c, atol=1e-5)
+    assert col("H") == pytest.approx(s.H, rel=1e-5, abs=1e-7)
+    cube = s.objects["wooden_cube"]
+    assert np.allclose([col(c) for c in rc.pose("obj_wooden_cube")[:3]], cube.position, atol=1e-6)
+    # the applied commands and the trial's own events, each at its tick
+    kinds = [(e[1], e[2].get("type")) for e in rec.events]
+    assert ("command", "hand_pose") in kinds and ("command", "mode") in kinds and ("command", "trial_stop") in kinds
+    assert kinds[0] == ("command", "trial_start") or ("trial_start", None) in kinds
+    assert rec.meta["scene"] == "romans_cell" and rec.meta["layout"]["objects"]
+
+
+def test_a_failed_recording_keeps_the_loop_running_and_says_so(scene: scenes.Scene, tmp_path: Path) -> None:
+    blocker = tmp_path / "data"
+    blocker.write_text("a file where the data directory should be")
+    cell = Cell(scene, CellSpec(scene=scene.name, clock="lockstep", data_dir=blocker))
+    cell.submit(SetControlled(True))
+    cell.submit(P.TrialStart(type="trial_start", task="cube"))
+    snap = cell.run(100)
+    assert snap.tick == 100 and snap.recording.state == "failed" and snap.recording.message
+    events = dict(cell.take_events())
+    assert "recording_failed" in events
+    cell.submit(P.TrialStop(type="trial_stop"))
+    cell.run(1)
+    assert cell.trial_summaries[-1]["status"] == "incomplete"
