@@ -29,6 +29,8 @@ from fastapi.responses import JSONResponse
 from starlette.concurrency import run_in_threadpool
 from starlette.websockets import WebSocketDisconnect
 
+from records.errors import RecordError
+from server import records_api
 from server.errors import (
     CellCrashed,
     ConsoleError,
@@ -473,6 +475,9 @@ def create_app(
         max_messages_per_s: sustained websocket message rate per connection (bursts up to
             one second's worth); the excess is dropped with ``rate_limited``.
         allowed_origins: browser origins allowed besides the server's own, without a token.
+
+    A manager with a ``store`` (``records.store.Store``) also serves the trial records
+    (``server/records_api.py``).
     """
     connections: dict[str, set[_Connection]] = {}
 
@@ -497,6 +502,10 @@ def create_app(
     @app.exception_handler(ConsoleError)
     async def _console_error(request: Request, exc: ConsoleError) -> JSONResponse:
         return _error_response(exc)
+
+    @app.exception_handler(RecordError)
+    async def _record_error(request: Request, exc: RecordError) -> JSONResponse:
+        return records_api.error_response(exc)
 
     @app.exception_handler(Exception)
     async def _internal(request: Request, exc: Exception) -> JSONResponse:
@@ -555,6 +564,10 @@ def create_app(
         for conn in list(connections.pop(session_id, ())):
             await conn.close(UnknownSession(f"session {session_id!r} was deleted"), CLOSE_UNKNOWN_SESSION)
         return {"id": session_id, "deleted": True}
+
+    store = getattr(manager, "store", None)  # the trial records (docs/protocol.md, "Trial records")
+    if store is not None:
+        app.include_router(records_api.router(store, authorize))
 
     @app.websocket("/ws/{session_id}")
     async def websocket(ws: WebSocket, session_id: str) -> None:
