@@ -29,6 +29,7 @@ joint targets; MuJoCo step; slow-work jobs due at this tick; record.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import os
 from collections import deque
@@ -39,7 +40,8 @@ from typing import Any
 import numpy as np
 
 import scenes
-from control import dls, master
+from control import assistance, dls, master
+from control import params as tunables
 from control.rotations import matrix_to_quat, quat_to_matrix
 from records.store import default_data_dir, new_trial_id
 from server import camera_arm as camera_arm_mod
@@ -199,6 +201,7 @@ class Cell:
         self._perception_seq = -1
         self._plan_key: str | None = None
         self._plan_msg: dict[str, Any] | None = None
+        self.assistance = tunables.apply(assistance.AssistanceParams(), self.tuning)
         self._reset_state(self.seed)
 
     # ------------------------------------------------------------------ inputs
@@ -350,6 +353,7 @@ class Cell:
         elif isinstance(msg, SetTuning):
             self.tuning = dict(msg.tuning)
             self._mode.tune(self.tuning)
+            self.assistance = tunables.apply(self.assistance, self.tuning)
         elif isinstance(msg, P.Clutch):
             self._clutch = bool(msg.engaged)
         elif isinstance(msg, P.Gripper):
@@ -407,6 +411,11 @@ class Cell:
         inp = self._tick_input(decoupled)
         mode = self._mode
         out = mode.update(inp)
+        if not self.assistance.full:  # the assistance switch (control.assistance)
+            tau, tau_c, tau_g, vib = assistance.assisted_feedback(
+                self.assistance, out.tau, out.tau_c, out.tau_g, out.vibration
+            )
+            out = dataclasses.replace(out, tau=tau, tau_c=tau_c, tau_g=tau_g, vibration=vib)
         n_slow = mode.slow_every_n_ticks
         if n_slow and self.tick_count % n_slow == 0:
             job = mode.slow_job(inp)
@@ -518,7 +527,8 @@ class Cell:
         self.events.append(("trial_begun", meta))
 
     def _assistance_json(self) -> dict[str, bool]:
-        return {k: bool(v) for k, v in self.tuning.items() if k.startswith("assist_")}
+        a = self.assistance
+        return {"constraints": a.constraints, "guidance": a.guidance, "mode_cue": a.mode_cue}
 
     def _finish_trial(self, reason: str, *, wait: bool = False) -> None:
         assert self.trial is not None

@@ -28,7 +28,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from control import constraints, feedback, guidance, plan_cost, shared_fixed, trajectory
+from control import assistance, constraints, feedback, guidance, plan_cost, shared_fixed, trajectory
 from control.errors import ParameterError
 from control.params import Tunable, TuneValue, tunable_fields
 from server.errors import BadMessage, OutOfRange, ServerFault
@@ -51,11 +51,14 @@ SOURCES: tuple[type, ...] = (
     trajectory.IntegralParams,  # seed 000 (mode integral)
     plan_cost.IntegralCostParams,
     IntegralModeParams,
+    assistance.AssistanceParams,  # the assistance switch (every mode; applied by the cell)
 )
+#: The parameter dataclasses the cell itself reads for every mode (not a mode's ``tuned_params``).
+CELL_SOURCES: tuple[type, ...] = (assistance.AssistanceParams,)
 
 
 def _collect() -> tuple[dict[str, Tunable], dict[str, tuple[str, ...]]]:
-    declared = {owner for mode in MODES.values() for owner in mode.tuned_params.values()}
+    declared = {owner for mode in MODES.values() for owner in mode.tuned_params.values()} | set(CELL_SOURCES)
     if declared != set(SOURCES):
         missing = sorted(c.__qualname__ for c in declared - set(SOURCES))
         unused = sorted(c.__qualname__ for c in set(SOURCES) - declared)
@@ -67,7 +70,8 @@ def _collect() -> tuple[dict[str, Tunable], dict[str, tuple[str, ...]]]:
                 raise ServerFault(f"tunable {t.name!r} declared twice: {out[t.name].target} and {t.target}")
             out[t.name] = t
     readers = {
-        name: tuple(m for m, cls in MODES.items() if t.owner in cls.tuned_params.values()) for name, t in out.items()
+        name: tuple(m for m, cls in MODES.items() if t.owner in CELL_SOURCES or t.owner in cls.tuned_params.values())
+        for name, t in out.items()
     }
     return out, readers
 

@@ -12,7 +12,7 @@ from control.rotations import quat_to_matrix
 from records import columns as rc
 from records.reader import read_record
 from server import protocol as P
-from server.cell import Cell, CellSpec, SetControlled
+from server.cell import Cell, CellSpec, SetControlled, SetTuning
 
 DOWN = [0.0, 1.0, 0.0, 0.0]
 
@@ -89,3 +89,22 @@ def test_a_failed_recording_keeps_the_loop_running_and_says_so(scene: scenes.Sce
     cell.submit(P.TrialStop(type="trial_stop"))
     cell.run(1)
     assert cell.trial_summaries[-1]["status"] == "incomplete"
+
+
+def test_assistance_off_gives_tau_zero_and_is_recorded(scene: scenes.Scene, tmp_path: Path) -> None:
+    from server import tuning
+
+    cell = _cell(scene, tmp_path)
+    off = {"assist_constraints": False, "assist_guidance": False, "assist_mode_cue": False}
+    cell.submit(SetTuning(tuning.validate(cell.tuning, off)))
+    cell.submit(P.TrialStart(type="trial_start", task="cube", tags=("demonstration",)))
+    cell.submit(P.HandPose(type="hand_pose", position=[0.5, 0.3, 0.6], wxyz=DOWN))  # far: damping and cues act
+    for _ in range(200):
+        cell.tick()
+        s = cell.publish()
+        assert np.array_equal(s.tau, np.zeros(6)) and np.array_equal(s.vibration, np.zeros(4))
+    cell.submit(P.TrialStop(type="trial_stop"))
+    cell.run(1)
+    rec = read_record(Path(cell.trial_summaries[-1]["record"]))
+    assert rec.meta["assistance"] == {"constraints": False, "guidance": False, "mode_cue": False}
+    assert np.all(rec.segments[0].values[:, rec.segments[0].columns.index("tau_fx")] == 0)

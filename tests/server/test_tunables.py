@@ -71,7 +71,8 @@ def test_every_key_a_mode_reads_is_a_tunable(scene: scenes.Scene, name: str) -> 
 
 def test_every_tunable_is_read_by_some_mode() -> None:
     read = {n for cls in MODES.values() for n in cls.tunable_names()}
-    assert read == set(tuning.TUNABLES)
+    by_cell = {t.name for t in tuning.TUNABLES.values() if t.owner in tuning.CELL_SOURCES}
+    assert read | by_cell == set(tuning.TUNABLES) and not read & by_cell
     assert all(tuning.MODES_READING[n] for n in tuning.TUNABLES)
 
 
@@ -107,6 +108,15 @@ def test_each_tunable_reaches_its_field_in_every_mode_that_reads_it(scene: scene
     t = tuning.TUNABLES[name]
     value = _other_value(t)
     new = tuning.validate(tuning.defaults(), {name: value})
+    if t.owner in tuning.CELL_SOURCES:  # read by the cell for every mode (the assistance switch)
+        from server.cell import Cell, CellSpec, SetTuning
+
+        cell = Cell(scene, CellSpec(scene=scene.name, clock="lockstep"))
+        cell.submit(SetTuning(new))
+        cell.tick()
+        assert getattr(cell.assistance, t.field) == value
+        assert tuning.MODES_READING[name] == tuple(MODES)
+        return
     for mode_name in tuning.MODES_READING[name]:
         mode = MODES[mode_name](scene)
         mode.tune(new)
