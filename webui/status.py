@@ -1,10 +1,10 @@
 """The status table at the top of each tab's panel, as HTML, from a snapshot.
 
 Owns what the status says and how: mode, who controls (you, nobody, another tab), clutch,
-e-stop, watchdog hold, trial, the scan and its grasp candidates, mode integral's plan, the
-gripper, loop health (RTF, tick compute p99, lateness p99, clock; a badge when the session's cell
-crashed or is paused) and sim time; one row each, values as coloured badges. Pure functions of
-the snapshot and the session's status: no viser, no threads.
+e-stop, watchdog hold, trial, the trial's record (recording, failed), the scan and its grasp
+candidates, mode integral's plan, the gripper, loop health (RTF, tick compute p99, lateness p99,
+clock; a badge when the session's cell crashed or is paused) and sim time; one row each, values
+as coloured badges. Pure functions of the snapshot and the session's status: no viser, no threads.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ if TYPE_CHECKING:
     from server.session import Status
     from server.snapshot import Snapshot
 
-__all__ = ["loop_text", "perception_text", "plan_text", "status_html"]
+__all__ = ["loop_text", "perception_text", "plan_text", "record_text", "status_html"]
 
 
 def status_html(snap: Snapshot, *, you: bool, status: Status) -> str:
@@ -51,6 +51,7 @@ def status_html(snap: Snapshot, *, you: bool, status: Status) -> str:
         ("E-stop", badge("ENGAGED", "#c0392b") if snap.estop else badge("off", "#7f8c8d")),
         ("Watchdog", badge("HOLD", "#c0392b") if snap.watchdog_hold else badge("ok", "#7f8c8d")),
         ("Trial", trial),
+        ("Record", record_text(snap)),
         ("Scan", perception_text(snap)),
         *([("Plan", plan_text(snap))] if snap.plan else []),
         ("Gripper", f"{snap.gripper_width_m * 100:.1f} cm"),
@@ -66,6 +67,22 @@ def status_html(snap: Snapshot, *, you: bool, status: Status) -> str:
         for k, v in rows
     )
     return f"<table style='font-size:0.9em;width:100%'>{body}</table>"
+
+
+def record_text(snap: Snapshot) -> str:
+    """The trial's record: being written (with its id), failed (and why), or none."""
+    rec = snap.recording
+    if rec.state == "recording":
+        return (
+            "<span style='background:#c0392b;color:white;border-radius:4px;padding:1px 6px;font-weight:600'>"
+            f"● REC</span> {rec.trial_id}"
+        )
+    if rec.state == "failed":
+        return (
+            "<span style='background:#c0392b;color:white;border-radius:4px;padding:1px 6px;font-weight:600'>"
+            f"RECORDING FAILED</span> {rec.message} · the trial ends incomplete"
+        )
+    return f"off · last {rec.trial_id}" if rec.trial_id else "off"
 
 
 def loop_text(snap: Snapshot, status: Status) -> str:
