@@ -8,6 +8,13 @@ Binding to anything but loopback needs a token (``--token`` or ``TELEOP_CONSOLE_
 A supervisor that starts the console as a child (the study harness, ``study/console.py``) passes
 ``--stop-on-stdin-eof`` and holds the console's stdin: when the supervisor ends, even by
 ``kill -9``, the pipe closes and the console stops (SIGINT, SIGKILL ``STDIN_EOF_GRACE_S`` later).
+``teleop-console export TRIAL_ID|--dataset NAME [--version N] --format parquet|csv|mcap -o PATH
+[--rate-hz R] [--data-dir DIR]`` exports a trial or a dataset (``records.export``);
+``teleop-console prune --before DATE [--data-dir DIR]`` deletes the ended trials that started
+before DATE; ``teleop-console operators delete NAME_OR_ID [--data-dir DIR]`` deletes an operator
+and their trials. These work on the data directory's store (default
+``records.store.default_data_dir()``) and start no console; a bad argument, an unknown trial,
+dataset or operator exits with 2 and a one-line message.
 ``python -m server.cli`` is the same as the ``teleop-console`` script.
 """
 
@@ -15,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import datetime as dt
 import os
 import sys
 from pathlib import Path
@@ -70,7 +78,78 @@ def build_parser() -> argparse.ArgumentParser:
         help="stop when standard input closes (a supervising process that holds the pipe ends)",
     )
     sub.add_parser("scenes", help="list the scenes")
+    _add_records_commands(sub)
     return p
+
+
+def _iso_date(value: str) -> float:
+    """An ISO date or time (UTC if it names no zone) → unix seconds."""
+    try:
+        d = dt.datetime.fromisoformat(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{value!r} is not an ISO date or time (e.g. 2026-12-17T10:00:00Z)") from None
+    return (d if d.tzinfo is not None else d.replace(tzinfo=dt.UTC)).timestamp()
+
+
+def _add_records_commands(sub: Any) -> None:
+    from records.export import FORMATS
+
+    data_dir = {
+        "type": Path,
+        "default": None,
+        "help": "the data directory (default: the user's, or TELEOP_CONSOLE_DATA)",
+    }
+    e = sub.add_parser("export", help="export a trial or a dataset to Parquet, CSV or MCAP (records/export.py)")
+    e.add_argument("trial_id", nargs="?", default=None, help="the trial to export (or --dataset)")
+    e.add_argument("--dataset", default=None, help="export every trial of this dataset")
+    e.add_argument("--version", type=int, default=None, help="the dataset's version (default: the latest)")
+    e.add_argument("--format", required=True, choices=FORMATS, dest="fmt")
+    e.add_argument("-o", "--output", required=True, type=Path, help="the file (.zip: one zip of the tables)")
+    e.add_argument("--rate-hz", type=float, default=None, help="MCAP: messages per second (default: every tick)")
+    e.add_argument("--data-dir", **data_dir)
+    pr = sub.add_parser("prune", help="delete the ended trials that started before a date")
+    pr.add_argument("--before", required=True, type=_iso_date, help="ISO date or time (UTC unless it names a zone)")
+    pr.add_argument("--data-dir", **data_dir)
+    ops = sub.add_parser("operators", help="manage operators").add_subparsers(dest="operators_command", required=True)
+    d = ops.add_parser("delete", help="delete an operator and all their trials")
+    d.add_argument("name_or_id")
+    d.add_argument("--data-dir", **data_dir)
+
+
+def records_command(args: argparse.Namespace) -> int:
+    """``export``, ``prune``, ``operators delete``: on the data directory's store, no console started."""
+    from records import export
+    from records.errors import BadQuery, RecordError, UnknownDataset, UnknownOperator, UnknownTrial
+    from records.store import open_store
+
+    try:
+        store = open_store(args.data_dir)
+        if args.command == "export":
+            paths = export.export_selection(
+                store,
+                args.fmt,
+                args.output,
+                trial_id=args.trial_id,
+                dataset=args.dataset,
+                version=args.version,
+                rate_hz=args.rate_hz,
+            )
+            for path in paths:
+                print(path)
+        elif args.command == "prune":
+            n = store.prune(args.before)
+            when = dt.datetime.fromtimestamp(args.before, dt.UTC).isoformat()
+            print(f"teleop-console: deleted {n} trial{'s' if n != 1 else ''} that started before {when}")
+        else:
+            out = store.delete_operator(args.name_or_id)
+            print(f"teleop-console: deleted operator {out['operator']['name']} and {out['deleted_trials']} trials")
+    except (BadQuery, UnknownTrial, UnknownDataset, UnknownOperator) as e:
+        print(f"teleop-console: {e.message}", file=sys.stderr)
+        return 2
+    except RecordError as e:
+        print(f"teleop-console: {e.message}", file=sys.stderr)
+        return 1
+    return 0
 
 
 def serve(args: argparse.Namespace) -> int:
@@ -188,6 +267,8 @@ def main(argv: list[str] | None = None) -> int:
         for n in scenes.names():
             print(f"{n}: {scenes.SPECS[n].description}")
         return 0
+    if args.command in ("export", "prune", "operators"):
+        return records_command(args)
     return serve(args)
 
 
