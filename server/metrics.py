@@ -138,39 +138,52 @@ class Trial:
 
 
 class ObjectMonitor:
-    """Grasped / lifted / in-bin detection from the simulation."""
+    """Grasped / lifted / in-bin detection from the simulation (vectorised: it runs every tick of a trial)."""
 
     def __init__(self, scene: Scene) -> None:
         mj = scene.mj_model
         self.scene = scene
-        self.geoms = {o.name: frozenset(o.geom_ids) for o in scene.objects}
+        self.names = tuple(o.name for o in scene.objects)
         self.bin_site = scene.bin_site_id
         self.bin_half = np.array(mj.site_size[scene.bin_site_id])
-        self.owner = {g: o.name for o in scene.objects for g in o.geom_ids}
+        self.body_ids = np.array([o.body_id for o in scene.objects], dtype=np.int64)
+        # per geom: the index of the object it belongs to (−1: none) and its finger bit (1 left, 2 right)
+        self._owner = np.full(mj.ngeom, -1, dtype=np.int64)
+        for k, o in enumerate(scene.objects):
+            self._owner[list(o.geom_ids)] = k
+        self._finger = np.zeros(mj.ngeom, dtype=np.int64)
+        self._left: frozenset[int] | None = None
+
+    def _finger_bits(self, sim: Any) -> NDArray[np.int64]:
+        if self._left is not sim.left_finger_geoms:
+            self._finger[:] = 0
+            self._finger[list(sim.left_finger_geoms)] = 1
+            self._finger[list(sim.right_finger_geoms)] = 2
+            self._left = sim.left_finger_geoms
+        return self._finger
 
     def observe(self, sim: Any) -> tuple[set[str], set[str], set[str]]:
         d = sim.data
-        # one pass over the active contacts: which finger touches which object
-        touching: dict[str, set[str]] = {}
-        left, right = sim.left_finger_geoms, sim.right_finger_geoms
-        owner = self.owner
-        for i in range(d.ncon):
-            c = d.contact[i]
-            g1, g2 = int(c.geom1), int(c.geom2)
-            for f, other in ((g1, g2), (g2, g1)):
-                name = owner.get(other)
-                if name is not None and (f in left or f in right):
-                    touching.setdefault(name, set()).add("L" if f in left else "R")
-        grasped, lifted, in_bin = set(), set(), set()
+        n = len(self.names)
+        touch = np.zeros(n, dtype=np.int64)  # per object: the finger bits touching it
+        if d.ncon:
+            g = d.contact.geom  # (ncon, 2)
+            finger = self._finger_bits(sim)
+            for a, b in ((0, 1), (1, 0)):
+                obj = self._owner[g[:, b]]
+                bits = finger[g[:, a]]
+                hit = (obj >= 0) & (bits > 0)
+                if hit.any():
+                    np.bitwise_or.at(touch, obj[hit], bits[hit])
+        held = touch == 3
         centre = d.site_xpos[self.bin_site]
         R = d.site_xmat[self.bin_site].reshape(3, 3)
-        for o in self.scene.objects:
-            g = len(touching.get(o.name, ())) == 2
-            if g:
-                grasped.add(o.name)
-                if d.xpos[o.body_id][2] > 0.01:  # body origins lie on the objects' bottom faces
-                    lifted.add(o.name)
-            local = R.T @ (d.xipos[o.body_id] - centre)  # centre of mass
-            if not g and np.all(np.abs(local) <= self.bin_half):
-                in_bin.add(o.name)
-        return grasped, lifted, in_bin
+        local = (d.xipos[self.body_ids] - centre) @ R  # centres of mass in the bin's frame
+        inside = np.all(np.abs(local) <= self.bin_half, axis=1) & ~held
+        up = held & (d.xpos[self.body_ids, 2] > 0.01)  # body origins lie on the objects' bottom faces
+        names = self.names
+        return (
+            {names[k] for k in np.flatnonzero(held)},
+            {names[k] for k in np.flatnonzero(up)},
+            {names[k] for k in np.flatnonzero(inside)},
+        )

@@ -373,8 +373,8 @@ def _stream(export: Any, store: Store, ids: list[str], fmt: str, rate_hz: float 
     chunks: Iterator[bytes] = export.stream(store, ids, fmt, rate_hz=rate_hz)
     return StreamingResponse(
         chunks,
-        media_type=export.media_type(fmt),
-        headers={"Content-Disposition": _content_disposition(export.filename(name, fmt))},
+        media_type=export.MEDIA_TYPES[fmt],
+        headers={"Content-Disposition": _content_disposition(name + export.DOWNLOAD_SUFFIXES[fmt])},
     )
 
 

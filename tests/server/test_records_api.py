@@ -391,8 +391,8 @@ def fake_export(monkeypatch: pytest.MonkeyPatch) -> Iterator[list[tuple[Any, ...
 
     mod.FORMATS = ("parquet", "csv", "mcap")  # type: ignore[attr-defined]
     mod.stream = stream  # type: ignore[attr-defined]
-    mod.media_type = lambda fmt: "text/csv" if fmt == "csv" else "application/octet-stream"  # type: ignore[attr-defined]
-    mod.filename = lambda name, fmt: f"{name}.{fmt}"  # type: ignore[attr-defined]
+    mod.MEDIA_TYPES = {"csv": "text/csv", "parquet": "application/zip", "mcap": "application/x-mcap"}  # type: ignore[attr-defined]
+    mod.DOWNLOAD_SUFFIXES = {"csv": ".csv", "parquet": ".parquet", "mcap": ".mcap"}  # type: ignore[attr-defined]
     monkeypatch.setitem(sys.modules, "records.export", mod)
     yield calls
 

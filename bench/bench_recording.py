@@ -1,0 +1,101 @@
+"""What recording a trial costs the tick, and how much disk a minute of trial takes.
+
+Run: ``python bench/bench_recording.py [--blocks 20] [--block-ticks 2000] [--modes teleop,guided]``.
+
+One in-process :class:`server.cell.Cell` per mode, ``lockstep`` clock (the tick of ``fast`` without
+its pacing), the hand moving on a slow circle. Blocks of ``--block-ticks`` ticks alternate
+between a trial recording (every tick's row, the commands, the writer thread) and no trial, so
+both see the same machine load; the figure is the ratio of the median ticks/s of each. Then one
+60 s trial of the same motion gives the record's size per minute (compressed) and the raw float32
+size. Prints medians and ratios; asserts nothing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import scenes  # noqa: E402
+from server import protocol as P  # noqa: E402
+from server.cell import Cell, CellSpec, SetControlled  # noqa: E402
+
+DOWN = [0.0, 1.0, 0.0, 0.0]
+
+
+def _hand(k: int) -> P.HandPose:
+    a = 2 * np.pi * k / 8000
+    return P.HandPose(type="hand_pose", position=[0.5 + 0.05 * np.cos(a), 0.05 * np.sin(a), 0.45], wxyz=DOWN)
+
+
+def _run(cell: Cell, ticks: int, k0: int) -> float:
+    t0 = time.perf_counter()
+    for k in range(ticks):
+        if k % 16 == 0:  # a 60 Hz page's gizmo
+            cell.submit(_hand(k0 + k))
+        cell.tick()
+        if k % 4 == 0:
+            cell.publish()
+    return ticks / (time.perf_counter() - t0)
+
+
+def bench_mode(scene: scenes.Scene, mode: str, blocks: int, block_ticks: int, data: Path) -> None:
+    cell = Cell(scene, CellSpec(scene=scene.name, clock="lockstep", data_dir=data, mode=mode))
+    cell.submit(SetControlled(True))
+    _run(cell, 2000, 0)  # warm-up (compilation, caches)
+    on: list[float] = []
+    off: list[float] = []
+    k = 2000
+    for b in range(blocks):
+        recording = b % 2 == 0
+        if recording:
+            cell.submit(P.TrialStart(type="trial_start", task="all"))
+        rate = _run(cell, block_ticks, k)
+        k += block_ticks
+        if recording:
+            cell.submit(P.TrialStop(type="trial_stop"))
+            cell.tick()
+        (on if recording else off).append(rate)
+    med_on, med_off = statistics.median(on), statistics.median(off)
+    print(
+        f"{mode:8s} ticks/s recording {med_on:7.0f}  not recording {med_off:7.0f}  "
+        f"ratio {med_on / med_off:.3f}  (cost {100 * (1 - med_on / med_off):+.1f} %, {blocks // 2} blocks each)"
+    )
+    # one 60 s trial: the record's size
+    cell.submit(P.TrialStart(type="trial_start", task="all"))
+    _run(cell, 60_000, k)
+    cell.submit(P.TrialStop(type="trial_stop"))
+    cell.tick()
+    summary = cell.trial_summaries[-1]
+    size = Path(summary["record"]).stat().st_size
+    from records.reader import read_record
+
+    rec = read_record(Path(summary["record"]))
+    raw = sum(seg.values.nbytes for seg in rec.segments)
+    print(
+        f"{mode:8s} 60 s trial: {rec.rows} rows x {len(rec.segments[0].columns)} columns, record "
+        f"{size / 1e6:.2f} MB/min (raw float32 {raw / 1e6:.1f} MB/min, {raw / size:.1f}x), {len(rec.events)} events"
+    )
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--blocks", type=int, default=20)
+    ap.add_argument("--block-ticks", type=int, default=2000)
+    ap.add_argument("--modes", default="teleop,guided")
+    args = ap.parse_args()
+    scene = scenes.load("romans_cell")
+    with tempfile.TemporaryDirectory() as tmp:
+        for mode in args.modes.split(","):
+            bench_mode(scene, mode, args.blocks, args.block_ticks, Path(tmp))
+
+
+if __name__ == "__main__":
+    main()
