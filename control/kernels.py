@@ -15,7 +15,10 @@ LAPACK, the one the docstrings derive) stays beside it and is what the tests com
   :mod:`control.rotations` (row-major 9-tuples), compiled from the same source;
 - :func:`coupling_twist` — :func:`control.coupling.slave_twist` (``_slave_twist_reference``);
 - :func:`geom_quats` — the world orientations of the page's geoms (``server.sim``), against
-  :func:`control.rotations.quat_multiply_batch`.
+  :func:`control.rotations.quat_multiply_batch`;
+- :func:`object_states` — grasped / lifted / in-bin of every object, every tick of a trial
+  (``server.metrics.ObjectMonitor``, against its numpy ``_observe_reference``);
+- :func:`record_row` — a trial record's row (``server.recording``, against ``_fill_reference``).
 
 Why compiled: in the tick these are a handful of 6×6 operations each, and the cost of calling
 SciPy's LAPACK wrappers (argument checks, array creation, several calls per kernel) was about
@@ -56,6 +59,8 @@ __all__ = [
     "geom_quats",
     "master_hand_wrench",
     "master_step",
+    "object_states",
+    "record_row",
     "slave_qdot",
 ]
 
@@ -564,3 +569,94 @@ def geom_quats(xquat, geom_body, geom_quat):  # type: ignore[no-untyped-def]
         s = -1.0 if w < 0.0 else 1.0
         out[g, 0], out[g, 1], out[g, 2], out[g, 3] = s * w, s * x, s * y, s * z
     return out
+
+
+# ---------------------------------------------------------------- the cell's trial bookkeeping
+_I32_2 = nb.Array(nb.int32, 2, "A", readonly=True)
+_I64_1 = nb.Array(nb.int64, 1, "A", readonly=True)
+HELD, LIFTED, IN_BIN = 1, 2, 4
+
+
+@njit(nb.Array(nb.int64, 1, "C")(_I32_2, _I64_1, _I64_1, _RO2, _RO2, _I64_1, _RO1, _RO2, _RO1), cache=True, nogil=True)
+def object_states(contact_geom, owner, finger, xipos, xpos, body_ids, centre, R, half):  # type: ignore[no-untyped-def]
+    """Per object, bits :data:`HELD` | :data:`LIFTED` | :data:`IN_BIN` (``server.metrics.ObjectMonitor``;
+    reference ``ObjectMonitor._observe_reference``): held = both fingers touch it (``finger`` bit 1
+    left, 2 right, per geom; ``owner`` the object index per geom, −1 none); lifted = held and its
+    body origin above 1 cm; in bin = not held and its centre of mass inside the box ``half`` of the
+    bin frame (``centre``, ``R``)."""
+    n = body_ids.shape[0]
+    touch = np.zeros(n, np.int64)
+    for c in range(contact_geom.shape[0]):
+        g1, g2 = contact_geom[c, 0], contact_geom[c, 1]
+        o, f = owner[g2], finger[g1]
+        if o >= 0 and f > 0:
+            touch[o] |= f
+        o, f = owner[g1], finger[g2]
+        if o >= 0 and f > 0:
+            touch[o] |= f
+    out = np.zeros(n, np.int64)
+    for k in range(n):
+        b = body_ids[k]
+        held = touch[k] == 3
+        if held:
+            out[k] |= HELD
+            if xpos[b, 2] > 0.01:
+                out[k] |= LIFTED
+        else:
+            inside = True
+            for j in range(3):
+                d = (xipos[b, 0] - centre[0]) * R[0, j] + (xipos[b, 1] - centre[1]) * R[1, j]
+                d += (xipos[b, 2] - centre[2]) * R[2, j]
+                if abs(d) > half[j]:
+                    inside = False
+            if inside:
+                out[k] |= IN_BIN
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _put_pose(row, at, p, R):  # type: ignore[no-untyped-def]
+    row[at], row[at + 1], row[at + 2] = p[0], p[1], p[2]
+    w, x, y, z = _quat9(_r9(R))
+    row[at + 3], row[at + 4], row[at + 5], row[at + 6] = w, x, y, z
+
+
+@njit(
+    nb.void(
+        _C1, _RO1, _RO1, _RO1, _RO2, _RO1, _RO2, _RO1, _RO2, _RO1, _RO1, _RO1, _RO1, _RO1, _RO1, _RO2, _RO2, _I64_1
+    ),
+    cache=True,
+    nogil=True,
+)
+def record_row(
+    row, q, cam_q, p_hand, R_hand, p_m, R_m, p_s, R_s, tau, tau_c, tau_g, tau_h, vib, scalars, xpos, xquat, bodies
+):  # type: ignore[no-untyped-def]  # noqa: E501
+    """Fill the base columns and the object poses of a record row (``server.recording``;
+    reference ``TrialRecording._fill_reference``, the column order of ``records.columns``):
+    joints, the hand, master and slave poses (quaternions by :func:`control.rotations.quat_flat`),
+    the four wrenches, the vibration, ``scalars`` (H, gripper width, clutch, e-stop, hold,
+    decoupled, then the H terms), then 7 numbers per object body of ``bodies``."""
+    for i in range(6):
+        row[i] = q[i]
+        row[6 + i] = cam_q[i]
+    _put_pose(row, 12, p_hand, R_hand)
+    _put_pose(row, 19, p_m, R_m)
+    _put_pose(row, 26, p_s, R_s)
+    for i in range(6):
+        row[33 + i] = tau[i]
+        row[39 + i] = tau_c[i]
+        row[45 + i] = tau_g[i]
+        row[51 + i] = tau_h[i]
+    for i in range(4):
+        row[57 + i] = vib[i]
+    k = 61
+    for i in range(scalars.shape[0]):
+        row[k] = scalars[i]
+        k += 1
+    for j in range(bodies.shape[0]):
+        b = bodies[j]
+        for i in range(3):
+            row[k + i] = xpos[b, i]
+        for i in range(4):
+            row[k + 3 + i] = xquat[b, i]
+        k += 7

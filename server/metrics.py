@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from control.lazy import kernels
 from control.rotations import log_so3
 from scenes import Scene
 from server.errors import ConfigError
@@ -163,6 +164,32 @@ class ObjectMonitor:
         return self._finger
 
     def observe(self, sim: Any) -> tuple[set[str], set[str], set[str]]:
+        """(grasped, lifted, in bin) object names now (the compiled ``control.kernels.object_states``)."""
+        d = sim.data
+        k = kernels()
+        s = self.bin_site
+        bits = k.object_states(
+            d.contact.geom,
+            self._owner,
+            self._finger_bits(sim),
+            d.xipos,
+            d.xpos,
+            self.body_ids,
+            d.site_xpos[s],
+            d.site_xmat[s].reshape(3, 3),
+            self.bin_half,
+        )
+        if not bits.any():
+            return set(), set(), set()
+        names = self.names
+        return (
+            {names[i] for i in np.flatnonzero(bits & k.HELD)},
+            {names[i] for i in np.flatnonzero(bits & k.LIFTED)},
+            {names[i] for i in np.flatnonzero(bits & k.IN_BIN)},
+        )
+
+    def _observe_reference(self, sim: Any) -> tuple[set[str], set[str], set[str]]:
+        """:meth:`observe` in numpy (the reference the kernel is tested against)."""
         d = sim.data
         n = len(self.names)
         touch = np.zeros(n, dtype=np.int64)  # per object: the finger bits touching it

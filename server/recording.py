@@ -9,7 +9,8 @@ terms ``H_<term>``, the present objects' poses and the mode's own cue columns
 (``Mode.record_fields``); a mode switch mid-trial starts a new segment.
 
 Filling a row costs a few microseconds: every value is copied into one preallocated float64
-row (quaternions by MuJoCo's ``mju_mat2Quat``), which the recorder casts into its float32 buffer.
+row by a compiled kernel (``control.kernels.record_row``), which the recorder casts into its
+float32 buffer.
 """
 
 from __future__ import annotations
@@ -20,9 +21,10 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import mujoco
 import numpy as np
 
+from control.lazy import kernels
+from control.rotations import matrix_to_quat
 from records import columns as rc
 from records.jsonable import to_json
 from records.recorder import Recorder
@@ -33,6 +35,8 @@ if TYPE_CHECKING:
     from server.modes import ModeOutput
 
 _N_BASE = len(rc.base_columns())
+_ZERO6 = np.zeros(6)
+_ZERO6.setflags(write=False)
 
 
 def command_event(msg: Any) -> dict[str, Any]:
@@ -58,7 +62,6 @@ class TrialRecording:
         self._cam_adr = np.asarray(scene.camera_arm.qpos_adr)
         self._bodies = np.array([scene.object(n).body_id for n in cell.present], dtype=np.int64)
         self._objects = tuple(cell.present)
-        self._quat = np.zeros(4)
         self._mode: str | None = None
         self._h_terms: tuple[str, ...] = ()
         self._row = np.zeros(0)
@@ -77,18 +80,61 @@ class TrialRecording:
         self._n_obj0 = _N_BASE + len(self._h_terms)
         self._n_mode0 = self._n_obj0 + 7 * len(self._objects)
         self._row = np.zeros(len(cols))
+        self._scalars = np.zeros(6 + len(self._h_terms))
         self.recorder.segment(cols, cell.mode_name, cell.tick_count)
 
     def _put_pose(self, at: int, p: np.ndarray, R: np.ndarray) -> None:
         r = self._row
         r[at : at + 3] = p
-        mujoco.mju_mat2Quat(self._quat, np.ascontiguousarray(R).reshape(9))
-        r[at + 3 : at + 7] = self._quat
+        r[at + 3 : at + 7] = matrix_to_quat(R)
 
     def row(self, cell: Cell, out: ModeOutput, tau_h: np.ndarray, decoupled: bool) -> None:
-        """The row of the tick just stepped."""
+        """The row of the tick just stepped (the compiled ``control.kernels.record_row``)."""
         if cell.mode_name != self._mode or tuple(out.H_terms) != self._h_terms:
             self.start_segment(cell, out)
+        sim = cell.sim
+        d = sim.data
+        ms = cell.master_state
+        p_s, R_s = sim.tcp_pose()
+        sc = self._scalars
+        sc[0], sc[1], sc[2], sc[3], sc[4], sc[5] = (
+            out.H,
+            sim.gripper_width_m,
+            cell.clutch,
+            cell.estop,
+            cell.hold,
+            decoupled,
+        )
+        for i, name in enumerate(self._h_terms):
+            sc[6 + i] = out.H_terms[name]
+        r = self._row
+        kernels().record_row(
+            r,
+            sim.q,
+            d.qpos[self._cam_adr],
+            cell.p_hand,
+            cell.R_hand,
+            ms.p,
+            ms.R,
+            p_s,
+            R_s,
+            out.tau,
+            out.tau_c,
+            out.tau_g if out.tau_g is not None else _ZERO6,
+            tau_h,
+            out.vibration,
+            sc,
+            d.xpos,
+            d.xquat,
+            self._bodies,
+        )
+        vals = cell.mode.record_values(out)
+        if vals:
+            r[self._n_mode0 :] = vals
+        self.recorder.row(cell.tick_count, sim.t, r)
+
+    def _fill_reference(self, cell: Cell, out: ModeOutput, tau_h: np.ndarray, decoupled: bool) -> np.ndarray:
+        """The row :meth:`row` writes, in numpy (the reference the kernel is tested against)."""
         sim = cell.sim
         d = sim.data
         r = self._row
@@ -125,7 +171,7 @@ class TrialRecording:
         vals = cell.mode.record_values(out)
         if vals:
             r[self._n_mode0 :] = vals
-        self.recorder.row(cell.tick_count, sim.t, r)
+        return r.copy()
 
     def event(self, tick: int, kind: str, data: Any) -> None:
         self.recorder.event(tick, kind, data)

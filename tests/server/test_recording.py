@@ -108,3 +108,29 @@ def test_assistance_off_gives_tau_zero_and_is_recorded(scene: scenes.Scene, tmp_
     rec = read_record(Path(cell.trial_summaries[-1]["record"]))
     assert rec.meta["assistance"] == {"constraints": False, "guidance": False, "mode_cue": False}
     assert np.all(rec.segments[0].values[:, rec.segments[0].columns.index("tau_fx")] == 0)
+
+
+def test_the_compiled_row_and_object_states_agree_with_their_references(scene: scenes.Scene, tmp_path: Path) -> None:
+    import mujoco
+
+    cell = _cell(scene, tmp_path)
+    cell.submit(P.Mode(type="mode", mode="guided"))
+    cell.submit(P.TrialStart(type="trial_start", task="all"))
+    for k in range(300):
+        if k % 10 == 0:
+            cell.submit(P.HandPose(type="hand_pose", position=[0.5, 0.05 + 1e-3 * k, 0.5 - 5e-4 * k], wxyz=DOWN))
+        cell.tick()
+        rec = cell.recording
+        assert rec is not None
+        got = rec._row.copy()
+        decoupled = cell.clutch or cell.estop or cell.hold or not cell._controlled
+        want = rec._fill_reference(cell, cell._out, cell.tau_h, decoupled)
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+        assert cell.monitor.observe(cell.sim) == cell.monitor._observe_reference(cell.sim)
+    # an object dropped inside the bin: in_bin by both
+    sim = cell.sim
+    o = scene.object("wooden_cube")
+    sim.data.qpos[o.qpos_adr : o.qpos_adr + 3] = sim.data.site_xpos[scene.bin_site_id]
+    mujoco.mj_forward(scene.mj_model, sim.data)
+    got_states = cell.monitor.observe(sim)
+    assert got_states == cell.monitor._observe_reference(sim) and "wooden_cube" in got_states[2]
