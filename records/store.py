@@ -277,6 +277,7 @@ class Store:
         self.records_dir.mkdir(parents=True, exist_ok=True)
         self.path = self.data_dir / DB_NAME
         self._lock = threading.RLock()
+        self.recovered: list[str] = []  # the trials :func:`open_store` recovered
         self._conn = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None, timeout=30.0)
         self._conn.row_factory = sqlite3.Row
         try:
@@ -680,5 +681,5 @@ def open_store(data_dir: Path | None = None) -> Store:
         s = _OPEN.get(path)
         if s is None:
             s = _OPEN[path] = Store(path)
-            s.recover()
+            s.recovered = s.recover()
         return s

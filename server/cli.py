@@ -24,6 +24,7 @@ import argparse
 import contextlib
 import datetime as dt
 import os
+import sqlite3
 import sys
 from pathlib import Path
 from typing import Any
@@ -55,7 +56,13 @@ def build_parser() -> argparse.ArgumentParser:
         "each tab can switch in its View folder",
     )
     s.add_argument("--token", default=None, help="access token (env TELEOP_CONSOLE_TOKEN)")
-    s.add_argument("--data-dir", type=Path, default=None, help="where trials are recorded (default ./runs)")
+    s.add_argument(
+        "--data-dir",
+        type=Path,
+        default=None,
+        help="the trial store: database and records (default $TELEOP_CONSOLE_DATA, else "
+        "$XDG_DATA_HOME/teleop-console or ~/.local/share/teleop-console)",
+    )
     s.add_argument("--mode", default="teleop", help="initial mode (teleop, guided, fixed, ...)")
     s.add_argument(
         "--no-scan", action="store_true", help="do not scan the cell at start (a guided/fixed mode scans when chosen)"
@@ -174,7 +181,18 @@ def serve(args: argparse.Namespace) -> int:
     if not args.idle_timeout_s > 0:
         print("teleop-console: --idle-timeout-s must be > 0", file=sys.stderr)
         return 2
-    manager = SessionManager(data_dir=args.data_dir, max_sessions=args.max_sessions, idle_timeout_s=args.idle_timeout_s)
+    from records.errors import RecordError
+
+    try:
+        manager = SessionManager(
+            data_dir=args.data_dir, max_sessions=args.max_sessions, idle_timeout_s=args.idle_timeout_s
+        )
+    except (RecordError, OSError, sqlite3.Error) as e:
+        print(f"teleop-console: the trial store: {e}", file=sys.stderr)
+        return 2
+    if manager.store.recovered:
+        n = len(manager.store.recovered)
+        print(f"teleop-console: recovered {n} trial(s) a stopped console left recording (interrupted)", flush=True)
     try:
         session = manager.create(args.scene, args.clock, args.seed, session_id="default", mode=args.mode)
     except ConsoleError as e:
@@ -196,6 +214,7 @@ def serve(args: argparse.Namespace) -> int:
         hint = "  (the page asks for the token)" if token else ""
         print(f"teleop-console: page  http://{host_shown}:{args.ui_port}/{hint}", flush=True)
     print(f"teleop-console: API   http://{host_shown}:{args.api_port}/  (websocket /ws/default)", flush=True)
+    print(f"teleop-console: trials recorded in {manager.store.data_dir}", flush=True)
     print(f"teleop-console: session 'default', scene {args.scene}, clock {args.clock}. Ctrl-C stops.", flush=True)
     try:
         server.run()

@@ -133,3 +133,16 @@ def test_delete_operator_deletes_their_trials(tmp_path: Path) -> None:
     assert not s.record_path(tid).exists()
     with pytest.raises(UnknownTrial):
         s.get_trial(tid)
+
+
+def test_the_console_refuses_a_newer_store_with_a_clear_error(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from server import cli
+
+    st.Store(tmp_path).close()
+    conn = sqlite3.connect(tmp_path / st.DB_NAME)
+    conn.execute(f"PRAGMA user_version = {st.SCHEMA_VERSION + 5}")
+    conn.close()
+    assert cli.main(["serve", "--headless", "--no-scan", "--data-dir", str(tmp_path)]) == 2
+    assert "newer console" in capsys.readouterr().err
