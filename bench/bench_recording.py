@@ -1,11 +1,13 @@
 """What recording a trial costs the tick, and how much disk a minute of trial takes.
 
-Run: ``python bench/bench_recording.py [--blocks 20] [--block-ticks 2000] [--modes teleop,guided]``.
+Run: ``python bench/bench_recording.py [--blocks 10] [--block-ticks 2000] [--modes teleop,guided]``.
 
 One in-process :class:`server.cell.Cell` per mode, ``lockstep`` clock (the tick of ``fast`` without
-its pacing), the hand moving on a slow circle. Blocks of ``--block-ticks`` ticks alternate
-between a trial recording (every tick's row, the commands, the writer thread) and no trial, so
-both see the same machine load; the figure is the ratio of the median ticks/s of each. Then one
+its pacing), the hand moving on a slow circle. Blocks of ``--block-ticks`` ticks rotate between
+three conditions, so all see the same machine load: a trial recorded (every tick's row, the
+commands, the writer thread), the same trial not recorded (``Cell.records_trials`` off: its
+metrics only), and no trial. The figures are the ratios of the median ticks/s: recording
+(recorded / not recorded, the cost of the record) and trial (recorded / no trial). Then one
 60 s trial of the same motion gives the record's size per minute (compressed) and the raw float32
 size. Prints medians and ratios; asserts nothing.
 """
@@ -50,23 +52,26 @@ def bench_mode(scene: scenes.Scene, mode: str, blocks: int, block_ticks: int, da
     cell = Cell(scene, CellSpec(scene=scene.name, clock="lockstep", data_dir=data, mode=mode))
     cell.submit(SetControlled(True))
     _run(cell, 2000, 0)  # warm-up (compilation, caches)
-    on: list[float] = []
-    off: list[float] = []
+    rates: dict[str, list[float]] = {"recorded": [], "not recorded": [], "no trial": []}
     k = 2000
-    for b in range(blocks):
-        recording = b % 2 == 0
-        if recording:
+    for b in range(3 * blocks):
+        cond = list(rates)[b % 3]
+        if cond != "no trial":
+            cell.records_trials = cond == "recorded"
             cell.submit(P.TrialStart(type="trial_start", task="all"))
         rate = _run(cell, block_ticks, k)
         k += block_ticks
-        if recording:
+        if cond != "no trial":
             cell.submit(P.TrialStop(type="trial_stop"))
             cell.tick()
-        (on if recording else off).append(rate)
-    med_on, med_off = statistics.median(on), statistics.median(off)
+        rates[cond].append(rate)
+    cell.records_trials = True
+    med = {c: statistics.median(r) for c, r in rates.items()}
+    rec, bare, none = med["recorded"], med["not recorded"], med["no trial"]
     print(
-        f"{mode:8s} ticks/s recording {med_on:7.0f}  not recording {med_off:7.0f}  "
-        f"ratio {med_on / med_off:.3f}  (cost {100 * (1 - med_on / med_off):+.1f} %, {blocks // 2} blocks each)"
+        f"{mode:8s} ticks/s  recorded {rec:7.0f}  not recorded {bare:7.0f}  no trial {none:7.0f}  "
+        f"recording ratio {rec / bare:.3f} (cost {100 * (1 - rec / bare):+.1f} %)  "
+        f"trial ratio {rec / none:.3f}  ({blocks} blocks each)"
     )
     # one 60 s trial: the record's size
     cell.submit(P.TrialStart(type="trial_start", task="all"))
@@ -87,7 +92,7 @@ def bench_mode(scene: scenes.Scene, mode: str, blocks: int, block_ticks: int, da
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--blocks", type=int, default=20)
+    ap.add_argument("--blocks", type=int, default=10, help="blocks per condition")
     ap.add_argument("--block-ticks", type=int, default=2000)
     ap.add_argument("--modes", default="teleop,guided")
     args = ap.parse_args()

@@ -18,7 +18,9 @@ LAPACK, the one the docstrings derive) stays beside it and is what the tests com
   :func:`control.rotations.quat_multiply_batch`;
 - :func:`object_states` — grasped / lifted / in-bin of every object, every tick of a trial
   (``server.metrics.ObjectMonitor``, against its numpy ``_observe_reference``);
-- :func:`record_row` — a trial record's row (``server.recording``, against ``_fill_reference``).
+- :func:`record_row` — a trial record's row (``server.recording``, against ``_fill_reference``);
+- :func:`pose_distance` — the distance and rotation angle between two poses (the trial's path
+  and motion metrics, ``server.metrics.Trial``), against numpy and ``log_so3``.
 
 Why compiled: in the tick these are a handful of 6×6 operations each, and the cost of calling
 SciPy's LAPACK wrappers (argument checks, array creation, several calls per kernel) was about
@@ -60,6 +62,7 @@ __all__ = [
     "master_hand_wrench",
     "master_step",
     "object_states",
+    "pose_distance",
     "record_row",
     "slave_qdot",
 ]
@@ -660,3 +663,12 @@ def record_row(
         for i in range(4):
             row[k + 3 + i] = xquat[b, i]
         k += 7
+
+
+@njit(nb.UniTuple(nb.float64, 2)(_RO1, _RO2, _RO1, _RO2), cache=True, nogil=True)
+def pose_distance(p, R, p_ref, R_ref):  # type: ignore[no-untyped-def]
+    """(‖p − p_ref‖, ‖log(R R_refᵀ)‖) (``server.metrics.Trial``; reference: numpy norm and
+    :func:`control.rotations.log_so3`, the same 9-tuple helpers compiled)."""
+    dx, dy, dz = p[0] - p_ref[0], p[1] - p_ref[1], p[2] - p_ref[2]
+    x, y, z = _log9(_mul_abt9(_r9(R), _r9(R_ref)))
+    return math.sqrt(dx * dx + dy * dy + dz * dz), math.sqrt(x * x + y * y + z * z)

@@ -167,6 +167,8 @@ class Cell:
         self.dt = DT
         self.owner_pid = spec.owner_pid if spec.owner_pid is not None else os.getpid()
         self.recording: TrialRecording | None = None
+        #: every trial is recorded; ``bench/bench_recording.py`` turns this off for its baseline only
+        self.records_trials = True
         self._recording_status = RecordingStatus()
         self._failure_reported: str | None = None
         self.jobs = jobs if jobs is not None else JobRunner()
@@ -511,6 +513,8 @@ class Cell:
             dt=DT,
         )
         self.trial = Trial(self.scene, task, self._trial_counter, first, present=self.present)
+        if not self.records_trials:
+            return
         trial_id = new_trial_id()
         path = self.data_dir / "records" / f"{trial_id}.tcr"
         extra = {

@@ -15,6 +15,7 @@ clutched. The per-tick record of a trial is ``server.recording`` / ``records``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -22,13 +23,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from control.lazy import kernels
-from control.rotations import log_so3
 from scenes import Scene
 from server.errors import ConfigError
 
 FloatArray = NDArray[np.float64]
 
 TASKS = {"cube": ("wooden_cube",), "all": None}  # None: every object of the scene
+MOTION_M, MOTION_RAD = 2e-3, math.radians(1.0)  # the first motion: 2 mm or 1° from the start pose
 
 
 @dataclass(frozen=True)
@@ -79,27 +80,27 @@ class Trial:
         self.grasped: set[str] = set()
         self.lifted: set[str] = set()
         self.in_bin: set[str] = set()
+        self._task_names = frozenset(o.name for o in self.objects)
 
     def update(self, rec: TickRecord, grasped: set[str], lifted: set[str], in_bin: set[str]) -> None:
-        dp = float(np.linalg.norm(rec.p_s - self.prev_p))
-        dth = float(np.linalg.norm(log_so3(rec.R_s @ self.prev_R.T)))
+        step = kernels().pose_distance
+        dp, dth = step(rec.p_s, rec.R_s, self.prev_p, self.prev_R)
         if self.t_motion is None:
-            moved = np.linalg.norm(rec.p_s - self.p0) > 2e-3 or np.linalg.norm(
-                log_so3(rec.R_s @ self.R0.T)
-            ) > np.radians(1)
-            if moved:
+            d0, th0 = step(rec.p_s, rec.R_s, self.p0, self.R0)
+            if d0 > MOTION_M or th0 > MOTION_RAD:
                 self.t_motion = rec.t
         if self.t_motion is not None:
             self.path_m += dp
             self.angle_rad += dth
-        self.prev_p, self.prev_R = rec.p_s.copy(), rec.R_s.copy()
-        f = float(np.linalg.norm(rec.f_h))
+        self.prev_p, self.prev_R = rec.p_s, rec.R_s  # read-only arrays of the tick (server.sim)
+        fx, fy, fz = rec.f_h[0], rec.f_h[1], rec.f_h[2]
+        f = math.sqrt(fx * fx + fy * fy + fz * fz)
         self.force_sum += f
         self.force_peak = max(self.force_peak, f)
         self.ticks += 1
         if rec.clutch:
             self.clutched_s += rec.dt
-        task_names = {o.name for o in self.objects}
+        task_names = self._task_names
         newly_in = (in_bin & task_names) - self.in_bin
         if newly_in:
             self.t_last_release = rec.t
