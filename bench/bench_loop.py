@@ -15,7 +15,8 @@ Figures:
   lateness (tick start minus its due time) p50/p99/max, the ticks late by more than 2 ms; PSS
   summed over the console's processes (this one, the cell, its worker, viser);
 - ``rtt``: websocket lockstep ``step {n: 1}`` round trip, p50/p99 over 2,000 steps.
-``--burn`` runs a CPU-burning process beside the console. Targets (the real-time-core issue):
+``--burn`` runs a CPU-burning process beside the console; ``--trial`` runs each realtime soak
+inside a recorded trial (every tick written to the store, the durable-records issue). Targets (the real-time-core issue):
 realtime RTF 1.00 ± 0.01, lateness and compute p99 < 0.5 ms, no tick late > 2 ms; with
 ``--burn`` RTF ≥ 0.99, p99s < 1 ms; PSS < 1 GB with one session and a page.
 """
@@ -48,6 +49,7 @@ def hand_at(t: float) -> list[float]:
 
 
 NEAR = False  # --near: the hand at a grasp candidate, the guidance evaluated every tick
+TRIAL = False  # --trial: the realtime runs inside a recorded trial
 
 
 def hand_near(s: object, r: int) -> list[float]:
@@ -167,6 +169,8 @@ def bench_realtime(manager: SessionManager, soak_s: float, with_page: bool, mode
             while s.perception_state.status not in ("ready", "failed") and time.monotonic() < deadline:
                 time.sleep(0.2)
         time.sleep(2.0)
+        if TRIAL:  # the whole measured run inside a recorded trial (records.recorder)
+            s.handle(cid, P.TrialStart(type="trial_start", task="all"))
         snap0, wall0 = s.snapshot(), time.perf_counter()
         end = wall0 + soak_s
         pss, nproc = pss_mb(proc)
@@ -176,8 +180,10 @@ def bench_realtime(manager: SessionManager, soak_s: float, with_page: bool, mode
             time.sleep(0.02)  # the operator's hand at 50 Hz (also feeds the watchdog)
         snap1, wall1 = s.snapshot(), time.perf_counter()
         run = s.summary()["health"]["run"]
+        if TRIAL:
+            s.handle(cid, P.TrialStop(type="trial_stop"))
         rtf = (snap1.t - snap0.t) / (wall1 - wall0)
-        page_note = "page streaming" if with_page else "no page"
+        page_note = ("page streaming" if with_page else "no page") + (", trial recording" if TRIAL else "")
         print(
             f"realtime [{mode}] ({page_note}, {soak_s:.0f} s, {run['ticks']:,.0f} ticks): RTF {rtf:.4f}; "
             f"lateness p50 {run['late_p50_ms']:.3f} p99 {run['late_p99_ms']:.3f} max {run['late_max_ms']:.2f} ms, "
@@ -225,10 +231,12 @@ def main() -> None:
     ap.add_argument(
         "--realtime-modes", default="teleop,guided,fixed,integral", help="modes of the realtime runs, one after another"
     )
+    ap.add_argument("--trial", action="store_true", help="realtime runs inside a recorded trial")
     ap.add_argument("--burn", action="store_true", help="a CPU-burning process beside the console during the runs")
     args = ap.parse_args()
-    global NEAR
+    global NEAR, TRIAL
     NEAR = args.near
+    TRIAL = args.trial
     which = set(args.only.split(","))
     burner = None
     if args.burn:
