@@ -37,7 +37,12 @@ DROPDOWNS = [
     ("guidance_pose", "Guidance at pose", ("commanded", "measured")),
     ("vibration_mode", "Vibration", ("uniform", "directional")),
 ]
-CHECKBOXES = [("guidance_fade", "Fade near a candidate (eq. 18)")]
+CHECKBOXES = [
+    ("guidance_fade", "Fade near a candidate (eq. 18)"),
+    ("assist_constraints", "Constraint cue"),
+    ("assist_guidance", "Guidance"),
+    ("assist_mode_cue", "Mode's own cue"),
+]
 
 
 class _Handle:
