@@ -79,8 +79,10 @@ def drag_gizmo_y(ui: ConsoleUI, page: Any, hand: np.ndarray, dy_m: float) -> Non
     a, b = project(ui, page, grip), project(ui, page, grip + np.array([0.0, dy_m, 0.0]))
     page.mouse.move(*a)
     page.mouse.down()
-    for k in range(1, 11):
-        page.mouse.move(a[0] + (b[0] - a[0]) * k / 10, a[1] + (b[1] - a[1]) * k / 10)
+    # Four moves: each waits for a software-rendered tab to take the event (seconds on a loaded
+    # machine with two tabs), and the gizmo follows the pointer from the first.
+    for k in range(1, 5):
+        page.mouse.move(a[0] + (b[0] - a[0]) * k / 4, a[1] + (b[1] - a[1]) * k / 4)
         time.sleep(0.05)
     page.mouse.up()
 
