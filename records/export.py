@@ -31,8 +31,8 @@ Layouts (:func:`output_paths`):
 - **CSV**: the same three tables as ``<base>.ticks.csv`` … or a zip of ``ticks.csv``,
   ``events.csv``, ``trials.csv``; a header row, then rows; null is an empty field;
 - **MCAP** (zstd chunks, JSON messages with JSON-schema channels, for Foxglove): one file; per
-  trial the channels of :mod:`records.mcap_messages` (``/<pose>/pose`` as
-  ``foxglove.PoseInFrame``, ``/cues``, ``/joints``, ``/events``). Log and publish time, and each
+  trial the channels of :mod:`records.mcap_messages` (``/tf`` as ``foxglove.FrameTransforms``,
+  every pose of a tick in one message, ``/cues``, ``/joints``, ``/events``). Log and publish time, and each
   message's ``timestamp``: the trial's start (META ``started``, unix s) plus the tick's simulated
   time ``t``. ``rate_hz`` keeps the ticks that are a multiple of ``k = round(1 / (rate_hz · dt))``
   (at least 1; default every tick: 1 kHz); events are all kept. An export of several trials
@@ -730,12 +730,21 @@ def _write_rows(
     sec, nsec = (log // 1_000_000_000).tolist(), (log % 1_000_000_000).tolist()
     logs, tick_list = log.tolist(), ticks.tolist()
     values = rows.values[keep]
+    ncols = values.shape[1]
+    timed: NDArray[np.float64] | None = None
     for cid, lay in layouts:
-        sub = values[:, lay.cols]
+        if lay.cols.size and int(lay.cols.max()) >= ncols:  # the tick's sec and nsec too (TimeCol)
+            if timed is None:
+                timed = np.column_stack([values.astype(np.float64), np.asarray(sec, float), np.asarray(nsec, float)])
+            sub = timed[:, lay.cols]
+        else:
+            sub = values[:, lay.cols].astype(np.float64)
         if np.isfinite(sub).all():
             fmt, vals = lay.fast, sub.tolist()
         else:
-            fmt, vals = lay.slow, [[json_number(v) for v in r] for r in sub.tolist()]
+            is_time = lay.cols >= ncols
+            fmt = lay.slow
+            vals = [[str(int(v)) if is_time[j] else json_number(v) for j, v in enumerate(r)] for r in sub.tolist()]
         if lay.with_tick:
             for s, ns, k, lt, v in zip(sec, nsec, tick_list, logs, vals, strict=True):
                 w.add_message(cid, lt, (fmt % (s, ns, k, *v)).encode(), lt, k & 0xFFFFFFFF)

@@ -2,9 +2,11 @@
 
 A segment's columns (``records.columns``) feed these channels, each message JSON:
 
-- ``<prefix>/<pose>/pose`` per pose of the columns (``hand``, ``master``, ``slave``,
-  ``obj_<name>``): ``foxglove.PoseInFrame``, frame ``world``, orientation ``x, y, z, w`` (the
-  record stores ``w`` first);
+- ``<prefix>/tf``: ``foxglove.FrameTransforms``, one message per tick with a transform from
+  ``world`` to each pose of the columns (child frames ``hand``, ``master``, ``slave``,
+  ``obj_<name>``), rotation ``x, y, z, w`` (the record stores ``w`` first). One message for all
+  the poses, not one channel per pose: the ``mcap`` writer costs about 15 µs a message, and a
+  60 s trial at 1 kHz with one message per pose was 660,000 messages (15 s to export);
 - ``<prefix>/cues``: ``teleop.Cues``: the wrenches as ``{force, torque}``, ``vibration`` [4],
   ``H``, ``H_terms`` (the ``H_<term>`` columns), ``gripper_width_m``, ``flags`` (0/1 as recorded),
   ``mode`` (the ``mode_<name>`` columns);
@@ -61,6 +63,32 @@ SCHEMAS: dict[str, dict[str, Any]] = {
             },
         },
     },
+    "foxglove.FrameTransforms": {
+        "title": "foxglove.FrameTransforms",
+        "description": "An array of FrameTransform messages (here: every pose of one tick, from world)",
+        "type": "object",
+        "properties": {
+            "timestamp": _TIME,
+            "transforms": {
+                "type": "array",
+                "items": {
+                    "title": "foxglove.FrameTransform",
+                    "type": "object",
+                    "properties": {
+                        "timestamp": _TIME,
+                        "parent_frame_id": {"type": "string"},
+                        "child_frame_id": {"type": "string"},
+                        "translation": _VEC3,
+                        "rotation": {
+                            "title": "foxglove.Quaternion",
+                            "type": "object",
+                            "properties": {"x": _NUM, "y": _NUM, "z": _NUM, "w": _NUM},
+                        },
+                    },
+                },
+            },
+        },
+    },
     "teleop.Cues": {
         "title": "teleop.Cues",
         "description": "The haptic cues of one tick (N, N m; vibration levels 0..1; flags 0/1)",
@@ -96,6 +124,10 @@ class Col(int):
     """A leaf of a message layout: the index of the segment column that fills it."""
 
 
+class TimeCol(Col):
+    """A leaf filled with the tick's integer ``sec`` or ``nsec`` (virtual columns after the segment's)."""
+
+
 @dataclass(frozen=True)
 class Layout:
     """How one channel's messages are made from one segment's rows: ``fast % (sec, nsec[, tick], *values)``."""
@@ -109,6 +141,9 @@ class Layout:
 
 
 def _render(obj: Any, leaf: str, cols: list[int]) -> str:
+    if isinstance(obj, TimeCol):
+        cols.append(int(obj))
+        return "%d" if leaf != "%s" else "%s"
     if isinstance(obj, Col):
         cols.append(int(obj))
         return leaf
@@ -134,14 +169,22 @@ def _layout(topic: str, schema: str, body: dict[str, Any], with_tick: bool) -> L
 def message_layouts(columns: Sequence[str], prefix: str) -> list[Layout]:
     """The channels a segment with ``columns`` feeds and how (module docstring, MCAP)."""
     ix = {c: Col(i) for i, c in enumerate(columns)}
+    sec, nsec = TimeCol(len(columns)), TimeCol(len(columns) + 1)  # (see TimeCol)
     out = []
+    transforms = []
     for p in rc.poses_in(columns):
         c = {s: ix[f"{p}_{s}"] for s in rc.POSE_SUFFIXES}
-        pose = {
-            "position": {"x": c["p_x"], "y": c["p_y"], "z": c["p_z"]},
-            "orientation": {"x": c["q_x"], "y": c["q_y"], "z": c["q_z"], "w": c["q_w"]},  # wxyz → xyzw
-        }
-        out.append(_layout(f"{prefix}/{p}/pose", "foxglove.PoseInFrame", {"frame_id": "world", "pose": pose}, False))
+        transforms.append(
+            {
+                "timestamp": {"sec": sec, "nsec": nsec},
+                "parent_frame_id": "world",
+                "child_frame_id": p,
+                "translation": {"x": c["p_x"], "y": c["p_y"], "z": c["p_z"]},
+                "rotation": {"x": c["q_x"], "y": c["q_y"], "z": c["q_z"], "w": c["q_w"]},  # wxyz → xyzw
+            }
+        )
+    if transforms:
+        out.append(_layout(f"{prefix}/tf", "foxglove.FrameTransforms", {"transforms": transforms}, False))
     cues: dict[str, Any] = {}
     for w in rc.wrenches_in(columns):
         c = {s: ix[f"{w}_{s}"] for s in rc.WRENCH_SUFFIXES}

@@ -218,10 +218,12 @@ def test_mcap_round_trip(store_with_trials: tuple[Store, Trial, Trial], tmp_path
     store, a, _ = store_with_trials
     (path,) = export.export_trial(store, a.id, "mcap", tmp_path / "a.mcap")
     counts, schemas, meta, msgs = _mcap(path)
-    want = {f"/{p}/pose": TICKS for p in POSES} | {"/cues": TICKS, "/joints": TICKS, "/events": len(a.events)}
-    want["/obj_bowl/pose"] = SWITCH  # only in the first segment
+    want = {"/tf": TICKS, "/cues": TICKS, "/joints": TICKS, "/events": len(a.events)}
     assert counts == want
-    assert {schemas[f"/{p}/pose"] for p in POSES} == {"foxglove.PoseInFrame"}
+    assert schemas["/tf"] == "foxglove.FrameTransforms"
+    frames = [[t["child_frame_id"] for t in m["transforms"]] for _, m in msgs["/tf"]]
+    assert frames[0] == POSES and frames[-1] == [p for p in POSES if p != "obj_bowl"]  # bowl: first segment only
+    assert sum("obj_bowl" in f for f in frames) == SWITCH
     assert (schemas["/cues"], schemas["/joints"], schemas["/events"]) == (
         "teleop.Cues",
         "teleop.Joints",
@@ -230,11 +232,13 @@ def test_mcap_round_trip(store_with_trials: tuple[Store, Trial, Trial], tmp_path
     assert meta[0]["id"] == a.id and meta[0]["topic_prefix"] == ""
 
     k = 150
-    log, pose = msgs["/slave/pose"][k]
+    log, tf = msgs["/tf"][k]
     assert log == round(STARTED * 1e9) + round(k * DT * 1e9)
-    assert pose["timestamp"] == {"sec": log // 10**9, "nsec": log % 10**9} and pose["frame_id"] == "world"
+    (pose,) = [t for t in tf["transforms"] if t["child_frame_id"] == "slave"]
+    stamp = {"sec": log // 10**9, "nsec": log % 10**9}
+    assert pose["timestamp"] == stamp == tf["timestamp"] and pose["parent_frame_id"] == "world"
     row = a.rows[k]
-    p, q = pose["pose"]["position"], pose["pose"]["orientation"]
+    p, q = pose["translation"], pose["rotation"]
     assert [np.float32(p[x]) for x in "xyz"] == [row[f"slave_p_{x}"] for x in "xyz"]
     assert [np.float32(q[x]) for x in "xyzw"] == [row[f"slave_q_{x}"] for x in "xyzw"]  # wxyz → xyzw
 
@@ -255,8 +259,9 @@ def test_mcap_rate_and_dataset_topics(store_with_trials: tuple[Store, Trial, Tri
     counts, _, meta, msgs = _mcap(path)
     assert [m["id"] for m in meta] == [a.id, b.id]
     pa, pb = f"/trial/{a.id}", f"/trial/{b.id}"
-    assert counts[f"{pa}/slave/pose"] == counts[f"{pb}/slave/pose"] == TICKS // 10
-    assert counts[f"{pa}/obj_bowl/pose"] == SWITCH // 10 and counts[f"{pa}/events"] == len(a.events)
+    assert counts[f"{pa}/tf"] == counts[f"{pb}/tf"] == TICKS // 10
+    bowl = sum(any(t["child_frame_id"] == "obj_bowl" for t in m["transforms"]) for _, m in msgs[f"{pa}/tf"])
+    assert bowl == SWITCH // 10 and counts[f"{pa}/events"] == len(a.events)
     assert [m["tick"] for _, m in msgs[f"{pb}/cues"]] == list(range(0, TICKS, 10))
 
 
@@ -275,7 +280,7 @@ def test_stream_gives_the_file_exports_bytes(
         for name, path in zip(zf.namelist(), files, strict=True):
             assert zf.read(name) == path.read_bytes()
     counts, *_ = _mcap(b"".join(export.stream(store, [a.id], "mcap", rate_hz=50.0)))
-    assert counts["/slave/pose"] == TICKS // 20
+    assert counts["/tf"] == TICKS // 20
     with pytest.raises(UnknownTrial):
         export.stream(store, [a.id, "nope"], "parquet")  # raised before any byte is streamed
     abandoned = export.stream(store, [a.id], "parquet", chunk_bytes=1024)
@@ -328,7 +333,7 @@ def test_cli_export_prune_and_operators(store_with_trials: tuple[Store, Trial, T
     data = ["--data-dir", str(store.data_dir)]
     out = tmp_path / "a.mcap"
     assert main(["export", a.id, "--format", "mcap", "-o", str(out), "--rate-hz", "10", *data]) == 0
-    assert _mcap(out)[0]["/slave/pose"] == TICKS // 100
+    assert _mcap(out)[0]["/tf"] == TICKS // 100
     assert main(["export", "--dataset", "pilot", "--format", "csv", "-o", str(tmp_path / "p.zip"), *data]) == 0
     assert zipfile.ZipFile(tmp_path / "p.zip").namelist() == ["ticks.csv", "events.csv", "trials.csv"]
     assert main(["export", "nope", "--format", "csv", "-o", str(tmp_path / "n.csv"), *data]) == 2
