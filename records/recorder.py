@@ -73,6 +73,7 @@ class Recorder:
         self._closing = False
         self._segments: list[_Segment] = []
         self._buf: NDArray[np.float32] = np.empty((0, 0), np.float32)
+        self._cap = 0
         self._n = 0
         self._tick0 = 0
         self._t0 = 0.0
@@ -103,6 +104,7 @@ class Recorder:
             self._segments.append(seg)
             self._seg = seg
             self._buf = np.empty((BUFFER_ROWS, len(columns)), np.float32)
+            self._cap = BUFFER_ROWS
             self._n = 0
             self._pending.append(
                 ("segment", {"index": seg.index, "mode": mode, "columns": list(columns), "tick0": tick})
@@ -111,14 +113,17 @@ class Recorder:
     def row(self, tick: int, t: float, values: NDArray[np.float64]) -> None:
         """Append the row of ``tick`` (consecutive ticks; a gap starts a new block)."""
         with self._lock:
-            if self._n and tick != self._next_tick:
-                self._hand_over()
-            if self._n == 0:
+            n = self._n
+            if n == 0:
                 self._tick0, self._t0 = tick, t
-            self._buf[self._n] = values
-            self._n += 1
+            elif tick != self._next_tick:
+                self._hand_over()
+                n = 0
+                self._tick0, self._t0 = tick, t
+            self._buf[n] = values
+            self._n = n = n + 1
             self._next_tick = tick + 1
-            if self._n == len(self._buf):
+            if n == self._cap:
                 self._hand_over()
 
     def event(self, tick: int, kind: str, data: Any) -> None:

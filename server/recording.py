@@ -77,6 +77,11 @@ class TrialRecording:
         self._mode = cell.mode_name
         self._h_terms = tuple(out.H_terms)
         cols = rc.segment_columns(self._h_terms, self._objects, mode.record_columns())
+        d = cell.sim.data
+        a = self._cam_adr
+        # views into MjData's own buffers (they stay valid: MuJoCo updates them in place)
+        cam_q = d.qpos[int(a[0]) : int(a[0]) + 6] if np.array_equal(a, np.arange(a[0], a[0] + 6)) else None
+        self._static = (cam_q, d.xpos, d.xquat, self._bodies)
         self._n_obj0 = _N_BASE + len(self._h_terms)
         self._n_mode0 = self._n_obj0 + 7 * len(self._objects)
         self._row = np.zeros(len(cols))
@@ -93,25 +98,19 @@ class TrialRecording:
         if cell.mode_name != self._mode or tuple(out.H_terms) != self._h_terms:
             self.start_segment(cell, out)
         sim = cell.sim
-        d = sim.data
         ms = cell.master_state
         p_s, R_s = sim.tcp_pose()
         sc = self._scalars
-        sc[0], sc[1], sc[2], sc[3], sc[4], sc[5] = (
-            out.H,
-            sim.gripper_width_m,
-            cell.clutch,
-            cell.estop,
-            cell.hold,
-            decoupled,
-        )
-        for i, name in enumerate(self._h_terms):
-            sc[6 + i] = out.H_terms[name]
+        sc[:6] = (out.H, sim.gripper_width_m, cell.clutch, cell.estop, cell.hold, decoupled)
+        if self._h_terms:
+            terms = out.H_terms
+            sc[6:] = [terms[name] for name in self._h_terms]
+        cam_q, xpos, xquat, bodies = self._static
         r = self._row
         kernels().record_row(
             r,
             sim.q,
-            d.qpos[self._cam_adr],
+            cam_q if cam_q is not None else sim.data.qpos[self._cam_adr],
             cell.p_hand,
             cell.R_hand,
             ms.p,
@@ -124,13 +123,12 @@ class TrialRecording:
             tau_h,
             out.vibration,
             sc,
-            d.xpos,
-            d.xquat,
-            self._bodies,
+            xpos,
+            xquat,
+            bodies,
         )
-        vals = cell.mode.record_values(out)
-        if vals:
-            r[self._n_mode0 :] = vals
+        if self._n_mode0 < len(r):
+            r[self._n_mode0 :] = cell.mode.record_values(out)
         self.recorder.row(cell.tick_count, sim.t, r)
 
     def _fill_reference(self, cell: Cell, out: ModeOutput, tau_h: np.ndarray, decoupled: bool) -> np.ndarray:

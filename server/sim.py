@@ -38,6 +38,8 @@ class Simulation:
         self._q_at = _as_slice(self.arm.qpos_adr)
         self._qdot_at = _as_slice(self.arm.dof_adr)
         self._ctrl_at = _as_slice(self.arm.actuator_ids)
+        f0, f1 = (int(a) for a in scene.finger_qpos_adr)
+        self._finger_at = (f0, f1)
         self._geom_body = np.array(self.model.geom_bodyid, dtype=np.int64)
         self._geom_quat_local = np.array(self.model.geom_quat, dtype=float)
         body_name = [str(self.model.body(int(self.model.geom_bodyid[g])).name) for g in range(self.model.ngeom)]
@@ -125,7 +127,9 @@ class Simulation:
 
     @property
     def gripper_width_m(self) -> float:
-        return float(sum(self.data.qpos[self.scene.finger_qpos_adr]))
+        f0, f1 = self._finger_at
+        qpos = self.data.qpos
+        return float(qpos[f0] + qpos[f1])
 
     def object_pose(self, body_id: int) -> tuple[FloatArray, FloatArray]:
         """(position (3,), wxyz (4,)) of a body in W."""
