@@ -83,13 +83,10 @@ class Recorder:
         self._events: list[list[Any]] = []
         self._fd: int | None = None
         self._write = write
-        try:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
-            self._out(bf.MAGIC + bf.encode_json(Kind.META, meta))
-            self._sync()
-        except OSError as exc:
-            self._fail(exc)
+        self._meta = meta
+        self._opened = threading.Event()
+        # the file is created, and its META block written and synced, by the writer thread: the
+        # tick never waits on the disk, not even at the trial's start
         self._thread = threading.Thread(
             target=self._run, args=(thread_init,), name=f"record-{self.path.stem}", daemon=True
         )
@@ -173,9 +170,25 @@ class Recorder:
         self._flush_events()
 
     # ------------------------------------------------------------------ the writer thread
+    def _open(self) -> None:
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+            self._out(bf.MAGIC + bf.encode_json(Kind.META, self._meta))
+            self._sync()
+        except OSError as exc:
+            self._fail(exc)
+        finally:
+            self._opened.set()
+
+    def wait_opened(self, timeout_s: float = 10.0) -> bool:
+        """Wait until the file exists with its META block (or creating it failed: :attr:`failed`)."""
+        return self._opened.wait(timeout_s)
+
     def _run(self, thread_init: Callable[[], None] | None) -> None:
         if thread_init is not None:
             thread_init()
+        self._open()
         while True:
             self._wake.wait(self.flush_s)
             self._wake.clear()

@@ -55,6 +55,7 @@ from server.snapshot import Snapshot
 
 logger = logging.getLogger(__name__)
 PUBLISH_EVERY_TICKS = 4  # realtime: 250 snapshots/s
+GIL_SWITCH_S = 2e-4  # the cell process's GIL switch interval (sys.setswitchinterval)
 PUBLISH_EVERY_S = 0.004  # fast: at most 250 snapshots/s of wall time
 START_TIMEOUT_S = 120.0
 STOP_TIMEOUT_S = 10.0
@@ -236,6 +237,9 @@ class _Host:
 def cell_main(conn: Connection, spec: CellSpec, job_conn: Connection | None, slot_bytes: int) -> None:
     """Entry point of a cell process."""
     procs.die_with_parent()
+    # The tick thread shares the GIL with the sender and the record writer: when one of them
+    # holds it, the tick waits up to the switch interval (5 ms by default) for it.
+    sys.setswitchinterval(GIL_SWITCH_S)
     logging.basicConfig(level=logging.WARNING, format=f"cell {spec.session_id}: %(levelname)s %(name)s: %(message)s")
     fd = reduction.recv_handle(conn)
     buf = SnapshotBuffer(fd, slot_bytes)

@@ -58,6 +58,8 @@ class TrialRecording:
         self.path = path
         self.meta = meta
         self.recorder = Recorder(path, meta, dt=float(meta["dt"]), thread_init=procs.drop_thread_priority)
+        if cell.clock != "realtime":  # fast, lockstep: a failure to create the file shows at once
+            self.recorder.wait_opened()
         scene = cell.scene
         self._cam_adr = np.asarray(scene.camera_arm.qpos_adr)
         self._bodies = np.array([scene.object(n).body_id for n in cell.present], dtype=np.int64)
