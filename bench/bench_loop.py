@@ -16,8 +16,8 @@ Figures:
   summed over the console's processes (this one, the cell, its worker, viser);
 - ``rtt``: websocket lockstep ``step {n: 1}`` round trip, p50/p99 over 2,000 steps.
 ``--burn`` runs a CPU-burning process beside the console; ``--trial`` runs each realtime soak
-inside a recorded trial (every tick written to the store, the durable-records issue). Targets (the real-time-core issue):
-realtime RTF 1.00 ± 0.01, lateness and compute p99 < 0.5 ms, no tick late > 2 ms; with
+inside a recorded trial (every tick written to the store, the durable-records issue). Targets
+(the real-time-core issue): realtime RTF 1.00 ± 0.01, lateness and compute p99 < 0.5 ms, no tick late > 2 ms; with
 ``--burn`` RTF ≥ 0.99, p99s < 1 ms; PSS < 1 GB with one session and a page.
 """
 
