@@ -34,7 +34,7 @@ from records.blockfile import Kind
 
 logger = logging.getLogger(__name__)
 FLUSH_S = 0.05  # blocks are written at least this often
-BUFFER_ROWS = 4096  # rows per buffer (a full buffer is handed over at once)
+BUFFER_ROWS = 1024  # rows per buffer (a full buffer is handed over at once; encoded ones are reused)
 
 
 class _Segment:
@@ -74,6 +74,7 @@ class Recorder:
         self._segments: list[_Segment] = []
         self._buf: NDArray[np.float32] = np.empty((0, 0), np.float32)
         self._cap = 0
+        self._free: list[NDArray[np.float32]] = []  # encoded buffers, for the tick to reuse
         self._n = 0
         self._tick0 = 0
         self._t0 = 0.0
@@ -164,8 +165,10 @@ class Recorder:
 
     def _hand_over(self) -> None:
         if self._n and self._seg is not None:
-            self._pending.append(("rows", self._seg.index, self._tick0, self._t0, self._buf[: self._n]))
-            self._buf = np.empty_like(self._buf)
+            buf = self._buf
+            self._pending.append(("rows", self._seg.index, self._tick0, self._t0, buf[: self._n], buf))
+            new = self._free.pop() if self._free else None  # (list.pop is atomic: the writer appends)
+            self._buf = new if new is not None and new.shape == buf.shape else np.empty_like(buf)
             self._n = 0
         self._flush_events()
 
@@ -217,9 +220,11 @@ class Recorder:
     def _encode(self, item: tuple[Any, ...]) -> bytes:
         what = item[0]
         if what == "rows":
-            _, seg, tick0, t0, rows = item
+            _, seg, tick0, t0, rows, buf = item
             self.rows_written += len(rows)
-            return bf.encode_rows(seg, tick0, t0, rows)
+            data = bf.encode_rows(seg, tick0, t0, rows)
+            self._free.append(buf)  # encoded: the tick may fill it again (no new pages every 50 ms)
+            return data
         if what == "segment":
             return bf.encode_json(Kind.SEGMENT, item[1])
         if what == "events":
