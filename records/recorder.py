@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import logging
 import os
-import pickle
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -30,6 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from records import blockfile as bf
+from records import fastpickle
 from records.blockfile import Kind
 
 logger = logging.getLogger(__name__)
@@ -231,7 +231,7 @@ class Recorder:
             return bf.encode_json(Kind.EVENTS, item[1])
         if what == "blob":
             _, tick, kind, info, obj = item
-            return bf.encode_blob(tick, kind, info, pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL))
+            return bf.encode_blob(tick, kind, info, fastpickle.dumps(obj))
         if what == "end":
             return bf.encode_json(Kind.END, item[1])
         raise bf.RecordCorrupt(f"unknown pending item {what!r}")

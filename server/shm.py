@@ -19,8 +19,6 @@ cell over their socket, so a kill -9 of either leaves nothing behind.
 
 from __future__ import annotations
 
-import copyreg
-import io
 import mmap
 import os
 import pickle
@@ -28,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from records import fastpickle
 from server.errors import ServerFault, SnapshotTooLarge
 
 HEADER_BYTES = 64
@@ -35,31 +34,9 @@ DEFAULT_SLOT_BYTES = 1 << 20
 _LATEST, _SEQ0, _LEN0 = 0, 1, 3
 
 
-def _array(data: bytes, shape: tuple[int, ...], dtype: str) -> np.ndarray:
-    """An array pickled by :func:`dumps`: read-only, over the pickle's bytes (a snapshot is frozen)."""
-    return np.frombuffer(data, dtype=dtype).reshape(shape)
-
-
-def _reduce_array(a: np.ndarray) -> tuple[Any, ...]:
-    if a.dtype.hasobject:
-        return a.__reduce_ex__(pickle.HIGHEST_PROTOCOL)  # type: ignore[return-value]
-    return _array, (a.tobytes(), a.shape, a.dtype.str)
-
-
-class _Pickler(pickle.Pickler):
-    dispatch_table = copyreg.dispatch_table.copy()
-    dispatch_table[np.ndarray] = _reduce_array
-
-
-def dumps(obj: Any) -> bytes:
-    """``pickle.dumps`` with numpy arrays as raw bytes and their shape (``pickle.loads`` reads it).
-
-    numpy's own reduction of an array (a reconstruct call, the dtype object, a state tuple) made
-    pickling a snapshot of about 20 small arrays 2 to 3 times as slow, on the tick thread, 250
-    times a second. The arrays come back read-only, as the snapshot's are."""
-    f = io.BytesIO()
-    _Pickler(f, protocol=pickle.HIGHEST_PROTOCOL).dump(obj)
-    return f.getvalue()
+dumps = fastpickle.dumps
+"""``pickle.dumps`` with numpy arrays as raw bytes (``records.fastpickle``): a snapshot of about 20
+small arrays pickles 2 to 3 times as fast, on the tick thread, 250 times a second."""
 
 
 class SnapshotBuffer:
