@@ -222,7 +222,9 @@ def test_page_shows_when_updates_stall(console: tuple[Any, ConsoleUI], browser: 
             assert wait_until(stalled.is_visible, PAGE_WAIT_S), "no stall shown"
             assert not page.locator(".hb-tab .hb-live").first.is_visible()
             assert page.locator(".hb-tab ~ .hb-banner").first.is_visible()
-            assert page.locator(".hb-shared .hb-banner").first.is_visible()  # the shared scene's banner too
+            # the shared scene's banner too: its own heartbeat times out on its own clock, a moment
+            # after the tab's on a loaded machine (seen in a clean-clone run), so it is polled
+            assert wait_until(page.locator(".hb-shared .hb-banner").first.is_visible, PAGE_WAIT_S)
             assert "stalled" in page.locator(".hb-tab").first.inner_text()
         assert wait_until(
             lambda: (
