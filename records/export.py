@@ -73,6 +73,7 @@ from numpy.typing import NDArray
 from records import blockfile as bf
 from records.blockfile import Kind
 from records.errors import BadQuery, RecordCorrupt
+from records.jsonable import finite
 from records.mcap_messages import SCHEMAS, Layout, json_number, message_layouts
 from records.reader import RowsItem, Segment, iter_record
 from records.store import Store, open_store
@@ -637,17 +638,7 @@ def _json(obj: Any) -> str:
     try:
         return json.dumps(obj, separators=(",", ":"), allow_nan=False)
     except ValueError:
-        return json.dumps(_finite(obj), separators=(",", ":"))
-
-
-def _finite(obj: Any) -> Any:
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: _finite(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_finite(v) for v in obj]
-    return obj
+        return json.dumps(finite(obj), separators=(",", ":"))
 
 
 # ---------------------------------------------------------------------- MCAP

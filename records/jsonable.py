@@ -1,9 +1,11 @@
-"""Plain JSON values from what a trial carries (numpy scalars and arrays, enums, tuples, dataclasses)."""
+"""Plain JSON values from what a trial carries (numpy scalars and arrays, enums, tuples, dataclasses),
+and JSON values without the non-finite floats JSON cannot carry."""
 
 from __future__ import annotations
 
 import dataclasses
 import enum
+import math
 from typing import Any
 
 import numpy as np
@@ -26,3 +28,14 @@ def to_json(v: Any) -> Any:
     if dataclasses.is_dataclass(v) and not isinstance(v, type):
         return {f.name: to_json(getattr(v, f.name)) for f in dataclasses.fields(v)}
     return repr(v)
+
+
+def finite(obj: Any) -> Any:
+    """JSON values ``obj`` with every non-finite float as None (JSON has no NaN; a metric may be one)."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: finite(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [finite(v) for v in obj]
+    return obj

@@ -32,6 +32,7 @@ from records import blockfile as bf
 from records import reader
 from records.blockfile import Kind
 from records.errors import BadQuery, RecordCorrupt, RecordError
+from records.jsonable import finite
 from records.store import FILTER_FIELDS, Store, check_name, parse_paging, parse_query
 from server.errors import BadMessage, ServerFault
 from server.protocol import decode_json
@@ -219,17 +220,6 @@ class _Params:
 # ---------------------------------------------------------------------- JSON
 
 
-def _finite(obj: Any) -> Any:
-    """``obj`` with every non-finite float as None (JSON has no NaN; a summary metric may be one)."""
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: _finite(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_finite(v) for v in obj]
-    return obj
-
-
 def _floats(a: np.ndarray) -> list[float | None]:
     """A float array as a JSON list (non-finite values as null)."""
     out: list[float | None] = a.astype(np.float64).tolist()
@@ -239,7 +229,7 @@ def _floats(a: np.ndarray) -> list[float | None]:
 
 
 def _json(obj: Any, status_code: int = 200) -> JSONResponse:
-    return JSONResponse(_finite(obj), status_code=status_code)
+    return JSONResponse(finite(obj), status_code=status_code)
 
 
 # ---------------------------------------------------------------------- reading a record
