@@ -18,7 +18,8 @@ LAPACK, the one the docstrings derive) stays beside it and is what the tests com
   :func:`control.rotations.quat_multiply_batch`;
 - :func:`object_states` — grasped / lifted / in-bin of every object, every tick of a trial
   (``server.metrics.ObjectMonitor``, against its numpy ``_observe_reference``);
-- :func:`record_row` — a trial record's row (``server.recording``, against ``_fill_reference``);
+- :func:`record_rows` — a flush of a trial record's rows (``server.recording``, against
+  ``TrialRecording.reference_row``);
 - :func:`pose_distance` — the distance and rotation angle between two poses (the trial's path
   and motion metrics, ``server.metrics.Trial``), against numpy and ``log_so3``.
 
@@ -63,7 +64,7 @@ __all__ = [
     "master_step",
     "object_states",
     "pose_distance",
-    "record_row",
+    "record_rows",
     "slave_qdot",
 ]
 
@@ -580,13 +581,17 @@ _I64_1 = nb.Array(nb.int64, 1, "A", readonly=True)
 HELD, LIFTED, IN_BIN = 1, 2, 4
 
 
-@njit(nb.Array(nb.int64, 1, "C")(_I32_2, _I64_1, _I64_1, _RO2, _RO2, _I64_1, _RO1, _RO2, _RO1), cache=True, nogil=True)
+STATE_BITS = 3  # bits per object in :func:`object_states`' packed answer (at most 21 objects)
+
+
+@njit(nb.int64(_I32_2, _I64_1, _I64_1, _RO2, _RO2, _I64_1, _RO1, _RO2, _RO1), cache=True, nogil=True)
 def object_states(contact_geom, owner, finger, xipos, xpos, body_ids, centre, R, half):  # type: ignore[no-untyped-def]
-    """Per object, bits :data:`HELD` | :data:`LIFTED` | :data:`IN_BIN` (``server.metrics.ObjectMonitor``;
-    reference ``ObjectMonitor._observe_reference``): held = both fingers touch it (``finger`` bit 1
-    left, 2 right, per geom; ``owner`` the object index per geom, −1 none); lifted = held and its
-    body origin above 1 cm; in bin = not held and its centre of mass inside the box ``half`` of the
-    bin frame (``centre``, ``R``)."""
+    """Per object ``k``, bits :data:`HELD` | :data:`LIFTED` | :data:`IN_BIN` shifted left by
+    ``STATE_BITS·k``, packed in one integer (``server.metrics.ObjectMonitor``; reference
+    ``ObjectMonitor._observe_reference``): held = both fingers touch it (``finger`` bit 1 left, 2
+    right, per geom; ``owner`` the object index per geom, −1 none); lifted = held and its body
+    origin above 1 cm; in bin = not held and its centre of mass inside the box ``half`` of the bin
+    frame (``centre``, ``R``). One integer: the caller compares it with the last tick's for free."""
     n = body_ids.shape[0]
     touch = np.zeros(n, np.int64)
     for c in range(contact_geom.shape[0]):
@@ -597,14 +602,15 @@ def object_states(contact_geom, owner, finger, xipos, xpos, body_ids, centre, R,
         o, f = owner[g1], finger[g2]
         if o >= 0 and f > 0:
             touch[o] |= f
-    out = np.zeros(n, np.int64)
+    out = 0
     for k in range(n):
         b = body_ids[k]
         held = touch[k] == 3
+        at = STATE_BITS * k
         if held:
-            out[k] |= HELD
+            out |= HELD << at
             if xpos[b, 2] > 0.01:
-                out[k] |= LIFTED
+                out |= LIFTED << at
         else:
             inside = True
             for j in range(3):
@@ -613,56 +619,64 @@ def object_states(contact_geom, owner, finger, xipos, xpos, body_ids, centre, R,
                 if abs(d) > half[j]:
                     inside = False
             if inside:
-                out[k] |= IN_BIN
+                out |= IN_BIN << at
     return out
 
 
+_F32_C2 = nb.Array(nb.float32, 2, "C")
+_RO3 = nb.Array(nb.float64, 3, "A", readonly=True)
+
+
 @njit(cache=True, nogil=True)
-def _put_pose(row, at, p, R):  # type: ignore[no-untyped-def]
-    row[at], row[at + 1], row[at + 2] = p[0], p[1], p[2]
-    w, x, y, z = _quat9(_r9(R))
+def _put_pose_row(row, at, P, R, i):  # type: ignore[no-untyped-def]
+    row[at], row[at + 1], row[at + 2] = P[i, 0], P[i, 1], P[i, 2]
+    w, x, y, z = _quat9(
+        (R[i, 0, 0], R[i, 0, 1], R[i, 0, 2], R[i, 1, 0], R[i, 1, 1], R[i, 1, 2], R[i, 2, 0], R[i, 2, 1], R[i, 2, 2])
+    )
     row[at + 3], row[at + 4], row[at + 5], row[at + 6] = w, x, y, z
 
 
 @njit(
-    nb.void(
-        _C1, _RO1, _RO1, _RO1, _RO2, _RO1, _RO2, _RO1, _RO2, _RO1, _RO1, _RO1, _RO1, _RO1, _RO1, _RO2, _RO2, _I64_1
-    ),
+    nb.void(_F32_C2, _RO2, _I64_1, _I64_1, _RO2, _RO3, _RO2, _RO3, _RO2, _RO3, _RO2, _RO2, _RO2, _RO2, _RO2, _RO2),
     cache=True,
     nogil=True,
 )
-def record_row(
-    row, q, cam_q, p_hand, R_hand, p_m, R_m, p_s, R_s, tau, tau_c, tau_g, tau_h, vib, scalars, xpos, xquat, bodies
-):  # type: ignore[no-untyped-def]  # noqa: E501
-    """Fill the base columns and the object poses of a record row (``server.recording``;
-    reference ``TrialRecording._fill_reference``, the column order of ``records.columns``):
-    joints, the hand, master and slave poses (quaternions by :func:`control.rotations.quat_flat`),
-    the four wrenches, the vibration, ``scalars`` (H, gripper width, clutch, e-stop, hold,
-    decoupled, then the H terms), then 7 numbers per object body of ``bodies``."""
-    for i in range(6):
-        row[i] = q[i]
-        row[6 + i] = cam_q[i]
-    _put_pose(row, 12, p_hand, R_hand)
-    _put_pose(row, 19, p_m, R_m)
-    _put_pose(row, 26, p_s, R_s)
-    for i in range(6):
-        row[33 + i] = tau[i]
-        row[39 + i] = tau_c[i]
-        row[45 + i] = tau_g[i]
-        row[51 + i] = tau_h[i]
-    for i in range(4):
-        row[57 + i] = vib[i]
-    k = 61
-    for i in range(scalars.shape[0]):
-        row[k] = scalars[i]
-        k += 1
-    for j in range(bodies.shape[0]):
-        b = bodies[j]
-        for i in range(3):
-            row[k + i] = xpos[b, i]
-        for i in range(4):
-            row[k + 3 + i] = xquat[b, i]
-        k += 7
+def record_rows(rows, Q, qadr, obj_adr, p_hand, R_hand, p_m, R_m, p_s, R_s, tau, tau_c, tau_g, tau_h, vib, scal):  # type: ignore[no-untyped-def]  # noqa: E501
+    """Fill the base columns, the H terms and the object poses of a flush of record rows, one row per
+    tick ``i`` (``server.recording``; reference ``TrialRecording.reference_row``, the column order
+    of ``records.columns``): the joints of both arms (``Q[i]``, the tick's ``qpos``, at
+    ``qadr[:12]``), the hand, master and slave poses (quaternions by
+    :func:`control.rotations.quat_flat`), the four wrenches, the vibration, H, the gripper's width
+    (the fingers at ``qadr[12:14]``), the flags, the H terms (``scal[i]``: H, clutch, estop, hold,
+    decoupled, then the terms), then 7 numbers of each object's free joint at ``obj_adr``."""
+    n_terms = scal.shape[1] - 5
+    for i in range(rows.shape[0]):
+        row = rows[i]
+        for j in range(12):
+            row[j] = Q[i, qadr[j]]
+        _put_pose_row(row, 12, p_hand, R_hand, i)
+        _put_pose_row(row, 19, p_m, R_m, i)
+        _put_pose_row(row, 26, p_s, R_s, i)
+        for j in range(6):
+            row[33 + j] = tau[i, j]
+            row[39 + j] = tau_c[i, j]
+            row[45 + j] = tau_g[i, j]
+            row[51 + j] = tau_h[i, j]
+        for j in range(4):
+            row[57 + j] = vib[i, j]
+        row[61] = scal[i, 0]
+        row[62] = Q[i, qadr[12]] + Q[i, qadr[13]]
+        for j in range(4):
+            row[63 + j] = scal[i, 1 + j]
+        k = 67
+        for j in range(n_terms):
+            row[k] = scal[i, 5 + j]
+            k += 1
+        for o in range(obj_adr.shape[0]):
+            a = obj_adr[o]
+            for j in range(7):
+                row[k + j] = Q[i, a + j]
+            k += 7
 
 
 @njit(nb.UniTuple(nb.float64, 2)(_RO1, _RO2, _RO1, _RO2), cache=True, nogil=True)

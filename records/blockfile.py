@@ -18,9 +18,13 @@ Block kinds (:class:`Kind`):
   so that zstd sees slowly varying bytes together. Row ``i`` is tick ``tick0 + i`` at simulated
   time ``t0 + i·dt``;
 - ``EVENTS``: JSON list of ``[tick, kind, data]`` (applied commands, trial events);
-- ``BLOB``: ``u32 n`` + JSON ``{"tick", "kind", "info"}`` of ``n`` bytes + opaque bytes (a
-  slow-work result the tick applied, pickled, kept for exact re-execution; never unpickled when
-  reading a record, only on an explicit request);
+- ``BLOBS``: ``u32 n`` + JSON list of ``{"tick", "kind", "info", "seq", "size"}`` of ``n``
+  bytes, then each blob's ``size`` opaque bytes in that order: the slow-work results the tick
+  applied during one flush, each pickled, kept for exact re-execution (never unpickled when
+  reading a record, only on an explicit request). ``seq`` is the number of events recorded
+  before the blob, so events and blobs merge back in the order the tick made them;
+- ``BLOB`` (records written before ``BLOBS``; read, no longer written): ``u32 n`` + JSON
+  ``{"tick", "kind", "info"}`` of ``n`` bytes + one blob's bytes;
 - ``END``: JSON, the trial's summary, written once when the trial ends.
 
 A torn last block (the console killed while writing: short header, short payload or a CRC
@@ -60,6 +64,7 @@ class Kind(enum.IntEnum):
     EVENTS = 4
     BLOB = 5
     END = 6
+    BLOBS = 7
 
 
 _compressor = zstandard.ZstdCompressor(level=ZSTD_LEVEL)
@@ -97,9 +102,12 @@ def encode_rows(segment: int, tick0: int, t0: float, rows: NDArray[np.float32]) 
     return encode_block(Kind.ROWS, _ROWS.pack(segment, n, tick0, t0) + shuffle_columns(rows.T))
 
 
-def encode_blob(tick: int, kind: str, info: dict[str, Any], data: bytes) -> bytes:
-    head = json.dumps({"tick": tick, "kind": kind, "info": info}, separators=(",", ":")).encode()
-    return encode_block(Kind.BLOB, _BLOB.pack(len(head)) + head + data)
+def encode_blobs(heads: list[dict[str, Any]], datas: list[bytes]) -> bytes:
+    """A BLOBS block: ``heads[i]`` (JSON-able; its ``size`` is set here) describes ``datas[i]``."""
+    for h, d in zip(heads, datas, strict=True):
+        h["size"] = len(d)
+    head = json.dumps(heads, separators=(",", ":")).encode()
+    return encode_block(Kind.BLOBS, b"".join([_BLOB.pack(len(head)), head, *datas]))
 
 
 @dataclass(frozen=True)
@@ -128,9 +136,26 @@ def decode_rows(raw: bytes, ncols_of: dict[int, int]) -> RowsBlock:
 
 
 def decode_blob(raw: bytes) -> tuple[dict[str, Any], bytes]:
+    """A BLOB block's (header, bytes) (older records)."""
     (n,) = _BLOB.unpack_from(raw)
     head = json.loads(raw[_BLOB.size : _BLOB.size + n])
     return head, raw[_BLOB.size + n :]
+
+
+def decode_blobs(raw: bytes) -> list[tuple[dict[str, Any], bytes]]:
+    """A BLOBS block's (header, bytes) pairs, in order."""
+    if len(raw) < _BLOB.size:
+        raise RecordCorrupt("blobs block shorter than its header")
+    (n,) = _BLOB.unpack_from(raw)
+    heads = json.loads(raw[_BLOB.size : _BLOB.size + n])
+    out, at = [], _BLOB.size + n
+    for h in heads:
+        size = int(h.pop("size"))
+        if at + size > len(raw):
+            raise RecordCorrupt("blobs block shorter than its blobs")
+        out.append((h, raw[at : at + size]))
+        at += size
+    return out
 
 
 def decode_json(raw: bytes) -> Any:

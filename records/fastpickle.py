@@ -11,6 +11,7 @@ from __future__ import annotations
 import copyreg
 import io
 import pickle
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -37,3 +38,17 @@ def dumps(obj: Any) -> bytes:
     f = io.BytesIO()
     _Pickler(f, protocol=pickle.HIGHEST_PROTOCOL).dump(obj)
     return f.getvalue()
+
+
+def dumps_many(objs: Sequence[Any]) -> list[bytes]:
+    """:func:`dumps` of each of ``objs`` (one pickler for all: each pickle stands alone)."""
+    f = io.BytesIO()
+    p = _Pickler(f, protocol=pickle.HIGHEST_PROTOCOL)
+    out = []
+    for obj in objs:
+        p.dump(obj)
+        out.append(f.getvalue())
+        f.seek(0)
+        f.truncate()
+        p.clear_memo()
+    return out

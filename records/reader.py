@@ -72,11 +72,14 @@ class RowsItem:
 @dataclass(frozen=True)
 class Item:
     kind: Kind
-    data: Any  # META / SEGMENT / END: the JSON; EVENTS: the list; BLOB: the header; ROWS: RowsItem
+    data: Any  # META / SEGMENT / END: the JSON; EVENTS: the list; BLOB: one blob's header; ROWS: RowsItem
 
 
-def iter_record(path: Path, scan: bf.Scan | None = None) -> Iterator[Item]:
-    """The record's blocks in order, decoded (rows as :class:`RowsItem`); stops before a torn tail."""
+def iter_record(path: Path, scan: bf.Scan | None = None, *, blob_bytes: bool = False) -> Iterator[Item]:
+    """The record's blocks in order, decoded (rows as :class:`RowsItem`); stops before a torn tail.
+
+    Each blob of a BLOBS block is one ``BLOB`` item: its header, or with ``blob_bytes`` its
+    (header, bytes)."""
     segs: dict[int, Segment] = {}
     dt = None
     with open(path, "rb") as f:
@@ -98,9 +101,12 @@ def iter_record(path: Path, scan: bf.Scan | None = None) -> Iterator[Item]:
                 yield Item(Kind.ROWS, RowsItem(segs[rb.segment], ticks, t, rb.columns.T))
             elif block.kind == Kind.EVENTS:
                 yield Item(Kind.EVENTS, bf.decode_json(block.raw))
+            elif block.kind == Kind.BLOBS:
+                for head, data in bf.decode_blobs(block.raw):
+                    yield Item(Kind.BLOB, (head, data) if blob_bytes else head)
             elif block.kind == Kind.BLOB:
-                head, _ = bf.decode_blob(block.raw)
-                yield Item(Kind.BLOB, head)
+                head, data = bf.decode_blob(block.raw)
+                yield Item(Kind.BLOB, (head, data) if blob_bytes else head)
             elif block.kind == Kind.END:
                 yield Item(Kind.END, bf.decode_json(block.raw))
 
@@ -139,6 +145,11 @@ def read_record(path: Path) -> Record:
         else:
             seg.values = np.zeros((0, len(seg.columns)), np.float32)
     return Record(Path(path), meta, segments, events, blobs, summary, scan)
+
+
+def read_blobs(path: Path) -> list[tuple[dict[str, Any], bytes]]:
+    """Every blob of a record: (header ``{"tick", "kind", "info", "seq"}``, its pickled bytes), in order."""
+    return [item.data for item in iter_record(Path(path), blob_bytes=True) if item.kind == Kind.BLOB]
 
 
 def truncate_torn(path: Path) -> int:

@@ -1,14 +1,16 @@
 """The cell-side writer of one trial's record (``records.blockfile``): the tick appends, a thread writes.
 
-The tick calls :meth:`Recorder.row` (one float row into a preallocated float32 buffer, under a
-lock nobody else holds for more than a buffer swap), :meth:`Recorder.event` and
-:meth:`Recorder.blob`. A writer thread wakes every ``flush_s`` (50 ms), swaps the buffer for a
-fresh one, compresses the rows and events and appends them as blocks, then ``fsync``\\ s: a
+The tick's side is appends to one stream (a ``collections.deque``: no lock, no copy):
+:meth:`Recorder.rows` (a block of rows the cell built, a few ticks at a time), :meth:`Recorder.row`
+(one row of floats), :meth:`Recorder.event`, :meth:`Recorder.blob`. A writer thread wakes every
+``flush_s`` (50 ms), drains the stream and appends the rows as ROWS blocks, then the flush's
+events as one EVENTS block and its slow-work results as one BLOBS block (a blob's ``seq`` is the
+number of events recorded before it: the two streams merge back in order), then ``fsync``\\ s: a
 record is whole up to its last block at most ``flush_s`` plus one write behind the tick. The
-tick never waits on the disk; zstd and the file writes release the GIL.
+tick never waits on the disk; zstd and the file writes release the GIL. A result that arrived
+pickled (from the cell's worker process) is written as those bytes, not pickled again.
 
-A mode switch mid-trial starts a segment (:meth:`Recorder.segment`) with its own columns; the
-rows buffered before it are handed over first.
+A mode switch mid-trial starts a segment (:meth:`Recorder.segment`) with its own columns.
 
 Failures (disk full, an unwritable directory) never reach the tick: the writer stops writing,
 :attr:`Recorder.failed` says why, and the rows that follow are dropped. The trial then ends
@@ -21,6 +23,7 @@ import logging
 import os
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -34,7 +37,11 @@ from records.blockfile import Kind
 
 logger = logging.getLogger(__name__)
 FLUSH_S = 0.05  # blocks are written at least this often
-BUFFER_ROWS = 1024  # rows per buffer (a full buffer is handed over at once; encoded ones are reused)
+BUFFER_ROWS = 1024  # rows per ROWS block at most
+
+
+# the kinds of the items the tick appends to the stream (its first element)
+_ROW, _ROWS, _EVENT, _BLOB, _SEGMENT, _END = range(6)
 
 
 class _Segment:
@@ -50,6 +57,10 @@ class Recorder:
     ``meta`` is the trial's metadata (JSON-able, the META block). ``write`` replaces the file's
     write for tests (an injected disk-full error); ``thread_init`` runs first on the writer thread
     (the cell drops the real-time class there).
+
+    The tick's side is one append to a stream (``collections.deque``: appends and pops are atomic,
+    no lock): a block of rows (:meth:`rows`, the cell's way: it builds a few ticks' rows at once),
+    a row (:meth:`row`), an event, a blob.
     """
 
     def __init__(
@@ -68,20 +79,13 @@ class Recorder:
         self.failed: str | None = None
         self.bytes_written = 0
         self.rows_written = 0
-        self._lock = threading.Lock()
+        self._stream: deque[tuple[Any, ...]] = deque()
+        self._append = self._stream.append
         self._wake = threading.Event()
         self._closing = False
-        self._segments: list[_Segment] = []
-        self._buf: NDArray[np.float32] = np.empty((0, 0), np.float32)
-        self._cap = 0
-        self._free: list[NDArray[np.float32]] = []  # encoded buffers, for the tick to reuse
-        self._n = 0
-        self._tick0 = 0
-        self._t0 = 0.0
-        self._next_tick = 0
-        self._seg: _Segment | None = None
-        self._pending: list[tuple[Any, ...]] = []  # rows, segment headers, events, blobs, in order
-        self._events: list[list[Any]] = []
+        self._n_segments = 0  # declared by the tick
+        self._seg: _Segment | None = None  # the segment the writer is in
+        self._n_events = 0  # events encoded so far (a blob's seq)
         self._fd: int | None = None
         self._write = write
         self._meta = meta
@@ -96,55 +100,35 @@ class Recorder:
     # ------------------------------------------------------------------ the tick's side
     def segment(self, columns: Sequence[str], mode: str, tick: int) -> None:
         """Start a segment: the rows from ``tick`` on have ``columns``."""
-        with self._lock:
-            self._hand_over()
-            seg = _Segment(len(self._segments), len(columns), tick)
-            self._segments.append(seg)
-            self._seg = seg
-            self._buf = np.empty((BUFFER_ROWS, len(columns)), np.float32)
-            self._cap = BUFFER_ROWS
-            self._n = 0
-            self._pending.append(
-                ("segment", {"index": seg.index, "mode": mode, "columns": list(columns), "tick0": tick})
-            )
+        seg = _Segment(self._n_segments, len(columns), tick)
+        self._n_segments += 1
+        head = {"index": seg.index, "mode": mode, "columns": list(columns), "tick0": tick}
+        self._append((_SEGMENT, seg, head))
 
-    def row(self, tick: int, t: float, values: NDArray[np.float64]) -> None:
-        """Append the row of ``tick`` (consecutive ticks; a gap starts a new block)."""
-        with self._lock:
-            n = self._n
-            if n == 0:
-                self._tick0, self._t0 = tick, t
-            elif tick != self._next_tick:
-                self._hand_over()
-                n = 0
-                self._tick0, self._t0 = tick, t
-            self._buf[n] = values
-            self._n = n = n + 1
-            self._next_tick = tick + 1
-            if n == self._cap:
-                self._hand_over()
+    def rows(self, tick0: int, t0: float, values: NDArray[np.float32]) -> None:
+        """Append the rows (n, columns) of ticks ``tick0 … tick0 + n − 1`` (``t0``: the first's time)."""
+        self._append((_ROWS, tick0, t0, values))
+
+    def row(self, tick: int, t: float, values: NDArray[np.float64] | Sequence[float]) -> None:
+        """Append the row of ``tick`` at simulated time ``t``."""
+        self._append((_ROW, tick, t, values))
 
     def event(self, tick: int, kind: str, data: Any) -> None:
         """Record an event (JSON-able ``data``) at ``tick``."""
-        with self._lock:
-            self._events.append([tick, kind, data])
+        self._append((_EVENT, tick, kind, data))
 
-    def blob(self, tick: int, kind: str, info: dict[str, Any], obj: Any) -> None:
-        """Record a slow-work result the tick applied (pickled by the writer thread)."""
-        with self._lock:
-            self._flush_events()
-            self._pending.append(("blob", tick, kind, info, obj))
+    def blob(self, tick: int, kind: str, info: dict[str, Any], obj: Any, pickled: bytes | None = None) -> None:
+        """Record a slow-work result the tick applied: ``pickled``, its pickle if it came as one,
+        else ``obj`` is pickled by the writer thread (``records.fastpickle``)."""
+        self._append((_BLOB, tick, kind, info, obj, pickled))
 
     def close(self, summary: dict[str, Any] | None, *, wait: bool = True, timeout_s: float = 10.0) -> None:
         """Write what is buffered and the END block (``summary``; None: no END block), then close.
 
         ``wait=False`` returns at once (the realtime tick): the writer finishes within ``flush_s``.
         """
-        with self._lock:
-            self._hand_over()
-            if summary is not None:
-                self._pending.append(("end", summary))
-            self._closing = True
+        self._append((_END, summary))
+        self._closing = True
         self._wake.set()
         if wait:
             self.wait_closed(timeout_s)
@@ -156,21 +140,6 @@ class Recorder:
             self._fail(OSError("the record writer did not finish in time"))
             return False
         return True
-
-    # ------------------------------------------------------------------ under the lock
-    def _flush_events(self) -> None:
-        if self._events:
-            self._pending.append(("events", self._events))
-            self._events = []
-
-    def _hand_over(self) -> None:
-        if self._n and self._seg is not None:
-            buf = self._buf
-            self._pending.append(("rows", self._seg.index, self._tick0, self._t0, buf[: self._n], buf))
-            new = self._free.pop() if self._free else None  # (list.pop is atomic: the writer appends)
-            self._buf = new if new is not None and new.shape == buf.shape else np.empty_like(buf)
-            self._n = 0
-        self._flush_events()
 
     # ------------------------------------------------------------------ the writer thread
     def _open(self) -> None:
@@ -188,28 +157,30 @@ class Recorder:
         """Wait until the file exists with its META block (or creating it failed: :attr:`failed`)."""
         return self._opened.wait(timeout_s)
 
+    def _drain(self) -> list[tuple[Any, ...]]:
+        stream, pop = self._stream, self._stream.popleft
+        return [pop() for _ in range(len(stream))]
+
     def _run(self, thread_init: Callable[[], None] | None) -> None:
         if thread_init is not None:
             thread_init()
         self._open()
-        while True:
+        done = False
+        while not done:
             self._wake.wait(self.flush_s)
             self._wake.clear()
-            with self._lock:
-                self._hand_over()
-                work, self._pending = self._pending, []
-                closing = self._closing
-            if work and self.failed is None:
-                try:
-                    self._out(b"".join(self._encode(item) for item in work))
-                    self._sync()
-                except OSError as exc:
-                    self._fail(exc)
-                except Exception as exc:  # noqa: BLE001 - a bad event must not kill the recording silently
-                    logger.exception("record %s: encoding failed", self.path)
-                    self._fail(exc)
-            if closing:
-                break
+            items = self._drain()
+            done = bool(items) and items[-1][0] == _END
+            if not items or self.failed is not None:
+                continue
+            try:
+                self._out(self._encode(items))
+                self._sync()
+            except OSError as exc:
+                self._fail(exc)
+            except Exception as exc:  # noqa: BLE001 - a bad event must not kill the recording silently
+                logger.exception("record %s: encoding failed", self.path)
+                self._fail(exc)
         if self._fd is not None:
             try:
                 os.close(self._fd)
@@ -217,24 +188,71 @@ class Recorder:
                 pass
             self._fd = None
 
-    def _encode(self, item: tuple[Any, ...]) -> bytes:
-        what = item[0]
-        if what == "rows":
-            _, seg, tick0, t0, rows, buf = item
+    def _encode(self, items: list[tuple[Any, ...]]) -> bytes:
+        """One flush: SEGMENT and ROWS blocks in order, then one EVENTS and one BLOBS block, then END."""
+        out: list[bytes] = []
+        events: list[list[Any]] = []
+        blobs: list[tuple[Any, ...]] = []
+        end: tuple[Any, ...] | None = None
+        run: list[Any] = []  # the current run of consecutive rows of one segment
+        seg = self._seg
+        tick0, t0, next_tick = 0, 0.0, -1
+
+        def put(tick0: int, t0: float, rows: NDArray[np.float32]) -> None:
+            if seg is None:
+                raise bf.RecordCorrupt("rows before the first segment")
             self.rows_written += len(rows)
-            data = bf.encode_rows(seg, tick0, t0, rows)
-            self._free.append(buf)  # encoded: the tick may fill it again (no new pages every 50 ms)
-            return data
-        if what == "segment":
-            return bf.encode_json(Kind.SEGMENT, item[1])
-        if what == "events":
-            return bf.encode_json(Kind.EVENTS, item[1])
-        if what == "blob":
-            _, tick, kind, info, obj = item
-            return bf.encode_blob(tick, kind, info, fastpickle.dumps(obj))
-        if what == "end":
-            return bf.encode_json(Kind.END, item[1])
-        raise bf.RecordCorrupt(f"unknown pending item {what!r}")
+            for at in range(0, len(rows), BUFFER_ROWS):
+                out.append(bf.encode_rows(seg.index, tick0 + at, t0 + at * self.dt, rows[at : at + BUFFER_ROWS]))
+
+        def flush_run() -> None:
+            if run:
+                put(tick0, t0, np.array(run, dtype=np.float32))
+            run.clear()
+
+        for item in items:
+            what = item[0]
+            if what == _ROW:
+                tick = item[1]
+                if tick != next_tick:
+                    flush_run()
+                    tick0, t0 = tick, item[2]
+                run.append(item[3])
+                next_tick = tick + 1
+            elif what == _ROWS:
+                flush_run()
+                next_tick = -1
+                put(item[1], item[2], item[3])
+            elif what == _EVENT:
+                events.append([item[1], item[2], item[3]])
+            elif what == _BLOB:
+                blobs.append((*item[1:], self._n_events + len(events)))
+            elif what == _SEGMENT:
+                flush_run()
+                seg = self._seg = item[1]
+                next_tick = -1
+                out.append(bf.encode_json(Kind.SEGMENT, item[2]))
+            elif what == _END:
+                end = item
+        flush_run()
+        self._n_events += len(events)
+        if events:
+            out.append(bf.encode_json(Kind.EVENTS, events))
+        if blobs:
+            out.append(self._encode_blobs(blobs))
+        if end is not None and end[1] is not None:
+            out.append(bf.encode_json(Kind.END, end[1]))
+        return b"".join(out)
+
+    @staticmethod
+    def _encode_blobs(blobs: list[tuple[Any, ...]]) -> bytes:
+        todo = [obj for _, _, _, obj, pickled, _ in blobs if pickled is None]
+        fresh = iter(fastpickle.dumps_many(todo))
+        heads, datas = [], []
+        for tick, kind, info, _obj, pickled, seq in blobs:
+            heads.append({"tick": tick, "kind": kind, "info": info, "seq": seq})
+            datas.append(pickled if pickled is not None else next(fresh))
+        return bf.encode_blobs(heads, datas)
 
     def _out(self, data: bytes) -> None:
         if self._write is not None:

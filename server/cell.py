@@ -33,6 +33,7 @@ import dataclasses
 import logging
 import os
 from collections import deque
+from collections.abc import Set as AbstractSet
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -49,7 +50,7 @@ from server import protocol as P
 from server import tuning as tuning_mod
 from server.jobs import JobRunner, register_scene
 from server.loop import DT, HealthMeter
-from server.metrics import ObjectMonitor, TickRecord, Trial
+from server.metrics import ObjectMonitor, ObjectStates, TickRecord, Trial
 from server.modes import MODES, Mode, ModeOutput, TickInput
 from server.perceive import PerceptionRunner
 from server.recording import TrialRecording, command_event, trial_meta
@@ -435,7 +436,7 @@ class Cell:
             target = self.selected_object or self._nearest_object()
             prior = camera_arm_mod.tcp_prior(sim.arm.model, sim.pin_data, sim.arm.tcp_frame_id)
             self.camera_arm.update(sim.t, sim.data, target, prior, DT * camera_arm_mod.EVERY_N_TICKS)
-        observed: tuple[set[str], set[str], set[str]] | None = None
+        observed: ObjectStates | None = None
         if self.tick_count % PERCEPTION_CHECK_TICKS == 0:
             observed = self.monitor.observe(sim)
             held = observed[0]
@@ -447,33 +448,19 @@ class Cell:
         # 4) record
         if self.trial is not None:
             p_s, R_s = sim.tcp_pose()
-            grasped, lifted, in_bin = observed if observed is not None else self.monitor.observe(sim)
-            rec = TickRecord(
-                t=sim.t,
-                p_s=p_s,
-                R_s=R_s,
-                q=sim.q,
-                p_m=self.master_state.p,
-                f_h=tau_h[:3],
-                tau=out.tau,
-                H=out.H,
-                gripper_width_m=sim.gripper_width_m,
-                clutch=self._clutch,
-                dt=DT,
-            )
+            states = observed if observed is not None else self.monitor.observe(sim)
             trial = self.trial
-            before = (trial.grasped, trial.lifted, trial.in_bin)
-            trial.update(rec, grasped, lifted, in_bin)
+            before = trial.update(TickRecord(sim.data.time, p_s, R_s, tau_h[:3], self._clutch, DT), states)
             recording = self.recording
             if recording is not None:
                 recording.row(self, out, tau_h, decoupled)
-                if (trial.grasped, trial.lifted, trial.in_bin) != before:
+                if before is not None:
                     self._object_events(recording, before, trial)
             if trial.success:
                 self._finish_trial("completed")
 
     # ------------------------------------------------------------------ trials
-    def _object_events(self, rec: TrialRecording, before: tuple[set[str], ...], trial: Trial) -> None:
+    def _object_events(self, rec: TrialRecording, before: tuple[AbstractSet[str], ...], trial: Trial) -> None:
         """grasp / release / lift / in_bin events of the objects whose state changed this tick."""
         g0, l0, b0 = before
         tick = self.tick_count
@@ -486,11 +473,11 @@ class Cell:
         for name in sorted(trial.in_bin - b0):
             rec.event(tick, "in_bin", {"object": name})
 
-    def _on_job_applied(self, kind: str, result: Any) -> None:
+    def _on_job_applied(self, kind: str, result: Any, pickled: bytes | None) -> None:
         """Every slow-work result the tick applies goes into the record (exact re-execution)."""
         rec = self.recording
         if rec is not None:
-            rec.blob(self.tick_count, "job", {"job": kind, "type": type(result).__name__}, result)
+            rec.blob(self.tick_count, "job", {"job": kind, "type": type(result).__name__}, result, pickled)
 
     def _start_trial(self, msg: P.TrialStart) -> None:
         task = msg.task
@@ -499,19 +486,7 @@ class Cell:
             return
         self._trial_counter += 1
         p_s, R_s = self.sim.tcp_pose()
-        first = TickRecord(
-            t=self.sim.t,
-            p_s=p_s,
-            R_s=R_s,
-            q=self.sim.q,
-            p_m=self.master_state.p,
-            f_h=self.tau_h[:3],
-            tau=self.tau_prev,
-            H=self._out.H,
-            gripper_width_m=self.sim.gripper_width_m,
-            clutch=self._clutch,
-            dt=DT,
-        )
+        first = TickRecord(t=self.sim.t, p_s=p_s, R_s=R_s, f_h=self.tau_h[:3], clutch=self._clutch, dt=DT)
         self.trial = Trial(self.scene, task, self._trial_counter, first, present=self.present)
         if not self.records_trials:
             return

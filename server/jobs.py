@@ -24,6 +24,7 @@ the 100 Hz corrector; it exits when its pipe closes (its cell ended or died).
 from __future__ import annotations
 
 import logging
+import pickle
 import threading
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -89,8 +90,9 @@ class JobRunner:
         self.skipped = 0
         self.applied = 0
         self.worker_lost = False  # the worker process died: slow work stops, the tick goes on
-        #: called with (kind, result) just before each result is applied (the cell records it)
-        self.on_applied: Callable[[str, Any], None] | None = None
+        #: called with (kind, result, its pickle or None) just before each result is applied (the
+        #: cell records it: a result that came from the worker is recorded as the bytes it came in)
+        self.on_applied: Callable[[str, Any, bytes | None], None] | None = None
 
     @property
     def synchronous(self) -> bool:
@@ -116,7 +118,7 @@ class JobRunner:
                 result = JobFailed(job.kind, f"{type(e).__name__}: {e}")
             self.applied += 1
             if self.on_applied is not None:
-                self.on_applied(job.kind, result)
+                self.on_applied(job.kind, result, None)
             on_result(result)
             return True
         if job.kind in self._pending or self.worker_lost:
@@ -161,9 +163,10 @@ class JobRunner:
                 continue
             del self._pending[kind]
             self.applied += 1
+            data, result = payload, pickle.loads(payload)  # a result comes pickled (worker_main)
             if self.on_applied is not None:
-                self.on_applied(kind, payload)
-            p.on_result(payload)
+                self.on_applied(kind, result, data)
+            p.on_result(result)
 
     def forget(self, kind: str) -> None:
         """Drop the in-flight job of ``kind``: its result will be ignored (a reset made it stale)."""
@@ -194,7 +197,9 @@ def worker_main(conn: Connection) -> None:
             except Exception as e:  # reported to the cell as JobFailed
                 logger.exception("job %s failed", kind)
                 result = JobFailed(kind, f"{type(e).__name__}: {e}")
-            send((kind, False, result))
+            # pickled here, in the worker: the cell records these bytes as they are (no second
+            # pickling on the cell's side of the GIL)
+            send((kind, False, pickle.dumps(result, protocol=pickle.HIGHEST_PROTOCOL)))
 
     try:
         while True:

@@ -16,8 +16,7 @@ clutched. The per-tick record of a trial is ``server.recording`` / ``records``.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -32,19 +31,13 @@ TASKS = {"cube": ("wooden_cube",), "all": None}  # None: every object of the sce
 MOTION_M, MOTION_RAD = 2e-3, math.radians(1.0)  # the first motion: 2 mm or 1° from the start pose
 
 
-@dataclass(frozen=True)
-class TickRecord:
-    """What the trial's metrics need from one tick (world frame, SI)."""
+class TickRecord(NamedTuple):
+    """What the trial's metrics need from one tick (world frame, SI; a tuple: built every tick)."""
 
     t: float
     p_s: FloatArray  # (3,)
     R_s: FloatArray  # (3, 3)
-    q: FloatArray  # (6,)
-    p_m: FloatArray  # (3,)
     f_h: FloatArray  # (3,) operator's force on the handle
-    tau: FloatArray  # (6,) feedback wrench
-    H: float
-    gripper_width_m: float
     clutch: bool
     dt: float
 
@@ -77,12 +70,16 @@ class Trial:
         self.force_peak = 0.0
         self.ticks = 0
         self.clutched_s = 0.0
-        self.grasped: set[str] = set()
-        self.lifted: set[str] = set()
-        self.in_bin: set[str] = set()
+        self.grasped: frozenset[str] | set[str] = frozenset()
+        self.lifted: frozenset[str] | set[str] = frozenset()
+        self.in_bin: frozenset[str] | set[str] = frozenset()
         self._task_names = frozenset(o.name for o in self.objects)
+        self._states: ObjectStates | None = None  # the last tick's, as the monitor gave them
 
-    def update(self, rec: TickRecord, grasped: set[str], lifted: set[str], in_bin: set[str]) -> None:
+    def update(
+        self, rec: TickRecord, states: ObjectStates
+    ) -> tuple[frozenset[str] | set[str], frozenset[str] | set[str], frozenset[str] | set[str]] | None:
+        """Add one tick; if the task objects' grasped, lifted or in-bin sets changed, the sets before."""
         step = kernels().pose_distance
         dp, dth = step(rec.p_s, rec.R_s, self.prev_p, self.prev_R)
         if self.t_motion is None:
@@ -100,13 +97,19 @@ class Trial:
         self.ticks += 1
         if rec.clutch:
             self.clutched_s += rec.dt
+        if states is self._states:  # the monitor answers the same object while nothing changes
+            return None
+        self._states = states
+        grasped, lifted, in_bin = states
         task_names = self._task_names
+        before = (self.grasped, self.lifted, self.in_bin)
         newly_in = (in_bin & task_names) - self.in_bin
         if newly_in:
             self.t_last_release = rec.t
         self.grasped = grasped & task_names
-        self.lifted |= lifted & task_names
+        self.lifted = self.lifted | (lifted & task_names)
         self.in_bin = in_bin & task_names
+        return before if (self.grasped, self.lifted, self.in_bin) != before else None
 
     @property
     def success(self) -> bool:
@@ -139,13 +142,24 @@ class Trial:
         return summary
 
 
+ObjectStates = tuple[frozenset[str], frozenset[str], frozenset[str]]  # (grasped, lifted, in bin)
+
+
 class ObjectMonitor:
-    """Grasped / lifted / in-bin detection from the simulation (vectorised: it runs every tick of a trial)."""
+    """Grasped / lifted / in-bin detection from the simulation (compiled: it runs every tick of a trial).
+
+    :meth:`observe` answers the same :data:`ObjectStates` object while the states do not change,
+    so a caller sees a change by identity."""
 
     def __init__(self, scene: Scene) -> None:
         mj = scene.mj_model
         self.scene = scene
         self.names = tuple(o.name for o in scene.objects)
+        if len(self.names) * kernels().STATE_BITS > 63:
+            raise ConfigError(f"scene {scene.name!r}: {len(self.names)} objects; the monitor packs at most 21")
+        self._packed = -1
+        self._states: ObjectStates = (frozenset(), frozenset(), frozenset())
+        self._views: tuple[Any, ...] = ()  # (MjData, xipos, xpos, bin centre, bin R): views, bound once
         self.bin_site = scene.bin_site_id
         self.bin_half = np.array(mj.site_size[scene.bin_site_id])
         self.body_ids = np.array([o.body_id for o in scene.objects], dtype=np.int64)
@@ -164,29 +178,30 @@ class ObjectMonitor:
             self._left = sim.left_finger_geoms
         return self._finger
 
-    def observe(self, sim: Any) -> tuple[set[str], set[str], set[str]]:
+    def observe(self, sim: Any) -> ObjectStates:
         """(grasped, lifted, in bin) object names now (the compiled ``control.kernels.object_states``)."""
         d = sim.data
+        v = self._views
+        if not v or v[0] is not d:  # views into MjData's own buffers: MuJoCo updates them in place
+            s = self.bin_site
+            v = self._views = (d, d.xipos, d.xpos, d.site_xpos[s], d.site_xmat[s].reshape(3, 3))
         k = kernels()
-        s = self.bin_site
-        bits = k.object_states(
-            d.contact.geom,
-            self._owner,
-            self._finger_bits(sim),
-            d.xipos,
-            d.xpos,
-            self.body_ids,
-            d.site_xpos[s],
-            d.site_xmat[s].reshape(3, 3),
-            self.bin_half,
+        packed = k.object_states(
+            d.contact.geom, self._owner, self._finger_bits(sim), v[1], v[2], self.body_ids, v[3], v[4], self.bin_half
         )
-        if not bits.any():
-            return set(), set(), set()
+        if packed != self._packed:
+            self._packed = packed
+            self._states = self._unpack(packed)
+        return self._states
+
+    def _unpack(self, packed: int) -> ObjectStates:
+        k = kernels()
         names = self.names
+        bits = [(packed >> (k.STATE_BITS * i)) & 7 for i in range(len(names))]
         return (
-            {names[i] for i in np.flatnonzero(bits & k.HELD)},
-            {names[i] for i in np.flatnonzero(bits & k.LIFTED)},
-            {names[i] for i in np.flatnonzero(bits & k.IN_BIN)},
+            frozenset(n for n, b in zip(names, bits, strict=True) if b & k.HELD),
+            frozenset(n for n, b in zip(names, bits, strict=True) if b & k.LIFTED),
+            frozenset(n for n, b in zip(names, bits, strict=True) if b & k.IN_BIN),
         )
 
     def _observe_reference(self, sim: Any) -> tuple[set[str], set[str], set[str]]:

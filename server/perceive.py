@@ -26,6 +26,7 @@ import hashlib
 import logging
 import os
 import time
+from collections.abc import Set as AbstractSet
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -288,7 +289,7 @@ class PerceptionRunner:
     def busy(self) -> bool:
         return self.state.status in ("scanning", "detecting")
 
-    def check_moved(self, positions: dict[str, FloatArray], held: set[str] | None = None) -> None:
+    def check_moved(self, positions: dict[str, FloatArray], held: AbstractSet[str] | None = None) -> None:
         """Submit the moved-object check (:func:`moved_objects`); its result drops their candidates."""
         from server.jobs import Job
 

@@ -8,9 +8,11 @@ release, watchdog). The columns (``records.columns``) are the base columns, the 
 terms ``H_<term>``, the present objects' poses and the mode's own cue columns
 (``Mode.record_fields``); a mode switch mid-trial starts a new segment.
 
-Filling a row costs a few microseconds: every value is copied into one preallocated float64
-row by a compiled kernel (``control.kernels.record_row``), which the recorder casts into its
-float32 buffer.
+A row costs the tick one copy of MuJoCo's ``qpos`` and one tuple of references (the tick's
+arrays are never changed once made); every :data:`BUILD_TICKS` ticks the tick builds those rows
+at once (:class:`_RowBuilder`, vectorised, then one compiled kernel) and hands them to the
+recorder, whose writer thread compresses and writes them. Object poses are their free joints' ``qpos`` (position and
+quaternion in W after the step, like ``q``).
 """
 
 from __future__ import annotations
@@ -35,6 +37,10 @@ if TYPE_CHECKING:
     from server.modes import ModeOutput
 
 _N_BASE = len(rc.base_columns())
+#: rows are built this many ticks at a time on the tick (a vectorised build costs a tenth of a
+#: row-by-row copy; building on the writer thread instead made it hold the GIL long enough, at
+#: its lower priority, to stall the real-time tick: the build stays on the tick's side)
+BUILD_TICKS = 32
 _ZERO6 = np.zeros(6)
 _ZERO6.setflags(write=False)
 
@@ -50,6 +56,58 @@ def command_event(msg: Any) -> dict[str, Any]:
     return {"type": type(msg).__name__, "repr": repr(msg)}
 
 
+class _RowBuilder:
+    """Turns a few ticks' captures into the segment's float32 rows at once (vectorised).
+
+    A capture is ``(qpos copy, p_hand, R_hand, master state, p_s, R_s, ModeOutput, τ_h, clutch,
+    estop, hold, decoupled)``: one copy of MuJoCo's ``qpos`` and references to arrays the tick
+    never changes once made (the master state and the mode output are new objects every tick;
+    ``test_recorded_rows_equal_the_tick_by_tick_reference_in_every_mode`` guards this).
+    """
+
+    def __init__(self, rec: TrialRecording, mode: Any, h_terms: tuple[str, ...], n_cols: int) -> None:
+        self.qadr = rec._qadr
+        self.obj_adr = np.asarray(rec._obj_adr, dtype=np.int64)
+        self.mode = mode
+        self.h_terms = h_terms
+        self.n_cols = n_cols
+        self.n_mode0 = _N_BASE + len(h_terms) + 7 * len(self.obj_adr)
+
+    def __call__(self, caps: list[Any]) -> np.ndarray:
+        n = len(caps)
+        rows = np.empty((n, self.n_cols), np.float32)
+        if n == 0:
+            return rows
+        qpos, p_hand, R_hand, ms, p_s, R_s, outs, tau_h, clutch, estop, hold, decoupled = zip(*caps, strict=True)
+        cat = np.concatenate  # (a list of small arrays into one: the cheapest stacking numpy has)
+        scal = np.empty((n, 5 + len(self.h_terms)))
+        scal[:, 0] = np.fromiter((o.H for o in outs), float, n)
+        scal[:, 1:5] = np.array((clutch, estop, hold, decoupled), dtype=float).T
+        for j, name in enumerate(self.h_terms):
+            scal[:, 5 + j] = np.fromiter((o.H_terms[name] for o in outs), float, n)
+        kernels().record_rows(
+            rows,
+            cat(qpos).reshape(n, -1),
+            self.qadr,
+            self.obj_adr,
+            cat(p_hand).reshape(n, 3),
+            cat(R_hand).reshape(n, 3, 3),
+            cat([m.p for m in ms]).reshape(n, 3),
+            cat([m.R for m in ms]).reshape(n, 3, 3),
+            cat(p_s).reshape(n, 3),
+            cat(R_s).reshape(n, 3, 3),
+            cat([o.tau for o in outs]).reshape(n, 6),
+            cat([o.tau_c for o in outs]).reshape(n, 6),
+            cat([_ZERO6 if o.tau_g is None else o.tau_g for o in outs]).reshape(n, 6),
+            cat(tau_h).reshape(n, 6),
+            cat([o.vibration for o in outs]).reshape(n, 4),
+            scal,
+        )
+        if self.n_mode0 < self.n_cols:
+            rows[:, self.n_mode0 :] = np.array([self.mode.record_values(o) for o in outs], dtype=float)
+        return rows
+
+
 class TrialRecording:
     """The record of one trial, fed by the cell (module docstring)."""
 
@@ -62,11 +120,20 @@ class TrialRecording:
             self.recorder.wait_opened()
         scene = cell.scene
         self._cam_adr = np.asarray(scene.camera_arm.qpos_adr)
-        self._bodies = np.array([scene.object(n).body_id for n in cell.present], dtype=np.int64)
+        # qpos addresses: the gripper arm's joints, the camera arm's, the two fingers
+        self._qadr = np.concatenate(
+            [np.asarray(scene.gripper_arm.qpos_adr), self._cam_adr, np.asarray(scene.finger_qpos_adr)]
+        ).astype(np.int64)
+        # the objects' free joints: position and quaternion of each body in W, as MuJoCo steps them
+        self._obj_adr = tuple(int(scene.object(n).qpos_adr) for n in cell.present)
         self._objects = tuple(cell.present)
         self._mode: str | None = None
         self._h_terms: tuple[str, ...] = ()
-        self._row = np.zeros(0)
+        self._h_keys: Any = {}.keys()
+        self._n_cols = 0
+        self._caps: list[tuple[Any, ...]] = []  # the captures not yet built (fewer than BUILD_TICKS)
+        self._cap_tick0, self._cap_t0 = 0, 0.0
+        self._build: _RowBuilder | None = None
         self.start_segment(cell, out)
 
     @property
@@ -75,82 +142,77 @@ class TrialRecording:
 
     def start_segment(self, cell: Cell, out: ModeOutput) -> None:
         """Begin a segment with the current mode's columns (at trial start and after a mode switch)."""
+        self.flush_rows()
         mode = cell.mode
         self._mode = cell.mode_name
         self._h_terms = tuple(out.H_terms)
+        self._h_keys = out.H_terms.keys()
         cols = rc.segment_columns(self._h_terms, self._objects, mode.record_columns())
-        d = cell.sim.data
-        a = self._cam_adr
-        # views into MjData's own buffers (they stay valid: MuJoCo updates them in place)
-        cam_q = d.qpos[int(a[0]) : int(a[0]) + 6] if np.array_equal(a, np.arange(a[0], a[0] + 6)) else None
-        self._static = (cam_q, d.xpos, d.xquat, self._bodies)
-        self._n_obj0 = _N_BASE + len(self._h_terms)
-        self._n_mode0 = self._n_obj0 + 7 * len(self._objects)
-        self._row = np.zeros(len(cols))
-        self._scalars = np.zeros(6 + len(self._h_terms))
+        self._n_cols = len(cols)
+        self._build = _RowBuilder(self, mode, self._h_terms, len(cols))
         self.recorder.segment(cols, cell.mode_name, cell.tick_count)
 
-    def _put_pose(self, at: int, p: np.ndarray, R: np.ndarray) -> None:
-        r = self._row
-        r[at : at + 3] = p
-        r[at + 3 : at + 7] = matrix_to_quat(R)
+    def flush_rows(self) -> None:
+        """Build the captured rows and hand them to the recorder (every BUILD_TICKS ticks, at a
+        segment's end, at the trial's end)."""
+        caps = self._caps
+        if caps and self._build is not None:
+            self.recorder.rows(self._cap_tick0, self._cap_t0, self._build(caps))
+            self._caps = []
 
     def row(self, cell: Cell, out: ModeOutput, tau_h: np.ndarray, decoupled: bool) -> None:
-        """The row of the tick just stepped (the compiled ``control.kernels.record_row``)."""
-        if cell.mode_name != self._mode or tuple(out.H_terms) != self._h_terms:
+        """The row of the tick just stepped: a capture, built with the next ones (:class:`_RowBuilder`)."""
+        if cell.mode_name != self._mode or out.H_terms.keys() != self._h_keys:
             self.start_segment(cell, out)
         sim = cell.sim
-        ms = cell.master_state
+        d = sim.data
         p_s, R_s = sim.tcp_pose()
-        sc = self._scalars
-        sc[:6] = (out.H, sim.gripper_width_m, cell.clutch, cell.estop, cell.hold, decoupled)
-        if self._h_terms:
-            terms = out.H_terms
-            sc[6:] = [terms[name] for name in self._h_terms]
-        cam_q, xpos, xquat, bodies = self._static
-        r = self._row
-        kernels().record_row(
-            r,
-            sim.q,
-            cam_q if cam_q is not None else sim.data.qpos[self._cam_adr],
-            cell.p_hand,
-            cell.R_hand,
-            ms.p,
-            ms.R,
-            p_s,
-            R_s,
-            out.tau,
-            out.tau_c,
-            out.tau_g if out.tau_g is not None else _ZERO6,
-            tau_h,
-            out.vibration,
-            sc,
-            xpos,
-            xquat,
-            bodies,
+        caps = self._caps
+        if not caps:
+            self._cap_tick0, self._cap_t0 = cell.tick_count, d.time
+        elif cell.tick_count != self._cap_tick0 + len(caps):  # not the next tick: a block of its own
+            self.flush_rows()
+            caps = self._caps
+            self._cap_tick0, self._cap_t0 = cell.tick_count, d.time
+        caps.append(
+            (
+                d.qpos.copy(),
+                cell.p_hand,
+                cell.R_hand,
+                cell.master_state,
+                p_s,
+                R_s,
+                out,
+                tau_h,
+                cell.clutch,
+                cell.estop,
+                cell.hold,
+                decoupled,
+            )
         )
-        if self._n_mode0 < len(r):
-            r[self._n_mode0 :] = cell.mode.record_values(out)
-        self.recorder.row(cell.tick_count, sim.t, r)
+        if len(caps) >= BUILD_TICKS:
+            self.flush_rows()
 
-    def _fill_reference(self, cell: Cell, out: ModeOutput, tau_h: np.ndarray, decoupled: bool) -> np.ndarray:
-        """The row :meth:`row` writes, in numpy (the reference the kernel is tested against)."""
+    def reference_row(self, cell: Cell, out: ModeOutput, tau_h: np.ndarray, decoupled: bool) -> np.ndarray:
+        """The row of this tick, one value at a time, float64 (the reference the builder is tested against)."""
         sim = cell.sim
         d = sim.data
-        r = self._row
+        r = np.zeros(self._n_cols)
+
+        def put_pose(at: int, p: np.ndarray, R: np.ndarray) -> None:
+            r[at : at + 3] = p
+            r[at + 3 : at + 7] = matrix_to_quat(R)
+
         r[0:6] = sim.q
         r[6:12] = d.qpos[self._cam_adr]
-        self._put_pose(12, cell.p_hand, cell.R_hand)
+        put_pose(12, cell.p_hand, cell.R_hand)
         ms = cell.master_state
-        self._put_pose(19, ms.p, ms.R)
+        put_pose(19, ms.p, ms.R)
         p_s, R_s = sim.tcp_pose()
-        self._put_pose(26, p_s, R_s)
+        put_pose(26, p_s, R_s)
         r[33:39] = out.tau
         r[39:45] = out.tau_c
-        if out.tau_g is not None:
-            r[45:51] = out.tau_g
-        else:
-            r[45:51] = 0.0
+        r[45:51] = out.tau_g if out.tau_g is not None else 0.0
         r[51:57] = tau_h
         r[57:61] = out.vibration
         r[61] = out.H
@@ -163,23 +225,23 @@ class TrialRecording:
         for name in self._h_terms:
             r[k] = out.H_terms[name]
             k += 1
-        if len(self._bodies):
-            n = len(self._bodies)
-            block = r[self._n_obj0 : self._n_mode0].reshape(n, 7)
-            block[:, :3] = d.xpos[self._bodies]
-            block[:, 3:] = d.xquat[self._bodies]
+        for name in self._objects:
+            a = cell.scene.object(name).qpos_adr
+            r[k : k + 7] = d.qpos[a : a + 7]
+            k += 7
         vals = cell.mode.record_values(out)
         if vals:
-            r[self._n_mode0 :] = vals
-        return r.copy()
+            r[k:] = vals
+        return r
 
     def event(self, tick: int, kind: str, data: Any) -> None:
         self.recorder.event(tick, kind, data)
 
-    def blob(self, tick: int, kind: str, info: dict[str, Any], obj: Any) -> None:
-        self.recorder.blob(tick, kind, info, obj)
+    def blob(self, tick: int, kind: str, info: dict[str, Any], obj: Any, pickled: bytes | None = None) -> None:
+        self.recorder.blob(tick, kind, info, obj, pickled)
 
     def close(self, summary: dict[str, Any], *, wait: bool) -> None:
+        self.flush_rows()
         self.recorder.close(summary, wait=wait)
 
 

@@ -40,16 +40,23 @@ def test_object_states_with_no_contacts_and_no_objects() -> None:
     none = np.zeros(0, np.int64)
     pos = np.zeros((3, 3))
     out = kernels.object_states(empty, none, none, pos, pos, none, np.zeros(3), np.eye(3), np.ones(3))
-    assert out.shape == (0,)
+    assert out == 0
     # one object (body 1) at the bin centre, no contacts: in the bin; one finger only: not held
     owner = np.array([-1, 0, -1], np.int64)
     finger = np.array([1, 0, 2], np.int64)
     bodies = np.array([1], np.int64)
     one = np.array([[0, 1]], np.int32)
     bits = kernels.object_states(one, owner, finger, pos, pos, bodies, np.zeros(3), np.eye(3), np.ones(3))
-    assert bits[0] == kernels.IN_BIN
+    assert bits == kernels.IN_BIN
     both = np.array([[0, 1], [1, 2]], np.int32)
     lifted = pos.copy()
     lifted[1, 2] = 0.5
     bits = kernels.object_states(both, owner, finger, lifted, lifted, bodies, np.zeros(3), np.eye(3), np.ones(3))
-    assert bits[0] == kernels.HELD | kernels.LIFTED
+    assert bits == kernels.HELD | kernels.LIFTED
+    # a second object (body 2, owning geom 3) in the bin: its bits are the next three
+    owner2 = np.array([-1, 0, -1, 1], np.int64)
+    finger2 = np.array([1, 0, 2, 0], np.int64)
+    bits = kernels.object_states(
+        both, owner2, finger2, lifted, lifted, np.array([1, 2], np.int64), np.zeros(3), np.eye(3), np.ones(3)
+    )
+    assert bits == (kernels.HELD | kernels.LIFTED) | (kernels.IN_BIN << kernels.STATE_BITS)

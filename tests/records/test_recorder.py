@@ -11,7 +11,7 @@ import pytest
 
 from records import blockfile as bf
 from records.errors import RecordCorrupt
-from records.reader import read_record, truncate_torn
+from records.reader import read_blobs, read_record, truncate_torn
 from records.recorder import Recorder, wait_written
 
 DT = 0.001
@@ -49,9 +49,32 @@ def test_round_trip_with_segments_events_and_end(tmp_path: Path) -> None:
     assert np.allclose(b.t, np.arange(120, 300) * DT)
     assert np.array_equal(b.column("c"), (np.arange(120, 300) + 2).astype(np.float32))
     assert [e[0] for e in r.events] == [0, 100, 200]
-    assert r.blobs == [{"tick": 150, "kind": "job", "info": {"what": "plan"}}]
+    assert r.blobs == [{"tick": 150, "kind": "job", "info": {"what": "plan"}, "seq": 3}]
     assert r.summary == {"reason": "completed", "ticks": 300}
     assert not r.scan.torn
+
+
+def test_blobs_keep_their_bytes_and_their_place_among_the_events(tmp_path: Path) -> None:
+    import pickle
+
+    p = tmp_path / "tb.tcr"
+    rec = Recorder(p, {"id": "tb"}, dt=DT)
+    rec.segment(["a"], "teleop", 0)
+    rec.event(0, "cmd", {"n": 0})
+    rec.blob(0, "job", {"what": "scan"}, {"x": np.arange(3.0)})
+    pre = pickle.dumps(("came", "pickled"))
+    assert wait_written(rec, 0)
+    rec.event(5, "cmd", {"n": 1})
+    rec.event(5, "cmd", {"n": 2})
+    rec.blob(6, "job", {"what": "plan"}, object(), pickled=pre)  # its bytes as given, obj not pickled
+    rec.close({"reason": "completed"})
+    blobs = read_blobs(p)
+    assert [h["seq"] for h, _ in blobs] == [1, 3]
+    assert blobs[1][1] == pre
+    x = pickle.loads(blobs[0][1])["x"]
+    assert np.array_equal(x, np.arange(3.0))
+    r = read_record(p)
+    assert [e[2]["n"] for e in r.events] == [0, 1, 2] and r.blobs == [h for h, _ in blobs]
 
 
 def test_rows_reach_disk_while_the_trial_runs(tmp_path: Path) -> None:

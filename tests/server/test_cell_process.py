@@ -4,6 +4,7 @@ pausing and the idle timeout (issue: the haptic core in its own process)."""
 from __future__ import annotations
 
 import os
+import pickle
 import signal
 import threading
 import time
@@ -13,6 +14,7 @@ import numpy as np
 import pytest
 
 import scenes
+from records.reader import read_blobs, read_record
 from server import protocol as P
 from server.errors import CellCrashed
 from server.session import Session
@@ -277,8 +279,21 @@ def test_realtime_slow_work_arrives_from_the_worker(scene: scenes.Scene, tmp_pat
         assert wait_until(lambda: s.snapshot().plan["seq"] > seq0 + 5, 30.0)  # type: ignore[index]
         cam = s.snapshot().extras["camera"]
         assert wait_until(lambda: bool(s.snapshot().extras["camera"]["visible"]), 30.0), cam
+        # inside a trial, the results are recorded as the bytes they came from the worker in
+        s.handle(cid, P.TrialStart(type="trial_start", task="all"))
+        seq1 = s.snapshot().plan["seq"]  # type: ignore[index]
+        assert wait_until(lambda: s.snapshot().plan["seq"] > seq1 + 5, 30.0)  # type: ignore[index]
+        s.handle(cid, P.TrialStop(type="trial_stop"))
+        assert wait_until(lambda: not s.snapshot().trial.active, 30.0)
+        (path,) = (tmp_path / "records").glob("*.tcr")
+        assert wait_until(lambda: read_record(path).ended, 30.0)
     finally:
         s.close()
+    blobs = read_blobs(path)
+    kinds = {h["info"]["job"] for h, _ in blobs}
+    assert "corrector" in kinds, kinds
+    for head, data in blobs:
+        assert type(pickle.loads(data)).__name__ == head["info"]["type"]
 
 
 def test_a_dead_worker_stops_slow_work_not_the_tick(scene: scenes.Scene, tmp_path: Path) -> None:

@@ -110,23 +110,44 @@ def test_assistance_off_gives_tau_zero_and_is_recorded(scene: scenes.Scene, tmp_
     assert np.all(rec.segments[0].values[:, rec.segments[0].columns.index("tau_fx")] == 0)
 
 
-def test_the_compiled_row_and_object_states_agree_with_their_references(scene: scenes.Scene, tmp_path: Path) -> None:
-    import mujoco
-
+@pytest.mark.parametrize("mode", ["teleop", "guided", "fixed", "integral"])
+def test_recorded_rows_equal_the_tick_by_tick_reference_in_every_mode(
+    scene: scenes.Scene, tmp_path: Path, mode: str
+) -> None:
+    """The writer builds rows from references to the tick's arrays, a flush later: a mode that
+    changed an output array after its tick would show here as a row unlike its tick's reference."""
     cell = _cell(scene, tmp_path)
-    cell.submit(P.Mode(type="mode", mode="guided"))
+    cell.submit(P.Mode(type="mode", mode=mode))
+    cell.run(1)
     cell.submit(P.TrialStart(type="trial_start", task="all"))
+    want = []
     for k in range(300):
         if k % 10 == 0:
             cell.submit(P.HandPose(type="hand_pose", position=[0.5, 0.05 + 1e-3 * k, 0.5 - 5e-4 * k], wxyz=DOWN))
+        if k == 150:
+            cell.submit(P.Clutch(type="clutch", engaged=True))
+        if k == 170:
+            cell.submit(P.Clutch(type="clutch", engaged=False))
         cell.tick()
         rec = cell.recording
         assert rec is not None
-        got = rec._row.copy()
         decoupled = cell.clutch or cell.estop or cell.hold or not cell._controlled
-        want = rec._fill_reference(cell, cell._out, cell.tau_h, decoupled)
-        np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+        want.append(rec.reference_row(cell, cell._out, cell.tau_h, decoupled))
         assert cell.monitor.observe(cell.sim) == cell.monitor._observe_reference(cell.sim)
+    cell.submit(P.TrialStop(type="trial_stop"))
+    cell.tick()
+    segs = read_record(Path(cell.trial_summaries[-1]["record"])).segments
+    got = np.concatenate([sg.values for sg in segs])[-300:]
+    assert segs[-1].mode == mode and got.shape == (300, len(segs[-1].columns))
+    # float32 of the float64 reference; quaternions by scipy's extraction (1e-7 of matrix_to_quat's)
+    np.testing.assert_allclose(got, np.array(want).astype(np.float32), rtol=1e-6, atol=1e-6)
+    assert got[:, segs[-1].columns.index("clutch")].sum() == 20
+
+
+def test_object_states_agree_with_their_reference_in_the_bin(scene: scenes.Scene, tmp_path: Path) -> None:
+    import mujoco
+
+    cell = _cell(scene, tmp_path)
     # an object dropped inside the bin: in_bin by both
     sim = cell.sim
     o = scene.object("wooden_cube")
