@@ -170,7 +170,7 @@ class Recorder:
             self._wake.wait(self.flush_s)
             self._wake.clear()
             items = self._drain()
-            done = bool(items) and items[-1][0] == _END
+            done = any(item[0] == _END for item in items)  # (nothing follows it: the cell stops)
             if not items or self.failed is not None:
                 continue
             try:
