@@ -8,9 +8,11 @@
 - :func:`die_with_parent`: a child asks the kernel for SIGKILL when the process that forked it
   dies (``PR_SET_PDEATHSIG``); the fork server itself exits when the console dies, so kill -9 of
   the console leaves no cell or worker behind. Cells also exit on their command pipe's EOF.
-- :func:`raise_thread_priority` / :func:`drop_thread_priority`: only the tick thread runs in the
-  real-time class (``SCHED_RR``); the other threads of a cell process drop it explicitly, since
-  Linux threads inherit the scheduling class of the thread that creates them.
+- :func:`raise_thread_priority` / :func:`drop_thread_priority`: the tick thread runs in the
+  real-time class (``SCHED_RR``); threads that do real work beside it drop it explicitly, since
+  Linux threads inherit the scheduling class of the thread that creates them. A trial record's
+  writer keeps it (``server.recording``): it holds the GIL in short bursts, and preempted in
+  the normal class while holding it, it stalled the tick.
 """
 
 from __future__ import annotations

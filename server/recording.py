@@ -30,7 +30,6 @@ from control.rotations import matrix_to_quat
 from records import columns as rc
 from records.jsonable import to_json
 from records.recorder import Recorder
-from server import procs
 
 if TYPE_CHECKING:
     from server.cell import Cell
@@ -115,7 +114,11 @@ class TrialRecording:
         self.trial_id = trial_id
         self.path = path
         self.meta = meta
-        self.recorder = Recorder(path, meta, dt=float(meta["dt"]), thread_init=procs.drop_thread_priority)
+        # the writer thread stays in the tick's scheduling class: it takes the GIL, and in the
+        # normal class it could be preempted while holding it, stalling the real-time tick
+        # (priority inversion; bench_loop --trial, 30 s soaks: lateness p99 0.87-2.26 ms dropped,
+        # 0.60-0.79 ms kept, 0.36-0.56 ms with no trial); it needs a few ms of CPU a second
+        self.recorder = Recorder(path, meta, dt=float(meta["dt"]))
         if cell.clock != "realtime":  # fast, lockstep: a failure to create the file shows at once
             self.recorder.wait_opened()
         scene = cell.scene
