@@ -194,7 +194,7 @@ class Recorder:
         events: list[list[Any]] = []
         blobs: list[tuple[Any, ...]] = []
         end: tuple[Any, ...] | None = None
-        run: list[Any] = []  # the current run of consecutive rows of one segment
+        run: list[NDArray[np.float32]] = []  # the current run of consecutive rows of one segment, as (k, ncols) parts
         seg = self._seg
         tick0, t0, next_tick = 0, 0.0, -1
 
@@ -207,22 +207,21 @@ class Recorder:
 
         def flush_run() -> None:
             if run:
-                put(tick0, t0, np.array(run, dtype=np.float32))
+                put(tick0, t0, run[0] if len(run) == 1 else np.concatenate(run))
             run.clear()
 
         for item in items:
             what = item[0]
-            if what == _ROW:
+            if what == _ROW or what == _ROWS:  # consecutive ticks of a flush make one ROWS block
                 tick = item[1]
+                part = np.asarray(item[3], dtype=np.float32)
+                if part.ndim == 1:
+                    part = part[None, :]
                 if tick != next_tick:
                     flush_run()
                     tick0, t0 = tick, item[2]
-                run.append(item[3])
-                next_tick = tick + 1
-            elif what == _ROWS:
-                flush_run()
-                next_tick = -1
-                put(item[1], item[2], item[3])
+                run.append(part)
+                next_tick = tick + len(part)
             elif what == _EVENT:
                 events.append([item[1], item[2], item[3]])
             elif what == _BLOB:
