@@ -404,34 +404,6 @@ def quat_from_rotvec_batch(theta: FloatArray) -> FloatArray:
     return out
 
 
-def matrix_to_quat_batch(R: FloatArray) -> FloatArray:
-    """Unit quaternions (n, 4) ``(w, x, y, z)`` with ``w ≥ 0`` of rotation matrices (n, 3, 3):
-    :func:`matrix_to_quat` of each, vectorised (Shepperd's method: per matrix, the largest of
-    ``tr R`` and the diagonal picks the well-conditioned formula)."""
-    R = np.asarray(R, dtype=float)
-    if R.ndim != 3 or R.shape[1:] != (3, 3):
-        raise ShapeError(f"R must be (n, 3, 3), got {R.shape}")
-    m00, m11, m22 = R[:, 0, 0], R[:, 1, 1], R[:, 2, 2]
-    d21, d02, d10 = R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]
-    s01, s02, s12 = R[:, 0, 1] + R[:, 1, 0], R[:, 0, 2] + R[:, 2, 0], R[:, 1, 2] + R[:, 2, 1]
-    tr = m00 + m11 + m22
-    # the four candidates 4·q_k·q, each exact where its q_k is the largest component
-    cand = np.stack(
-        (
-            np.stack((1.0 + tr, d21, d02, d10), axis=-1),
-            np.stack((d21, 1.0 + m00 - m11 - m22, s01, s02), axis=-1),
-            np.stack((d02, s01, 1.0 - m00 + m11 - m22, s12), axis=-1),
-            np.stack((d10, s02, s12, 1.0 - m00 - m11 + m22), axis=-1),
-        ),
-        axis=1,
-    )  # (n, 4, 4)
-    pick = np.argmax(np.stack((tr, m00, m11, m22), axis=-1), axis=-1)
-    q = cand[np.arange(len(R)), pick]
-    q /= np.linalg.norm(q, axis=-1, keepdims=True)
-    q[q[:, 0] < 0] *= -1.0
-    return q
-
-
 def log_so3_batch(R: FloatArray) -> FloatArray:
     """Rotation vectors ``θu`` (..., 3) rad of rotations (..., 3, 3) at angles below π.
 

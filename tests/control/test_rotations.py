@@ -140,13 +140,3 @@ def test_non_finite_and_shapes() -> None:
         rot.exp_so3(np.zeros(4))
     with pytest.raises(ShapeError, match=r"\(3, 3\)"):
         rot.log_so3(np.eye(4))
-
-
-def test_matrix_to_quat_batch_is_matrix_to_quat_of_each() -> None:
-    R = np.array([rot.exp_so3(v) for v in ROTVECS])
-    got = rot.matrix_to_quat_batch(R)
-    want = np.array([rot.matrix_to_quat(r) for r in R])
-    # w ≥ 0 in both; at exactly π (w = 0) q and −q are the same rotation
-    same = np.minimum(np.abs(got - want).max(axis=1), np.abs(got + want).max(axis=1))
-    assert same.max() < 1e-12 and np.all(got[:, 0] >= 0)
-    assert rot.matrix_to_quat_batch(np.zeros((0, 3, 3))).shape == (0, 4)

@@ -145,3 +145,22 @@ def test_an_unwritable_directory_fails_at_open(tmp_path: Path) -> None:
     rec = _record(blocker / "t6.tcr", 10)  # the data directory is a file
     rec.close(None)
     assert rec.failed is not None
+
+
+def test_a_record_written_before_blobs_blocks_still_reads_its_blob(tmp_path: Path) -> None:
+    import json
+    import pickle
+    import struct
+
+    p = tmp_path / "old.tcr"
+    rec = Recorder(p, {"id": "old"}, dt=DT)
+    rec.segment(["a"], "teleop", 0)
+    rec.row(0, 0.0, [1.0])
+    rec.close(None)
+    head = json.dumps({"tick": 0, "kind": "job", "info": {"job": "scan"}}).encode()
+    data = pickle.dumps({"x": 1})
+    with open(p, "ab") as f:  # the BLOB block of the first record format: one blob, no seq
+        f.write(bf.encode_block(bf.Kind.BLOB, struct.pack("<I", len(head)) + head + data))
+    ((h, d),) = read_blobs(p)
+    assert h == {"tick": 0, "kind": "job", "info": {"job": "scan"}} and pickle.loads(d) == {"x": 1}
+    assert read_record(p).blobs == [h]
