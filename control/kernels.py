@@ -17,7 +17,8 @@ LAPACK, the one the docstrings derive) stays beside it and is what the tests com
 - :func:`geom_quats` — the world orientations of the page's geoms (``server.sim``), against
   :func:`control.rotations.quat_multiply_batch`;
 - :func:`object_states` — grasped / lifted / in-bin of every object, every tick of a trial
-  (``server.metrics.ObjectMonitor``, against its numpy ``_observe_reference``);
+  (``server.metrics.ObjectMonitor``, against its numpy ``_observe_reference``); :func:`arm_collides`
+  — whether the gripper arm touches the environment or a non-target object, every tick of a trial;
 - :func:`record_rows` — a flush of a trial record's rows (``server.recording``, against
   ``TrialRecording.reference_row``);
 - :func:`pose_distance` — the distance and rotation angle between two poses (the trial's path
@@ -54,6 +55,7 @@ from control import rotations
 from control.master import PACKED_FIELDS
 
 __all__ = [
+    "arm_collides",
     "chol_solve6",
     "coupling_twist",
     "cue_wrench",
@@ -623,6 +625,24 @@ def object_states(contact_geom, owner, finger, xipos, xpos, body_ids, centre, R,
     return out
 
 
+@njit(nb.boolean(_I32_2, _I64_1, _I64_1, _I64_1, _I64_1, nb.int64), cache=True, nogil=True)
+def arm_collides(contact_geom, arm, env, owner, finger, targets):  # type: ignore[no-untyped-def]
+    """Whether the gripper arm collides (``server.metrics.ObjectMonitor``): a contact of one of its
+    geoms (``arm`` 1) with the environment (``env`` 1: the table, floor, pedestals, bin, the camera
+    arm), of a geom that is not a finger (``finger`` 0) with an object (``owner`` ≥ 0), or of a
+    finger with an object that is not a target (bit ``owner`` of ``targets`` clear)."""
+    for c in range(contact_geom.shape[0]):
+        for a, b in ((contact_geom[c, 0], contact_geom[c, 1]), (contact_geom[c, 1], contact_geom[c, 0])):
+            if arm[a] == 0:
+                continue
+            if env[b] != 0:
+                return True
+            o = owner[b]
+            if o >= 0 and (finger[a] == 0 or (targets >> o) & 1 == 0):
+                return True
+    return False
+
+
 _F32_C2 = nb.Array(nb.float32, 2, "C")
 _RO3 = nb.Array(nb.float64, 3, "A", readonly=True)
 
@@ -648,8 +668,9 @@ def record_rows(rows, Q, qadr, obj_adr, p_hand, R_hand, p_m, R_m, p_s, R_s, tau,
     ``qadr[:12]``), the hand, master and slave poses (quaternions by
     :func:`control.rotations.quat_flat`), the four wrenches, the vibration, H, the gripper's width
     (the fingers at ``qadr[12:14]``), the flags, the H terms (``scal[i]``: H, clutch, estop, hold,
-    decoupled, then the terms), then 7 numbers of each object's free joint at ``obj_adr``."""
-    n_terms = scal.shape[1] - 5
+    decoupled, collision, then the terms), then 7 numbers of each object's free joint at
+    ``obj_adr``."""
+    n_terms = scal.shape[1] - 6
     for i in range(rows.shape[0]):
         row = rows[i]
         for j in range(12):
@@ -666,11 +687,11 @@ def record_rows(rows, Q, qadr, obj_adr, p_hand, R_hand, p_m, R_m, p_s, R_s, tau,
             row[57 + j] = vib[i, j]
         row[61] = scal[i, 0]
         row[62] = Q[i, qadr[12]] + Q[i, qadr[13]]
-        for j in range(4):
+        for j in range(5):
             row[63 + j] = scal[i, 1 + j]
-        k = 67
+        k = 68
         for j in range(n_terms):
-            row[k] = scal[i, 5 + j]
+            row[k] = scal[i, 6 + j]
             k += 1
         for o in range(obj_adr.shape[0]):
             a = obj_adr[o]

@@ -12,7 +12,8 @@ then the mode's own cue columns (``Mode.record_columns``). Groups, in W and SI u
   guidance part), ``hand_wrench`` (the operator's hand force and torque on the handle, τ_h);
 - joints: ``q1``…``q6`` (the gripper arm), ``cam_q1``…``cam_q6`` (the camera arm), rad;
 - ``vib_0``…``vib_3`` (bracelet levels 0..1), ``H``, ``gripper_width_m``, and flags as 0/1:
-  ``clutch``, ``estop``, ``hold`` (watchdog), ``decoupled``.
+  ``clutch``, ``estop``, ``hold`` (watchdog), ``decoupled``, ``collision`` (the gripper arm
+  touches the environment or a non-task object, ``server.metrics``).
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ POSE_SUFFIXES = ("p_x", "p_y", "p_z", "q_w", "q_x", "q_y", "q_z")
 WRENCH_SUFFIXES = ("fx", "fy", "fz", "tx", "ty", "tz")
 POSES = ("hand", "master", "slave")
 WRENCHES = ("tau", "tau_c", "tau_g", "hand_wrench")
-FLAGS = ("clutch", "estop", "hold", "decoupled")
+FLAGS = ("clutch", "estop", "hold", "decoupled", "collision")
 
 
 def pose(prefix: str) -> list[str]:

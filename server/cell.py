@@ -450,7 +450,8 @@ class Cell:
             p_s, R_s = sim.tcp_pose()
             states = observed if observed is not None else self.monitor.observe(sim)
             trial = self.trial
-            before = trial.update(TickRecord(sim.data.time, p_s, R_s, tau_h[:3], self._clutch, DT), states)
+            collision = self.monitor.observe_collision(sim, trial.targets)
+            before = trial.update(TickRecord(sim.data.time, p_s, R_s, tau_h[:3], self._clutch, DT, collision), states)
             recording = self.recording
             if recording is not None:
                 recording.row(self, out, tau_h, decoupled)

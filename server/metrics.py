@@ -10,7 +10,10 @@ Per trial: success (every task object in the bin), completion time (from the fir
 i.e. the TCP 2 mm or 1° away from its pose at trial start, to the last release in the bin),
 linear path length Σ‖Δp_s‖ and angular motion Σ‖log(R_k R_{k-1}ᵀ)‖ of the end-effector,
 mean and peak operator force ‖f_h‖ (the hand's force on the master handle), time spent
-clutched. The per-tick record of a trial is ``server.recording`` / ``records``.
+clutched, collisions (onsets) and time in collision of the gripper arm with the environment (the
+table, floor, pedestals, bin, camera arm) or an object other than the task's (a link touching any
+object, a finger touching a non-task object). The per-tick record of a trial is
+``server.recording`` / ``records``.
 """
 
 from __future__ import annotations
@@ -40,6 +43,7 @@ class TickRecord(NamedTuple):
     f_h: FloatArray  # (3,) operator's force on the handle
     clutch: bool
     dt: float
+    collision: bool = False  # the gripper arm touches the environment or a non-target object
 
 
 class Trial:
@@ -74,7 +78,11 @@ class Trial:
         self.lifted: frozenset[str] | set[str] = frozenset()
         self.in_bin: frozenset[str] | set[str] = frozenset()
         self._task_names = frozenset(o.name for o in self.objects)
+        self.targets = sum(1 << i for i, o in enumerate(scene.objects) if o.name in self._task_names)
         self._states: ObjectStates | None = None  # the last tick's, as the monitor gave them
+        self.collisions = 0  # collision onsets (server.metrics.ObjectMonitor.observe_collision)
+        self.collision_s = 0.0
+        self._colliding = False
 
     def update(
         self, rec: TickRecord, states: ObjectStates
@@ -90,6 +98,11 @@ class Trial:
             self.path_m += dp
             self.angle_rad += dth
         self.prev_p, self.prev_R = rec.p_s, rec.R_s  # read-only arrays of the tick (server.sim)
+        if rec.collision:
+            if not self._colliding:
+                self.collisions += 1
+            self.collision_s += rec.dt
+        self._colliding = rec.collision
         fx, fy, fz = rec.f_h[0], rec.f_h[1], rec.f_h[2]
         f = math.sqrt(fx * fx + fy * fy + fz * fz)
         self.force_sum += f
@@ -135,6 +148,8 @@ class Trial:
             "mean_operator_force_N": self.force_sum / max(self.ticks, 1),
             "peak_operator_force_N": self.force_peak,
             "clutched_s": self.clutched_s,
+            "collisions": self.collisions,
+            "collision_s": self.collision_s,
             "ticks": self.ticks,
             "in_bin": sorted(self.in_bin),
             "lifted": sorted(self.lifted),
@@ -169,6 +184,17 @@ class ObjectMonitor:
             self._owner[list(o.geom_ids)] = k
         self._finger = np.zeros(mj.ngeom, dtype=np.int64)
         self._left: frozenset[int] | None = None
+        # per geom: 1 if it is the gripper arm's (fingers included); 1 if it is the environment
+        # the arm must not touch (world: table, floor, pedestals; the bin; the camera arm)
+        body_of = np.asarray(mj.geom_bodyid)
+        body_name = [str(mj.body(int(b)).name) for b in body_of]
+        prefix = scene.gripper_arm.prefix
+        self._arm = np.array([n.startswith(prefix) for n in body_name], dtype=np.int64)
+        env_bodies = {0, scene.bin_body_id}
+        cam = scene.camera_arm.prefix
+        env = [int(b) in env_bodies or n.startswith(cam) for b, n in zip(body_of, body_name, strict=True)]
+        self._env = np.array(env, dtype=np.int64)
+        self.collision = False  # at the last observe_collision
 
     def _finger_bits(self, sim: Any) -> NDArray[np.int64]:
         if self._left is not sim.left_finger_geoms:
@@ -193,6 +219,19 @@ class ObjectMonitor:
             self._packed = packed
             self._states = self._unpack(packed)
         return self._states
+
+    def target_mask(self, names: frozenset[str] | set[str]) -> int:
+        """The bitmask of ``names`` among the scene's objects (for :meth:`observe_collision`)."""
+        return sum(1 << i for i, n in enumerate(self.names) if n in names)
+
+    def observe_collision(self, sim: Any, targets: int) -> bool:
+        """Whether the gripper arm collides now (the compiled ``control.kernels.arm_collides``):
+        any of its geoms touching the environment, a link touching an object, or a finger touching
+        an object not in ``targets`` (:meth:`target_mask`)."""
+        geom = sim.data.contact.geom
+        hit = kernels().arm_collides(geom, self._arm, self._env, self._owner, self._finger_bits(sim), targets)
+        self.collision = bool(hit)
+        return self.collision
 
     def _unpack(self, packed: int) -> ObjectStates:
         k = kernels()

@@ -59,7 +59,7 @@ class _RowBuilder:
     """Turns a few ticks' captures into the segment's float32 rows at once (vectorised).
 
     A capture is ``(qpos copy, p_hand, R_hand, master state, p_s, R_s, ModeOutput, τ_h, clutch,
-    estop, hold, decoupled)``: one copy of MuJoCo's ``qpos`` and references to arrays the tick
+    estop, hold, decoupled, collision)``: one copy of MuJoCo's ``qpos`` and references to arrays the tick
     never changes once made (the master state and the mode output are new objects every tick;
     ``test_recorded_rows_equal_the_tick_by_tick_reference_in_every_mode`` guards this).
     """
@@ -77,13 +77,15 @@ class _RowBuilder:
         rows = np.empty((n, self.n_cols), np.float32)
         if n == 0:
             return rows
-        qpos, p_hand, R_hand, ms, p_s, R_s, outs, tau_h, clutch, estop, hold, decoupled = zip(*caps, strict=True)
+        qpos, p_hand, R_hand, ms, p_s, R_s, outs, tau_h, clutch, estop, hold, decoupled, collision = zip(
+            *caps, strict=True
+        )
         cat = np.concatenate  # (a list of small arrays into one: the cheapest stacking numpy has)
-        scal = np.empty((n, 5 + len(self.h_terms)))
+        scal = np.empty((n, 6 + len(self.h_terms)))
         scal[:, 0] = np.fromiter((o.H for o in outs), float, n)
-        scal[:, 1:5] = np.array((clutch, estop, hold, decoupled), dtype=float).T
+        scal[:, 1:6] = np.array((clutch, estop, hold, decoupled, collision), dtype=float).T
         for j, name in enumerate(self.h_terms):
-            scal[:, 5 + j] = np.fromiter((o.H_terms[name] for o in outs), float, n)
+            scal[:, 6 + j] = np.fromiter((o.H_terms[name] for o in outs), float, n)
         kernels().record_rows(
             rows,
             cat(qpos).reshape(n, -1),
@@ -191,6 +193,7 @@ class TrialRecording:
                 cell.estop,
                 cell.hold,
                 decoupled,
+                cell.monitor.collision,
             )
         )
         if len(caps) >= BUILD_TICKS:
@@ -224,6 +227,7 @@ class TrialRecording:
         r[64] = cell.estop
         r[65] = cell.hold
         r[66] = decoupled
+        r[67] = cell.monitor.collision
         k = _N_BASE
         for name in self._h_terms:
             r[k] = out.H_terms[name]

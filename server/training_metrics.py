@@ -18,8 +18,9 @@ recorded steps (``docs/records.md``), with ``dt`` the record's tick period:
 - ``sparc``: the smoothness of the gripper's speed profile ‖Δp_s‖/dt (``control.sparc``; closer
   to 0 is smoother).
 
-Collisions of the arm or gripper with the table or other objects are not in today's record
-(no per-tick contact column yet); they are not computed here.
+Collisions of the gripper arm with the environment or a non-task object are counted by the trial
+itself (``server.metrics``: ``collisions``, ``collision_s`` in its summary) and recorded per tick
+(the ``collision`` flag); records made before the flag existed have neither.
 """
 
 from __future__ import annotations

@@ -60,3 +60,22 @@ def test_object_states_with_no_contacts_and_no_objects() -> None:
         both, owner2, finger2, lifted, lifted, np.array([1, 2], np.int64), np.zeros(3), np.eye(3), np.ones(3)
     )
     assert bits == (kernels.HELD | kernels.LIFTED) | (kernels.IN_BIN << kernels.STATE_BITS)
+
+
+def test_arm_collides_on_hand_built_contacts() -> None:
+    # geoms: 0 table (env), 1 arm link, 2 left finger, 3 object 0 (a target), 4 object 1 (not one)
+    arm = np.array([0, 1, 1, 0, 0], np.int64)
+    env = np.array([1, 0, 0, 0, 0], np.int64)
+    owner = np.array([-1, -1, -1, 0, 1], np.int64)
+    finger = np.array([0, 0, 1, 0, 0], np.int64)
+
+    def hit(*pairs: tuple[int, int]) -> bool:
+        geom = np.array(pairs, np.int32).reshape(-1, 2)
+        return bool(kernels.arm_collides(geom, arm, env, owner, finger, 0b01))
+
+    assert not hit()
+    assert hit((0, 1)) and hit((2, 0))  # a link or a finger on the table, either order
+    assert not hit((2, 3))  # a finger on the target: a grasp, not a collision
+    assert hit((4, 2))  # a finger on another object
+    assert hit((1, 3))  # a link on any object
+    assert not hit((3, 4)) and not hit((0, 3))  # objects touching each other or the table

@@ -155,3 +155,24 @@ def test_object_states_agree_with_their_reference_in_the_bin(scene: scenes.Scene
     mujoco.mj_forward(scene.mj_model, sim.data)
     got_states = cell.monitor.observe(sim)
     assert got_states == cell.monitor._observe_reference(sim) and "wooden_cube" in got_states[2]
+
+
+def test_pushing_the_gripper_into_the_table_is_a_recorded_collision(scene: scenes.Scene, tmp_path: Path) -> None:
+    cell = _cell(scene, tmp_path)
+    cell.submit(P.TrialStart(type="trial_start", task="cube"))
+    cell.run(300)
+    assert cell.trial is not None and cell.trial.collisions == 0  # at home: no contact counts
+    cell.submit(P.HandPose(type="hand_pose", position=[0.45, 0.25, -0.08], wxyz=DOWN))  # below the table top
+    for _ in range(6000):
+        cell.tick()
+        if cell.trial.collisions:
+            break
+    cell.run(200)
+    cell.submit(P.TrialStop(type="trial_stop"))
+    cell.run(1)
+    summary = cell.trial_summaries[-1]
+    assert summary["collisions"] >= 1 and summary["collision_s"] > 0
+    (seg,) = read_record(Path(summary["record"])).segments
+    flags = seg.column("collision")
+    assert flags[:300].sum() == 0 and flags.sum() > 0
+    assert flags.sum() * 1e-3 == pytest.approx(summary["collision_s"], abs=2e-3)
