@@ -220,14 +220,10 @@ class ObjectMonitor:
             self._states = self._unpack(packed)
         return self._states
 
-    def target_mask(self, names: frozenset[str] | set[str]) -> int:
-        """The bitmask of ``names`` among the scene's objects (for :meth:`observe_collision`)."""
-        return sum(1 << i for i, n in enumerate(self.names) if n in names)
-
     def observe_collision(self, sim: Any, targets: int) -> bool:
         """Whether the gripper arm collides now (the compiled ``control.kernels.arm_collides``):
         any of its geoms touching the environment, a link touching an object, or a finger touching
-        an object not in ``targets`` (:meth:`target_mask`)."""
+        an object not in ``targets`` (bit ``k``: the scene's object ``k``, ``Trial.targets``)."""
         geom = sim.data.contact.geom
         hit = kernels().arm_collides(geom, self._arm, self._env, self._owner, self._finger_bits(sim), targets)
         self.collision = bool(hit)
