@@ -1,6 +1,6 @@
 """What recording a trial costs the tick, and how much disk a minute of trial takes.
 
-Run: ``python bench/bench_recording.py [--blocks 10] [--block-ticks 2000] [--modes teleop,guided]``.
+Run: ``python bench/bench_recording.py [--blocks 10] [--block-ticks 2000] [--modes teleop,guided] [--split]``.
 
 One in-process :class:`server.cell.Cell` per mode, ``lockstep`` clock (the tick of ``fast`` without
 its pacing), the hand moving on a slow circle. Blocks of ``--block-ticks`` ticks rotate between
@@ -10,6 +10,11 @@ metrics only), and no trial. The figures are the ratios of the median ticks/s: r
 (recorded / not recorded, the cost of the record) and trial (recorded / no trial). Then one
 60 s trial of the same motion gives the record's size per minute (compressed) and the raw float32
 size. Prints medians and ratios; asserts nothing.
+
+``--split`` adds a fourth condition, "tick side only": the trial recorded with the recorder
+replaced by one that drops what it is given (the tick still captures and builds every row; no
+writer thread, no file). Recorded against it is the writer thread's share of the cost; it
+against not recorded is the tick's own share.
 """
 
 from __future__ import annotations
@@ -48,16 +53,39 @@ def _run(cell: Cell, ticks: int, k0: int) -> float:
     return ticks / (time.perf_counter() - t0)
 
 
-def bench_mode(scene: scenes.Scene, mode: str, blocks: int, block_ticks: int, data: Path) -> None:
+class _DroppingRecorder:
+    """A recorder that drops what it is given (``--split``: the tick's side of recording alone)."""
+
+    failed = None
+
+    def __init__(self, *args: object, **kw: object) -> None:
+        pass
+
+    def wait_opened(self, *args: object) -> bool:
+        return True
+
+    def _drop(self, *args: object, **kw: object) -> None:
+        pass
+
+    segment = rows = row = event = blob = close = _drop
+
+
+def bench_mode(scene: scenes.Scene, mode: str, blocks: int, block_ticks: int, data: Path, split: bool) -> None:
+    from server import recording
+
     cell = Cell(scene, CellSpec(scene=scene.name, clock="lockstep", data_dir=data, mode=mode))
     cell.submit(SetControlled(True))
     _run(cell, 2000, 0)  # warm-up (compilation, caches)
     rates: dict[str, list[float]] = {"recorded": [], "not recorded": [], "no trial": []}
+    if split:
+        rates["tick side only"] = []
+    real = recording.Recorder
     k = 2000
-    for b in range(3 * blocks):
-        cond = list(rates)[b % 3]
+    for b in range(len(rates) * blocks):
+        cond = list(rates)[b % len(rates)]
+        recording.Recorder = _DroppingRecorder if cond == "tick side only" else real  # type: ignore[misc,assignment]
         if cond != "no trial":
-            cell.records_trials = cond == "recorded"
+            cell.records_trials = cond != "not recorded"
             cell.submit(P.TrialStart(type="trial_start", task="all"))
         rate = _run(cell, block_ticks, k)
         k += block_ticks
@@ -65,6 +93,7 @@ def bench_mode(scene: scenes.Scene, mode: str, blocks: int, block_ticks: int, da
             cell.submit(P.TrialStop(type="trial_stop"))
             cell.tick()
         rates[cond].append(rate)
+    recording.Recorder = real  # type: ignore[misc]
     cell.records_trials = True
     med = {c: statistics.median(r) for c, r in rates.items()}
     rec, bare, none = med["recorded"], med["not recorded"], med["no trial"]
@@ -73,6 +102,12 @@ def bench_mode(scene: scenes.Scene, mode: str, blocks: int, block_ticks: int, da
         f"recording ratio {rec / bare:.3f} (cost {100 * (1 - rec / bare):+.1f} %)  "
         f"trial ratio {rec / none:.3f}  ({blocks} blocks each)"
     )
+    if split:
+        tick = med["tick side only"]
+        print(
+            f"{mode:8s} split: tick side only {tick:7.0f} ticks/s, its cost {100 * (1 - tick / bare):+.1f} % "
+            f"(capture and build); the writer thread's {100 * (1 - rec / tick):+.1f} %"
+        )
     # one 60 s trial: the record's size
     cell.submit(P.TrialStart(type="trial_start", task="all"))
     _run(cell, 60_000, k)
@@ -95,11 +130,12 @@ def main() -> None:
     ap.add_argument("--blocks", type=int, default=10, help="blocks per condition")
     ap.add_argument("--block-ticks", type=int, default=2000)
     ap.add_argument("--modes", default="teleop,guided")
+    ap.add_argument("--split", action="store_true", help="also the tick's side alone (no writer thread)")
     args = ap.parse_args()
     scene = scenes.load("romans_cell")
     with tempfile.TemporaryDirectory() as tmp:
         for mode in args.modes.split(","):
-            bench_mode(scene, mode, args.blocks, args.block_ticks, Path(tmp))
+            bench_mode(scene, mode, args.blocks, args.block_ticks, Path(tmp), args.split)
 
 
 if __name__ == "__main__":
