@@ -44,19 +44,12 @@ BUFFER_ROWS = 1024  # rows per ROWS block at most
 _ROW, _ROWS, _EVENT, _BLOB, _SEGMENT, _END = range(6)
 
 
-class _Segment:
-    __slots__ = ("cols", "index", "tick0")
-
-    def __init__(self, index: int, cols: int, tick0: int) -> None:
-        self.index, self.cols, self.tick0 = index, cols, tick0
-
-
 class Recorder:
     """Writes one trial's record file; see the module docstring.
 
     ``meta`` is the trial's metadata (JSON-able, the META block). ``write`` replaces the file's
-    write for tests (an injected disk-full error); ``thread_init`` runs first on the writer thread
-    (the cell drops the real-time class there).
+    write for tests (an injected disk-full error). The writer thread keeps its creator's scheduling
+    class (``server.recording`` says why).
 
     The tick's side is one append to a stream (``collections.deque``: appends and pops are atomic,
     no lock): a block of rows (:meth:`rows`, the cell's way: it builds a few ticks' rows at once),
@@ -70,7 +63,6 @@ class Recorder:
         *,
         dt: float,
         flush_s: float = FLUSH_S,
-        thread_init: Callable[[], None] | None = None,
         write: Callable[[bytes], Any] | None = None,
     ) -> None:
         self.path = Path(path)
@@ -82,9 +74,8 @@ class Recorder:
         self._stream: deque[tuple[Any, ...]] = deque()
         self._append = self._stream.append
         self._wake = threading.Event()
-        self._closing = False
         self._n_segments = 0  # declared by the tick
-        self._seg: _Segment | None = None  # the segment the writer is in
+        self._seg: int | None = None  # the index of the segment the writer is in
         self._n_events = 0  # events encoded so far (a blob's seq)
         self._fd: int | None = None
         self._write = write
@@ -92,18 +83,16 @@ class Recorder:
         self._opened = threading.Event()
         # the file is created, and its META block written and synced, by the writer thread: the
         # tick never waits on the disk, not even at the trial's start
-        self._thread = threading.Thread(
-            target=self._run, args=(thread_init,), name=f"record-{self.path.stem}", daemon=True
-        )
+        self._thread = threading.Thread(target=self._run, name=f"record-{self.path.stem}", daemon=True)
         self._thread.start()
 
     # ------------------------------------------------------------------ the tick's side
     def segment(self, columns: Sequence[str], mode: str, tick: int) -> None:
         """Start a segment: the rows from ``tick`` on have ``columns``."""
-        seg = _Segment(self._n_segments, len(columns), tick)
+        index = self._n_segments
         self._n_segments += 1
-        head = {"index": seg.index, "mode": mode, "columns": list(columns), "tick0": tick}
-        self._append((_SEGMENT, seg, head))
+        head = {"index": index, "mode": mode, "columns": list(columns), "tick0": tick}
+        self._append((_SEGMENT, index, head))
 
     def rows(self, tick0: int, t0: float, values: NDArray[np.float32]) -> None:
         """Append the rows (n, columns) of ticks ``tick0 … tick0 + n − 1`` (``t0``: the first's time)."""
@@ -128,7 +117,6 @@ class Recorder:
         ``wait=False`` returns at once (the realtime tick): the writer finishes within ``flush_s``.
         """
         self._append((_END, summary))
-        self._closing = True
         self._wake.set()
         if wait:
             self.wait_closed(timeout_s)
@@ -161,9 +149,7 @@ class Recorder:
         stream, pop = self._stream, self._stream.popleft
         return [pop() for _ in range(len(stream))]
 
-    def _run(self, thread_init: Callable[[], None] | None) -> None:
-        if thread_init is not None:
-            thread_init()
+    def _run(self) -> None:
         self._open()
         done = False
         while not done:
@@ -203,7 +189,7 @@ class Recorder:
                 raise bf.RecordCorrupt("rows before the first segment")
             self.rows_written += len(rows)
             for at in range(0, len(rows), BUFFER_ROWS):
-                out.append(bf.encode_rows(seg.index, tick0 + at, t0 + at * self.dt, rows[at : at + BUFFER_ROWS]))
+                out.append(bf.encode_rows(seg, tick0 + at, t0 + at * self.dt, rows[at : at + BUFFER_ROWS]))
 
         def flush_run() -> None:
             if run:
