@@ -438,7 +438,7 @@ class Cell:
             self.camera_arm.update(sim.t, sim.data, target, prior, DT * camera_arm_mod.EVERY_N_TICKS)
         observed: ObjectStates | None = None
         if self.tick_count % PERCEPTION_CHECK_TICKS == 0:
-            observed = self.monitor.observe(sim)
+            observed = self.monitor.observe(sim, self.trial.targets if self.trial is not None else None)
             held = observed[0]
             self._holding = bool(held)
             if self.perception.state.grasp_object:
@@ -448,9 +448,10 @@ class Cell:
         # 4) record
         if self.trial is not None:
             p_s, R_s = sim.tcp_pose()
-            states = observed if observed is not None else self.monitor.observe(sim)
             trial = self.trial
-            collision = self.monitor.observe_collision(sim, trial.targets)
+            # one look at the contacts a tick: the object states and the collision together
+            states = observed if observed is not None else self.monitor.observe(sim, trial.targets)
+            collision = self.monitor.collision
             before = trial.update(TickRecord(sim.data.time, p_s, R_s, tau_h[:3], self._clutch, DT, collision), states)
             recording = self.recording
             if recording is not None:

@@ -80,7 +80,7 @@ class Trial:
         self._task_names = frozenset(o.name for o in self.objects)
         self.targets = sum(1 << i for i, o in enumerate(scene.objects) if o.name in self._task_names)
         self._states: ObjectStates | None = None  # the last tick's, as the monitor gave them
-        self.collisions = 0  # collision onsets (server.metrics.ObjectMonitor.observe_collision)
+        self.collisions = 0  # collision onsets (ObjectMonitor.observe with the trial's targets)
         self.collision_s = 0.0
         self._colliding = False
 
@@ -194,7 +194,7 @@ class ObjectMonitor:
         cam = scene.camera_arm.prefix
         env = [int(b) in env_bodies or n.startswith(cam) for b, n in zip(body_of, body_name, strict=True)]
         self._env = np.array(env, dtype=np.int64)
-        self.collision = False  # at the last observe_collision
+        self.collision = False  # at the last observe with targets
 
     def _finger_bits(self, sim: Any) -> NDArray[np.int64]:
         if self._left is not sim.left_finger_geoms:
@@ -204,30 +204,27 @@ class ObjectMonitor:
             self._left = sim.left_finger_geoms
         return self._finger
 
-    def observe(self, sim: Any) -> ObjectStates:
-        """(grasped, lifted, in bin) object names now (the compiled ``control.kernels.object_states``)."""
+    def observe(self, sim: Any, targets: int | None = None) -> ObjectStates:
+        """(grasped, lifted, in bin) object names now (the compiled ``control.kernels.object_states``).
+
+        With ``targets`` (bit ``k``: the scene's object ``k``, ``Trial.targets``) it also sets
+        :attr:`collision` from the same contacts (``control.kernels.arm_collides``): any gripper-arm
+        geom touching the environment, a link touching an object, or a finger touching an object
+        not in ``targets``."""
         d = sim.data
         v = self._views
         if not v or v[0] is not d:  # views into MjData's own buffers: MuJoCo updates them in place
             s = self.bin_site
             v = self._views = (d, d.xipos, d.xpos, d.site_xpos[s], d.site_xmat[s].reshape(3, 3))
         k = kernels()
-        packed = k.object_states(
-            d.contact.geom, self._owner, self._finger_bits(sim), v[1], v[2], self.body_ids, v[3], v[4], self.bin_half
-        )
+        geom, finger = d.contact.geom, self._finger_bits(sim)
+        packed = k.object_states(geom, self._owner, finger, v[1], v[2], self.body_ids, v[3], v[4], self.bin_half)
+        if targets is not None:
+            self.collision = bool(k.arm_collides(geom, self._arm, self._env, self._owner, finger, targets))
         if packed != self._packed:
             self._packed = packed
             self._states = self._unpack(packed)
         return self._states
-
-    def observe_collision(self, sim: Any, targets: int) -> bool:
-        """Whether the gripper arm collides now (the compiled ``control.kernels.arm_collides``):
-        any of its geoms touching the environment, a link touching an object, or a finger touching
-        an object not in ``targets`` (bit ``k``: the scene's object ``k``, ``Trial.targets``)."""
-        geom = sim.data.contact.geom
-        hit = kernels().arm_collides(geom, self._arm, self._env, self._owner, self._finger_bits(sim), targets)
-        self.collision = bool(hit)
-        return self.collision
 
     def _unpack(self, packed: int) -> ObjectStates:
         k = kernels()
