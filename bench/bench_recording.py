@@ -6,7 +6,8 @@ One in-process :class:`server.cell.Cell` per mode, ``lockstep`` clock (the tick 
 its pacing), the hand moving on a slow circle. Blocks of ``--block-ticks`` ticks rotate between
 three conditions, so all see the same machine load: a trial recorded (every tick's row, the
 commands, the writer thread), the same trial not recorded (``Cell.records_trials`` off: its
-metrics only), and no trial. The figures are the ratios of the median ticks/s: recording
+metrics only), and no trial. A trial's first tick (it creates the record's file and the store's
+row) is timed apart. The figures are the ratios of the median ticks/s: recording
 (recorded / not recorded, the cost of the record) and trial (recorded / no trial). Then one
 60 s trial of the same motion gives the record's size per minute (compressed) and the raw float32
 size. Prints medians and ratios; asserts nothing.
@@ -79,6 +80,7 @@ def bench_mode(scene: scenes.Scene, mode: str, blocks: int, block_ticks: int, da
     rates: dict[str, list[float]] = {"recorded": [], "not recorded": [], "no trial": []}
     if split:
         rates["tick side only"] = []
+    starts: dict[str, list[float]] = {c: [] for c in rates}
     real = recording.Recorder
     k = 2000
     for b in range(len(rates) * blocks):
@@ -87,6 +89,9 @@ def bench_mode(scene: scenes.Scene, mode: str, blocks: int, block_ticks: int, da
         if cond != "no trial":
             cell.records_trials = cond != "not recorded"
             cell.submit(P.TrialStart(type="trial_start", task="all"))
+            t0 = time.perf_counter()
+            cell.tick()  # the trial starts (its record's file and store row: timed apart, below)
+            starts[cond].append(time.perf_counter() - t0)
         rate = _run(cell, block_ticks, k)
         k += block_ticks
         if cond != "no trial":
@@ -97,10 +102,17 @@ def bench_mode(scene: scenes.Scene, mode: str, blocks: int, block_ticks: int, da
     cell.records_trials = True
     med = {c: statistics.median(r) for c, r in rates.items()}
     rec, bare, none = med["recorded"], med["not recorded"], med["no trial"]
+    # the ratio within each cycle of the conditions (consecutive blocks: the same machine load)
+    cyc = sorted(r / b for r, b in zip(rates["recorded"], rates["not recorded"], strict=True))
+    q1, q3 = cyc[len(cyc) // 4], cyc[(3 * len(cyc)) // 4]
     print(
         f"{mode:8s} ticks/s  recorded {rec:7.0f}  not recorded {bare:7.0f}  no trial {none:7.0f}  "
-        f"recording ratio {rec / bare:.3f} (cost {100 * (1 - rec / bare):+.1f} %)  "
-        f"trial ratio {rec / none:.3f}  ({blocks} blocks each)"
+        f"recording ratio {rec / bare:.3f} (cost {100 * (1 - rec / bare):+.1f} %), per cycle median "
+        f"{statistics.median(cyc):.3f} (IQR {q1:.3f}-{q3:.3f})  trial ratio {rec / none:.3f}  ({blocks} blocks each)"
+    )
+    print(
+        f"{mode:8s} the trial's starting tick: recorded {1e3 * statistics.median(starts['recorded']):.2f} ms, "
+        f"not recorded {1e3 * statistics.median(starts['not recorded']):.2f} ms (median)"
     )
     if split:
         tick = med["tick side only"]

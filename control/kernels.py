@@ -644,49 +644,45 @@ def arm_collides(contact_geom, arm, env, owner, finger, targets):  # type: ignor
 
 
 _F32_C2 = nb.Array(nb.float32, 2, "C")
-_RO3 = nb.Array(nb.float64, 3, "A", readonly=True)
+
+
+#: the numbers of one tick in :func:`record_rows`'s ``X`` after its ``qpos``: p_hand, R_hand,
+#: p_m, R_m, p_s, R_s (3 + 9 each), τ, τ_c, τ_g, τ_h (6 each), the vibration (4)
+RECORD_TICK_NUMBERS = 64
 
 
 @njit(cache=True, nogil=True)
-def _put_pose_row(row, at, P, R, i):  # type: ignore[no-untyped-def]
-    row[at], row[at + 1], row[at + 2] = P[i, 0], P[i, 1], P[i, 2]
-    w, x, y, z = _quat9(
-        (R[i, 0, 0], R[i, 0, 1], R[i, 0, 2], R[i, 1, 0], R[i, 1, 1], R[i, 1, 2], R[i, 2, 0], R[i, 2, 1], R[i, 2, 2])
-    )
-    row[at + 3], row[at + 4], row[at + 5], row[at + 6] = w, x, y, z
+def _put_pose_x(row, at, x, o):  # type: ignore[no-untyped-def]
+    """Position ``x[o:o+3]`` and the quaternion of the row-major rotation ``x[o+3:o+12]`` into ``row[at:at+7]``."""
+    row[at], row[at + 1], row[at + 2] = x[o], x[o + 1], x[o + 2]
+    w, x_, y, z = _quat9((x[o + 3], x[o + 4], x[o + 5], x[o + 6], x[o + 7], x[o + 8], x[o + 9], x[o + 10], x[o + 11]))
+    row[at + 3], row[at + 4], row[at + 5], row[at + 6] = w, x_, y, z
 
 
-@njit(
-    nb.void(_F32_C2, _RO2, _I64_1, _I64_1, _RO2, _RO3, _RO2, _RO3, _RO2, _RO3, _RO2, _RO2, _RO2, _RO2, _RO2, _RO2),
-    cache=True,
-    nogil=True,
-)
-def record_rows(rows, Q, qadr, obj_adr, p_hand, R_hand, p_m, R_m, p_s, R_s, tau, tau_c, tau_g, tau_h, vib, scal):  # type: ignore[no-untyped-def]  # noqa: E501
+@njit(nb.void(_F32_C2, _RO2, nb.int64, _I64_1, _I64_1, _RO2), cache=True, nogil=True)
+def record_rows(rows, X, nq, qadr, obj_adr, scal):  # type: ignore[no-untyped-def]
     """Fill the base columns, the H terms and the object poses of a flush of record rows, one row per
     tick ``i`` (``server.recording``; reference ``TrialRecording.reference_row``, the column order
-    of ``records.columns``): the joints of both arms (``Q[i]``, the tick's ``qpos``, at
-    ``qadr[:12]``), the hand, master and slave poses (quaternions by
-    :func:`control.rotations.quat_flat`), the four wrenches, the vibration, H, the gripper's width
-    (the fingers at ``qadr[12:14]``), the flags, the H terms (``scal[i]``: H, clutch, estop, hold,
-    decoupled, collision, then the terms), then 7 numbers of each object's free joint at
-    ``obj_adr``."""
+    of ``records.columns``). ``X[i]`` is the tick's ``qpos`` (``nq`` numbers), then
+    :data:`RECORD_TICK_NUMBERS`: the hand, master and slave poses (position, row-major rotation),
+    τ, τ_c, τ_g, τ_h and the vibration. A row: the joints of both arms (``qpos`` at ``qadr[:12]``),
+    the three poses (quaternions by :func:`control.rotations.quat_flat`), the four wrenches, the
+    vibration, H, the gripper's width (the fingers at ``qadr[12:14]``), the flags, the H terms
+    (``scal[i]``: H, clutch, estop, hold, decoupled, collision, then the terms), then 7 numbers of
+    each object's free joint at ``obj_adr``."""
     n_terms = scal.shape[1] - 6
     for i in range(rows.shape[0]):
         row = rows[i]
+        x = X[i]
         for j in range(12):
-            row[j] = Q[i, qadr[j]]
-        _put_pose_row(row, 12, p_hand, R_hand, i)
-        _put_pose_row(row, 19, p_m, R_m, i)
-        _put_pose_row(row, 26, p_s, R_s, i)
-        for j in range(6):
-            row[33 + j] = tau[i, j]
-            row[39 + j] = tau_c[i, j]
-            row[45 + j] = tau_g[i, j]
-            row[51 + j] = tau_h[i, j]
-        for j in range(4):
-            row[57 + j] = vib[i, j]
+            row[j] = x[qadr[j]]
+        _put_pose_x(row, 12, x, nq)
+        _put_pose_x(row, 19, x, nq + 12)
+        _put_pose_x(row, 26, x, nq + 24)
+        for j in range(28):  # τ, τ_c, τ_g, τ_h, vibration: consecutive in X and in the row
+            row[33 + j] = x[nq + 36 + j]
         row[61] = scal[i, 0]
-        row[62] = Q[i, qadr[12]] + Q[i, qadr[13]]
+        row[62] = x[qadr[12]] + x[qadr[13]]
         for j in range(5):
             row[63 + j] = scal[i, 1 + j]
         k = 68
@@ -696,7 +692,7 @@ def record_rows(rows, Q, qadr, obj_adr, p_hand, R_hand, p_m, R_m, p_s, R_s, tau,
         for o in range(obj_adr.shape[0]):
             a = obj_adr[o]
             for j in range(7):
-                row[k + j] = Q[i, a + j]
+                row[k + j] = x[a + j]
             k += 7
 
 

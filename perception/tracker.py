@@ -95,14 +95,57 @@ class PoseEstimate(NamedTuple):
     xy: FloatArray
 
 
+#: the numbers of one packed estimate (:func:`pack_estimates`): p_w 3, quat_wxyz 4, visible, t_meas_s, xy 2
+_PACKED = 11
+
+
+def pack_estimates(estimates: dict[str, PoseEstimate]) -> tuple[tuple[str, ...], FloatArray]:
+    """``(names, (n, 11) array)`` of ``estimates``, each row ``p_w, quat_wxyz, visible, t_meas_s, xy``.
+
+    A camera-arm result crosses a process and goes into the trial record as a pickle at 30 Hz:
+    one array pickles and unpickles in a fraction of the time of a dict of named tuples of three
+    small arrays each (``CameraStep``'s and :class:`TrackerState`'s ``__reduce__``).
+    """
+    names = tuple(estimates)
+    out = np.empty((len(names), _PACKED))
+    for i, e in enumerate(estimates.values()):
+        row = out[i]
+        row[0:3] = e.p_w
+        row[3:7] = e.quat_wxyz
+        row[7] = e.visible
+        row[8] = e.t_meas_s
+        row[9:11] = e.xy
+    return names, out
+
+
+def unpack_estimates(names: tuple[str, ...], packed: FloatArray | bytes) -> dict[str, PoseEstimate]:
+    """The inverse of :func:`pack_estimates` (``packed`` as an array or its bytes). The estimates'
+    arrays are writable views of one fresh copy of ``packed``."""
+    a = np.frombuffer(packed, dtype=np.float64) if isinstance(packed, bytes) else np.asarray(packed, np.float64)
+    a = a.reshape(len(names), _PACKED).copy()
+    return {n: PoseEstimate(r[0:3], r[3:7], bool(r[7]), float(r[8]), r[9:11]) for n, r in zip(names, a, strict=True)}
+
+
 class TrackerState(NamedTuple):
-    """A :class:`Tracker`'s mutable state: its noise generator, sample clock and held estimates."""
+    """A :class:`Tracker`'s mutable state: its noise generator, sample clock and held estimates.
+
+    Pickles with its estimates packed (:func:`pack_estimates`)."""
 
     rng: dict[str, Any]
     k: int
     next_t: float
     last_refresh_s: float
     estimates: dict[str, PoseEstimate]
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        names, packed = pack_estimates(self.estimates)  # (as bytes: numpy's own array pickling costs more)
+        return _tracker_state, (self.rng, self.k, self.next_t, self.last_refresh_s, names, packed.tobytes())
+
+
+def _tracker_state(
+    rng: dict[str, Any], k: int, next_t: float, last_refresh_s: float, names: tuple[str, ...], packed: bytes
+) -> TrackerState:
+    return TrackerState(rng, k, next_t, last_refresh_s, unpack_estimates(names, packed))
 
 
 _NAN3 = np.full(3, np.nan)

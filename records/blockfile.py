@@ -81,15 +81,16 @@ def encode_json(kind: Kind, obj: Any) -> bytes:
     return encode_block(kind, json.dumps(obj, separators=(",", ":"), allow_nan=True).encode())
 
 
-def shuffle_columns(cols: NDArray[np.float32]) -> bytes:
-    """(ncols, n) float32 → bytes, each column's bytes grouped by significance."""
-    c = np.ascontiguousarray(cols, dtype="<f4")
-    ncols, n = c.shape
-    return c.view(np.uint8).reshape(ncols, n, 4).transpose(0, 2, 1).tobytes()
+def shuffle_rows(rows: NDArray[np.float32]) -> bytes:
+    """(n, ncols) float32 rows → bytes column by column, each column's bytes grouped by
+    significance (``(ncols, 4, n)``; one strided copy)."""
+    r = np.ascontiguousarray(rows, dtype="<f4")
+    n, ncols = r.shape
+    return r.view(np.uint8).reshape(n, ncols, 4).transpose(1, 2, 0).tobytes()
 
 
 def unshuffle_columns(raw: bytes, ncols: int, n: int) -> NDArray[np.float32]:
-    """The inverse of :func:`shuffle_columns`: (ncols, n) float32."""
+    """The inverse of :func:`shuffle_rows`: the columns, (ncols, n) float32."""
     b = np.frombuffer(raw, dtype=np.uint8)
     if b.size != ncols * n * 4:
         raise RecordCorrupt(f"rows block holds {b.size} bytes, expected {ncols * n * 4}")
@@ -99,7 +100,7 @@ def unshuffle_columns(raw: bytes, ncols: int, n: int) -> NDArray[np.float32]:
 def encode_rows(segment: int, tick0: int, t0: float, rows: NDArray[np.float32]) -> bytes:
     """A ROWS block of ``rows`` (n, ncols) float32 (row i = tick ``tick0 + i``)."""
     n = rows.shape[0]
-    return encode_block(Kind.ROWS, _ROWS.pack(segment, n, tick0, t0) + shuffle_columns(rows.T))
+    return encode_block(Kind.ROWS, _ROWS.pack(segment, n, tick0, t0) + shuffle_rows(rows))
 
 
 def encode_blobs(heads: list[dict[str, Any]], datas: list[bytes]) -> bytes:

@@ -32,7 +32,7 @@ Layouts (:func:`output_paths`):
   ``events.csv``, ``trials.csv``; a header row, then rows; null is an empty field;
 - **MCAP** (zstd chunks, JSON messages with JSON-schema channels, for Foxglove): one file; per
   trial the channels of :mod:`records.mcap_messages` (``/tf`` as ``foxglove.FrameTransforms``,
-  every pose of a tick in one message, ``/cues``, ``/joints``, ``/events``). Log and publish time, and each
+  every pose of a tick in one message, ``/cues`` with the joints, ``/events``). Log and publish time, and each
   message's ``timestamp``: the trial's start (META ``started``, unix s) plus the tick's simulated
   time ``t``. ``rate_hz`` keeps the ticks that are a multiple of ``k = round(1 / (rate_hz · dt))``
   (at least 1; default every tick: 1 kHz); events are all kept. An export of several trials
@@ -63,18 +63,19 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any, Literal, cast, get_args
 
+import foxglove
 import numpy as np
 import pyarrow as pa
 import pyarrow.csv as pacsv
 import pyarrow.parquet as pq
-from mcap.writer import Writer as McapWriter
+from foxglove.mcap import MCAPWriteOptions
 from numpy.typing import NDArray
 
 from records import blockfile as bf
 from records.blockfile import Kind
 from records.errors import BadQuery, RecordCorrupt
 from records.jsonable import finite
-from records.mcap_messages import SCHEMAS, Layout, json_number, message_layouts
+from records.mcap_messages import SCHEMAS, Layout, message_layouts
 from records.reader import RowsItem, Segment, iter_record
 from records.store import Store, open_store
 
@@ -330,6 +331,15 @@ class _Sink:
         return out
 
 
+class _McapSink(_Sink):
+    """The MCAP download's sink: the writer never seeks, yet asks where it is by seeking."""
+
+    def seek(self, offset: int, whence: int = os.SEEK_SET) -> int:
+        if (whence == os.SEEK_CUR and offset == 0) or (whence == os.SEEK_SET and offset == self._pos):
+            return self._pos
+        raise OSError("a download stream cannot seek")
+
+
 class _Counted:
     """A zip member opened for writing, with the ``tell`` that pyarrow needs."""
 
@@ -356,7 +366,7 @@ class _Counted:
 def _mcap_stream(
     srcs: list[Source], rate_hz: float | None, prefixed: bool, chunk_bytes: int
 ) -> Generator[bytes, None, None]:
-    sink = _Sink()
+    sink = _McapSink()
     for _ in write_mcap(srcs, cast(IO[bytes], sink), rate_hz=rate_hz, trial_topics=prefixed):
         if sink.pending >= chunk_bytes:
             yield sink.take()
@@ -645,23 +655,40 @@ def _json(obj: Any) -> str:
 
 
 class _McapFile:
-    """The writer with its schemas and channels, registered when first needed."""
+    """foxglove-sdk's MCAP writer (Rust: a few µs a message, where the ``mcap`` package's Python
+    writer took about 19) with its schemas and channels, registered when first needed.
+
+    One :class:`foxglove.Context` per file: its channels reach this file's writer only. The
+    channels are made with the context's own ``_create_channel``: ``foxglove.Channel`` keeps every
+    channel in a module-level registry for the life of the process, one per channel of every
+    export. The writer never seeks (``disable_seeking``): the file export and the download
+    stream write the same bytes. Message ``sequence`` numbers are the writer's, per channel; the
+    tick is in each message.
+    """
 
     def __init__(self, out: IO[bytes]) -> None:
-        self.w = McapWriter(out)
-        self.w.start(profile="", library="teleop-console records.export")
-        self._schemas: dict[str, int] = {}
-        self._channels: dict[str, int] = {}
+        self._ctx = foxglove.Context()
+        opts = MCAPWriteOptions(profile="", disable_seeking=True, compression_threads=0)
+        self.w = foxglove.open_mcap(cast(Any, out), context=self._ctx, writer_options=opts)
+        self._schemas: dict[str, foxglove.Schema] = {}
+        self._channels: dict[str, Any] = {}  # topic -> the channel's log(bytes, log_time, sink_id)
 
-    def channel(self, topic: str, schema: str) -> int:
-        cid = self._channels.get(topic)
-        if cid is None:
-            sid = self._schemas.get(schema)
-            if sid is None:
+    def channel(self, topic: str, schema: str) -> Any:
+        log = self._channels.get(topic)
+        if log is None:
+            sch = self._schemas.get(schema)
+            if sch is None:
                 data = json.dumps(SCHEMAS[schema]).encode()
-                sid = self._schemas[schema] = self.w.register_schema(schema, "jsonschema", data)
-            cid = self._channels[topic] = self.w.register_channel(topic, "json", sid)
-        return cid
+                sch = self._schemas[schema] = foxglove.Schema(name=schema, encoding="jsonschema", data=data)
+            ch = self._ctx._create_channel(topic, message_encoding="json", schema=sch)
+            log = self._channels[topic] = ch.log
+        return log
+
+    def metadata(self, name: str, data: dict[str, str]) -> None:
+        self.w.write_metadata(name, data)
+
+    def finish(self) -> None:
+        self.w.close()
 
 
 def _trial_metadata(src: Source, prefix: str) -> dict[str, str]:
@@ -677,8 +704,8 @@ def write_mcap(
     mf = _McapFile(out)
     for src in srcs:
         prefix = f"/trial/{src.id}" if trial_topics else ""
-        mf.w.add_metadata("trial", _trial_metadata(src, prefix))
-        layouts: dict[int, list[tuple[int, Layout]]] = {}
+        mf.metadata("trial", _trial_metadata(src, prefix))
+        layouts: dict[int, list[tuple[Any, Layout]]] = {}
         started_ns, dt_s, step = 0, 0.001, 1
         ref = (0, 0.0)
         for item in iter_record(src.path):
@@ -697,9 +724,9 @@ def write_mcap(
                     ref = (int(rows.ticks[0]), float(rows.t[0]))
                 keep = rows.ticks % step == 0
                 if keep.any():
-                    _write_rows(mf.w, layouts[rows.segment.index], rows, keep, started_ns)
+                    _write_rows(layouts[rows.segment.index], rows, keep, started_ns)
             elif item.kind == Kind.EVENTS and item.data:
-                cid = mf.channel(f"{prefix}/events", "teleop.Event")
+                log_event = mf.channel(f"{prefix}/events", "teleop.Event")
                 for tick, kind, data in item.data:
                     log = started_ns + round((ref[1] + (int(tick) - ref[0]) * dt_s) * 1e9)
                     msg = {
@@ -708,37 +735,16 @@ def write_mcap(
                         "kind": str(kind),
                         "data": data,
                     }
-                    mf.w.add_message(cid, log, _json(msg).encode(), log, int(tick) & 0xFFFFFFFF)
+                    log_event(_json(msg).encode(), log, None)
             yield None
-    mf.w.finish()
+    mf.finish()
 
 
-def _write_rows(
-    w: McapWriter, layouts: list[tuple[int, Layout]], rows: RowsItem, keep: NDArray[np.bool_], started_ns: int
-) -> None:
-    ticks = rows.ticks[keep]
+def _write_rows(layouts: list[tuple[Any, Layout]], rows: RowsItem, keep: NDArray[np.bool_], started_ns: int) -> None:
     log = started_ns + np.round(rows.t[keep] * 1e9).astype(np.int64)
     sec, nsec = (log // 1_000_000_000).tolist(), (log % 1_000_000_000).tolist()
-    logs, tick_list = log.tolist(), ticks.tolist()
+    logs, ticks = log.tolist(), rows.ticks[keep].tolist()
     values = rows.values[keep]
-    ncols = values.shape[1]
-    timed: NDArray[np.float64] | None = None
-    for cid, lay in layouts:
-        if lay.cols.size and int(lay.cols.max()) >= ncols:  # the tick's sec and nsec too (TimeCol)
-            if timed is None:
-                timed = np.column_stack([values.astype(np.float64), np.asarray(sec, float), np.asarray(nsec, float)])
-            sub = timed[:, lay.cols]
-        else:
-            sub = values[:, lay.cols].astype(np.float64)
-        if np.isfinite(sub).all():
-            fmt, vals = lay.fast, sub.tolist()
-        else:
-            is_time = lay.cols >= ncols
-            fmt = lay.slow
-            vals = [[str(int(v)) if is_time[j] else json_number(v) for j, v in enumerate(r)] for r in sub.tolist()]
-        if lay.with_tick:
-            for s, ns, k, lt, v in zip(sec, nsec, tick_list, logs, vals, strict=True):
-                w.add_message(cid, lt, (fmt % (s, ns, k, *v)).encode(), lt, k & 0xFFFFFFFF)
-        else:
-            for s, ns, k, lt, v in zip(sec, nsec, tick_list, logs, vals, strict=True):
-                w.add_message(cid, lt, (fmt % (s, ns, *v)).encode(), lt, k & 0xFFFFFFFF)
+    for channel_log, lay in layouts:
+        for lt, data in zip(logs, lay.messages(values, sec, nsec, ticks), strict=True):
+            channel_log(data, lt, None)

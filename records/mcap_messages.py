@@ -9,24 +9,28 @@ A segment's columns (``records.columns``) feed these channels, each message JSON
   60 s trial at 1 kHz with one message per pose was 660,000 messages (15 s to export);
 - ``<prefix>/cues``: ``teleop.Cues``: the wrenches as ``{force, torque}``, ``vibration`` [4],
   ``H``, ``H_terms`` (the ``H_<term>`` columns), ``gripper_width_m``, ``flags`` (0/1 as recorded),
-  ``mode`` (the ``mode_<name>`` columns);
-- ``<prefix>/joints``: ``teleop.Joints``: ``q`` [6], ``cam_q`` [6];
+  ``mode`` (the ``mode_<name>`` columns), and the joints ``q`` [6] and ``cam_q`` [6] (rad; a
+  channel of their own was a third more messages, at the writer's cost a message);
 - ``<prefix>/events``: ``teleop.Event``: ``tick``, ``kind``, ``data``.
 
-A message holds the fields its segment records. A :class:`Layout` is a ``%``-format template of
-one channel's message for one segment, filled with ``(sec, nsec[, tick], *values)`` per tick:
-building JSON text this way costs a fraction of ``json.dumps`` of a dict.
+A message holds the fields its segment records. A :class:`Layout` is a bytes template of one
+channel's message for one segment: ``%b`` for each value, in :attr:`Layout.cols` order, and
+placeholders for the tick's ``sec``, ``nsec`` and ``tick``. :meth:`Layout.messages` fills it for
+a block of rows: orjson writes the values' text for the whole block at once (float32 in its
+shortest form, which reads back to the same float32; NaN and infinities as ``null``), then each
+message is two or three ``bytes.replace`` and one ``%``: a fraction of the cost of formatting
+each number in Python.
 """
 
 from __future__ import annotations
 
 import json
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import orjson
 from numpy.typing import NDArray
 
 from records import columns as rc
@@ -91,7 +95,7 @@ SCHEMAS: dict[str, dict[str, Any]] = {
     },
     "teleop.Cues": {
         "title": "teleop.Cues",
-        "description": "The haptic cues of one tick (N, N m; vibration levels 0..1; flags 0/1)",
+        "description": "The haptic cues and the joints of one tick (N, N m; vibration 0..1; flags 0/1; rad)",
         "type": "object",
         "properties": {
             "timestamp": _TIME,
@@ -103,13 +107,9 @@ SCHEMAS: dict[str, dict[str, Any]] = {
             "gripper_width_m": _NUM,
             "flags": {"type": "object", "properties": {f: _NUM for f in rc.FLAGS}},
             "mode": _NAMED_NUMBERS,
+            "q": {**_NUMBERS, "description": "joint angles of the gripper arm, rad"},
+            "cam_q": {**_NUMBERS, "description": "joint angles of the camera arm, rad"},
         },
-    },
-    "teleop.Joints": {
-        "title": "teleop.Joints",
-        "description": "Joint angles (rad) of the gripper arm (q) and the camera arm (cam_q)",
-        "type": "object",
-        "properties": {"timestamp": _TIME, "tick": {"type": "integer"}, "q": _NUMBERS, "cam_q": _NUMBERS},
     },
     "teleop.Event": {
         "title": "teleop.Event",
@@ -124,52 +124,66 @@ class Col(int):
     """A leaf of a message layout: the index of the segment column that fills it."""
 
 
-class TimeCol(Col):
-    """A leaf filled with the tick's integer ``sec`` or ``nsec`` (virtual columns after the segment's)."""
+class TimeCol(int):
+    """A leaf filled with the tick's integer ``sec`` (0) or ``nsec`` (1)."""
+
+
+_SEC, _NSEC, _TICK = b"\x01", b"\x02", b"\x03"  # (placeholders: never in JSON text)
 
 
 @dataclass(frozen=True)
 class Layout:
-    """How one channel's messages are made from one segment's rows: ``fast % (sec, nsec[, tick], *values)``."""
+    """How one channel's messages are made from one segment's rows (module docstring)."""
 
     topic: str
     schema: str
-    fast: str  # values formatted %.9g (a float32 read back exactly); all values finite
-    slow: str  # values as pre-formatted text (non-finite ones as null)
+    template: bytes  # %b per value (cols order); _SEC, _NSEC, _TICK where the tick's go
     cols: NDArray[np.intp]
-    with_tick: bool
+
+    def messages(self, values: NDArray[np.float32], sec: list[int], nsec: list[int], ticks: list[int]) -> list[bytes]:
+        """The messages of the rows ``values`` (n, segment columns) at ``sec``, ``nsec``, ``ticks``."""
+        n = len(ticks)
+        if n == 0:
+            return []
+        if self.cols.size:
+            text = orjson.dumps(np.ascontiguousarray(values[:, self.cols]), option=orjson.OPT_SERIALIZE_NUMPY)
+            rows: list[Any] = [tuple(r.split(b",")) for r in text[2:-2].split(b"],[")]
+        else:
+            rows = [()] * n
+        t = self.template
+        return [
+            t.replace(_SEC, b"%d" % s).replace(_NSEC, b"%d" % ns).replace(_TICK, b"%d" % k) % r
+            for s, ns, k, r in zip(sec, nsec, ticks, rows, strict=True)
+        ]
 
 
-def _render(obj: Any, leaf: str, cols: list[int]) -> str:
+def _render(obj: Any, cols: list[int]) -> str:
     if isinstance(obj, TimeCol):
-        cols.append(int(obj))
-        return "%d" if leaf != "%s" else "%s"
+        return (_SEC if obj == 0 else _NSEC).decode()
     if isinstance(obj, Col):
         cols.append(int(obj))
-        return leaf
+        return "%b"
     if isinstance(obj, dict):
-        return (
-            "{"
-            + ",".join(json.dumps(k).replace("%", "%%") + ":" + _render(v, leaf, cols) for k, v in obj.items())
-            + "}"
-        )
+        return "{" + ",".join(json.dumps(k).replace("%", "%%") + ":" + _render(v, cols) for k, v in obj.items()) + "}"
     if isinstance(obj, list):
-        return "[" + ",".join(_render(v, leaf, cols) for v in obj) + "]"
+        return "[" + ",".join(_render(v, cols) for v in obj) + "]"
     return json.dumps(obj).replace("%", "%%")
 
 
 def _layout(topic: str, schema: str, body: dict[str, Any], with_tick: bool) -> Layout:
-    head = '{"timestamp":{"sec":%d,"nsec":%d}' + (',"tick":%d' if with_tick else "")
+    head = {"timestamp": {"sec": TimeCol(0), "nsec": TimeCol(1)}}
     cols: list[int] = []
-    rest = _render(body, "%.9g", cols)[1:]
-    slow = _render(body, "%s", [])[1:]
-    return Layout(topic, schema, head + "," + rest, head + "," + slow, np.array(cols, np.intp), with_tick)
+    text = _render({**head, **body}, cols)
+    if with_tick:  # (after the timestamp, like the other fields' order)
+        at = text.index("}") + 1
+        text = text[:at] + ',"tick":' + _TICK.decode() + text[at:]
+    return Layout(topic, schema, text.encode(), np.array(cols, np.intp))
 
 
 def message_layouts(columns: Sequence[str], prefix: str) -> list[Layout]:
     """The channels a segment with ``columns`` feeds and how (module docstring, MCAP)."""
     ix = {c: Col(i) for i, c in enumerate(columns)}
-    sec, nsec = TimeCol(len(columns)), TimeCol(len(columns) + 1)  # (see TimeCol)
+    sec, nsec = TimeCol(0), TimeCol(1)
     out = []
     transforms = []
     for p in rc.poses_in(columns):
@@ -207,17 +221,9 @@ def message_layouts(columns: Sequence[str], prefix: str) -> list[Layout]:
     mode = {c[5:]: ix[c] for c in columns if c.startswith("mode_")}
     if mode:
         cues["mode"] = mode
-    if cues:
-        out.append(_layout(f"{prefix}/cues", "teleop.Cues", cues, True))
-    joints = {}
     for name, cols in (("q", [f"q{i}" for i in range(1, 7)]), ("cam_q", [f"cam_q{i}" for i in range(1, 7)])):
         if all(c in ix for c in cols):
-            joints[name] = [ix[c] for c in cols]
-    if joints:
-        out.append(_layout(f"{prefix}/joints", "teleop.Joints", joints, True))
+            cues[name] = [ix[c] for c in cols]
+    if cues:
+        out.append(_layout(f"{prefix}/cues", "teleop.Cues", cues, True))
     return out
-
-
-def json_number(v: float) -> str:
-    """A value as JSON: ``%.9g`` (a float32 read back exactly), null if not finite."""
-    return f"{v:.9g}" if math.isfinite(v) else "null"

@@ -33,6 +33,7 @@ import numpy as np
 import pinocchio as pin
 
 from control import ibvs
+from perception import tracker
 from scenes import Scene
 from server import jobs as jobs_mod
 
@@ -51,12 +52,41 @@ class CameraStep:
     q_des: np.ndarray | None  # (6,) arm 2's new servo targets, rad, or None (nothing to track)
     in_margin: bool | None
 
+    def __reduce__(self) -> tuple[Any, ...]:
+        # the estimates packed (perception.tracker.pack_estimates): it crosses from the worker
+        # and goes into the trial record as a pickle, 30 times a second
+        ts, est = self.tracker_state, self.estimates
+        q_des = None if self.q_des is None else self.q_des.tolist()
+        if isinstance(ts, tracker.TrackerState) and _same_estimates(est, ts.estimates):
+            packed: tuple[Any, ...] = ()  # (the tracker's own: unpickled once, with its state)
+        else:
+            names, arr = tracker.pack_estimates(est)
+            packed = (names, arr.tobytes())
+        return _camera_step, (self.generation, ts, packed, self.target, q_des, self.in_margin)
+
+
+def _same_estimates(a: dict[str, Any], b: dict[str, Any]) -> bool:
+    return len(a) == len(b) and all(a.get(k) is v for k, v in b.items())
+
+
+def _camera_step(
+    generation: int,
+    tracker_state: Any,
+    packed: tuple[Any, ...],
+    target: str | None,
+    q_des: list[float] | None,
+    in_margin: bool | None,
+) -> CameraStep:
+    est = tracker.unpack_estimates(*packed) if packed else dict(tracker_state.estimates)
+    q = None if q_des is None else np.array(q_des)
+    return CameraStep(generation, tracker_state, est, target, q, in_margin)
+
 
 class _Kit:
     """The per-process, per-scene tools of :func:`camera_step` (a scratch MjData, Pinocchio data)."""
 
     def __init__(self, scene: Scene) -> None:
-        from perception import cameras, tracker
+        from perception import cameras
 
         self.scene = scene
         self.arm = scene.camera_arm
@@ -119,8 +149,6 @@ class CameraArm:
     """IBVS camera-arm controller of one cell (the tick owns it; the work runs as jobs)."""
 
     def __init__(self, scene: Scene, jobs: jobs_mod.JobRunner, seed: int = 0) -> None:
-        from perception import tracker
-
         self.scene = scene
         self.jobs = jobs
         self.arm = scene.camera_arm

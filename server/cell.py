@@ -455,7 +455,7 @@ class Cell:
             before = trial.update(TickRecord(sim.data.time, p_s, R_s, tau_h[:3], self._clutch, DT, collision), states)
             recording = self.recording
             if recording is not None:
-                recording.row(self, out, tau_h, decoupled)
+                recording.row(self, out, tau_h, decoupled, p_s, R_s, collision)
                 if before is not None:
                     self._object_events(recording, before, trial)
             if trial.success:

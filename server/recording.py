@@ -8,9 +8,9 @@ release, watchdog). The columns (``records.columns``) are the base columns, the 
 terms ``H_<term>``, the present objects' poses and the mode's own cue columns
 (``Mode.record_fields``); a mode switch mid-trial starts a new segment.
 
-A row costs the tick one copy of MuJoCo's ``qpos`` and one tuple of references (the tick's
-arrays are never changed once made); every :data:`BUILD_TICKS` ticks the tick builds those rows
-at once (:class:`_RowBuilder`, vectorised, then one compiled kernel) and hands them to the
+A row costs the tick the bytes of MuJoCo's ``qpos`` and references to its arrays (never
+changed once made); every :data:`BUILD_TICKS` ticks the tick builds those rows at once
+(:class:`_RowBuilder`: one join of the arrays' bytes, then one compiled kernel) and hands them to the
 recorder, whose writer thread compresses and writes them. Object poses are their free joints' ``qpos`` (position and
 quaternion in W after the step, like ``q``).
 """
@@ -18,6 +18,7 @@ quaternion in W after the step, like ``q``).
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import os
 import time
 from pathlib import Path
@@ -36,6 +37,7 @@ if TYPE_CHECKING:
     from server.modes import ModeOutput
 
 _N_BASE = len(rc.base_columns())
+_TICK_NUMBERS = 64  # control.kernels.RECORD_TICK_NUMBERS (checked by a test; the kernels load lazily)
 #: rows are built this many ticks at a time on the tick (a vectorised build costs a tenth of a
 #: row-by-row copy; building on the writer thread instead made it hold the GIL long enough, at
 #: its lower priority, to stall the real-time tick: the build stays on the tick's side)
@@ -56,12 +58,17 @@ def command_event(msg: Any) -> dict[str, Any]:
 
 
 class _RowBuilder:
-    """Turns a few ticks' captures into the segment's float32 rows at once (vectorised).
+    """Turns a few ticks' captures into the segment's float32 rows at once.
 
-    A capture is ``(qpos copy, p_hand, R_hand, master state, p_s, R_s, ModeOutput, τ_h, clutch,
-    estop, hold, decoupled, collision)``: one copy of MuJoCo's ``qpos`` and references to arrays the tick
-    never changes once made (the master state and the mode output are new objects every tick;
-    ``test_recorded_rows_equal_the_tick_by_tick_reference_in_every_mode`` guards this).
+    A tick's capture is three appends: to ``arrays`` the bytes of MuJoCo's ``qpos`` and, by
+    reference, ``p_hand, R_hand, p_m, R_m, p_s, R_s, τ, τ_c, τ_g, τ_h, vibration`` (arrays the tick
+    never changes once made: the master state and the mode output are new objects every tick;
+    ``test_recorded_rows_equal_the_tick_by_tick_reference_in_every_mode`` guards this); to
+    ``scalars`` the tuple ``(H, clutch, estop, hold, decoupled, collision, *H terms)``; to ``outs``
+    the mode output, when the mode records columns of its own. The build joins every array's
+    bytes at once (``bytes.join`` over the buffers: a third of the cost of ``np.concatenate`` of
+    many small arrays, which refuses a non-contiguous one instead of copying it wrongly) and
+    hands the result to one compiled kernel (``control.kernels.record_rows``).
     """
 
     def __init__(self, rec: TrialRecording, mode: Any, h_terms: tuple[str, ...], n_cols: int) -> None:
@@ -71,40 +78,25 @@ class _RowBuilder:
         self.h_terms = h_terms
         self.n_cols = n_cols
         self.n_mode0 = _N_BASE + len(h_terms) + 7 * len(self.obj_adr)
+        self.own_columns = self.n_mode0 < n_cols
+        self.nq = rec._nq
+        self.x_cols = self.nq + _TICK_NUMBERS
 
-    def __call__(self, caps: list[Any]) -> np.ndarray:
-        n = len(caps)
+    def __call__(self, arrays: list[Any], scalars: list[tuple[Any, ...]], outs: list[Any]) -> np.ndarray:
+        n = len(scalars)
         rows = np.empty((n, self.n_cols), np.float32)
         if n == 0:
             return rows
-        qpos, p_hand, R_hand, ms, p_s, R_s, outs, tau_h, clutch, estop, hold, decoupled, collision = zip(
-            *caps, strict=True
-        )
-        cat = np.concatenate  # (a list of small arrays into one: the cheapest stacking numpy has)
-        scal = np.empty((n, 6 + len(self.h_terms)))
-        scal[:, 0] = np.fromiter((o.H for o in outs), float, n)
-        scal[:, 1:6] = np.array((clutch, estop, hold, decoupled, collision), dtype=float).T
-        for j, name in enumerate(self.h_terms):
-            scal[:, 6 + j] = np.fromiter((o.H_terms[name] for o in outs), float, n)
-        kernels().record_rows(
-            rows,
-            cat(qpos).reshape(n, -1),
-            self.qadr,
-            self.obj_adr,
-            cat(p_hand).reshape(n, 3),
-            cat(R_hand).reshape(n, 3, 3),
-            cat([m.p for m in ms]).reshape(n, 3),
-            cat([m.R for m in ms]).reshape(n, 3, 3),
-            cat(p_s).reshape(n, 3),
-            cat(R_s).reshape(n, 3, 3),
-            cat([o.tau for o in outs]).reshape(n, 6),
-            cat([o.tau_c for o in outs]).reshape(n, 6),
-            cat([_ZERO6 if o.tau_g is None else o.tau_g for o in outs]).reshape(n, 6),
-            cat(tau_h).reshape(n, 6),
-            cat([o.vibration for o in outs]).reshape(n, 4),
-            scal,
-        )
-        if self.n_mode0 < self.n_cols:
+        try:
+            X = np.frombuffer(b"".join(arrays), np.float64)
+        except TypeError:  # an array not C-contiguous: copied the slow way
+            X = np.concatenate([np.asarray(a, np.float64).ravel() for a in arrays])
+        if X.size != n * self.x_cols:
+            raise ValueError(f"record capture: {X.size} numbers for {n} ticks of {self.x_cols}")
+        m = 6 + len(self.h_terms)
+        scal = np.fromiter(itertools.chain.from_iterable(scalars), np.float64, n * m).reshape(n, m)
+        kernels().record_rows(rows, X.reshape(n, self.x_cols), self.nq, self.qadr, self.obj_adr, scal)
+        if self.own_columns:
             rows[:, self.n_mode0 :] = np.array([self.mode.record_values(o) for o in outs], dtype=float)
         return rows
 
@@ -134,10 +126,14 @@ class TrialRecording:
         self._objects = tuple(cell.present)
         self._mode: str | None = None
         self._h_terms: tuple[str, ...] = ()
-        self._h_keys: Any = {}.keys()
         self._n_cols = 0
-        self._caps: list[tuple[Any, ...]] = []  # the captures not yet built (fewer than BUILD_TICKS)
+        # the captures not yet built (fewer than BUILD_TICKS ticks; _RowBuilder)
+        self._arrays: list[Any] = []
+        self._scalars: list[tuple[Any, ...]] = []
+        self._outs: list[Any] = []
         self._cap_tick0, self._cap_t0 = 0, 0.0
+        self._qpos = cell.sim.data.qpos  # (a view of MjData's buffer, which the cell keeps for its life)
+        self._nq = int(self._qpos.size)
         self._build: _RowBuilder | None = None
         self.start_segment(cell, out)
 
@@ -151,7 +147,6 @@ class TrialRecording:
         mode = cell.mode
         self._mode = cell.mode_name
         self._h_terms = tuple(out.H_terms)
-        self._h_keys = out.H_terms.keys()
         cols = rc.segment_columns(self._h_terms, self._objects, mode.record_columns())
         self._n_cols = len(cols)
         self._build = _RowBuilder(self, mode, self._h_terms, len(cols))
@@ -160,43 +155,52 @@ class TrialRecording:
     def flush_rows(self) -> None:
         """Build the captured rows and hand them to the recorder (every BUILD_TICKS ticks, at a
         segment's end, at the trial's end)."""
-        caps = self._caps
-        if caps and self._build is not None:
-            self.recorder.rows(self._cap_tick0, self._cap_t0, self._build(caps))
-            self._caps = []
+        if self._scalars and self._build is not None:
+            self.recorder.rows(self._cap_tick0, self._cap_t0, self._build(self._arrays, self._scalars, self._outs))
+            self._arrays, self._scalars, self._outs = [], [], []
 
-    def row(self, cell: Cell, out: ModeOutput, tau_h: np.ndarray, decoupled: bool) -> None:
-        """The row of the tick just stepped: a capture, built with the next ones (:class:`_RowBuilder`)."""
-        if cell.mode_name != self._mode or out.H_terms.keys() != self._h_keys:
+    def row(
+        self,
+        cell: Cell,
+        out: ModeOutput,
+        tau_h: np.ndarray,
+        decoupled: bool,
+        p_s: np.ndarray,
+        R_s: np.ndarray,
+        collision: bool,
+    ) -> None:
+        """The row of the tick just stepped (its TCP pose and collision flag as the tick has them):
+        a capture, built with the next ones (:class:`_RowBuilder`)."""
+        if cell.mode_name != self._mode or tuple(out.H_terms) != self._h_terms:  # (the terms in order)
             self.start_segment(cell, out)
-        sim = cell.sim
-        d = sim.data
-        p_s, R_s = sim.tcp_pose()
-        caps = self._caps
-        if not caps:
-            self._cap_tick0, self._cap_t0 = cell.tick_count, d.time
-        elif cell.tick_count != self._cap_tick0 + len(caps):  # not the next tick: a block of its own
+        n = len(self._scalars)
+        if n == 0:
+            self._cap_tick0, self._cap_t0 = cell.tick_count, cell.sim.data.time
+        elif cell.tick_count != self._cap_tick0 + n:  # not the next tick: a block of its own
             self.flush_rows()
-            caps = self._caps
-            self._cap_tick0, self._cap_t0 = cell.tick_count, d.time
-        caps.append(
+            self._cap_tick0, self._cap_t0 = cell.tick_count, cell.sim.data.time
+        ms = cell.master_state
+        tau_g = out.tau_g
+        self._arrays.extend(
             (
-                d.qpos.copy(),
+                self._qpos.tobytes(),
                 cell.p_hand,
                 cell.R_hand,
-                cell.master_state,
+                ms.p,
+                ms.R,
                 p_s,
                 R_s,
-                out,
+                out.tau,
+                out.tau_c,
+                _ZERO6 if tau_g is None else tau_g,
                 tau_h,
-                cell.clutch,
-                cell.estop,
-                cell.hold,
-                decoupled,
-                cell.monitor.collision,
+                out.vibration,
             )
         )
-        if len(caps) >= BUILD_TICKS:
+        self._scalars.append((out.H, cell.clutch, cell.estop, cell.hold, decoupled, collision, *out.H_terms.values()))
+        if self._build is not None and self._build.own_columns:
+            self._outs.append(out)
+        if n + 1 >= BUILD_TICKS:
             self.flush_rows()
 
     def reference_row(self, cell: Cell, out: ModeOutput, tau_h: np.ndarray, decoupled: bool) -> np.ndarray:

@@ -194,6 +194,40 @@ def test_tracker_is_seeded() -> None:
     assert not np.array_equal(ea["wooden_cube"].p_w, ec["wooden_cube"].p_w)
 
 
+def test_tracker_state_pickles_packed_and_continues_identically() -> None:
+    """The state crosses processes and goes into trial records packed (one array for the
+    estimates); unpickled, it gives back every estimate exactly and the same continuation."""
+    import pickle
+
+    from records import fastpickle
+
+    scene = _scene()
+    data = _data_at(scene)
+    a = tracker.Tracker(scene, tracker.TrackerParams(dropout_probability=0.3), seed=4)
+    for t in np.arange(0.0, 0.2, 0.01):
+        a.update(t, data)
+    st = a.state()
+    assert any(not e.visible for e in st.estimates.values())  # (dropouts: held ones too)
+    for blob in (pickle.dumps(st, protocol=pickle.HIGHEST_PROTOCOL), fastpickle.dumps(st)):
+        back = pickle.loads(blob)
+        assert isinstance(back, tracker.TrackerState)
+        assert (back.rng, back.k, back.next_t, back.last_refresh_s) == (st.rng, st.k, st.next_t, st.last_refresh_s)
+        assert list(back.estimates) == list(st.estimates)
+        for name, e in st.estimates.items():
+            f = back.estimates[name]
+            assert (f.visible, f.t_meas_s) == (e.visible, e.t_meas_s)
+            for x, y in ((f.p_w, e.p_w), (f.quat_wxyz, e.quat_wxyz), (f.xy, e.xy)):
+                np.testing.assert_array_equal(x, y)
+                assert x.flags.writeable
+        b = tracker.Tracker(scene, tracker.TrackerParams(dropout_probability=0.3), seed=99)
+        b.restore(back)
+        for t in np.arange(0.2, 0.4, 0.01):
+            ea, eb = a.update(t, data), b.update(t, data)
+        for name in ea:
+            np.testing.assert_array_equal(ea[name].p_w, eb[name].p_w)
+        a.restore(st)  # (the same start for the second pickle)
+
+
 def test_tracker_noise_matches_its_model() -> None:
     scene = _scene()
     data = _data_at(scene)

@@ -218,17 +218,13 @@ def test_mcap_round_trip(store_with_trials: tuple[Store, Trial, Trial], tmp_path
     store, a, _ = store_with_trials
     (path,) = export.export_trial(store, a.id, "mcap", tmp_path / "a.mcap")
     counts, schemas, meta, msgs = _mcap(path)
-    want = {"/tf": TICKS, "/cues": TICKS, "/joints": TICKS, "/events": len(a.events)}
+    want = {"/tf": TICKS, "/cues": TICKS, "/events": len(a.events)}
     assert counts == want
     assert schemas["/tf"] == "foxglove.FrameTransforms"
     frames = [[t["child_frame_id"] for t in m["transforms"]] for _, m in msgs["/tf"]]
     assert frames[0] == POSES and frames[-1] == [p for p in POSES if p != "obj_bowl"]  # bowl: first segment only
     assert sum("obj_bowl" in f for f in frames) == SWITCH
-    assert (schemas["/cues"], schemas["/joints"], schemas["/events"]) == (
-        "teleop.Cues",
-        "teleop.Joints",
-        "teleop.Event",
-    )
+    assert (schemas["/cues"], schemas["/events"]) == ("teleop.Cues", "teleop.Event")
     assert meta[0]["id"] == a.id and meta[0]["topic_prefix"] == ""
 
     k = 150
@@ -248,9 +244,22 @@ def test_mcap_round_trip(store_with_trials: tuple[Store, Trial, Trial], tmp_path
     assert len(cues["vibration"]) == 4 and cues["flags"]["clutch"] == row["clutch"]
     assert "singularity" in msgs["/cues"][0][1]["H_terms"] and "mode" not in msgs["/cues"][0][1]
     assert msgs["/cues"][NAN_TICK][1]["mode"]["d_m"] is None
-    _, joints = msgs["/joints"][k]
-    assert [np.float32(v) for v in joints["cam_q"]] == [row[f"cam_q{i}"] for i in range(1, 7)]
+    assert [np.float32(v) for v in cues["cam_q"]] == [row[f"cam_q{i}"] for i in range(1, 7)]
+    assert [np.float32(v) for v in cues["q"]] == [row[f"q{i}"] for i in range(1, 7)]
     assert [(m["tick"], m["kind"], m["data"]) for _, m in msgs["/events"]] == [tuple(e) for e in a.events]
+    # every value of every message equals the recorded float32 (orjson's shortest text reads back exact)
+    for k, ((_, tf), (_, cues)) in enumerate(zip(msgs["/tf"], msgs["/cues"], strict=True)):
+        row = a.rows[k]
+        for t in tf["transforms"]:
+            f = t["child_frame_id"]
+            got = [t["translation"][x] for x in "xyz"] + [t["rotation"][x] for x in "wxyz"]
+            want = [row[f"{f}_p_{x}"] for x in "xyz"] + [row[f"{f}_q_{x}"] for x in "wxyz"]
+            assert [np.float32(v) for v in got] == want, (k, f)
+        for w in ("tau", "tau_c", "tau_g", "hand_wrench"):
+            got = [cues[w][part][x] for part in ("force", "torque") for x in "xyz"]
+            assert [np.float32(v) for v in got] == [row[f"{w}_{c}"] for c in ("fx", "fy", "fz", "tx", "ty", "tz")]
+        assert [np.float32(v) for v in cues["vibration"]] == [row[f"vib_{i}"] for i in range(4)]
+        assert np.float32(cues["H"]) == row["H"] and cues["tick"] == k
 
 
 def test_mcap_rate_and_dataset_topics(store_with_trials: tuple[Store, Trial, Trial], tmp_path: Path) -> None:

@@ -32,7 +32,7 @@ def _record(path: Path, ticks: int = 300, switch_at: int | None = None, **kw: ob
 
 def test_shuffle_round_trip() -> None:
     cols = np.random.default_rng(0).normal(size=(5, 37)).astype(np.float32)
-    assert np.array_equal(bf.unshuffle_columns(bf.shuffle_columns(cols), 5, 37), cols)
+    assert np.array_equal(bf.unshuffle_columns(bf.shuffle_rows(cols.T), 5, 37), cols)
 
 
 def test_round_trip_with_segments_events_and_end(tmp_path: Path) -> None:

@@ -129,3 +129,35 @@ def test_realtime_jobs_run_in_a_worker_process_one_per_kind() -> None:
         a.close()
         worker.join(10.0)
     assert worker.exitcode == 0  # the worker ends when its pipe closes
+
+
+def test_camera_step_pickles_compactly_and_round_trips(scene: scenes.Scene) -> None:
+    """A camera-arm result crosses from the worker and into the record as a pickle, 30 times a
+    second: the estimates packed once when they are the tracker's own, packed apart otherwise."""
+    import pickle
+
+    import mujoco
+
+    from perception import tracker
+    from server.camera_arm import CameraStep
+
+    data = mujoco.MjData(scene.mj_model)
+    mujoco.mj_forward(scene.mj_model, data)
+    tr = tracker.Tracker(scene, seed=2)
+    est = tr.update(0.0, data)
+    st = tr.state()
+    own = CameraStep(3, st, dict(est), "wooden_cube", np.arange(6.0), True)
+    moved = {n: e._replace(p_w=e.p_w + 1.0) for n, e in est.items()}
+    other = CameraStep(4, st, moved, None, None, None)
+    for step in (own, other):
+        back = pickle.loads(pickle.dumps(step, protocol=pickle.HIGHEST_PROTOCOL))
+        assert (back.generation, back.target, back.in_margin) == (step.generation, step.target, step.in_margin)
+        if step.q_des is None:
+            assert back.q_des is None
+        else:
+            np.testing.assert_array_equal(back.q_des, step.q_des)
+        assert list(back.estimates) == list(step.estimates)
+        for n, e in step.estimates.items():
+            np.testing.assert_array_equal(back.estimates[n].p_w, e.p_w)
+            np.testing.assert_array_equal(back.tracker_state.estimates[n].p_w, st.estimates[n].p_w)
+    assert len(pickle.dumps(own)) < len(pickle.dumps(other))  # (the tracker's estimates once, not twice)

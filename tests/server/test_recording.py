@@ -176,3 +176,10 @@ def test_pushing_the_gripper_into_the_table_is_a_recorded_collision(scene: scene
     flags = seg.column("collision")
     assert flags[:300].sum() == 0 and flags.sum() > 0
     assert flags.sum() * 1e-3 == pytest.approx(summary["collision_s"], abs=2e-3)
+
+
+def test_the_builders_tick_layout_is_the_kernels() -> None:
+    from control import kernels
+    from server import recording
+
+    assert recording._TICK_NUMBERS == kernels.RECORD_TICK_NUMBERS
