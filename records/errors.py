@@ -52,6 +52,11 @@ class UnknownDataset(RecordError):
     status = 404
 
 
+class UnknownExercise(RecordError):
+    code = "unknown_exercise"
+    status = 404
+
+
 class BadQuery(RecordError):
     """Invalid filters, tags or names; ``fields`` lists every bad one (``{"field", "message"}``)."""
 

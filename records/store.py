@@ -7,14 +7,17 @@ Layout of a data directory (:func:`default_data_dir`: ``$XDG_DATA_HOME/teleop-co
     records/<id>.tcr     one record per trial (records.blockfile)
 
 The database holds operators (id, name), trials (id, session, scene, seed, layout, mode, tuning,
-grasp set id, task, operator, start/end, end reason, status, summary metrics, record location
-and size), tags per trial and datasets (a named, versioned query over trials). A trial id is a
+grasp set id, task, exercise, operator, start/end, end reason, status, summary metrics, the
+training metrics computed from the record once, record location and size), tags per trial,
+datasets (a named, versioned query over trials) and the trainers' exercises (a name and the
+exercise as JSON, which ``server.exercises`` reads; the store does not). A trial id is a
 key made of its start time and random bits: never a position, never reused after a restart.
 
 Trial ``status``: ``recording`` (in progress), ``complete`` (ended, record whole), ``interrupted``
 (the console or its cell died: recovered to the last whole block), ``incomplete`` (recording
 failed: disk full, unwritable directory). ``end_reason`` is the trial's own (``completed``,
-``stopped``, ``abandoned``, ``interrupted``, ``session_closed``, ``reset``, ``restarted``).
+``stopped``, ``abandoned``, ``interrupted``, ``session_closed``, ``reset``, ``restarted``,
+``time_limit``: an exercise's).
 
 The schema is versioned (``PRAGMA user_version``) with forward migrations (:data:`MIGRATIONS`);
 a database newer than the code is refused (:class:`~records.errors.StoreTooNew`). Every
@@ -47,6 +50,7 @@ from records.errors import (
     RecordCorrupt,
     StoreTooNew,
     UnknownDataset,
+    UnknownExercise,
     UnknownOperator,
     UnknownTrial,
 )
@@ -56,7 +60,16 @@ DB_NAME = "console.db"
 RECORDS_DIR = "records"
 RECORD_SUFFIX = ".tcr"
 STATUSES = ("recording", "complete", "interrupted", "incomplete")
-END_REASONS = ("completed", "stopped", "abandoned", "interrupted", "session_closed", "reset", "restarted")
+END_REASONS = (
+    "completed",
+    "stopped",
+    "abandoned",
+    "interrupted",
+    "session_closed",
+    "reset",
+    "restarted",
+    "time_limit",
+)
 MAX_PAGE = 1000
 NAME_MAX = 200
 
@@ -129,7 +142,18 @@ CREATE TABLE datasets (
 );
 """
 
-MIGRATIONS: tuple[str, ...] = (_V1, _V2)
+_V3 = """
+CREATE TABLE exercises (
+    name TEXT PRIMARY KEY,
+    spec TEXT NOT NULL,
+    created REAL NOT NULL,
+    updated REAL NOT NULL
+);
+ALTER TABLE trials ADD COLUMN metrics TEXT;
+CREATE INDEX trials_exercise ON trials(exercise, started);
+"""
+
+MIGRATIONS: tuple[str, ...] = (_V1, _V2, _V3)
 """``MIGRATIONS[k]`` takes a database from version ``k`` to ``k + 1`` (version 0: empty)."""
 SCHEMA_VERSION = len(MIGRATIONS)
 
@@ -592,6 +616,84 @@ class Store:
         }
 
     # ------------------------------------------------------------------ datasets
+    # ------------------------------------------------------------------ exercises and metrics
+    def exercises(self) -> list[dict[str, Any]]:
+        """The stored exercises' specs (JSON), by name."""
+        return [json.loads(r["spec"]) for r in self._query("SELECT spec FROM exercises ORDER BY name")]
+
+    def exercise(self, name: str) -> dict[str, Any]:
+        rows = self._query("SELECT spec FROM exercises WHERE name = ?", (name,))
+        if not rows:
+            raise UnknownExercise(f"no exercise {name!r}")
+        return dict(json.loads(rows[0]["spec"]))
+
+    def put_exercise(self, name: str, spec: dict[str, Any], *, create: bool) -> None:
+        """Store ``spec`` as exercise ``name``: a new one (``create``; :class:`Conflict` if the name
+        is taken) or a replacement (:class:`UnknownExercise` if there is none)."""
+        now = time.time()
+        text = json.dumps(spec)
+        with self._tx() as c:
+            exists = c.execute("SELECT 1 FROM exercises WHERE name = ?", (name,)).fetchone() is not None
+            if create and exists:
+                raise Conflict(f"exercise {name!r} exists")
+            if not create and not exists:
+                raise UnknownExercise(f"no exercise {name!r}")
+            if create:
+                c.execute(
+                    "INSERT INTO exercises (name, spec, created, updated) VALUES (?, ?, ?, ?)", (name, text, now, now)
+                )
+            else:
+                c.execute("UPDATE exercises SET spec = ?, updated = ? WHERE name = ?", (text, now, name))
+
+    def delete_exercise(self, name: str) -> None:
+        with self._tx() as c:
+            if c.execute("DELETE FROM exercises WHERE name = ?", (name,)).rowcount == 0:
+                raise UnknownExercise(f"no exercise {name!r}")
+
+    def set_trial_metrics(self, trial_id: str, metrics: dict[str, Any]) -> None:
+        """Keep a trial's training metrics (computed once from its record)."""
+        with self._tx() as c:
+            if (
+                c.execute(
+                    "UPDATE trials SET metrics = ? WHERE id = ?", (json.dumps(to_json(metrics)), trial_id)
+                ).rowcount
+                == 0
+            ):
+                raise UnknownTrial(f"no trial {trial_id!r}")
+
+    def scoring_rows(self, q: TrialQuery) -> list[dict[str, Any]]:
+        """The trials matching ``q``, oldest first, with what scoring needs: ``id``, ``started`` (unix
+        s), ``status``, ``record_path``, ``summary`` and ``metrics`` (parsed; None when absent), ``tags``."""
+        where, args = self._where(q)
+        return self._scoring(where, args)
+
+    def scoring_row(self, trial_id: str) -> dict[str, Any]:
+        """:meth:`scoring_rows`' row of one trial (:class:`UnknownTrial` if there is none)."""
+        rows = self._scoring(" WHERE t.id = ?", [trial_id])
+        if not rows:
+            raise UnknownTrial(f"no trial {trial_id!r}")
+        return rows[0]
+
+    def _scoring(self, where: str, args: list[Any]) -> list[dict[str, Any]]:
+        rows = self._query(
+            f"SELECT t.id, t.started, t.status, t.record_path, t.summary, t.metrics FROM trials t{where} "
+            "ORDER BY t.started, t.id",
+            args,
+        )
+        tags = self._tags([r["id"] for r in rows])
+        return [
+            {
+                "id": r["id"],
+                "started": r["started"],
+                "status": r["status"],
+                "record_path": r["record_path"],
+                "summary": json.loads(r["summary"]) if r["summary"] else None,
+                "metrics": json.loads(r["metrics"]) if r["metrics"] else None,
+                "tags": tags[r["id"]],
+            }
+            for r in rows
+        ]
+
     def define_dataset(self, name: str, query: dict[str, Any]) -> dict[str, Any]:
         """Save ``query`` as the next version of dataset ``name`` (version 1 if new)."""
         bad = []

@@ -27,10 +27,16 @@ stamp=".venv/.installed${extra}-$(sha1sum pyproject.toml | cut -c1-12)"
 if [ ! -f "$stamp" ]; then
   echo "setup: installing the project into .venv (first run takes a minute)"
   log=.venv/pip-install.log
-  if ! { .venv/bin/python -m pip install -q --upgrade pip && .venv/bin/python -m pip install -q -e ".${extra}"; } >"$log" 2>&1; then
-    cat "$log" >&2
-    echo "setup: pip install failed (log above, also in $log)" >&2
-    exit 1
+  # uv (from PyPI, into the venv) installs the same packages as pip in a tenth of the time
+  # (parallel downloads, a shared cache): CI sets up a fresh venv every run. pip if uv fails.
+  if ! { .venv/bin/python -m pip install -q uv \
+      && .venv/bin/python -m uv pip install -q --python .venv/bin/python -e ".${extra}"; } >"$log" 2>&1; then
+    echo "setup: uv failed (log in $log); installing with pip" >&2
+    if ! { .venv/bin/python -m pip install -q --upgrade pip && .venv/bin/python -m pip install -q -e ".${extra}"; } >>"$log" 2>&1; then
+      cat "$log" >&2
+      echo "setup: pip install failed (log above, also in $log)" >&2
+      exit 1
+    fi
   fi
   touch "$stamp"
 fi

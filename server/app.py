@@ -30,7 +30,7 @@ from starlette.concurrency import run_in_threadpool
 from starlette.websockets import WebSocketDisconnect
 
 from records.errors import RecordError
-from server import records_api
+from server import records_api, training_api
 from server.errors import (
     CellCrashed,
     ConsoleError,
@@ -578,6 +578,7 @@ def create_app(
     store = getattr(manager, "store", None)  # the trial records (docs/protocol.md, "Trial records")
     if store is not None:
         app.include_router(records_api.router(store, authorize))
+        app.include_router(training_api.router(store, authorize))  # docs/protocol.md, "Training"
 
     @app.websocket("/ws/{session_id}")
     async def websocket(ws: WebSocket, session_id: str) -> None:

@@ -85,6 +85,17 @@ class SetTuning:
     tuning: dict[str, Any]
 
 
+@dataclass(frozen=True)
+class StartExercise:
+    """Start a trial of an exercise (``server.exercises``; the session has set its mode, tuning and
+    seed by the commands before this one): ``start`` with its task, ended ``time_limit`` after
+    ``time_limit_s`` of simulated time."""
+
+    start: P.TrialStart
+    exercise: str
+    time_limit_s: float
+
+
 CellCommand = (
     P.HandPose
     | P.HandWrench
@@ -101,6 +112,7 @@ CellCommand = (
     | SetControlled
     | SetWatchdog
     | SetTuning
+    | StartExercise
 )
 
 
@@ -289,6 +301,8 @@ class Cell:
         self._clutch = False
         self.tick_count = 0
         self.trial: Trial | None = None
+        self._trial_deadline: float | None = None  # an exercise's time limit (simulated s)
+        self._trial_exercise: str | None = None
         self._new_mode(self._mode_name)
         self._inp = self._tick_input(decoupled=True)
         self._mode.reset(self._inp)
@@ -390,6 +404,10 @@ class Cell:
             if self.trial is not None:
                 self._finish_trial("restarted")
             self._start_trial(msg)
+        elif isinstance(msg, StartExercise):
+            if self.trial is not None:
+                self._finish_trial("restarted")
+            self._start_trial(msg.start, exercise=msg.exercise, time_limit_s=msg.time_limit_s)
         elif isinstance(msg, P.TrialStop):
             if self.trial is not None:
                 self._finish_trial("stopped")
@@ -460,6 +478,8 @@ class Cell:
                     self._object_events(recording, before, trial)
             if trial.success:
                 self._finish_trial("completed")
+            elif self._trial_deadline is not None and sim.t >= self._trial_deadline - 1e-9:
+                self._finish_trial("time_limit")
 
     # ------------------------------------------------------------------ trials
     def _object_events(self, rec: TrialRecording, before: tuple[AbstractSet[str], ...], trial: Trial) -> None:
@@ -481,12 +501,16 @@ class Cell:
         if rec is not None:
             rec.blob(self.tick_count, "job", {"job": kind, "type": type(result).__name__}, result, pickled)
 
-    def _start_trial(self, msg: P.TrialStart) -> None:
+    def _start_trial(
+        self, msg: P.TrialStart, *, exercise: str | None = None, time_limit_s: float | None = None
+    ) -> None:
         task = msg.task
-        if task == "cube" and "wooden_cube" not in self.present:
-            logger.error("cell %s: trial 'cube' without the cube ignored", self.id)
+        if task is None or (task == "cube" and "wooden_cube" not in self.present):
+            logger.error("cell %s: trial %r ignored (no task, or no cube for 'cube')", self.id, task)
             return
         self._trial_counter += 1
+        self._trial_deadline = None if time_limit_s is None else self.sim.t + time_limit_s
+        self._trial_exercise = exercise
         p_s, R_s = self.sim.tcp_pose()
         first = TickRecord(t=self.sim.t, p_s=p_s, R_s=R_s, f_h=self.tau_h[:3], clutch=self._clutch, dt=DT)
         self.trial = Trial(self.scene, task, self._trial_counter, first, present=self.present)
@@ -499,12 +523,14 @@ class Cell:
             "operator": msg.operator,
             "tags": list(msg.tags),
             "assistance": self._assistance_json(),
+            "exercise": exercise,
+            "time_limit_s": time_limit_s,
         }
         meta = trial_meta(self, trial_id, task, path, extra)
         self.recording = TrialRecording(self, trial_id, path, meta, self._out)
         self._recording_status = RecordingStatus(state="recording", trial_id=trial_id)
         self._failure_reported = None
-        self.recording.event(self.tick_count, "trial_start", {"task": task})
+        self.recording.event(self.tick_count, "trial_start", {"task": task, "exercise": exercise})
         self.events.append(("trial_begun", meta))
 
     def _assistance_json(self) -> dict[str, bool]:
@@ -516,6 +542,7 @@ class Cell:
         summary = self.trial.finish(self.sim.t, reason)
         summary["session"] = self.id
         summary["mode"] = self._mode_name
+        summary["exercise"] = self._trial_exercise
         summary["seed"] = self.seed
         rec = self.recording
         if rec is not None:

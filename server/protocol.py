@@ -293,10 +293,19 @@ class Scan(ClientModel):
 
 
 class TrialStart(ClientModel):
-    """Start a timed trial: sort ``cube`` only, or ``all`` objects."""
+    """Start a timed trial: sort ``cube`` only, or ``all`` objects; or an ``exercise``
+    (``server.exercises``: it sets the mode, its settings, the task and a time limit)."""
 
     type: Literal["trial_start"] = "trial_start"
-    task: Literal["cube", "all"] = Field(description='"cube" or "all"')
+    task: Literal["cube", "all"] | None = Field(
+        default=None, description='"cube" or "all"; with an exercise: its task (leave it out)'
+    )
+    exercise: str | None = Field(
+        default=None,
+        min_length=1,
+        max_length=64,
+        description="an exercise's name (GET /exercises): its mode, settings, task and time limit",
+    )
     operator: str | None = Field(
         default=None,
         min_length=1,
@@ -314,6 +323,12 @@ class TrialStart(ClientModel):
             if not t.strip() or len(t) > 200 or not t.isprintable():
                 raise PydanticCustomError("bad_message", "tag {tag}: 1 to 200 printable characters", {"tag": t})
         return v
+
+    @model_validator(mode="after")
+    def _task_or_exercise(self) -> TrialStart:
+        if self.task is None and self.exercise is None:
+            raise PydanticCustomError("bad_message", "give a 'task' (\"cube\"|\"all\") or an 'exercise'")
+        return self
 
 
 class TrialStop(ClientModel):

@@ -31,6 +31,7 @@ from control.rotations import matrix_to_quat
 from records import columns as rc
 from records.jsonable import to_json
 from records.recorder import Recorder
+from server.errors import ServerFault
 
 if TYPE_CHECKING:
     from server.cell import Cell
@@ -92,7 +93,7 @@ class _RowBuilder:
         except TypeError:  # an array not C-contiguous: copied the slow way
             X = np.concatenate([np.asarray(a, np.float64).ravel() for a in arrays])
         if X.size != n * self.x_cols:
-            raise ValueError(f"record capture: {X.size} numbers for {n} ticks of {self.x_cols}")
+            raise ServerFault(f"record capture: {X.size} numbers for {n} ticks of {self.x_cols}")
         m = 6 + len(self.h_terms)
         scal = np.fromiter(itertools.chain.from_iterable(scalars), np.float64, n * m).reshape(n, m)
         kernels().record_rows(rows, X.reshape(n, self.x_cols), self.nq, self.qadr, self.obj_adr, scal)

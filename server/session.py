@@ -42,11 +42,19 @@ from pathlib import Path
 from typing import Any, Literal
 
 import scenes
-from records.errors import RecordError
+from records.errors import RecordError, UnknownExercise
 from records.store import Store, open_store
 from server import protocol as P
 from server import tuning as tuning_mod
-from server.cell import CellSpec, SetControlled, SetTuning, SetWatchdog, default_master_params, scene_regions
+from server.cell import (
+    CellSpec,
+    SetControlled,
+    SetTuning,
+    SetWatchdog,
+    StartExercise,
+    default_master_params,
+    scene_regions,
+)
 from server.cell_host import CellProcess
 from server.errors import (
     BadMessage,
@@ -449,6 +457,9 @@ class Session:
             raise UnknownMode(f"unknown mode {msg.mode!r}; modes: {', '.join(MODES)}")
         if isinstance(msg, P.Gripper) and self._estop:
             raise EStopEngaged("gripper command rejected: the emergency stop is engaged")
+        if isinstance(msg, P.TrialStart) and msg.exercise is not None:
+            self._start_exercise(msg, crashed)
+            return
         if isinstance(msg, P.TrialStart) and msg.task not in TASKS:
             raise BadMessage(f"unknown task {msg.task!r}; tasks: {', '.join(TASKS)}")
         if isinstance(msg, P.TrialStart) and msg.task == "cube" and "wooden_cube" not in self.present:
@@ -478,6 +489,43 @@ class Session:
             self._scan_wanted = True
         if isinstance(msg, P.Reset) and msg.seed is not None:
             self.seed = int(msg.seed)
+
+    def _start_exercise(self, msg: P.TrialStart, crashed: bool) -> None:
+        """``trial_start {exercise}``: the exercise's seed (a reset), mode and tuning, then its trial
+        with a time limit (``server.exercises``). Checked whole before anything is sent; the
+        settings stay after the trial."""
+        from server import training
+
+        assert msg.exercise is not None
+        try:
+            ex = training.exercise_of(self.store, msg.exercise)
+        except UnknownExercise:
+            raise BadMessage(
+                f"unknown exercise {msg.exercise!r} (GET /exercises lists them)", code="unknown_exercise"
+            ) from None
+        if msg.task is not None and msg.task != ex.task:
+            raise BadMessage(f"exercise {ex.name!r} is task {ex.task!r}, not {msg.task!r} (leave task out)")
+        if ex.task == "cube" and "wooden_cube" not in self.present:
+            raise BadMessage(f"exercise {ex.name!r} needs the wooden_cube on the table (reset with it in objects)")
+        tuning = tuning_mod.validate(self.tuning, dict(ex.tuning))
+        cmds: list[Any] = []
+        if ex.seed is not None and ex.seed != self.seed:
+            cmds.append(P.Reset(type="reset", seed=ex.seed))
+        if ex.mode != self._mode_name:
+            cmds.append(P.Mode(type="mode", mode=ex.mode))
+        if tuning != self.tuning:
+            cmds.append(SetTuning(dict(tuning)))
+        start = msg.model_copy(update={"task": ex.task})
+        cmds.append(StartExercise(start, exercise=ex.name, time_limit_s=ex.time_limit_s))
+        if crashed:
+            self._restart()
+        for cmd in cmds:
+            self._send(("cmd", cmd))
+        self._last_cmd_wall = time.monotonic()
+        self.tuning = tuning
+        self._mode_name = ex.mode
+        if ex.seed is not None:
+            self.seed = int(ex.seed)
 
     # ------------------------------------------------------------------ stepping
     def step(self, client_id: str | None, n: int) -> Snapshot:

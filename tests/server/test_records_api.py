@@ -26,21 +26,6 @@ from server.sessions import SessionManager
 T0 = 1_800_000_000.0  # 2027-01-15T08:00:00Z
 
 
-@pytest.fixture
-def manager(tmp_path: Path) -> SessionManager:
-    return SessionManager(data_dir=tmp_path)
-
-
-@pytest.fixture
-def store(manager: SessionManager) -> Store:
-    return manager.store
-
-
-@pytest.fixture
-def client(manager: SessionManager) -> TestClient:
-    return TestClient(create_app(manager, token=None))  # not entered: the manager never starts
-
-
 def _meta(store: Store, tid: str, **kw: Any) -> dict[str, Any]:
     meta: dict[str, Any] = {
         "id": tid,

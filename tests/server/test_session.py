@@ -12,7 +12,7 @@ import scenes
 from records.reader import read_record
 from server import protocol as P
 from server.cell import default_master_params, scene_regions
-from server.errors import ControlTaken, NotController, UnknownMode, WrongClock
+from server.errors import BadMessage, ControlTaken, NotController, UnknownMode, WrongClock
 from server.session import Session
 
 DOWN = (0.0, 0.0, 1.0, 0.0)  # TCP pointing down: π about y_W (x_S = -x_W, z_S = -z_W), the home orientation
@@ -178,3 +178,39 @@ def test_cue_equilibrium_at_a_constraint_does_not_limit_cycle(
     assert np.std(forces) < 0.5  # N
     assert np.max(np.std(positions, axis=0)) < 1e-3  # m (it may creep along a level set of H)
     assert snap.H < 90.0  # the slave was not driven onto the cap of the cost (block_deeper)
+
+
+def test_an_exercise_sets_its_mode_and_tuning_and_ends_at_its_time_limit(scene: scenes.Scene, tmp_path: Path) -> None:
+    """``trial_start {exercise}``: the stored exercise's mode and assistance switch are applied
+    before its trial, the trial is indexed with the exercise, ends ``time_limit``, and scores."""
+    from server import training
+
+    s, cid = lockstep(scene, tmp_path)
+    spec = {
+        "name": "short",
+        "task": "cube",
+        "mode": "integral",
+        "tuning": {"assist_guidance": False},
+        "time_limit_s": 1.0,
+        "metrics": ["completion_time_s", "drops"],
+    }
+    s.store.put_exercise("short", spec, create=True)
+    with pytest.raises(BadMessage) as info:
+        s.handle(cid, P.TrialStart(type="trial_start", exercise="nope"))
+    assert info.value.code == "unknown_exercise"
+    with pytest.raises(BadMessage):
+        s.handle(cid, P.TrialStart(type="trial_start", exercise="short", task="all"))
+    s.handle(cid, P.TrialStart(type="trial_start", exercise="short", operator="ana"))
+    assert s.tuning["assist_guidance"] is False
+    snap = s.step(cid, 999)
+    assert snap.mode == "integral" and snap.trial_summary is None
+    snap = s.step(cid, 2)
+    summ = snap.trial_summary
+    assert summ is not None and summ["reason"] == "time_limit" and summ["exercise"] == "short"
+    assert summ["completion_time_s"] == pytest.approx(1.0, abs=2e-3)
+    stored = s.store.get_trial(summ["id"])
+    assert stored["exercise"] == "short" and stored["end_reason"] == "time_limit"
+    assert stored["assistance"]["guidance"] is False and stored["operator"] == "ana"
+    card = training.score_trial(s.store, summ["id"])
+    assert card["overall"] is None and [m["name"] for m in card["metrics"]] == ["completion_time_s", "drops"]
+    assert s.store.scoring_row(summ["id"])["metrics"]["drops"] == 0.0  # computed from the record once, kept

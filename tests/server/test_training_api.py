@@ -1,0 +1,144 @@
+"""Training over REST (``server/training_api.py``): exercises, score cards against a reference
+and progress, over a real store (the app never started, as in ``test_records_api``).
+
+The scores are worked by hand from ``server.scoring``'s rule: 100 at or better than the
+reference mean μ, falling linearly to 0 at μ + 3σ; green within σ, yellow within 2σ, red beyond.
+"""
+
+from __future__ import annotations
+
+import math
+import statistics
+from typing import Any
+
+import pytest
+from fastapi.testclient import TestClient
+
+from records.store import Store, new_trial_id
+
+T0 = 1_800_000_000.0
+DRILL = {
+    "name": "drill",
+    "title": "A drill",
+    "task": "cube",
+    "mode": "teleop",
+    "metrics": [{"name": "completion_time_s", "weight": 2}, {"name": "drops", "weight": 1}],
+    "pass_level": 60,
+    "proficiency_n": 2,
+}
+
+
+def _trial(store: Store, k: int, operator: str, time_s: float, drops: float, *, tags: tuple[str, ...] = ()) -> str:
+    """An ended trial of ``drill`` with its metrics already kept (no record is read)."""
+    tid = new_trial_id(T0 + k)
+    op = store.operator(operator, create=True)["id"]
+    store.trial_started(
+        {
+            "id": tid,
+            "session": "s",
+            "scene": "romans_cell",
+            "seed": 0,
+            "mode": "teleop",
+            "task": "cube",
+            "started": T0 + k,
+            "record": str(store.record_path(tid)),
+            "exercise": "drill",
+            "operator_id": op,
+            "tags": list(tags),
+        }
+    )
+    store.trial_ended(tid, {"reason": "completed", "completion_time_s": time_s, "success": True}, "complete")
+    store.set_trial_metrics(tid, {"drops": drops, "sparc": -1.5})
+    return tid
+
+
+def _error(r: Any, status: int, code: str) -> dict[str, Any]:
+    body = r.json()
+    assert r.status_code == status and body["code"] == code, body
+    return body
+
+
+def test_exercises_list_add_replace_delete(client: TestClient, store: Store) -> None:
+    listed = client.get("/exercises").json()
+    names = [e["name"] for e in listed]
+    assert "seed-sh-cube" in names and "course-1-guided-cube" in names and all(e["builtin"] for e in listed)
+    assert {"name", "weight", "safety", "higher_is_better", "unit", "explanation"} <= set(listed[0]["profile"][0])
+    bad = _error(client.post("/exercises", json={**DRILL, "mode": "autopilot", "pass_level": 101}), 422, "bad_query")
+    assert {f["field"] for f in bad["fields"]} == {"mode", "pass_level"}
+    assert store.exercises() == []  # nothing written
+    r = client.post("/exercises", json=DRILL)
+    assert r.status_code == 201 and r.json()["name"] == "drill" and not r.json()["builtin"]
+    _error(client.post("/exercises", json=DRILL), 409, "conflict")
+    _error(client.post("/exercises", json={**DRILL, "name": "seed-t-cube"}), 409, "conflict")
+    assert [e["name"] for e in client.get("/exercises").json()][-1] == "drill"
+    assert client.put("/exercises/drill", json={**DRILL, "time_limit_s": 60}).json()["time_limit_s"] == 60.0
+    assert client.get("/exercises/drill").json()["time_limit_s"] == 60.0
+    _error(client.put("/exercises/drill", json={**DRILL, "name": "other"}), 422, "bad_query")
+    _error(client.put("/exercises/nope", json={**DRILL, "name": "nope"}), 404, "unknown_exercise")
+    _error(client.delete("/exercises/seed-t-cube"), 409, "conflict")
+    assert client.delete("/exercises/drill").json() == {"name": "drill", "deleted": True}
+    _error(client.get("/exercises/drill"), 404, "unknown_exercise")
+
+
+def test_score_card_against_the_reference_by_hand(client: TestClient, store: Store) -> None:
+    assert client.post("/exercises", json=DRILL).status_code == 201
+    # no reference yet: the raw metrics, unscored
+    first = _trial(store, 0, "ana", 16.0, 0.0)
+    card = client.get(f"/trials/{first}/score").json()
+    assert card["overall"] is None and card["passed"] is None and "no reference" in card["note"]
+    assert [(m["name"], m["value"], m["score"]) for m in card["metrics"]] == [
+        ("completion_time_s", 16.0, None),
+        ("drops", 0.0, None),
+    ]
+    for k, (t, d) in enumerate([(10.0, 0.0), (12.0, 0.0), (14.0, 1.0)]):
+        _trial(store, 10 + k, "expert", t, d, tags=("reference",))
+    mu_t, sd_t = 12.0, 2.0
+    mu_d, sd_d = 1 / 3, statistics.stdev([0.0, 0.0, 1.0])
+    card = client.get(f"/trials/{first}/score").json()
+    t_m, d_m = card["metrics"]
+    assert t_m["reference"] == {"mean": mu_t, "sd": sd_t, "n": 3}
+    assert t_m["score"] == pytest.approx(100 * (1 - (16 - mu_t) / (3 * sd_t)))  # 2 SD worse: 33.3, yellow
+    assert t_m["colour"] == "yellow" and t_m["weight"] == 2.0 and not t_m["safety"]
+    assert (d_m["score"], d_m["colour"], d_m["safety"]) == (100.0, "green", True)  # better than μ
+    assert card["overall"] == pytest.approx((2 * t_m["score"] + 100) / 3)
+    assert card["passed"] is False and card["pass_level"] == 60.0  # 55.6 < 60
+    # a fast trial with three drops: a high overall score, failed by the red safety metric
+    dropped = _trial(store, 1, "ana", 11.0, 3.0)
+    c2 = client.get(f"/trials/{dropped}/score").json()
+    k_d = (3.0 - mu_d) / sd_d
+    assert k_d > 2 and c2["metrics"][1]["colour"] == "red" and c2["metrics"][1]["score"] == 0.0
+    assert c2["overall"] == pytest.approx(2 * 100 / 3) and c2["overall"] >= 60 and c2["passed"] is False
+    # two good trials: passed twice, proficient (proficiency_n = 2)
+    _trial(store, 2, "ana", 12.0, 0.0)
+    _trial(store, 3, "ana", 11.5, 0.0)
+    prog = client.get("/operators/ana/progress", params={"exercise": "drill"}).json()
+    assert [t["passed"] for t in prog["trials"]] == [False, False, True, True]
+    assert prog["pass_streak"] == 2 and prog["proficient"] is True
+    assert prog["best"]["overall"] == 100.0 and prog["last"]["overall"] == 100.0
+    assert prog["references"]["completion_time_s"] == {"mean": 12.0, "sd": 2.0, "n": 3}
+    assert math.isclose(prog["trials"][0]["metrics"]["completion_time_s"]["value"], 16.0)
+    assert [m["name"] for m in prog["profile"]] == ["completion_time_s", "drops"]
+
+
+def test_training_requests_with_errors(client: TestClient, store: Store) -> None:
+    assert client.post("/exercises", json=DRILL).status_code == 201
+    tid = _trial(store, 0, "ana", 12.0, 0.0)
+    _error(client.get("/trials/20270101T000000000-00000000/score"), 404, "unknown_trial")
+    _error(client.get("/operators/ana/progress"), 422, "bad_query")
+    _error(client.get("/operators/ana/progress", params={"exercise": "nope"}), 404, "unknown_exercise")
+    _error(client.get("/operators/nobody/progress", params={"exercise": "drill"}), 404, "unknown_operator")
+    _error(client.get(f"/trials/{tid}/score", params={"x": 1}), 422, "bad_query")
+    plain = new_trial_id(T0 + 5)
+    store.trial_started(
+        {
+            "id": plain,
+            "session": "s",
+            "scene": "romans_cell",
+            "seed": 0,
+            "mode": "teleop",
+            "task": "cube",
+            "started": T0 + 5,
+            "record": str(store.record_path(plain)),
+        }  # fmt: skip
+    )
+    _error(client.get(f"/trials/{plain}/score"), 422, "bad_query")  # not an exercise
