@@ -98,7 +98,8 @@ def synth(ticks: int, seed: int = 0) -> np.ndarray:
     return out
 
 
-def record_trial(store: Store, seconds: float) -> str:
+def record_trial(store: Store, seconds: float, **extra: Any) -> str:
+    """A synthetic trial of ``seconds`` recorded and indexed (``extra``: more of its metadata)."""
     tid = new_trial_id()
     meta = {
         "id": tid,
@@ -110,6 +111,7 @@ def record_trial(store: Store, seconds: float) -> str:
         "started": time.time(),
         "dt": DT,
         "record": str(store.record_path(tid)),
+        **extra,
     }
     rows = synth(int(round(seconds / DT)))
     store.trial_started(meta)

@@ -663,7 +663,8 @@ class Store:
 
     def scoring_rows(self, q: TrialQuery) -> list[dict[str, Any]]:
         """The trials matching ``q``, oldest first, with what scoring needs: ``id``, ``started`` (unix
-        s), ``status``, ``record_path``, ``summary`` and ``metrics`` (parsed; None when absent), ``tags``."""
+        s), ``status``, ``exercise``, ``record_path``, ``summary`` and ``metrics`` (parsed; None when
+        absent), ``tags``."""
         where, args = self._where(q)
         return self._scoring(where, args)
 
@@ -676,7 +677,7 @@ class Store:
 
     def _scoring(self, where: str, args: list[Any]) -> list[dict[str, Any]]:
         rows = self._query(
-            f"SELECT t.id, t.started, t.status, t.record_path, t.summary, t.metrics FROM trials t{where} "
+            f"SELECT t.id, t.started, t.status, t.exercise, t.record_path, t.summary, t.metrics FROM trials t{where} "
             "ORDER BY t.started, t.id",
             args,
         )
@@ -686,6 +687,7 @@ class Store:
                 "id": r["id"],
                 "started": r["started"],
                 "status": r["status"],
+                "exercise": r["exercise"],
                 "record_path": r["record_path"],
                 "summary": json.loads(r["summary"]) if r["summary"] else None,
                 "metrics": json.loads(r["metrics"]) if r["metrics"] else None,

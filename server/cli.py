@@ -117,6 +117,12 @@ def _add_records_commands(sub: Any) -> None:
     pr = sub.add_parser("prune", help="delete the ended trials that started before a date")
     pr.add_argument("--before", required=True, type=_iso_date, help="ISO date or time (UTC unless it names a zone)")
     pr.add_argument("--data-dir", **data_dir)
+    pg = sub.add_parser("progress", help="an operator's progress on an exercise: a CSV table and a PNG plot")
+    pg.add_argument("operator", help="the operator's name or id")
+    pg.add_argument("--exercise", required=True, help="the exercise's name")
+    pg.add_argument("--csv", type=Path, default=None, help="write the table here (default: print it)")
+    pg.add_argument("--png", type=Path, default=None, help="write the learning curves here")
+    pg.add_argument("--data-dir", **data_dir)
     ops = sub.add_parser("operators", help="manage operators").add_subparsers(dest="operators_command", required=True)
     d = ops.add_parser("delete", help="delete an operator and all their trials")
     d.add_argument("name_or_id")
@@ -124,10 +130,11 @@ def _add_records_commands(sub: Any) -> None:
 
 
 def records_command(args: argparse.Namespace) -> int:
-    """``export``, ``prune``, ``operators delete``: on the data directory's store, no console started."""
+    """``export``, ``prune``, ``progress``, ``operators delete``: on the data directory's store, no console started."""
     from records import export
-    from records.errors import BadQuery, RecordError, UnknownDataset, UnknownOperator, UnknownTrial
+    from records.errors import BadQuery, RecordError, UnknownDataset, UnknownExercise, UnknownOperator, UnknownTrial
     from records.store import open_store
+    from server.errors import BadMessage
 
     try:
         store = open_store(args.data_dir)
@@ -143,6 +150,19 @@ def records_command(args: argparse.Namespace) -> int:
             )
             for path in paths:
                 print(path)
+        elif args.command == "progress":
+            from server import training
+
+            prog = training.progress(store, args.operator, args.exercise)
+            table = training.progress_csv(prog)
+            if args.csv is None:
+                print(table, end="")
+            else:
+                args.csv.write_text(table, encoding="utf-8")
+                print(args.csv)
+            if args.png is not None:
+                training.progress_png(prog, args.png)
+                print(args.png)
         elif args.command == "prune":
             n = store.prune(args.before)
             when = dt.datetime.fromtimestamp(args.before, dt.UTC).isoformat()
@@ -150,8 +170,11 @@ def records_command(args: argparse.Namespace) -> int:
         else:
             out = store.delete_operator(args.name_or_id)
             print(f"teleop-console: deleted operator {out['operator']['name']} and {out['deleted_trials']} trials")
-    except (BadQuery, UnknownTrial, UnknownDataset, UnknownOperator) as e:
+    except (BadQuery, UnknownTrial, UnknownDataset, UnknownOperator, UnknownExercise) as e:
         print(f"teleop-console: {e.message}", file=sys.stderr)
+        return 2
+    except BadMessage as e:  # a stored exercise that no longer reads
+        print(f"teleop-console: {e}", file=sys.stderr)
         return 2
     except RecordError as e:
         print(f"teleop-console: {e.message}", file=sys.stderr)
@@ -286,7 +309,7 @@ def main(argv: list[str] | None = None) -> int:
         for n in scenes.names():
             print(f"{n}: {scenes.SPECS[n].description}")
         return 0
-    if args.command in ("export", "prune", "operators"):
+    if args.command in ("export", "prune", "operators", "progress"):
         return records_command(args)
     return serve(args)
 

@@ -58,6 +58,10 @@ def command_event(msg: Any) -> dict[str, Any]:
     return {"type": type(msg).__name__, "repr": repr(msg)}
 
 
+def _float64_values(a: Any) -> np.ndarray:
+    return np.frombuffer(a, np.float64) if isinstance(a, bytes) else np.asarray(a, np.float64).ravel()
+
+
 class _RowBuilder:
     """Turns a few ticks' captures into the segment's float32 rows at once.
 
@@ -68,8 +72,9 @@ class _RowBuilder:
     ``scalars`` the tuple ``(H, clutch, estop, hold, decoupled, collision, *H terms)``; to ``outs``
     the mode output, when the mode records columns of its own. The build joins every array's
     bytes at once (``bytes.join`` over the buffers: a third of the cost of ``np.concatenate`` of
-    many small arrays, which refuses a non-contiguous one instead of copying it wrongly) and
-    hands the result to one compiled kernel (``control.kernels.record_rows``).
+    many small arrays; it refuses a non-contiguous array, which is then copied the slow way) and
+    hands the result to one compiled kernel (``control.kernels.record_rows``). Every array is
+    float64 by the tick's construction; the count of numbers is checked.
     """
 
     def __init__(self, rec: TrialRecording, mode: Any, h_terms: tuple[str, ...], n_cols: int) -> None:
@@ -91,7 +96,7 @@ class _RowBuilder:
         try:
             X = np.frombuffer(b"".join(arrays), np.float64)
         except TypeError:  # an array not C-contiguous: copied the slow way
-            X = np.concatenate([np.asarray(a, np.float64).ravel() for a in arrays])
+            X = np.concatenate([_float64_values(a) for a in arrays])
         if X.size != n * self.x_cols:
             raise ServerFault(f"record capture: {X.size} numbers for {n} ticks of {self.x_cols}")
         m = 6 + len(self.h_terms)

@@ -168,7 +168,7 @@ def _check_dataset(obj: dict[str, Any]) -> Fields:
 # ---------------------------------------------------------------------- query parameters
 
 
-class _Params:
+class QueryParams:
     """A request's query parameters: the known ones by name; each unknown or repeated one is a bad field."""
 
     def __init__(self, request: Request, allowed: Sequence[str], repeatable: Iterable[str] = ()) -> None:
@@ -228,7 +228,7 @@ def _floats(a: np.ndarray) -> list[float | None]:
     return out
 
 
-def _json(obj: Any, status_code: int = 200) -> JSONResponse:
+def json_response(obj: Any, status_code: int = 200) -> JSONResponse:
     return JSONResponse(finite(obj), status_code=status_code)
 
 
@@ -270,7 +270,7 @@ def _outline(path: Path) -> dict[str, Any]:
 
 
 def _series(
-    trial_id: str, path: Path, segment: int, columns: list[str] | None, offset: int, limit: int, params: _Params
+    trial_id: str, path: Path, segment: int, columns: list[str] | None, offset: int, limit: int, params: QueryParams
 ) -> dict[str, Any]:
     """Rows ``offset`` to ``offset + limit`` of one segment of a record (one pass over its blocks)."""
     decl: reader.Segment | None = None
@@ -337,7 +337,7 @@ def _exporter() -> Any:
         raise ServerFault(f"exports are not available in this console: {exc}") from None
 
 
-def _export_params(params: _Params, export: Any) -> tuple[str, float | None]:
+def _export_params(params: QueryParams, export: Any) -> tuple[str, float | None]:
     fmt = params.values.get("format", "parquet")
     formats = tuple(export.FORMATS)
     if fmt not in formats:
@@ -379,7 +379,7 @@ def router(store: Store, authorize: Callable[[Request], None]) -> APIRouter:
     @api.get("/trials")
     def list_trials(request: Request) -> JSONResponse:
         """One page of trials matching the filters, newest first."""
-        p = _Params(request, (*FILTER_FIELDS, "limit", "offset"), repeatable=("tag",))
+        p = QueryParams(request, (*FILTER_FIELDS, "limit", "offset"), repeatable=("tag",))
         query = None
         limit = offset = 0
         try:
@@ -392,12 +392,12 @@ def router(store: Store, authorize: Callable[[Request], None]) -> APIRouter:
             p.extend(exc)
         p.check()
         assert query is not None
-        return _json(store.list_trials(query, limit, offset))
+        return json_response(store.list_trials(query, limit, offset))
 
     @api.get("/trials/{trial_id}")
     def get_trial(trial_id: str, request: Request) -> JSONResponse:
         """The trial, its record's segments (declarations and row counts) and a page of its events."""
-        p = _Params(request, ("events_offset", "events_limit"))
+        p = QueryParams(request, ("events_offset", "events_limit"))
         ev_offset = p.int("events_offset", 0, 0)
         ev_limit = p.int("events_limit", EVENTS_LIMIT, 0, EVENTS_MAX)
         p.check()
@@ -406,7 +406,7 @@ def router(store: Store, authorize: Callable[[Request], None]) -> APIRouter:
         events = outline.pop("events")
         segments = outline.pop("segments")
         outline["rows"] = sum(s["rows"] for s in segments)
-        return _json(
+        return json_response(
             {
                 **trial,
                 "record": outline,
@@ -421,7 +421,7 @@ def router(store: Store, authorize: Callable[[Request], None]) -> APIRouter:
     @api.get("/trials/{trial_id}/series")
     def get_series(trial_id: str, request: Request) -> JSONResponse:
         """A page of one segment's rows: ticks, simulated times and the chosen columns."""
-        p = _Params(request, ("segment", "offset", "limit", "columns"))
+        p = QueryParams(request, ("segment", "offset", "limit", "columns"))
         segment = p.int("segment", 0, 0)
         offset = p.int("offset", 0, 0)
         limit = p.int("limit", SERIES_LIMIT, 1, SERIES_MAX)
@@ -433,27 +433,27 @@ def router(store: Store, authorize: Callable[[Request], None]) -> APIRouter:
         trial = store.get_trial(trial_id)
         if p.bad:  # the segment and columns are checked against the record too, in one report
             limit = 0
-        return _json(_series(trial_id, Path(trial["record_path"]), segment, columns, offset, limit, p))
+        return json_response(_series(trial_id, Path(trial["record_path"]), segment, columns, offset, limit, p))
 
     @api.post("/trials/{trial_id}/tags", openapi_extra=_documented(TagsRequest))
     async def tag_trial(trial_id: str, request: Request) -> JSONResponse:
         """Add, then remove tags (all validated first); the trial's tags."""
-        _Params(request, ()).check()
+        QueryParams(request, ()).check()
         body = await _body(request, TagsRequest, _check_tags)
         tags = await run_in_threadpool(store.tag, trial_id, body.add, body.remove)
-        return _json({"id": trial_id, "tags": tags})
+        return json_response({"id": trial_id, "tags": tags})
 
     @api.delete("/trials/{trial_id}")
     def delete_trial(trial_id: str, request: Request) -> JSONResponse:
         """Delete a trial and its record file (409 while it records)."""
-        _Params(request, ()).check()
+        QueryParams(request, ()).check()
         store.delete_trial(trial_id)
-        return _json({"id": trial_id, "deleted": True})
+        return json_response({"id": trial_id, "deleted": True})
 
     @api.get("/trials/{trial_id}/export")
     def export_trial(trial_id: str, request: Request) -> StreamingResponse:
         """The trial's record as a file (``format``), streamed; ``rate_hz`` resamples."""
-        p = _Params(request, ("format", "rate_hz"))
+        p = QueryParams(request, ("format", "rate_hz"))
         export = _exporter()
         fmt, rate_hz = _export_params(p, export)
         p.check()
@@ -463,28 +463,28 @@ def router(store: Store, authorize: Callable[[Request], None]) -> APIRouter:
     # ------------------------------------------------------------------ datasets
     @api.get("/datasets")
     def list_datasets(request: Request) -> JSONResponse:
-        _Params(request, ()).check()
-        return _json(store.datasets())
+        QueryParams(request, ()).check()
+        return json_response(store.datasets())
 
     @api.post("/datasets", status_code=201, openapi_extra=_documented(DatasetRequest))
     async def define_dataset(request: Request) -> JSONResponse:
         """Save the filters as the next version of the named dataset."""
-        _Params(request, ()).check()
+        QueryParams(request, ()).check()
         body = await _body(request, DatasetRequest, _check_dataset)
-        return _json(await run_in_threadpool(store.define_dataset, body.name, body.query), status_code=201)
+        return json_response(await run_in_threadpool(store.define_dataset, body.name, body.query), status_code=201)
 
     @api.get("/datasets/{name}")
     def get_dataset(name: str, request: Request) -> JSONResponse:
         """A dataset version (default the latest): its filters and its trial ids, oldest first."""
-        p = _Params(request, ("version",))
+        p = QueryParams(request, ("version",))
         version = p.int("version", 0, 1) if "version" in p.values else None
         p.check()
-        return _json(store.dataset(name, version))
+        return json_response(store.dataset(name, version))
 
     @api.get("/datasets/{name}/export")
     def export_dataset(name: str, request: Request) -> StreamingResponse:
         """Every trial of a dataset version as one file, streamed."""
-        p = _Params(request, ("version", "format", "rate_hz"))
+        p = QueryParams(request, ("version", "format", "rate_hz"))
         version = p.int("version", 0, 1) if "version" in p.values else None
         export = _exporter()
         fmt, rate_hz = _export_params(p, export)
@@ -495,24 +495,24 @@ def router(store: Store, authorize: Callable[[Request], None]) -> APIRouter:
     # ------------------------------------------------------------------ operators, storage
     @api.get("/operators")
     def list_operators(request: Request) -> JSONResponse:
-        _Params(request, ()).check()
-        return _json(store.operators())
+        QueryParams(request, ()).check()
+        return json_response(store.operators())
 
     @api.post("/operators", status_code=201, openapi_extra=_documented(OperatorRequest))
     async def add_operator(request: Request) -> JSONResponse:
-        _Params(request, ()).check()
+        QueryParams(request, ()).check()
         body = await _body(request, OperatorRequest)
-        return _json(await run_in_threadpool(store.add_operator, body.name), status_code=201)
+        return json_response(await run_in_threadpool(store.add_operator, body.name), status_code=201)
 
     @api.delete("/operators/{id_or_name}")
     def delete_operator(id_or_name: str, request: Request) -> JSONResponse:
         """Delete an operator and all their trials (409 while one of them records)."""
-        _Params(request, ()).check()
-        return _json(store.delete_operator(id_or_name))
+        QueryParams(request, ()).check()
+        return json_response(store.delete_operator(id_or_name))
 
     @api.get("/storage")
     def storage(request: Request) -> JSONResponse:
-        _Params(request, ()).check()
-        return _json(store.storage())
+        QueryParams(request, ()).check()
+        return json_response(store.storage())
 
     return api

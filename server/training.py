@@ -9,7 +9,13 @@
   value, score, weight, colour, direction, safety, unit and explanation, the overall score,
   pass, and the metrics without a reference;
 - :func:`progress`: one operator's trials of an exercise, oldest first (the learning curves of
-  the overall score and of each metric), best and last, the pass streak and proficiency.
+  the overall score and of each metric), their sittings, best and last, the pass streak and
+  proficiency; :func:`progress_csv` and :func:`progress_png` write it as a table and a plot.
+
+A sitting is a stretch of one operator's training: trials (of any exercise) whose starts are
+less than :data:`SITTING_GAP_S` apart. Each trial of the progress carries its sitting's index,
+and each sitting its start, end (the start of its last trial), its trials of the exercise, the
+exercises done in it and the mean overall score: the learning curve over sittings.
 
 Reference trials are scored against the reference like any other (an expert's own card), and
 left out of an operator's progress unless they are that operator's.
@@ -31,6 +37,7 @@ from server.training_metrics import record_metrics
 
 logger = logging.getLogger(__name__)
 REFERENCE_TAG = "reference"
+SITTING_GAP_S = 1800.0  # a pause longer than this (between two trials' starts) begins a new sitting
 
 
 def exercise_of(store: Store, name: str) -> ex_mod.Exercise:
@@ -159,6 +166,7 @@ def progress(store: Store, operator: str, exercise_name: str) -> dict[str, Any]:
                 "metrics": {m["name"]: {"value": m["value"], "score": m["score"]} for m in card["metrics"]},
             }
         )
+    sittings = _sittings(store, op["id"], trials)
     passes = [t["passed"] for t in trials]
     scored = [t for t in trials if t["overall"] is not None]
     best = max(scored, key=lambda t: t["overall"]) if scored else None
@@ -170,8 +178,127 @@ def progress(store: Store, operator: str, exercise_name: str) -> dict[str, Any]:
         "proficiency_n": exercise.proficiency_n,
         "references": {k: {"mean": v.mean, "sd": v.sd, "n": v.n} for k, v in refs.items()},
         "trials": trials,
+        "sittings": sittings,
         "best": None if best is None else {"trial_id": best["trial_id"], "overall": best["overall"]},
         "last": None if not trials else {"trial_id": trials[-1]["trial_id"], "overall": trials[-1]["overall"]},
         "pass_streak": scoring.pass_streak(passes),
         "proficient": bool(passes) and scoring.proficient(passes, exercise.proficiency_n),
     }
+
+
+def _sittings(store: Store, operator_id: str, trials: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Split the operator's trials (every exercise) into sittings; mark ``trials`` with theirs."""
+    every = store.scoring_rows(TrialQuery(operator=operator_id))
+    exercises = {r["id"]: r.get("exercise") for r in every}
+    out: list[dict[str, Any]] = []
+    index_of: dict[str, int] = {}
+    last = -math.inf
+    for r in every:
+        if r["started"] - last > SITTING_GAP_S:
+            out.append({"index": len(out), "start": r["started"], "end": r["started"], "exercises": [], "trials": 0})
+        cur = out[-1]
+        cur["end"] = r["started"]
+        ex = exercises[r["id"]]
+        if ex and ex not in cur["exercises"]:
+            cur["exercises"].append(ex)
+        index_of[r["id"]] = cur["index"]
+        last = r["started"]
+    for s in out:
+        s["overall_mean"] = None
+    for t in trials:
+        t["sitting"] = index_of.get(t["trial_id"])
+    for s in out:
+        mine = [t for t in trials if t["sitting"] == s["index"]]
+        s["trials"] = len(mine)
+        scored = [t["overall"] for t in mine if t["overall"] is not None]
+        s["overall_mean"] = sum(scored) / len(scored) if scored else None
+    return out
+
+
+def progress_csv(prog: dict[str, Any]) -> str:
+    """The progress as CSV: one row per trial (index, trial id, start, sitting, overall, passed,
+    then each profile metric's value and score)."""
+    import csv
+    import io
+
+    names = [m["name"] for m in prog["profile"]]
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(
+        [
+            "n",
+            "trial_id",
+            "started_unix_s",
+            "sitting",
+            "overall",
+            "passed",
+            *(f"{n}{x}" for n in names for x in ("", "_score")),
+        ]
+    )
+    for i, t in enumerate(prog["trials"], 1):
+        cells = []
+        for n in names:
+            m = t["metrics"].get(n, {})
+            cells += [m.get("value", ""), "" if m.get("score") is None else m["score"]]
+        overall = "" if t["overall"] is None else t["overall"]
+        passed = "" if t["passed"] is None else int(t["passed"])
+        w.writerow([i, t["trial_id"], t["started"], t["sitting"], overall, passed, *cells])
+    return buf.getvalue()
+
+
+def progress_png(prog: dict[str, Any], path: Path) -> None:
+    """The learning curves as a PNG: the overall score per trial (passes filled) with the pass
+    level, the mean per sitting, and each scored metric's score."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    trials = prog["trials"]
+    x = list(range(1, len(trials) + 1))
+    fig, (ax, bx) = plt.subplots(2, 1, figsize=(8, 6), sharex=True, constrained_layout=True)
+    ov = [t["overall"] if t["overall"] is not None else float("nan") for t in trials]
+    ax.plot(x, ov, "-", color="#4c72b0", lw=1, label="overall")
+    ax.scatter(
+        [i for i, t in zip(x, trials, strict=True) if t["passed"]],
+        [o for o, t in zip(ov, trials, strict=True) if t["passed"]],
+        color="#2ca02c",
+        zorder=3,
+        s=14,
+        label="passed",
+    )
+    ax.axhline(prog["pass_level"], color="#999", ls="--", lw=1, label=f"pass level {prog['pass_level']:g}")
+    for s in prog["sittings"]:
+        mine = [i for i, t in zip(x, trials, strict=True) if t["sitting"] == s["index"]]
+        if mine and s["overall_mean"] is not None:
+            label = "sitting mean" if s["index"] == 0 else None
+            ax.hlines(s["overall_mean"], min(mine) - 0.4, max(mine) + 0.4, color="#dd8452", lw=2, label=label)
+    ax.set_ylim(-5, 105)
+    ax.set_ylabel("score")
+    ax.set_title(
+        f"{prog['operator']['name']} · {prog['exercise']}: "
+        f"streak {prog['pass_streak']}, proficient {prog['proficient']}"
+    )
+    ax.legend(loc="lower right", fontsize=8)
+    window = max(1, len(trials) // 20)  # a moving mean over a twentieth of the trials: the trend
+    for m in prog["profile"]:
+        ys = [t["metrics"].get(m["name"], {}).get("score") for t in trials]
+        if any(y is not None for y in ys):
+            bx.plot(
+                x, _moving_mean([float("nan") if y is None else float(y) for y in ys], window), lw=1, label=m["name"]
+            )
+    bx.set_ylim(-5, 105)
+    bx.set_xlabel("trial")
+    bx.set_ylabel("metric score" if window == 1 else f"metric score (mean of {window})")
+    bx.legend(loc="lower right", fontsize=7, ncol=2)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def _moving_mean(ys: list[float], window: int) -> list[float]:
+    """The trailing mean of the last ``window`` finite values at each point (NaN before any)."""
+    out: list[float] = []
+    for i in range(len(ys)):
+        vals = [y for y in ys[max(0, i - window + 1) : i + 1] if math.isfinite(y)]
+        out.append(sum(vals) / len(vals) if vals else float("nan"))
+    return out

@@ -29,7 +29,7 @@ from server import exercises as ex_mod
 from server import training
 from server.errors import BadMessage
 from server.protocol import decode_json
-from server.records_api import _json, _Params
+from server.records_api import QueryParams, json_response
 
 
 async def _exercise_body(request: Request, name: str | None = None) -> ex_mod.Exercise:
@@ -61,53 +61,53 @@ def router(store: Store, authorize: Callable[[Request], None]) -> APIRouter:
     @api.get("/exercises")
     def list_exercises(request: Request) -> JSONResponse:
         """Every exercise: the built-in ones, then the trainers' (each with its scoring profile)."""
-        _Params(request, ()).check()
-        return _json([_with_profile(e) for e in training.all_exercises(store)])
+        QueryParams(request, ()).check()
+        return json_response([_with_profile(e) for e in training.all_exercises(store)])
 
     @api.get("/exercises/{name}")
     def get_exercise(name: str, request: Request) -> JSONResponse:
-        _Params(request, ()).check()
-        return _json(_with_profile(training.exercise_of(store, name)))
+        QueryParams(request, ()).check()
+        return json_response(_with_profile(training.exercise_of(store, name)))
 
     @api.post("/exercises", status_code=201)
     async def add_exercise(request: Request) -> JSONResponse:
         """A trainer's new exercise (body: the fields of ``GET /exercises/{name}`` but ``builtin``)."""
-        _Params(request, ()).check()
+        QueryParams(request, ()).check()
         ex = await _exercise_body(request)
         await run_in_threadpool(store.put_exercise, ex.name, ex.to_json(), create=True)
-        return _json(_with_profile(ex), status_code=201)
+        return json_response(_with_profile(ex), status_code=201)
 
     @api.put("/exercises/{name}")
     async def replace_exercise(name: str, request: Request) -> JSONResponse:
         """Replace a trainer's exercise (its trials keep their scores' exercise by name)."""
-        _Params(request, ()).check()
+        QueryParams(request, ()).check()
         if name in ex_mod.BUILTIN:
             raise Conflict(f"{name!r} is a built-in exercise: read-only")
         ex = await _exercise_body(request, name)
         await run_in_threadpool(store.put_exercise, name, ex.to_json(), create=False)
-        return _json(_with_profile(ex))
+        return json_response(_with_profile(ex))
 
     @api.delete("/exercises/{name}")
     def delete_exercise(name: str, request: Request) -> JSONResponse:
-        _Params(request, ()).check()
+        QueryParams(request, ()).check()
         if name in ex_mod.BUILTIN:
             raise Conflict(f"{name!r} is a built-in exercise: read-only")
         store.delete_exercise(name)
-        return _json({"name": name, "deleted": True})
+        return json_response({"name": name, "deleted": True})
 
     @api.get("/trials/{trial_id}/score")
     def score(trial_id: str, request: Request) -> JSONResponse:
         """The trial's score card: each metric's value, score, weight and colour, overall, pass."""
-        _Params(request, ()).check()
-        return _json(training.score_trial(store, trial_id))
+        QueryParams(request, ()).check()
+        return json_response(training.score_trial(store, trial_id))
 
     @api.get("/operators/{id_or_name}/progress")
     def progress(id_or_name: str, request: Request) -> JSONResponse:
         """One operator's progress on one exercise (``exercise`` required)."""
-        p = _Params(request, ("exercise",))
+        p = QueryParams(request, ("exercise",))
         if "exercise" not in p.values:
             p.bad.append({"field": "exercise", "message": "required: the exercise's name"})
         p.check()
-        return _json(training.progress(store, id_or_name, str(p.values["exercise"])))
+        return json_response(training.progress(store, id_or_name, str(p.values["exercise"])))
 
     return api

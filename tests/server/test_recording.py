@@ -183,3 +183,36 @@ def test_the_builders_tick_layout_is_the_kernels() -> None:
     from server import recording
 
     assert recording._TICK_NUMBERS == kernels.RECORD_TICK_NUMBERS
+
+
+def test_the_builder_copies_a_non_contiguous_array_the_slow_way_and_checks_the_count() -> None:
+    """``bytes.join`` refuses a strided view (TypeError): the builder then copies value by value,
+    with the same rows; a capture of the wrong size is a ServerFault, not a shifted row."""
+    import types
+
+    from server import recording
+    from server.errors import ServerFault
+
+    nq = 20
+    rec = types.SimpleNamespace(_qadr=np.arange(14, dtype=np.int64), _obj_adr=(13,), _nq=nq)
+    b = recording._RowBuilder(rec, None, ("joint_limits",), recording._N_BASE + 1 + 7)  # type: ignore[arg-type]
+    rng = np.random.default_rng(1)
+    R = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    R *= np.sign(np.linalg.det(R))
+
+    def capture(tau: np.ndarray) -> list[object]:
+        qpos = rng.normal(size=nq)
+        p = rng.normal(size=3)
+        return [qpos.tobytes(), p, R, p, R, p, R, tau, tau, tau, tau, rng.normal(size=4)]
+
+    tau = rng.normal(size=12)
+    arrays = capture(tau[::2].copy()) + capture(tau[1::2].copy())
+    strided = arrays[:7] + [tau[::2]] + arrays[8:]  # the same values, one array a strided view
+    with pytest.raises(TypeError):
+        b"".join([tau[::2]])
+    scalars = [(0.5, True, False, False, False, False, 0.1)] * 2
+    fast = b(arrays, scalars, [])
+    slow = b(strided, scalars, [])
+    np.testing.assert_array_equal(fast, slow)
+    with pytest.raises(ServerFault):
+        b(arrays[:-1], scalars, [])

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import statistics
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -142,3 +143,30 @@ def test_training_requests_with_errors(client: TestClient, store: Store) -> None
         }  # fmt: skip
     )
     _error(client.get(f"/trials/{plain}/score"), 422, "bad_query")  # not an exercise
+
+
+def test_sittings_and_the_progress_command(client: TestClient, store: Store, tmp_path: Path) -> None:
+    """Trials more than 30 min apart are two sittings; ``teleop-console progress`` writes the
+    table (a row per trial) and the plot."""
+    from server import cli
+
+    assert client.post("/exercises", json=DRILL).status_code == 201
+    for k, (t, d) in enumerate([(10.0, 0.0), (12.0, 0.0), (14.0, 1.0)]):
+        _trial(store, k, "expert", t, d, tags=("reference",))
+    for k, t in enumerate([18.0, 15.0, 13.0]):  # a first sitting
+        _trial(store, 100 + 60 * k, "ana", t, 0.0)
+    for k, t in enumerate([12.0, 11.0]):  # two hours later, a second one
+        _trial(store, 100 + 7200 + 60 * k, "ana", t, 0.0)
+    prog = client.get("/operators/ana/progress", params={"exercise": "drill"}).json()
+    assert [t["sitting"] for t in prog["trials"]] == [0, 0, 0, 1, 1]
+    s0, s1 = prog["sittings"]
+    assert (s0["trials"], s1["trials"], s0["exercises"], s1["start"] - s0["end"]) == (3, 2, ["drill"], 7200 - 120)
+    assert s1["overall_mean"] == 100.0 and s0["overall_mean"] < s1["overall_mean"]
+    csv_path, png_path = tmp_path / "p.csv", tmp_path / "p.png"
+    argv = ["progress", "ana", "--exercise", "drill", "--csv", str(csv_path), "--png", str(png_path)]
+    assert cli.main([*argv, "--data-dir", str(store.data_dir)]) == 0
+    rows = csv_path.read_text().splitlines()
+    assert rows[0].split(",")[:6] == ["n", "trial_id", "started_unix_s", "sitting", "overall", "passed"]
+    assert len(rows) == 6 and rows[-1].split(",")[3] == "1"
+    assert png_path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png_path.stat().st_size > 10_000
+    assert cli.main(["progress", "ana", "--exercise", "nope", "--data-dir", str(store.data_dir)]) == 2
