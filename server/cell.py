@@ -53,7 +53,7 @@ from server.loop import DT, HealthMeter
 from server.metrics import ObjectMonitor, ObjectStates, TickRecord, Trial
 from server.modes import MODES, Mode, ModeOutput, TickInput
 from server.perceive import PerceptionRunner
-from server.recording import TrialRecording, command_event, trial_meta
+from server.recording import StartState, TrialRecording, command_event, trial_meta
 from server.sim import Simulation
 from server.snapshot import Pose, RecordingStatus, Snapshot, TrialStatus, frozen_array
 
@@ -253,6 +253,11 @@ class Cell:
     @property
     def hold(self) -> bool:
         return self._hold
+
+    @property
+    def controlled(self) -> bool:
+        """Someone holds control (else the master is decoupled)."""
+        return self._controlled
 
     def _nearest_object(self) -> str | None:
         """The object on the table nearest to the gripper (horizontally), or None."""
@@ -531,6 +536,8 @@ class Cell:
         self._recording_status = RecordingStatus(state="recording", trial_id=trial_id)
         self._failure_reported = None
         self.recording.event(self.tick_count, "trial_start", {"task": task, "exercise": exercise})
+        start = StartState.of(self)
+        self.recording.blob(self.tick_count, "start_state", {"tick": start.tick, "t": start.t}, start)
         self.events.append(("trial_begun", meta))
 
     def _assistance_json(self) -> dict[str, bool]:

@@ -24,6 +24,7 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import mujoco
 import numpy as np
 
 from control.lazy import kernels
@@ -105,6 +106,78 @@ class _RowBuilder:
         if self.own_columns:
             rows[:, self.n_mode0 :] = np.array([self.mode.record_values(o) for o in outs], dtype=float)
         return rows
+
+
+#: MuJoCo's state of a trial's start: everything its integrator reads (``mj_getState``)
+MJ_START_STATE = int(mujoco.mjtState.mjSTATE_INTEGRATION)
+
+
+@dataclasses.dataclass(frozen=True)
+class StartState:
+    """The cell as a trial starts, before its first tick steps: the record's ``start_state`` blob.
+
+    The first piece of re-executing a trial from its record (the training issue's replay): with
+    the recorded commands and slow-work results at their ticks, these are the tick's inputs.
+    ``tick`` is the cell's tick count as the trial starts (its first row is ``tick + 1``);
+    ``mj_state`` is ``mujoco.mj_getState(…, MJ_START_STATE)`` (restore with ``mj_setState``);
+    the rest is the cell's own state. Not yet in it: the mode's internal state (filters, plans),
+    the camera arm's and the perception's (their results arrive as recorded blobs).
+    """
+
+    tick: int
+    t: float
+    mj_state: np.ndarray
+    master_p: np.ndarray
+    master_R: np.ndarray
+    master_v: np.ndarray
+    tau_prev: np.ndarray
+    tau_h: np.ndarray
+    p_hand: np.ndarray
+    R_hand: np.ndarray
+    hand_wrench_override: np.ndarray | None
+    clutch: bool
+    estop: bool
+    hold: bool
+    controlled: bool
+    mode: str
+    tuning: dict[str, Any]
+    selected_object: str | None
+    present: tuple[str, ...]
+    seed: int
+
+    @classmethod
+    def of(cls, cell: Cell) -> StartState:
+        sim = cell.sim
+        state = np.empty(mujoco.mj_stateSize(sim.model, MJ_START_STATE))
+        mujoco.mj_getState(sim.model, sim.data, state, MJ_START_STATE)
+        ms = cell.master_state
+        override = cell.hand_wrench_override
+        return cls(
+            tick=cell.tick_count,
+            t=float(sim.data.time),
+            mj_state=state,
+            master_p=ms.p.copy(),
+            master_R=ms.R.copy(),
+            master_v=ms.v.copy(),
+            tau_prev=cell.tau_prev.copy(),
+            tau_h=cell.tau_h.copy(),
+            p_hand=np.array(cell.p_hand, dtype=float),
+            R_hand=np.array(cell.R_hand, dtype=float),
+            hand_wrench_override=None if override is None else np.array(override, dtype=float),
+            clutch=cell.clutch,
+            estop=cell.estop,
+            hold=cell.hold,
+            controlled=cell.controlled,
+            mode=cell.mode_name,
+            tuning=dict(cell.tuning),
+            selected_object=cell.selected_object,
+            present=tuple(cell.present),
+            seed=int(cell.seed),
+        )
+
+    def restore_physics(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
+        """Put MuJoCo's start state into ``data`` (of the same model)."""
+        mujoco.mj_setState(model, data, np.asarray(self.mj_state, dtype=np.float64), MJ_START_STATE)
 
 
 class TrialRecording:

@@ -216,3 +216,39 @@ def test_the_builder_copies_a_non_contiguous_array_the_slow_way_and_checks_the_c
     np.testing.assert_array_equal(fast, slow)
     with pytest.raises(ServerFault):
         b(arrays[:-1], scalars, [])
+
+
+def test_the_record_holds_the_trials_start_state_and_it_restores_the_physics(
+    scene: scenes.Scene, tmp_path: Path
+) -> None:
+    """The ``start_state`` blob: the cell before the trial's first tick steps. MuJoCo's part, set
+    into a fresh ``MjData``, is the state exactly (positions, velocities, time)."""
+    import pickle
+
+    import mujoco
+
+    from records.reader import read_blobs
+    from server.recording import StartState
+
+    cell = _cell(scene, tmp_path)
+    cell.submit(P.HandPose(type="hand_pose", position=[0.52, 0.04, 0.48], wxyz=DOWN))
+    cell.run(200)  # moving: velocities and warm starts are not zero
+    d = cell.sim.data
+    before = (d.qpos.copy(), d.qvel.copy(), float(d.time), cell.master_state.p.copy(), cell.tick_count)
+    cell.submit(P.TrialStart(type="trial_start", task="cube"))
+    cell.run(50)
+    cell.submit(P.TrialStop(type="trial_stop"))
+    cell.run(1)
+    path = Path(cell.trial_summaries[-1]["record"])
+    (head, data), *_ = [(h, b) for h, b in read_blobs(path) if h["kind"] == "start_state"]
+    start = pickle.loads(data)
+    assert isinstance(start, StartState) and head["tick"] == start.tick == before[4]
+    assert start.t == before[2] and start.mode == "teleop" and start.controlled and not start.clutch
+    np.testing.assert_array_equal(start.master_p, before[3])
+    fresh = mujoco.MjData(scene.mj_model)
+    start.restore_physics(scene.mj_model, fresh)
+    np.testing.assert_array_equal(fresh.qpos, before[0])
+    np.testing.assert_array_equal(fresh.qvel, before[1])
+    assert fresh.time == before[2]
+    rec = read_record(path)
+    assert rec.segments[0].ticks[0] == start.tick + 1  # the first row: the next tick, after its step
