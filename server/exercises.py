@@ -4,9 +4,9 @@ training issue, item 1).
 An :class:`Exercise` names
 
 - ``task``: ``cube`` (the wooden cube into the bin) or ``all`` (every object);
-- ``mode`` (``server.modes.MODE_NAMES``) and ``tuning``: tunables set for the exercise on top of
-  the session's (``server.tuning``: the assistance switch ``assist_*``, guidance gains, the
-  vibration mode …), each checked like a ``tune`` message;
+- ``mode`` (``server.modes.MODE_NAMES``) and ``tuning``: tunables set for the exercise, the
+  others at their defaults (``server.tuning``: the assistance switch ``assist_*``, guidance
+  gains, the vibration mode …), each checked like a ``tune`` message;
 - ``seed``: the cell's layout seed, or None for the session's;
 - ``time_limit_s``: the trial ends ``time_limit`` when it runs this long;
 - the scoring profile (``server.scoring``): ``metrics`` (a :class:`~server.scoring.MetricSpec`
@@ -239,7 +239,7 @@ def _parse_metrics(raw: Any, bad: list[dict[str, str]]) -> tuple[MetricSpec, ...
             bad.append({"field": where, "message": "{name, weight}"})
             continue
         n = m.get("name")
-        if n not in METRICS:
+        if not isinstance(n, str) or n not in METRICS:
             bad.append({"field": f"{where}.name", "message": f"one of {', '.join(METRICS)}, got {n!r}"})
             continue
         if n in seen:

@@ -491,9 +491,9 @@ class Session:
             self.seed = int(msg.seed)
 
     def _start_exercise(self, msg: P.TrialStart, crashed: bool) -> None:
-        """``trial_start {exercise}``: the exercise's seed (a reset), mode and tuning, then its trial
-        with a time limit (``server.exercises``). Checked whole before anything is sent; the
-        settings stay after the trial."""
+        """``trial_start {exercise}``: the exercise's seed (a reset), mode and tuning (the defaults,
+        then the exercise's), then its trial with a time limit (``server.exercises``). Checked
+        whole before anything is sent; the settings stay after the trial."""
         from server import training
 
         assert msg.exercise is not None
@@ -507,9 +507,11 @@ class Session:
             raise BadMessage(f"exercise {ex.name!r} is task {ex.task!r}, not {msg.task!r} (leave task out)")
         if ex.task == "cube" and "wooden_cube" not in self.present:
             raise BadMessage(f"exercise {ex.name!r} needs the wooden_cube on the table (reset with it in objects)")
-        tuning = tuning_mod.validate(self.tuning, dict(ex.tuning))
+        # the exercise is the whole condition: every tunable at its default, then the exercise's
+        # (not on top of the session's: a previous exercise's switches must not carry over)
+        tuning = tuning_mod.validate(tuning_mod.defaults(), dict(ex.tuning))
         cmds: list[Any] = []
-        if ex.seed is not None and ex.seed != self.seed:
+        if ex.seed is not None:  # its layout, fresh (objects a previous trial moved are put back)
             cmds.append(P.Reset(type="reset", seed=ex.seed))
         if ex.mode != self._mode_name:
             cmds.append(P.Mode(type="mode", mode=ex.mode))

@@ -18,7 +18,9 @@ and each sitting its start, end (the start of its last trial), its trials of the
 exercises done in it and the mean overall score: the learning curve over sittings.
 
 Reference trials are scored against the reference like any other (an expert's own card), and
-left out of an operator's progress unless they are that operator's.
+left out of an operator's progress unless they are that operator's. Only trials that completed
+their task (the summary's ``success``) pass or count in a reference: a trial stopped after a
+second has small times and paths and would otherwise score well.
 """
 
 from __future__ import annotations
@@ -49,8 +51,15 @@ def exercise_of(store: Store, name: str) -> ex_mod.Exercise:
 
 
 def all_exercises(store: Store) -> list[ex_mod.Exercise]:
-    """The built-in exercises, then the stored ones."""
-    return [*ex_mod.BUILTIN.values(), *(ex_mod.parse_exercise(s) for s in store.exercises())]
+    """The built-in exercises, then the stored ones (one that no longer reads, e.g. after a
+    tunable was renamed, is left out and logged; ``GET /exercises/{name}`` shows why)."""
+    out = list(ex_mod.BUILTIN.values())
+    for spec in store.exercises():
+        try:
+            out.append(ex_mod.parse_exercise(spec))
+        except ex_mod.ExerciseInvalid as exc:
+            logger.warning("stored exercise %r no longer reads: %s", spec.get("name"), exc)
+    return out
 
 
 def trial_values(store: Store, row: dict[str, Any]) -> dict[str, float]:
@@ -65,12 +74,16 @@ def trial_values(store: Store, row: dict[str, Any]) -> dict[str, float]:
     metrics = row.get("metrics")
     if metrics is None and row.get("status") in ("complete", "interrupted", "incomplete"):
         try:
-            metrics = record_metrics(read_record(Path(row["record_path"])))
+            rec = read_record(Path(row["record_path"]))
+            metrics = record_metrics(rec)
         except (OSError, RecordCorrupt) as exc:
             logger.warning("trial %s: no training metrics (%s)", row["id"], exc)
         else:
-            store.set_trial_metrics(row["id"], metrics)
-            row["metrics"] = metrics
+            # kept only from a whole record: a realtime trial's writer may still be finishing
+            # it (its END block not yet written) when the trial is first scored
+            if rec.summary is not None or row.get("status") != "complete":
+                store.set_trial_metrics(row["id"], metrics)
+                row["metrics"] = metrics
     for k, v in (metrics or {}).items():
         if isinstance(v, (int, float)) and math.isfinite(v):
             out[k] = float(v)
@@ -80,7 +93,7 @@ def trial_values(store: Store, row: dict[str, Any]) -> dict[str, float]:
 def references(store: Store, exercise: ex_mod.Exercise) -> dict[str, scoring.Reference]:
     """Each profile metric's reference over the exercise's trials tagged ``reference`` (none: absent)."""
     rows = store.scoring_rows(TrialQuery(exercise=exercise.name, tag=(REFERENCE_TAG,)))
-    values = [trial_values(store, r) for r in rows]
+    values = [trial_values(store, r) for r in rows if _completed(r)]
     out: dict[str, scoring.Reference] = {}
     for m in exercise.metrics:
         xs = [v[m.name] for v in values if m.name in v]
@@ -89,23 +102,36 @@ def references(store: Store, exercise: ex_mod.Exercise) -> dict[str, scoring.Ref
     return out
 
 
-def _card(values: dict[str, float], exercise: ex_mod.Exercise, refs: dict[str, scoring.Reference]) -> dict[str, Any]:
+def _completed(row: dict[str, Any]) -> bool:
+    """The trial did its task (its summary's ``success``): only such trials pass or set a reference."""
+    return bool((row.get("summary") or {}).get("success"))
+
+
+def _card(
+    values: dict[str, float], exercise: ex_mod.Exercise, refs: dict[str, scoring.Reference], completed: bool
+) -> dict[str, Any]:
     profile = [m for m in exercise.metrics if m.name in values]
     missing = [m.name for m in exercise.metrics if m.name not in values]
     card = scoring.score_card(values, profile, refs, exercise.pass_level)
     specs = {m.name: m for m in exercise.metrics}
+    passed = card.passed if completed or card.passed is None else False
+    if card.overall is None:
+        note = "no reference trials for this exercise yet: the raw metrics, unscored"
+    elif not completed:
+        note = "not passed: the trial did not complete its task (stopped, timed out or abandoned)"
+    elif card.reference_missing:
+        note = f"unscored, no reference: {', '.join(card.reference_missing)}"
+    else:
+        note = ""
     return {
         "exercise": exercise.name,
         "overall": card.overall,
-        "passed": card.passed,
+        "passed": passed,
+        "completed": completed,
         "pass_level": card.pass_level,
         "reference_missing": list(card.reference_missing),
         "no_value": missing,
-        "note": (
-            "no reference trials for this exercise yet: the raw metrics, unscored"
-            if card.overall is None
-            else (f"unscored, no reference: {', '.join(card.reference_missing)}" if card.reference_missing else "")
-        ),
+        "note": note,
         "metrics": [
             {
                 "name": s.name,
@@ -141,7 +167,8 @@ def score_trial(store: Store, trial_id: str) -> dict[str, Any]:
     that was not an exercise."""
     trial = store.get_trial(trial_id)
     exercise = _exercise_of_trial(store, trial)
-    card = _card(trial_values(store, store.scoring_row(trial_id)), exercise, references(store, exercise))
+    row = store.scoring_row(trial_id)
+    card = _card(trial_values(store, row), exercise, references(store, exercise), _completed(row))
     return {"trial_id": trial_id, **card}
 
 
@@ -155,7 +182,7 @@ def progress(store: Store, operator: str, exercise_name: str) -> dict[str, Any]:
     for r in rows:
         if r["status"] == "recording":
             continue
-        card = _card(trial_values(store, r), exercise, refs)
+        card = _card(trial_values(store, r), exercise, refs, _completed(r))
         trials.append(
             {
                 "trial_id": r["id"],

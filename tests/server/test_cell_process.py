@@ -290,10 +290,13 @@ def test_realtime_slow_work_arrives_from_the_worker(scene: scenes.Scene, tmp_pat
     finally:
         s.close()
     blobs = read_blobs(path)
-    kinds = {h["info"]["job"] for h, _ in blobs}
+    jobs = [(h, d) for h, d in blobs if h["kind"] == "job"]
+    kinds = {h["info"]["job"] for h, _ in jobs}
     assert "corrector" in kinds, kinds
-    for head, data in blobs:
+    for head, data in jobs:
         assert type(pickle.loads(data)).__name__ == head["info"]["type"]
+    (start,) = [pickle.loads(d) for h, d in blobs if h["kind"] == "start_state"]  # the trial's start state
+    assert type(start).__name__ == "StartState" and start.mode == "integral"
 
 
 def test_a_dead_worker_stops_slow_work_not_the_tick(scene: scenes.Scene, tmp_path: Path) -> None:

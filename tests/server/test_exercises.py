@@ -79,6 +79,7 @@ def test_a_bad_exercise_lists_every_bad_field() -> None:
         ({"name": "a", "task": "cube", "mode": "teleop", "metrics": []}, "metrics"),
         ({"name": "a", "task": "cube", "mode": "teleop", "metrics": [{"name": "drops", "weight": 0}]}, "metrics"),
         ({"name": "a", "task": "cube", "mode": "teleop", "tuning": []}, "tuning"),
+        ({"name": "a", "task": "cube", "mode": "teleop", "metrics": [{"name": ["drops"]}]}, "metrics[0].name"),
     ],
 )
 def test_more_bad_exercises(body: object, field: str) -> None:

@@ -200,8 +200,9 @@ def test_an_exercise_sets_its_mode_and_tuning_and_ends_at_its_time_limit(scene: 
     assert info.value.code == "unknown_exercise"
     with pytest.raises(BadMessage):
         s.handle(cid, P.TrialStart(type="trial_start", exercise="short", task="all"))
+    s.handle(cid, P.Tune(type="tune", params={"assist_constraints": False}))  # the session's own
     s.handle(cid, P.TrialStart(type="trial_start", exercise="short", operator="ana"))
-    assert s.tuning["assist_guidance"] is False
+    assert s.tuning["assist_guidance"] is False and s.tuning["assist_constraints"] is True  # defaults + its own
     snap = s.step(cid, 999)
     assert snap.mode == "integral" and snap.trial_summary is None
     snap = s.step(cid, 2)

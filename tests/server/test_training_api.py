@@ -29,7 +29,16 @@ DRILL = {
 }
 
 
-def _trial(store: Store, k: int, operator: str, time_s: float, drops: float, *, tags: tuple[str, ...] = ()) -> str:
+def _trial(
+    store: Store,
+    k: int,
+    operator: str,
+    time_s: float,
+    drops: float,
+    *,
+    tags: tuple[str, ...] = (),
+    success: bool = True,
+) -> str:
     """An ended trial of ``drill`` with its metrics already kept (no record is read)."""
     tid = new_trial_id(T0 + k)
     op = store.operator(operator, create=True)["id"]
@@ -48,7 +57,8 @@ def _trial(store: Store, k: int, operator: str, time_s: float, drops: float, *, 
             "tags": list(tags),
         }
     )
-    store.trial_ended(tid, {"reason": "completed", "completion_time_s": time_s, "success": True}, "complete")
+    reason = "completed" if success else "stopped"
+    store.trial_ended(tid, {"reason": reason, "completion_time_s": time_s, "success": success}, "complete")
     store.set_trial_metrics(tid, {"drops": drops, "sparc": -1.5})
     return tid
 
@@ -170,3 +180,42 @@ def test_sittings_and_the_progress_command(client: TestClient, store: Store, tmp
     assert len(rows) == 6 and rows[-1].split(",")[3] == "1"
     assert png_path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png_path.stat().st_size > 10_000
     assert cli.main(["progress", "ana", "--exercise", "nope", "--data-dir", str(store.data_dir)]) == 2
+
+
+def test_a_trial_that_did_not_complete_never_passes_nor_sets_a_reference(client: TestClient, store: Store) -> None:
+    """Stopped after a second, a trial has small times and paths: scored, shown, never passed;
+    tagged reference, it is left out of the reference."""
+    assert client.post("/exercises", json=DRILL).status_code == 201
+    for k, (t, d) in enumerate([(10.0, 0.0), (12.0, 0.0), (14.0, 1.0)]):
+        _trial(store, k, "expert", t, d, tags=("reference",))
+    _trial(store, 3, "expert", 1.0, 0.0, tags=("reference",), success=False)  # would drag μ down
+    quick = _trial(store, 4, "ana", 1.0, 0.0, success=False)
+    card = client.get(f"/trials/{quick}/score").json()
+    assert card["overall"] == 100.0 and card["completed"] is False and card["passed"] is False
+    assert "did not complete" in card["note"]
+    assert card["metrics"][0]["reference"] == {"mean": 12.0, "sd": 2.0, "n": 3}
+
+
+def test_metrics_of_a_record_still_being_written_are_not_kept(client: TestClient, store: Store) -> None:
+    """A realtime trial is indexed complete before its writer has written the END block: scored
+    then, its training metrics are computed from what is there but not kept."""
+    import numpy as np
+
+    from records import columns as rc
+    from records.recorder import Recorder
+
+    assert client.post("/exercises", json=DRILL).status_code == 201
+    tid = new_trial_id(T0)
+    meta = {"id": tid, "session": "s", "scene": "romans_cell", "seed": 0, "mode": "teleop", "task": "cube",
+            "started": T0, "dt": 0.001, "record": str(store.record_path(tid)), "exercise": "drill"}  # fmt: skip
+    store.trial_started(meta)
+    rec = Recorder(store.record_path(tid), meta, dt=0.001)
+    cols = rc.segment_columns(["joint_limits"], [], [])
+    rec.segment(cols, "teleop", 0)
+    for k in range(100):
+        rec.row(k, k * 0.001, np.zeros(len(cols)))
+    rec.close(None)  # no END block yet
+    store.trial_ended(tid, {"reason": "completed", "success": True, "completion_time_s": 0.1}, "complete")
+    card = client.get(f"/trials/{tid}/score").json()
+    assert [m["name"] for m in card["metrics"]] == ["completion_time_s", "drops"]
+    assert store.scoring_row(tid)["metrics"] is None
