@@ -112,8 +112,8 @@ def _model_fields(exc: ValidationError, model: type[BaseModel]) -> Fields:
     return out
 
 
-async def _body(request: Request, model: type[M], check: Callable[[dict[str, Any]], Fields] | None = None) -> M:
-    """The request's JSON body as ``model``; ``check`` adds the errors the model cannot see."""
+async def json_object(request: Request) -> dict[str, Any]:
+    """The request's body as a JSON object (empty: ``{}``); anything else is a ``bad_query`` on ``body``."""
     raw = await request.body()
     try:
         obj = decode_json(raw) if raw.strip() else {}
@@ -121,6 +121,12 @@ async def _body(request: Request, model: type[M], check: Callable[[dict[str, Any
         raise BadQuery([{"field": "body", "message": exc.message}]) from None
     if not isinstance(obj, dict):
         raise BadQuery([{"field": "body", "message": f"must be a JSON object, got {type(obj).__name__}"}])
+    return obj
+
+
+async def _body(request: Request, model: type[M], check: Callable[[dict[str, Any]], Fields] | None = None) -> M:
+    """The request's JSON body as ``model``; ``check`` adds the errors the model cannot see."""
+    obj = await json_object(request)
     bad = check(obj) if check is not None else []
     try:
         body = model.model_validate(obj)

@@ -177,10 +177,10 @@ def progress(store: Store, operator: str, exercise_name: str) -> dict[str, Any]:
     op = store.operator(operator)
     exercise = exercise_of(store, exercise_name)
     refs = references(store, exercise)
-    rows = store.scoring_rows(TrialQuery(operator=op["id"], exercise=exercise.name))
+    every = store.scoring_rows(TrialQuery(operator=op["id"]))  # every exercise's: the sittings need them
     trials = []
-    for r in rows:
-        if r["status"] == "recording":
+    for r in every:
+        if r["exercise"] != exercise.name or r["status"] == "recording":
             continue
         card = _card(trial_values(store, r), exercise, refs, _completed(r))
         trials.append(
@@ -193,7 +193,7 @@ def progress(store: Store, operator: str, exercise_name: str) -> dict[str, Any]:
                 "metrics": {m["name"]: {"value": m["value"], "score": m["score"]} for m in card["metrics"]},
             }
         )
-    sittings = _sittings(store, op["id"], trials)
+    sittings = _sittings(every, trials)
     passes = [t["passed"] for t in trials]
     scored = [t for t in trials if t["overall"] is not None]
     best = max(scored, key=lambda t: t["overall"]) if scored else None
@@ -213,31 +213,26 @@ def progress(store: Store, operator: str, exercise_name: str) -> dict[str, Any]:
     }
 
 
-def _sittings(store: Store, operator_id: str, trials: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Split the operator's trials (every exercise) into sittings; mark ``trials`` with theirs."""
-    every = store.scoring_rows(TrialQuery(operator=operator_id))
-    exercises = {r["id"]: r.get("exercise") for r in every}
+def _sittings(every: list[dict[str, Any]], trials: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Split the operator's trials ``every`` (all exercises, oldest first) into sittings; mark
+    ``trials`` (the progress's) with theirs."""
     out: list[dict[str, Any]] = []
     index_of: dict[str, int] = {}
     last = -math.inf
     for r in every:
         if r["started"] - last > SITTING_GAP_S:
-            out.append({"index": len(out), "start": r["started"], "end": r["started"], "exercises": [], "trials": 0})
+            out.append({"index": len(out), "start": r["started"], "end": r["started"], "exercises": []})
         cur = out[-1]
-        cur["end"] = r["started"]
-        ex = exercises[r["id"]]
-        if ex and ex not in cur["exercises"]:
-            cur["exercises"].append(ex)
+        cur["end"] = last = r["started"]
+        if r["exercise"] and r["exercise"] not in cur["exercises"]:
+            cur["exercises"].append(r["exercise"])
         index_of[r["id"]] = cur["index"]
-        last = r["started"]
-    for s in out:
-        s["overall_mean"] = None
     for t in trials:
         t["sitting"] = index_of.get(t["trial_id"])
     for s in out:
         mine = [t for t in trials if t["sitting"] == s["index"]]
-        s["trials"] = len(mine)
         scored = [t["overall"] for t in mine if t["overall"] is not None]
+        s["trials"] = len(mine)
         s["overall_mean"] = sum(scored) / len(scored) if scored else None
     return out
 

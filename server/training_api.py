@@ -27,18 +27,12 @@ from records.errors import BadQuery, Conflict
 from records.store import Store
 from server import exercises as ex_mod
 from server import training
-from server.errors import BadMessage
-from server.protocol import decode_json
-from server.records_api import QueryParams, json_response
+from server.records_api import QueryParams, json_object, json_response
 
 
 async def _exercise_body(request: Request, name: str | None = None) -> ex_mod.Exercise:
-    raw = await request.body()
-    try:
-        obj = decode_json(raw) if raw.strip() else {}
-    except BadMessage as exc:
-        raise BadQuery([{"field": "body", "message": exc.message}]) from None
-    if name is not None and isinstance(obj, dict):
+    obj = await json_object(request)
+    if name is not None:
         if obj.setdefault("name", name) != name:
             raise BadQuery([{"field": "name", "message": f"must be the path's {name!r} (renaming: POST, then DELETE)"}])
     try:
