@@ -148,8 +148,7 @@ def _damped_lstsq(A: FloatArray, b: FloatArray, rel: float) -> FloatArray:
     N = A.T @ A
     k = N.shape[0]
     mu = rel * max(float(np.trace(N)) / k, 1e-300)
-    out: FloatArray = np.linalg.solve(N + mu * np.eye(k), A.T @ b)
-    return out
+    return np.asarray(np.linalg.solve(N + mu * np.eye(k), A.T @ b), dtype=np.float64)
 
 
 def corrector_step(

@@ -47,6 +47,11 @@ class UnknownOperator(RecordError):
     status = 404
 
 
+class UnknownToken(RecordError):
+    code = "unknown_token"
+    status = 404
+
+
 class UnknownDataset(RecordError):
     code = "unknown_dataset"
     status = 404

@@ -10,7 +10,9 @@ The database holds operators (id, name), trials (id, session, scene, seed, layou
 grasp set id, task, exercise, operator, start/end, end reason, status, summary metrics, the
 training metrics computed from the record once, record location and size), tags per trial,
 datasets (a named, versioned query over trials) and the trainers' exercises (a name and the
-exercise as JSON, which ``server.exercises`` reads; the store does not). A trial id is a
+exercise as JSON, which ``server.exercises`` reads; the store does not), the trainees' sign-in
+tokens (only a salted scrypt digest of each: ``records.tokens``) and the instructors' annotations
+of trials (a note at a time point). A trial id is a
 key made of its start time and random bits: never a position, never reused after a restart.
 
 Trial ``status``: ``recording`` (in progress), ``complete`` (ended, record whole), ``interrupted``
@@ -28,6 +30,7 @@ handlers) share it.
 from __future__ import annotations
 
 import datetime as dt
+import hashlib
 import json
 import os
 import secrets
@@ -41,7 +44,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from records import reader
+from records import reader, tokens
 from records.blockfile import Kind
 from records.errors import (
     BadQuery,
@@ -52,6 +55,7 @@ from records.errors import (
     UnknownDataset,
     UnknownExercise,
     UnknownOperator,
+    UnknownToken,
     UnknownTrial,
 )
 from records.jsonable import to_json
@@ -153,7 +157,30 @@ ALTER TABLE trials ADD COLUMN metrics TEXT;
 CREATE INDEX trials_exercise ON trials(exercise, started);
 """
 
-MIGRATIONS: tuple[str, ...] = (_V1, _V2, _V3)
+_V4 = """
+CREATE TABLE operator_tokens (
+    id TEXT PRIMARY KEY,
+    operator_id TEXT NOT NULL REFERENCES operators(id) ON DELETE CASCADE,
+    label TEXT NOT NULL,
+    kdf TEXT NOT NULL,
+    salt BLOB NOT NULL,
+    digest BLOB NOT NULL,
+    created REAL NOT NULL,
+    revoked REAL
+);
+CREATE INDEX operator_tokens_operator ON operator_tokens(operator_id);
+CREATE TABLE annotations (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    trial_id TEXT NOT NULL REFERENCES trials(id) ON DELETE CASCADE,
+    t REAL NOT NULL,
+    text TEXT NOT NULL,
+    author TEXT NOT NULL,
+    created REAL NOT NULL
+);
+CREATE INDEX annotations_trial ON annotations(trial_id, t);
+"""
+
+MIGRATIONS: tuple[str, ...] = (_V1, _V2, _V3, _V4)
 """``MIGRATIONS[k]`` takes a database from version ``k`` to ``k + 1`` (version 0: empty)."""
 SCHEMA_VERSION = len(MIGRATIONS)
 
@@ -302,6 +329,7 @@ class Store:
         self.path = self.data_dir / DB_NAME
         self._lock = threading.RLock()
         self.recovered: list[str] = []  # the trials :func:`open_store` recovered
+        self._verified: dict[str, bytes] = {}  # token id -> SHA-256 of the token last verified
         self._conn = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None, timeout=30.0)
         self._conn.row_factory = sqlite3.Row
         try:
@@ -375,6 +403,92 @@ class Store:
         for tid in ids:
             self.record_path(tid).unlink(missing_ok=True)
         return {"operator": op, "deleted_trials": len(ids)}
+
+    # ------------------------------------------------------------------ sign-in tokens
+    def issue_token(self, name_or_id: str, label: str = "") -> dict[str, Any]:
+        """A new sign-in token for the operator; the answer holds the token, the store only its digest."""
+        op = self.operator(name_or_id)
+        if not isinstance(label, str) or len(label) > 200:
+            raise BadQuery([{"field": "label", "message": "a string of at most 200 characters"}])
+        new = tokens.new_token()
+        row = {"id": new.id, "operator_id": op["id"], "label": label, "created": time.time()}
+        with self._tx() as c:
+            c.execute(
+                "INSERT INTO operator_tokens (id, operator_id, label, kdf, salt, digest, created) "
+                "VALUES (:id, :operator_id, :label, :kdf, :salt, :digest, :created)",
+                {**row, "kdf": tokens.KDF, "salt": new.salt, "digest": new.digest},
+            )
+        return {**row, "operator": op["name"], "token": new.token}
+
+    def tokens(self, name_or_id: str) -> list[dict[str, Any]]:
+        """The operator's tokens, without secrets or digests (``revoked``: when, or ``None``)."""
+        op = self.operator(name_or_id)
+        rows = self._query(
+            "SELECT id, operator_id, label, created, revoked FROM operator_tokens WHERE operator_id = ? "
+            "ORDER BY created",
+            (op["id"],),
+        )
+        return [dict(r) for r in rows]
+
+    def revoke_token(self, name_or_id: str, token_id: str) -> dict[str, Any]:
+        op = self.operator(name_or_id)
+        with self._tx() as c:
+            n = c.execute(
+                "UPDATE operator_tokens SET revoked = COALESCE(revoked, ?) WHERE id = ? AND operator_id = ?",
+                (time.time(), token_id, op["id"]),
+            ).rowcount
+        if not n:
+            raise UnknownToken(f"operator {op['name']!r} has no token {token_id!r}")
+        with self._lock:
+            self._verified.pop(token_id, None)
+        return {"id": token_id, "operator_id": op["id"], "revoked": True}
+
+    def token_operator(self, token: str) -> str | None:
+        """The id of the operator a live (issued, not revoked) token signs in, else ``None``.
+
+        The first sign-in with a token derives its digest (tens of milliseconds, by design); a
+        token already verified costs one indexed lookup (its revocation is read every time).
+        """
+        parts = tokens.split(token)
+        if parts is None:
+            return None
+        tid, secret = parts
+        rows = self._query(
+            "SELECT operator_id, kdf, salt, digest FROM operator_tokens WHERE id = ? AND revoked IS NULL", (tid,)
+        )
+        if not rows:
+            return None
+        r = rows[0]
+        seen = hashlib.sha256(token.encode()).digest()
+        with self._lock:
+            if self._verified.get(tid) == seen:
+                return str(r["operator_id"])
+        if not tokens.matches(secret, r["salt"], r["digest"], r["kdf"]):
+            return None
+        with self._lock:
+            self._verified[tid] = seen
+        return str(r["operator_id"])
+
+    # ------------------------------------------------------------------ annotations
+    def annotate(self, trial_id: str, t: float, text: str, author: str) -> dict[str, Any]:
+        """Add a note at time ``t`` (s from the trial's start) to a trial."""
+        self._get_row(trial_id)
+        row = {"trial_id": trial_id, "t": float(t), "text": text, "author": author, "created": time.time()}
+        with self._tx() as c:
+            row["id"] = c.execute(
+                "INSERT INTO annotations (trial_id, t, text, author, created) "
+                "VALUES (:trial_id, :t, :text, :author, :created)",
+                row,
+            ).lastrowid
+        return row
+
+    def annotations(self, trial_id: str) -> list[dict[str, Any]]:
+        self._get_row(trial_id)
+        rows = self._query(
+            "SELECT id, trial_id, t, text, author, created FROM annotations WHERE trial_id = ? ORDER BY t, id",
+            (trial_id,),
+        )
+        return [dict(r) for r in rows]
 
     # ------------------------------------------------------------------ trials: the recording side
     def trial_started(self, meta: dict[str, Any]) -> None:

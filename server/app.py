@@ -13,16 +13,12 @@ from __future__ import annotations
 import asyncio
 import builtins
 import contextlib
-import hmac
-import ipaddress
 import json
 import logging
 import math
-import os
 import time
 from collections.abc import AsyncIterator, Collection, Mapping
 from typing import Any, Protocol
-from urllib.parse import urlsplit
 
 from fastapi import FastAPI, Request, WebSocket
 from fastapi.responses import JSONResponse
@@ -34,13 +30,14 @@ from server import records_api, training_api
 from server.errors import (
     CellCrashed,
     ConsoleError,
+    Forbidden,
     FrameTooLarge,
     RateLimited,
     RecordingFailed,
-    Unauthorized,
     UnknownSession,
     WrongClock,
 )
+from server.identity import INSTRUCTOR, Principal, resolve
 from server.protocol import (
     ACKED_TYPES,
     PROTOCOL_VERSION,
@@ -49,6 +46,7 @@ from server.protocol import (
     Ping,
     Step,
     Subscribe,
+    TrialStart,
     decode_json,
     message_type_of,
     parse_create_request,
@@ -59,13 +57,14 @@ from server.tuning import table as tuning_table
 
 logger = logging.getLogger(__name__)
 
-TOKEN_ENV = "TELEOP_CONSOLE_TOKEN"
 MAX_FRAME_BYTES = 64 * 1024
 MAX_MESSAGES_PER_S = 1000.0
 CLOSE_UNAUTHORIZED = 4401
 CLOSE_UNKNOWN_SESSION = 4404
 
-_HTTP_STATUS = {"unauthorized": 401, "unknown_session": 404, "internal": 500}
+CLOSE_FORBIDDEN = 4403
+
+_HTTP_STATUS = {"unauthorized": 401, "forbidden": 403, "unknown_session": 404, "internal": 500}
 
 
 class SessionLike(Protocol):
@@ -75,6 +74,8 @@ class SessionLike(Protocol):
     def id(self) -> str: ...
     @property
     def clock(self) -> str: ...
+    @property
+    def owner(self) -> str | None: ...
     @property
     def regions(self) -> dict[str, Any]: ...
     def connect(self) -> str: ...
@@ -99,6 +100,7 @@ class SessionManagerLike(Protocol):
         objects: tuple[str, ...] | None = ...,
         mode: str | None = ...,
         scan: bool | None = ...,
+        owner: str | None = ...,
     ) -> SessionLike: ...
     def get(self, session_id: str) -> SessionLike: ...
     def list(self) -> builtins.list[dict[str, Any]]: ...
@@ -106,79 +108,6 @@ class SessionManagerLike(Protocol):
     def scenes(self) -> builtins.list[str]: ...
     def start(self) -> None: ...
     def stop(self) -> None: ...
-
-
-# --------------------------------------------------------------------------------------
-# Tokens and origins
-# --------------------------------------------------------------------------------------
-
-
-class TokenRequired(Unauthorized):
-    """Binding a non-loopback address without a token."""
-
-
-def is_loopback(host: str) -> bool:
-    """True for ``localhost``, 127.0.0.0/8 and ::1 (brackets allowed)."""
-    name = host.strip().strip("[]").rstrip(".").lower()
-    if name == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(name).is_loopback
-    except ValueError:
-        return False
-
-
-def require_token_for_host(host: str, token: str | None) -> str | None:
-    """The token to use when serving on ``host``: ``token``, else ``$TELEOP_CONSOLE_TOKEN``.
-
-    Raises:
-        TokenRequired: ``host`` is not loopback (127.0.0.0/8, ::1, localhost) and no token
-            was given: anyone on the network could otherwise drive the robot cell.
-    """
-    effective = token or os.environ.get(TOKEN_ENV) or None
-    if effective is None and not is_loopback(host):
-        raise TokenRequired(
-            f"serving on {host!r}, which is not a loopback address, needs a token: pass "
-            f"--token or set {TOKEN_ENV}, or bind 127.0.0.1 / ::1 / localhost"
-        )
-    return effective
-
-
-def _token_ok(token: str | None, headers: Mapping[str, str], query: Mapping[str, str]) -> bool:
-    if token is None:
-        return True
-    expected = token.encode()
-    auth = headers.get("authorization", "")
-    scheme, _, value = auth.partition(" ")
-    if scheme.lower() == "bearer" and hmac.compare_digest(value.strip().encode(), expected):
-        return True
-    given = query.get("token")
-    return given is not None and hmac.compare_digest(given.encode(), expected)
-
-
-def _origin_ok(headers: Mapping[str, str], allowed: Collection[str]) -> bool:
-    """Refuse browser requests from other sites (no ``Origin`` = not a browser = fine)."""
-    origin = headers.get("origin")
-    if origin is None or origin in allowed:
-        return True
-    return urlsplit(origin).netloc.lower() == headers.get("host", "").lower()
-
-
-def _check_access(
-    token: str | None,
-    allowed_origins: Collection[str],
-    headers: Mapping[str, str],
-    query: Mapping[str, str],
-) -> None:
-    if token is None:
-        if not _origin_ok(headers, allowed_origins):
-            raise Unauthorized(
-                f"cross-origin request from {headers.get('origin')!r} refused: configure a "
-                "token, or list the origin in allowed_origins"
-            )
-        return
-    if not _token_ok(token, headers, query):
-        raise Unauthorized("missing or wrong token: send 'Authorization: Bearer <token>' or '?token=<token>'")
 
 
 # --------------------------------------------------------------------------------------
@@ -250,8 +179,12 @@ class _Connection:
         *,
         max_frame_bytes: int,
         max_messages_per_s: float,
+        principal: Principal = INSTRUCTOR,
+        store: Any = None,
     ) -> None:
         self.ws = ws
+        self.principal = principal
+        self.store = store  # records.store.Store: resolves a trainee's trial_start operator
         self.session = session
         self.client_id = client_id
         self.max_frame_bytes = max_frame_bytes
@@ -435,6 +368,20 @@ class _Connection:
             logger.exception("handling %s for session %s failed", of, self.session.id)
             await self.send_error(ConsoleError(f"{type(e).__name__}: {e}"), of)
 
+    def _own_trial(self, msg: TrialStart) -> TrialStart:
+        """A trainee's trial is their own: no other operator's name, no ``reference`` tag."""
+        me = self.principal.operator_id
+        if msg.operator is not None and self.store is not None:
+            try:
+                other = self.store.operator(msg.operator)["id"]
+            except RecordError:
+                other = None
+            if other != me:
+                raise Forbidden(f"a trainee records their own trials only, not {msg.operator!r}'s")
+        if "reference" in msg.tags:
+            raise Forbidden("only the instructor tags a reference trial")
+        return msg.model_copy(update={"operator": me})
+
     async def _dispatch(self, msg: Any) -> None:
         session = self.session
         if isinstance(msg, Step):
@@ -454,6 +401,8 @@ class _Connection:
             if self.lockstep:
                 await self.send_state(session.snapshot(), None)
         else:
+            if isinstance(msg, TrialStart) and not self.principal.instructor:
+                msg = self._own_trial(msg)
             session.handle(self.client_id, msg)
             if isinstance(msg, Ping):
                 await self.send({"type": "pong"})
@@ -522,8 +471,18 @@ def create_app(
         logger.exception("%s %s failed", request.method, request.url.path)
         return _error_response(ConsoleError(f"{type(exc).__name__}: {exc}"))
 
-    def authorize(request: Request) -> None:
-        _check_access(token, allowed_origins, request.headers, request.query_params)
+    store = getattr(manager, "store", None)  # the trial records (docs/protocol.md, "Trial records")
+
+    def authorize(request: Request) -> Principal:
+        """The request's principal (``server.identity``), kept on ``request.state.principal``."""
+        principal = resolve(token, store, allowed_origins, request.headers, request.query_params)
+        request.state.principal = principal
+        return principal
+
+    def own_session(principal: Principal, session_id: str) -> SessionLike:
+        session = manager.get(session_id)
+        principal.require_operator(session.owner, f"session {session_id!r}")
+        return session
 
     @app.get("/health")
     async def health() -> dict[str, Any]:
@@ -542,8 +501,12 @@ def create_app(
 
     @app.get("/sessions")
     async def list_sessions(request: Request) -> list[dict[str, Any]]:
-        authorize(request)
-        return manager.list()
+        """Every session (a trainee: their own)."""
+        principal = authorize(request)
+        items = manager.list()
+        if principal.instructor:
+            return items
+        return [s for s in items if s.get("owner") == principal.operator_id]
 
     @app.post(
         "/sessions",
@@ -556,26 +519,27 @@ def create_app(
         },
     )
     async def create_session(request: Request) -> dict[str, Any]:
-        authorize(request)
+        """A new session; a trainee's is their own (only they and the instructor may use it)."""
+        principal = authorize(request)
         body = parse_create_request(await request.body())
         kwargs = body.model_dump(exclude_none=True)
+        if not principal.instructor:
+            kwargs["owner"] = principal.operator_id
         session = await run_in_threadpool(manager.create, **kwargs)
         return {"id": session.id}
 
     @app.get("/sessions/{session_id}")
     async def get_session(session_id: str, request: Request) -> dict[str, Any]:
-        authorize(request)
-        return manager.get(session_id).summary()
+        return own_session(authorize(request), session_id).summary()
 
     @app.delete("/sessions/{session_id}")
     async def delete_session(session_id: str, request: Request) -> dict[str, Any]:
-        authorize(request)
+        own_session(authorize(request), session_id)
         await run_in_threadpool(manager.delete, session_id)
         for conn in list(connections.pop(session_id, ())):
             await conn.close(UnknownSession(f"session {session_id!r} was deleted"), CLOSE_UNKNOWN_SESSION)
         return {"id": session_id, "deleted": True}
 
-    store = getattr(manager, "store", None)  # the trial records (docs/protocol.md, "Trial records")
     if store is not None:
         app.include_router(records_api.router(store, authorize))
         app.include_router(training_api.router(store, authorize))  # docs/protocol.md, "Training"
@@ -584,10 +548,10 @@ def create_app(
     async def websocket(ws: WebSocket, session_id: str) -> None:
         await ws.accept()
         try:
-            _check_access(token, allowed_origins, ws.headers, ws.query_params)
-            session = manager.get(session_id)
+            principal = resolve(token, store, allowed_origins, ws.headers, ws.query_params)
+            session = own_session(principal, session_id)
         except ConsoleError as e:
-            code = CLOSE_UNAUTHORIZED if e.code == "unauthorized" else CLOSE_UNKNOWN_SESSION
+            code = {"unauthorized": CLOSE_UNAUTHORIZED, "forbidden": CLOSE_FORBIDDEN}.get(e.code, CLOSE_UNKNOWN_SESSION)
             with contextlib.suppress(Exception):
                 await ws.send_text(_encode(error_message(e)))
                 await ws.close(code=code, reason=e.code)
@@ -599,6 +563,8 @@ def create_app(
             client_id,
             max_frame_bytes=max_frame_bytes,
             max_messages_per_s=max_messages_per_s,
+            principal=principal,
+            store=store,
         )
         connections.setdefault(session_id, set()).add(conn)
         try:

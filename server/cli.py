@@ -185,8 +185,9 @@ def records_command(args: argparse.Namespace) -> int:
 def serve(args: argparse.Namespace) -> int:
     import uvicorn
 
-    from server.app import create_app, require_token_for_host
+    from server.app import create_app
     from server.errors import ConsoleError
+    from server.identity import TOKEN_ENV, require_token_for_host
 
     if args.stop_on_stdin_eof:
         stop_on_stdin_eof()
@@ -194,7 +195,7 @@ def serve(args: argparse.Namespace) -> int:
         print(f"teleop-console: unknown scene {args.scene!r}; scenes: {', '.join(scenes.names())}", file=sys.stderr)
         return 2
     try:
-        token = require_token_for_host(args.host, args.token or os.environ.get("TELEOP_CONSOLE_TOKEN"))
+        token = require_token_for_host(args.host, args.token or os.environ.get(TOKEN_ENV))
     except ConsoleError as e:
         print(f"teleop-console: {e.message}", file=sys.stderr)
         return 2

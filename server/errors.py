@@ -107,6 +107,12 @@ class Unauthorized(ConsoleError):
     code = "unauthorized"
 
 
+class Forbidden(ConsoleError):
+    """A trainee asking for another operator's data or an instructor's action (HTTP 403)."""
+
+    code = "forbidden"
+
+
 class CellCrashed(ConsoleError):
     """The session's cell process died; ``reset`` starts a fresh one."""
 

@@ -55,6 +55,7 @@ ERROR_CODES: dict[str, str] = {
     "rate_limited": "more than the allowed messages per second: the excess was dropped",
     "frame_too_large": "a websocket frame above the size limit: it was dropped",
     "unauthorized": "missing or wrong token, or a refused cross-origin request",
+    "forbidden": "a trainee's token asking for another operator's session or data, or an instructor's action",
     "cell_crashed": "the session's cell process died; reset starts a fresh one",
     "session_closing": "the session is being closed",
     "recording_failed": "the trial's record could not be written (disk full, unwritable data directory): "
@@ -75,6 +76,7 @@ ErrorCode = Literal[
     "rate_limited",
     "frame_too_large",
     "unauthorized",
+    "forbidden",
     "cell_crashed",
     "session_closing",
     "recording_failed",
@@ -312,7 +314,7 @@ class TrialStart(ClientModel):
         max_length=200,
         description="the operator's name or id (a new name adds an operator to the store)",
     )
-    tags: tuple[str, ...] = Field(
+    tags: Annotated[tuple[str, ...], BeforeValidator(_as_tuple)] = Field(
         default=(), max_length=32, description="tags of the trial's record, e.g. demonstration, reference"
     )
 

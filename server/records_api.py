@@ -1,4 +1,5 @@
-"""The trial records over REST: trials, their series and tags, exports, datasets, operators, storage.
+"""The trial records over REST: trials, their series, tags and annotations, exports, datasets,
+operators and their sign-in tokens, storage.
 
 ``docs/protocol.md`` ("Trial records") is the normative description. Thin by design: a handler
 validates the whole request first (query parameters, body: every bad field is listed in one
@@ -10,10 +11,15 @@ Errors are ``records.errors.RecordError``\\ s; ``server/app.py`` answers them wi
 Handlers that only read are sync ``def`` (FastAPI runs them in its thread pool: the store and the
 record files block); those with a body are ``async`` and hand the store call to the thread pool.
 Exports come from ``records.export``, imported when asked for.
+
+Who may do what (``server.identity``): the instructor everything; a trainee reads their own
+trials (their series, export, annotations), sees only their own operator row and nothing of
+datasets, tokens or storage, and changes nothing (403 ``forbidden``).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 import logging
 import math
@@ -35,6 +41,7 @@ from records.errors import BadQuery, RecordCorrupt, RecordError
 from records.jsonable import finite
 from records.store import FILTER_FIELDS, Store, check_name, parse_paging, parse_query
 from server.errors import BadMessage, ServerFault
+from server.identity import Principal
 from server.protocol import decode_json
 
 logger = logging.getLogger(__name__)
@@ -87,6 +94,19 @@ class OperatorRequest(BodyModel):
     """Body of ``POST /operators``."""
 
     name: str = Field(description="the operator's name, unique")
+
+
+class TokenRequest(BodyModel):
+    """Body of ``POST /operators/{id}/tokens`` (optional)."""
+
+    label: str = Field(default="", max_length=200, description="what the token is for, e.g. a workstation")
+
+
+class AnnotationRequest(BodyModel):
+    """Body of ``POST /trials/{id}/annotations``: a note at a time of the trial."""
+
+    t: float = Field(ge=0.0, le=1e6, allow_inf_nan=False, description="s from the trial's start")
+    text: str = Field(min_length=1, max_length=2000, description="the note")
 
 
 M = TypeVar("M", bound=BodyModel)
@@ -377,8 +397,35 @@ def _stream(export: Any, store: Store, ids: list[str], fmt: str, rate_hz: float 
 # ---------------------------------------------------------------------- the routes
 
 
-def router(store: Store, authorize: Callable[[Request], None]) -> APIRouter:
-    """The records routes over ``store``; ``authorize`` (raising ``Unauthorized``) guards each one."""
+def principal_of(request: Request) -> Principal:
+    """The principal the router's ``authorize`` dependency found for this request."""
+    p = getattr(request.state, "principal", None)
+    if not isinstance(p, Principal):
+        raise ServerFault("a records route ran without its authorize dependency")
+    return p
+
+
+def own_trial(request: Request, store: Store, trial_id: str) -> dict[str, Any]:
+    """The trial, if the request's principal may read it (404 unknown, 403 another operator's)."""
+    trial = store.get_trial(trial_id)
+    principal_of(request).require_operator(trial["operator_id"], f"trial {trial_id!r}")
+    return trial
+
+
+def own_operator(request: Request, store: Store, id_or_name: str) -> dict[str, Any]:
+    """The operator, if the request's principal may read their data (404 unknown, 403 another)."""
+    op = store.operator(id_or_name)
+    principal_of(request).require_operator(op["id"], f"operator {id_or_name!r}'s data")
+    return op
+
+
+def instructor_only(request: Request, what: str) -> None:
+    principal_of(request).require_instructor(what)
+
+
+def router(store: Store, authorize: Callable[[Request], Principal]) -> APIRouter:
+    """The records routes over ``store``; ``authorize`` (raising ``Unauthorized``) guards each one
+    and leaves the principal on ``request.state`` (:func:`principal_of`)."""
     api = APIRouter(dependencies=[Depends(authorize)], tags=["records"])
 
     # ------------------------------------------------------------------ trials
@@ -398,6 +445,11 @@ def router(store: Store, authorize: Callable[[Request], None]) -> APIRouter:
             p.extend(exc)
         p.check()
         assert query is not None
+        me = principal_of(request)
+        if not me.instructor:  # a trainee's own trials only
+            if query.operator is not None:
+                own_operator(request, store, query.operator)
+            query = dataclasses.replace(query, operator=me.operator_id)
         return json_response(store.list_trials(query, limit, offset))
 
     @api.get("/trials/{trial_id}")
@@ -407,7 +459,7 @@ def router(store: Store, authorize: Callable[[Request], None]) -> APIRouter:
         ev_offset = p.int("events_offset", 0, 0)
         ev_limit = p.int("events_limit", EVENTS_LIMIT, 0, EVENTS_MAX)
         p.check()
-        trial = store.get_trial(trial_id)
+        trial = own_trial(request, store, trial_id)
         outline = _outline(Path(trial["record_path"]))
         events = outline.pop("events")
         segments = outline.pop("segments")
@@ -436,7 +488,7 @@ def router(store: Store, authorize: Callable[[Request], None]) -> APIRouter:
             columns = [c.strip() for c in p.values["columns"].split(",")]
             if not all(columns):
                 p.bad.append({"field": "columns", "message": "comma-separated column names, none empty"})
-        trial = store.get_trial(trial_id)
+        trial = own_trial(request, store, trial_id)
         if p.bad:  # the segment and columns are checked against the record too, in one report
             limit = 0
         return json_response(_series(trial_id, Path(trial["record_path"]), segment, columns, offset, limit, p))
@@ -445,6 +497,7 @@ def router(store: Store, authorize: Callable[[Request], None]) -> APIRouter:
     async def tag_trial(trial_id: str, request: Request) -> JSONResponse:
         """Add, then remove tags (all validated first); the trial's tags."""
         QueryParams(request, ()).check()
+        instructor_only(request, "tagging a trial")
         body = await _body(request, TagsRequest, _check_tags)
         tags = await run_in_threadpool(store.tag, trial_id, body.add, body.remove)
         return json_response({"id": trial_id, "tags": tags})
@@ -453,6 +506,7 @@ def router(store: Store, authorize: Callable[[Request], None]) -> APIRouter:
     def delete_trial(trial_id: str, request: Request) -> JSONResponse:
         """Delete a trial and its record file (409 while it records)."""
         QueryParams(request, ()).check()
+        instructor_only(request, "deleting a trial")
         store.delete_trial(trial_id)
         return json_response({"id": trial_id, "deleted": True})
 
@@ -463,19 +517,38 @@ def router(store: Store, authorize: Callable[[Request], None]) -> APIRouter:
         export = _exporter()
         fmt, rate_hz = _export_params(p, export)
         p.check()
-        store.get_trial(trial_id)
+        own_trial(request, store, trial_id)
         return _stream(export, store, [trial_id], fmt, rate_hz, trial_id)
+
+    # ------------------------------------------------------------------ annotations
+    @api.get("/trials/{trial_id}/annotations")
+    def list_annotations(trial_id: str, request: Request) -> JSONResponse:
+        """The trial's annotations, by time (``t``: s from its start)."""
+        QueryParams(request, ()).check()
+        own_trial(request, store, trial_id)
+        return json_response(store.annotations(trial_id))
+
+    @api.post("/trials/{trial_id}/annotations", status_code=201, openapi_extra=_documented(AnnotationRequest))
+    async def annotate(trial_id: str, request: Request) -> JSONResponse:
+        """The instructor's note on a trial at a time point (shown in replay)."""
+        QueryParams(request, ()).check()
+        instructor_only(request, "annotating a trial")
+        body = await _body(request, AnnotationRequest)
+        note = await run_in_threadpool(store.annotate, trial_id, body.t, body.text, "instructor")
+        return json_response(note, status_code=201)
 
     # ------------------------------------------------------------------ datasets
     @api.get("/datasets")
     def list_datasets(request: Request) -> JSONResponse:
         QueryParams(request, ()).check()
+        instructor_only(request, "datasets")
         return json_response(store.datasets())
 
     @api.post("/datasets", status_code=201, openapi_extra=_documented(DatasetRequest))
     async def define_dataset(request: Request) -> JSONResponse:
         """Save the filters as the next version of the named dataset."""
         QueryParams(request, ()).check()
+        instructor_only(request, "datasets")
         body = await _body(request, DatasetRequest, _check_dataset)
         return json_response(await run_in_threadpool(store.define_dataset, body.name, body.query), status_code=201)
 
@@ -485,6 +558,7 @@ def router(store: Store, authorize: Callable[[Request], None]) -> APIRouter:
         p = QueryParams(request, ("version",))
         version = p.int("version", 0, 1) if "version" in p.values else None
         p.check()
+        instructor_only(request, "datasets")
         return json_response(store.dataset(name, version))
 
     @api.get("/datasets/{name}/export")
@@ -495,18 +569,31 @@ def router(store: Store, authorize: Callable[[Request], None]) -> APIRouter:
         export = _exporter()
         fmt, rate_hz = _export_params(p, export)
         p.check()
+        instructor_only(request, "datasets")
         ds = store.dataset(name, version)
         return _stream(export, store, list(ds["trials"]), fmt, rate_hz, f"{ds['name']}-v{ds['version']}")
 
     # ------------------------------------------------------------------ operators, storage
+    @api.get("/whoami")
+    def whoami(request: Request) -> JSONResponse:
+        """Who the request's token signs in: the instructor, or a trainee and their operator."""
+        QueryParams(request, ()).check()
+        me = principal_of(request)
+        op = store.operator(me.operator_id) if me.operator_id is not None else None
+        return json_response({"role": me.role, "operator": op})
+
     @api.get("/operators")
     def list_operators(request: Request) -> JSONResponse:
+        """Every operator with their trial count (a trainee: themself only)."""
         QueryParams(request, ()).check()
-        return json_response(store.operators())
+        me = principal_of(request)
+        ops = store.operators()
+        return json_response(ops if me.instructor else [o for o in ops if o["id"] == me.operator_id])
 
     @api.post("/operators", status_code=201, openapi_extra=_documented(OperatorRequest))
     async def add_operator(request: Request) -> JSONResponse:
         QueryParams(request, ()).check()
+        instructor_only(request, "adding an operator")
         body = await _body(request, OperatorRequest)
         return json_response(await run_in_threadpool(store.add_operator, body.name), status_code=201)
 
@@ -514,11 +601,36 @@ def router(store: Store, authorize: Callable[[Request], None]) -> APIRouter:
     def delete_operator(id_or_name: str, request: Request) -> JSONResponse:
         """Delete an operator and all their trials (409 while one of them records)."""
         QueryParams(request, ()).check()
+        instructor_only(request, "deleting an operator")
         return json_response(store.delete_operator(id_or_name))
+
+    @api.post("/operators/{id_or_name}/tokens", status_code=201, openapi_extra=_documented(TokenRequest))
+    async def issue_token(id_or_name: str, request: Request) -> JSONResponse:
+        """A new sign-in token for the operator. The answer is the only time the token is shown:
+        the store keeps a scrypt digest of it (``records.tokens``)."""
+        QueryParams(request, ()).check()
+        instructor_only(request, "issuing a token")
+        body = await _body(request, TokenRequest) if await request.body() else TokenRequest()
+        return json_response(await run_in_threadpool(store.issue_token, id_or_name, body.label), status_code=201)
+
+    @api.get("/operators/{id_or_name}/tokens")
+    def list_tokens(id_or_name: str, request: Request) -> JSONResponse:
+        """The operator's tokens: id, label, created, revoked; never the token itself."""
+        QueryParams(request, ()).check()
+        instructor_only(request, "tokens")
+        return json_response(store.tokens(id_or_name))
+
+    @api.delete("/operators/{id_or_name}/tokens/{token_id}")
+    def revoke_token(id_or_name: str, token_id: str, request: Request) -> JSONResponse:
+        """Revoke a token: the next request bearing it is a 401."""
+        QueryParams(request, ()).check()
+        instructor_only(request, "revoking a token")
+        return json_response(store.revoke_token(id_or_name, token_id))
 
     @api.get("/storage")
     def storage(request: Request) -> JSONResponse:
         QueryParams(request, ()).check()
+        instructor_only(request, "storage")
         return json_response(store.storage())
 
     return api

@@ -112,12 +112,14 @@ class Session:
         objects: tuple[str, ...] | None = None,
         scan: bool = False,
         store: Store | None = None,
+        owner: str | None = None,
     ) -> None:
         if clock not in CLOCKS:
             raise BadMessage(f"unknown clock {clock!r}; clocks: {', '.join(CLOCKS)}")
         if mode not in MODES:
             raise UnknownMode(f"unknown mode {mode!r}; modes: {', '.join(MODES)}")
         self.id = session_id or uuid.uuid4().hex[:8]
+        self.owner = owner  # the trainee operator id whose session this is (server.identity), else None
         self.scene = scene
         self.present = self._check_objects(objects) if objects is not None else tuple(o.name for o in scene.objects)
         self.clock = clock
@@ -605,6 +607,7 @@ class Session:
             "scene": self.scene.name,
             "clock": self.clock,
             "seed": self.seed,
+            "owner": self.owner,
             "mode": snap.mode,
             "status": self.status,
             "tick": snap.tick,

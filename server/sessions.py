@@ -81,6 +81,7 @@ class SessionManager:
         objects: tuple[str, ...] | None = None,
         mode: str | None = None,
         scan: bool | None = None,
+        owner: str | None = None,
     ) -> Session:
         if clock not in CLOCKS:
             raise BadMessage(f"unknown clock {clock!r}; clocks: {', '.join(CLOCKS)}")
@@ -104,6 +105,7 @@ class SessionManager:
                 mode=mode or "teleop",
                 objects=tuple(objects) if objects is not None else None,
                 scan=bool(scan),
+                owner=owner,
             )
         finally:
             with self._lock:

@@ -10,6 +10,9 @@
 - ``GET /operators/{id_or_name}/progress?exercise=NAME``: the learning curve, best, last, pass
   streak and proficiency.
 
+Trainees (``server.identity``) read the exercises, their own score cards and progress; only the
+instructor adds, replaces or deletes an exercise (403 ``forbidden``).
+
 The same shape as ``server.records_api`` (whose request helpers it uses): every bad field of a
 request in one answer, nothing written on a rejected request.
 """
@@ -27,7 +30,8 @@ from records.errors import BadQuery, Conflict
 from records.store import Store
 from server import exercises as ex_mod
 from server import training
-from server.records_api import QueryParams, json_object, json_response
+from server.identity import Principal
+from server.records_api import QueryParams, instructor_only, json_object, json_response, own_operator, own_trial
 
 
 async def _exercise_body(request: Request, name: str | None = None) -> ex_mod.Exercise:
@@ -48,7 +52,7 @@ def _with_profile(e: ex_mod.Exercise) -> dict[str, Any]:
     return {**e.to_json(), "profile": e.profile_json()}
 
 
-def router(store: Store, authorize: Callable[[Request], None]) -> APIRouter:
+def router(store: Store, authorize: Callable[[Request], Principal]) -> APIRouter:
     """The training routes over ``store``; ``authorize`` guards each one."""
     api = APIRouter(dependencies=[Depends(authorize)], tags=["training"])
 
@@ -67,6 +71,7 @@ def router(store: Store, authorize: Callable[[Request], None]) -> APIRouter:
     async def add_exercise(request: Request) -> JSONResponse:
         """A trainer's new exercise (body: the fields of ``GET /exercises/{name}`` but ``builtin``)."""
         QueryParams(request, ()).check()
+        instructor_only(request, "adding an exercise")
         ex = await _exercise_body(request)
         await run_in_threadpool(store.put_exercise, ex.name, ex.to_json(), create=True)
         return json_response(_with_profile(ex), status_code=201)
@@ -75,6 +80,7 @@ def router(store: Store, authorize: Callable[[Request], None]) -> APIRouter:
     async def replace_exercise(name: str, request: Request) -> JSONResponse:
         """Replace a trainer's exercise (its trials keep their scores' exercise by name)."""
         QueryParams(request, ()).check()
+        instructor_only(request, "replacing an exercise")
         if name in ex_mod.BUILTIN:
             raise Conflict(f"{name!r} is a built-in exercise: read-only")
         ex = await _exercise_body(request, name)
@@ -84,6 +90,7 @@ def router(store: Store, authorize: Callable[[Request], None]) -> APIRouter:
     @api.delete("/exercises/{name}")
     def delete_exercise(name: str, request: Request) -> JSONResponse:
         QueryParams(request, ()).check()
+        instructor_only(request, "deleting an exercise")
         if name in ex_mod.BUILTIN:
             raise Conflict(f"{name!r} is a built-in exercise: read-only")
         store.delete_exercise(name)
@@ -93,6 +100,7 @@ def router(store: Store, authorize: Callable[[Request], None]) -> APIRouter:
     def score(trial_id: str, request: Request) -> JSONResponse:
         """The trial's score card: each metric's value, score, weight and colour, overall, pass."""
         QueryParams(request, ()).check()
+        own_trial(request, store, trial_id)
         return json_response(training.score_trial(store, trial_id))
 
     @api.get("/operators/{id_or_name}/progress")
@@ -102,6 +110,7 @@ def router(store: Store, authorize: Callable[[Request], None]) -> APIRouter:
         if "exercise" not in p.values:
             p.bad.append({"field": "exercise", "message": "required: the exercise's name"})
         p.check()
+        own_operator(request, store, id_or_name)
         return json_response(training.progress(store, id_or_name, str(p.values["exercise"])))
 
     return api

@@ -19,13 +19,9 @@ import uvicorn
 from fastapi.testclient import TestClient
 from starlette.websockets import WebSocketDisconnect
 
+from records.store import Store
 from server import protocol as P
-from server.app import (
-    TokenRequired,
-    create_app,
-    is_loopback,
-    require_token_for_host,
-)
+from server.app import create_app
 from server.client import ClientError, ConsoleClient
 from server.errors import (
     BadMessage,
@@ -35,6 +31,7 @@ from server.errors import (
     UnknownSession,
     WrongClock,
 )
+from server.identity import TokenRequired, is_loopback, require_token_for_host
 from server.snapshot import Health, Pose, Snapshot, TrialStatus
 
 _POSE = Pose(position=np.zeros(3), wxyz=np.array([1.0, 0.0, 0.0, 0.0]))
@@ -75,6 +72,7 @@ class FakeSession:
     def __init__(self, sid: str, clock: str) -> None:
         self.id = sid
         self.clock = clock
+        self.owner: str | None = None
         self.regions = REGIONS
         self.clients: set[str] = set()
         self.controller: str | None = None
@@ -135,7 +133,7 @@ class FakeSession:
         return self._snap
 
     def summary(self) -> dict[str, Any]:
-        return {"id": self.id, "clock": self.clock, "tick": self._snap.tick}
+        return {"id": self.id, "clock": self.clock, "tick": self._snap.tick, "owner": self.owner}
 
     def add_listener(self, fn: Any) -> None:
         self.listeners.append(fn)
@@ -150,7 +148,9 @@ class FakeManager:
         self.started = self.stopped = False
         self.created: list[dict[str, Any]] = []
 
-    def create(self, scene: str = "romans_cell", clock: str = "realtime", seed: int = 0) -> Any:
+    def create(
+        self, scene: str = "romans_cell", clock: str = "realtime", seed: int = 0, owner: str | None = None
+    ) -> Any:
         if scene not in self.scenes():
             raise UnknownScene(f"unknown scene {scene!r}; scenes: {', '.join(self.scenes())}")
         if clock not in ("realtime", "fast", "lockstep"):
@@ -158,6 +158,7 @@ class FakeManager:
         self.created.append({"scene": scene, "clock": clock, "seed": seed})
         sid = f"s{len(self.created)}"
         self.sessions[sid] = FakeSession(sid, clock)
+        self.sessions[sid].owner = owner
         return self.sessions[sid]
 
     def get(self, session_id: str) -> Any:
@@ -267,6 +268,50 @@ def test_token_rest_and_websocket(manager: FakeManager) -> None:
             assert info.value.code == 4401
         with c.websocket_connect("/ws/s1?token=s3cret") as ws:
             assert _hello(ws)["client_id"] == "c1"
+
+
+def test_trainee_sessions_are_their_own(tmp_path: Any) -> None:
+    """A trainee (server.identity) lists, opens and joins only their own sessions; their
+    trial_start records as them, never as another operator nor as a reference."""
+    manager = FakeManager()
+    manager.store = Store(tmp_path)  # type: ignore[attr-defined]
+    ana = manager.store.add_operator("ana")["id"]  # type: ignore[attr-defined]
+    manager.store.add_operator("ben")  # type: ignore[attr-defined]
+    token = manager.store.issue_token("ana")["token"]  # type: ignore[attr-defined]
+    boss = {"Authorization": "Bearer s3cret"}
+    me = {"Authorization": f"Bearer {token}"}
+    manager.create(clock="realtime")  # the instructor's s1
+    with TestClient(create_app(manager, token="s3cret")) as c:
+        r = c.post("/sessions", json={"clock": "realtime"}, headers=me)
+        assert r.status_code == 201
+        mine = r.json()["id"]
+        assert manager.sessions[mine].owner == ana
+        assert [s["id"] for s in c.get("/sessions", headers=me).json()] == [mine]
+        assert len(c.get("/sessions", headers=boss).json()) == 2
+        for r in (c.get("/sessions/s1", headers=me), c.delete("/sessions/s1", headers=me)):
+            assert (r.status_code, r.json()["code"]) == (403, "forbidden")
+        assert "s1" in manager.sessions
+        with c.websocket_connect(f"/ws/s1?token={token}") as ws:
+            assert ws.receive_json()["code"] == "forbidden"
+            with pytest.raises(WebSocketDisconnect) as info:
+                ws.receive_json()
+            assert info.value.code == 4403
+        with c.websocket_connect(f"/ws/{mine}?token={token}") as ws:
+            _hello(ws)
+            ws.send_json({"type": "take_control"})
+            assert ws.receive_json()["type"] == "ack"
+            for bad in ({"operator": "ben"}, {"operator": "nobody"}, {"tags": ["reference"]}):
+                ws.send_json({"type": "trial_start", "task": "cube", **bad})
+                reply = ws.receive_json()
+                assert reply["code"] == "forbidden" and reply["of"] == "trial_start", reply
+            ws.send_json({"type": "trial_start", "task": "cube", "operator": "ana"})
+            assert ws.receive_json()["type"] == "ack"
+            ws.send_json({"type": "trial_start", "task": "cube"})
+            assert ws.receive_json()["type"] == "ack"
+        starts = [m for _, m in manager.sessions[mine].handled if isinstance(m, P.TrialStart)]
+        assert [m.operator for m in starts] == [ana, ana]  # the refused ones never reached the session
+        with c.websocket_connect(f"/ws/{mine}?token=s3cret") as ws:  # the instructor joins any session
+            _hello(ws)
 
 
 def test_cross_origin_browser_requests_refused_without_token(client: TestClient, manager: FakeManager) -> None:

@@ -69,6 +69,7 @@ GOOD = [
     ({"type": "reset", "seed": 7}, Reset),
     ({"type": "trial_start", "task": "cube"}, TrialStart),
     ({"type": "trial_start", "task": "all"}, TrialStart),
+    ({"type": "trial_start", "exercise": "seed-t-cube", "tags": ["demonstration", "reference"]}, TrialStart),
     ({"type": "trial_stop"}, TrialStop),
     ({"type": "subscribe", "rate_hz": 1}, Subscribe),
     ({"type": "subscribe", "rate_hz": 120.0}, Subscribe),

@@ -16,8 +16,8 @@ import pytest
 from fastapi.testclient import TestClient
 
 from records.store import Store, new_trial_id
+from tests.server.trials import T0, ended_trial
 
-T0 = 1_800_000_000.0
 DRILL = {
     "name": "drill",
     "title": "A drill",
@@ -40,27 +40,7 @@ def _trial(
     success: bool = True,
 ) -> str:
     """An ended trial of ``drill`` with its metrics already kept (no record is read)."""
-    tid = new_trial_id(T0 + k)
-    op = store.operator(operator, create=True)["id"]
-    store.trial_started(
-        {
-            "id": tid,
-            "session": "s",
-            "scene": "romans_cell",
-            "seed": 0,
-            "mode": "teleop",
-            "task": "cube",
-            "started": T0 + k,
-            "record": str(store.record_path(tid)),
-            "exercise": "drill",
-            "operator_id": op,
-            "tags": list(tags),
-        }
-    )
-    reason = "completed" if success else "stopped"
-    store.trial_ended(tid, {"reason": reason, "completion_time_s": time_s, "success": success}, "complete")
-    store.set_trial_metrics(tid, {"drops": drops, "sparc": -1.5})
-    return tid
+    return ended_trial(store, k, operator, time_s, {"drops": drops, "sparc": -1.5}, tags=tags, success=success)
 
 
 def _error(r: Any, status: int, code: str) -> dict[str, Any]:
