@@ -226,9 +226,17 @@ def serve(args: argparse.Namespace) -> int:
         _scan_with_progress(session)
     ui = None
     if not args.headless:
+        from server.training import Desk
         from webui.console import ConsoleUI
 
-        ui = ConsoleUI(session, host=args.host, port=args.ui_port, token=token, rendering=args.rendering)
+        ui = ConsoleUI(
+            session,
+            host=args.host,
+            port=args.ui_port,
+            token=token,
+            rendering=args.rendering,
+            training=Desk(manager.store),
+        )
     app = create_app(manager, token=token)
     config = uvicorn.Config(app, host=args.host, port=args.api_port, log_level="warning", ws="websockets-sansio")
     server = uvicorn.Server(config)

@@ -324,3 +324,33 @@ def _moving_mean(ys: list[float], window: int) -> list[float]:
         vals = [y for y in ys[max(0, i - window + 1) : i + 1] if math.isfinite(y)]
         out.append(sum(vals) / len(vals) if vals else float("nan"))
     return out
+
+
+class Desk:
+    """Training as the page reads it (``webui.training_tab.TrainingDesk``), over one store.
+
+    Every call may block on the store or on a record (scoring a trial the first time reads its
+    record): the page calls them off its update thread.
+    """
+
+    def __init__(self, store: Store) -> None:
+        self.store = store
+
+    def exercises(self) -> list[dict[str, Any]]:
+        """Each exercise's JSON (``server.exercises.Exercise.to_json``), built-in ones first."""
+        return [e.to_json() for e in all_exercises(self.store)]
+
+    def sign_in(self, token: str) -> dict[str, Any] | None:
+        """The operator (``id``, ``name``) a live trainee token signs in, else ``None``."""
+        op_id = self.store.token_operator(token)
+        return None if op_id is None else self.store.operator(op_id)
+
+    def scored(self, trial_id: str) -> tuple[dict[str, Any], dict[str, Any] | None]:
+        """The trial's score card and its operator's progress on the exercise (``None``: no operator)."""
+        card = score_trial(self.store, trial_id)
+        op = self.store.get_trial(trial_id)["operator_id"]
+        return card, None if op is None else progress(self.store, op, card["exercise"])
+
+    def ended(self, trial_id: str) -> bool:
+        """Whether the store has the trial's end (its record whole or given up on)."""
+        return bool(self.store.get_trial(trial_id)["status"] != "recording")

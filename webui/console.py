@@ -65,6 +65,7 @@ from .panel import Panel, mode_names
 from .rendering import RENDERINGS, Rendering, apply_rendering, set_initial_camera
 from .session_view import SessionView
 from .tab import Tab
+from .training_tab import TrainingDesk, TrainingFeed
 
 if TYPE_CHECKING:
     from server.snapshot import Snapshot
@@ -89,7 +90,10 @@ class ConsoleUI:
     ``session``: what the page reads of it is ``webui.session_view.SessionView`` (a
     ``server.session.Session`` is one). ``token``: if set, a tab must enter it before it sees or
     controls anything. ``rate_hz``: the update thread's frame rate, in [1, 120]; ``rendering``:
-    the lighting each tab starts with, one of ``webui.rendering.RENDERINGS``.
+    the lighting each tab starts with, one of ``webui.rendering.RENDERINGS``; ``training``: the
+    exercises, sign-in and scores of the Training tab (``server.training.Desk``; ``None``: no
+    such tab). With both a token and a desk, the token dialog also takes a trainee's token: the
+    tab is then signed in as that trainee.
     """
 
     def __init__(
@@ -101,6 +105,7 @@ class ConsoleUI:
         token: str | None = None,
         rate_hz: float = 30.0,
         rendering: Rendering = "full",
+        training: TrainingDesk | None = None,
     ) -> None:
         if not (1.0 <= rate_hz <= 120.0):
             raise ConfigError(f"rate_hz must be in [1, 120], got {rate_hz}")
@@ -117,6 +122,7 @@ class ConsoleUI:
         self._geoms = drawings(session.scene.mj_model)
         self._geom_object = {g: o.name for o in session.scene.objects for g in o.geom_ids}
         self._history = History(window_s=10.0)
+        self._training = TrainingFeed(training) if training is not None else None
         self._panel = Panel(
             session,
             self._history,
@@ -125,6 +131,7 @@ class ConsoleUI:
             rendering=rendering,
             views=self._views,
             rate_hz=self._rate_hz,
+            training=self._training,
         )
         self._server: viser.ViserServer | None = None
         self._shared: CellView | None = None
@@ -278,15 +285,34 @@ class ConsoleUI:
             stored = client.local_storage.get_item(TOKEN_KEY, timeout=TOKEN_READ_TIMEOUT_S)
         except (RuntimeError, TimeoutError):
             stored = None
-        if stored is not None and hmac.compare_digest(stored.encode(), self._token.encode()):
-            self._authorise(client)
+        signed = self._check_token(stored) if stored is not None else None
+        if signed is not None:
+            self._authorise(client, signed[1])
         else:
             self._ask_token(client)
+
+    def _check_token(self, given: str) -> tuple[bool, dict[str, Any] | None] | None:
+        """``(True, None)`` for the console's token, ``(True, operator)`` for a live trainee token
+        (with a training desk), ``None`` for anything else."""
+        if self._token is not None and hmac.compare_digest(given.encode(), self._token.encode()):
+            return True, None
+        if self._training is not None and given:
+            try:
+                op = self._training.desk.sign_in(given)
+            except Exception:  # noqa: BLE001 - a store error is a refused token, not a dead dialog
+                log.exception("webui: trainee sign-in failed")
+                return None
+            if op is not None:
+                return True, {"id": op["id"], "name": op["name"]}
+        return None
 
     def _ask_token(self, client: viser.ClientHandle) -> None:
         assert self._token is not None
         with client.gui.add_modal("Access token required") as modal:
-            client.gui.add_markdown("This console is protected. Enter the access token printed by the server.")
+            client.gui.add_markdown(
+                "This console is protected. Enter the access token printed by the server"
+                + (", or your trainee token." if self._training is not None else ".")
+            )
             text = client.gui.add_text("Token", "")
             button = client.gui.add_button("Enter", icon=viser.Icon.LOCK_OPEN)
 
@@ -294,17 +320,19 @@ class ConsoleUI:
         def _(event: Any) -> None:
             del event
             given = text.value.strip()
-            if hmac.compare_digest(given.encode(), (self._token or "").encode()):
+            signed = self._check_token(given)
+            if signed is not None:
                 if modal.closed:  # a double click
                     return
                 modal.close()
                 client.local_storage.set_item(TOKEN_KEY, given)
-                self._authorise(client)
+                self._authorise(client, signed[1])
             else:
                 notify(client, "unauthorized", "Wrong token: ask whoever started the server.")
 
-    def _authorise(self, client: viser.ClientHandle) -> None:
-        """Give the tab a session client, its scene (token mode), gizmo and panel; once."""
+    def _authorise(self, client: viser.ClientHandle, operator: dict[str, Any] | None = None) -> None:
+        """Give the tab a session client, its scene (token mode), gizmo and panel; once.
+        ``operator``: the trainee the tab signed in as with its token."""
         vid = client.client_id
         with self._lock:
             if vid in self._tabs or vid in self._pending or vid in self._gone or self._stop.is_set():
@@ -312,7 +340,7 @@ class ConsoleUI:
             self._pending.add(vid)
         try:
             cid = self._session.connect()
-            tab = Tab(client=client, cid=cid)
+            tab = Tab(client=client, cid=cid, operator=operator)
             snap = self._session.snapshot()
             with client.atomic():
                 if self._token is not None:
@@ -411,6 +439,8 @@ class ConsoleUI:
         if server is None:
             return
         self._history.push(snap)
+        if self._training is not None:
+            self._training.see(snap)
         with self._lock:
             tabs = list(self._tabs.values())
         controller_tab = next((t for t in tabs if t.cid == snap.controller), None)

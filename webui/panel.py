@@ -5,7 +5,8 @@ the right: the heartbeat badge (``webui.heartbeat``), the status table (``webui.
 controls (take / release control, clutch, mode, e-stop, gripper, scene reset, trial, rescan,
 re-plan, target object, what the view shows, lighting, the tuning folder of
 ``webui.tuning_folder``); on the left: the four bracelet vibration meters and plots of H and of
-|f|, |f_c|, |f_g| over the last 10 s, and the camera arm's image (``webui.camera_view``). Controls
+|f|, |f_c|, |f_g| over the last 10 s, the camera arm's image (``webui.camera_view``) and, with a
+training desk, the Training tab (``webui.training_tab``). Controls
 that the session accepts only from the controlling client are disabled in the other tabs; the
 e-stop is always enabled (anyone may engage it). Every control acts through
 ``webui.commands.send``: a refused command shows the session's error code and message as a
@@ -37,6 +38,7 @@ from .rendering import Rendering, apply_rendering
 from .session_view import SessionView
 from .status import status_html
 from .tab import Tab
+from .training_tab import TrainingFeed, build_training_tab, refresh_training
 from .tuning_folder import build_tuning_folder
 
 if TYPE_CHECKING:
@@ -84,7 +86,8 @@ class Panel:
     dropdown's choices; ``object_names``: the target dropdown's; ``rendering``: the lighting a
     tab starts with (``webui.rendering.RENDERINGS``); ``views(tab)``: the cell views whose
     show-flags the tab's checkboxes set; ``rate_hz()``: the update thread's frame rate (shown in
-    the heartbeat badge).
+    the heartbeat badge); ``training``: the page's score feed (``webui.training_tab``), whose
+    desk the Training tab reads (``None``: no Training tab).
     """
 
     session: SessionView
@@ -95,6 +98,7 @@ class Panel:
     rendering: Rendering
     views: Callable[[Tab], list[CellView]]
     rate_hz: Callable[[], float]
+    training: TrainingFeed | None = None
 
     def _send(self, tab: Tab, cls: type[protocol.ClientModel], **fields: Any) -> bool:
         return send(self.session, tab, cls, **fields)
@@ -204,6 +208,9 @@ class Panel:
                 )
         with cues.add_tab("Camera", icon=viser.Icon.CAMERA):
             add_camera_widgets(gui, h)
+        if self.training is not None:
+            with cues.add_tab("Training", icon=viser.Icon.SCHOOL):
+                build_training_tab(gui, tab, self.training.desk, lambda cls, **f: self._send(tab, cls, **f))
         cues.dock_left()
         cues.set_width(PANEL_WIDTH_PX)
 
@@ -264,7 +271,8 @@ class Panel:
 
         @h["trial_start"].on_click
         def _(event: Any) -> None:
-            self._send(tab, protocol.TrialStart, task=str(h["task"].value))
+            op = tab.operator["id"] if tab.operator is not None else None  # the signed-in trainee's
+            self._send(tab, protocol.TrialStart, task=str(h["task"].value), operator=op)
 
         @h["trial_stop"].on_click
         def _(event: Any) -> None:
@@ -355,6 +363,8 @@ class Panel:
             h["reset"].disabled = not you
             h["trial_start"].disabled = not you
             h["trial_stop"].disabled = not you
+            if "exercise_start" in h:
+                h["exercise_start"].disabled = not you
             h["scan"].disabled = not you
             h["replan"].disabled = not you
             h["target"].disabled = not you
@@ -377,6 +387,8 @@ class Panel:
         age, H, f, f_c, f_g = self.history.resampled()
         h["plot_H"].data = (age, H)
         h["plot_f"].data = (age, f, f_c, f_g)
+        if self.training is not None:
+            refresh_training(tab, self.training)
         # Last: a badge that arrives says that the whole refresh before it did.
         tab.heartbeats += 1
         h["heartbeat"].content = heartbeat_html(tab.heartbeats, self.rate_hz())

@@ -2,7 +2,7 @@
 
 Owns ``Tab``, the per-tab state that the update thread, the keep-alive thread and viser's
 callback threads share (under ``Tab.lock``): the session client id, the hand gizmo, the
-client-scoped cell (token mode only), the panel's widget handles, the local view of control
+client-scoped cell (token mode only), the signed-in trainee, the panel's widget handles, the local view of control
 (``in_control``: the snapshot may lag a just-granted take_control), and the last values pushed
 to the panel, forgotten by ``invalidate`` so that the next frame sends everything afresh.
 """
@@ -47,6 +47,8 @@ class Tab:
     flags: dict[str, Any] = field(default_factory=dict)  # last values pushed to the GUI
     lock: threading.RLock = field(default_factory=threading.RLock)  # update thread vs callbacks
     heartbeats: int = 0  # badges sent (see webui.heartbeat.heartbeat_html)
+    operator: dict[str, Any] | None = None  # the signed-in trainee (id, name), else None
+    card_shown: str = ""  # the trial whose score card the training tab shows
 
     def in_control(self, snap: Snapshot) -> bool:
         """Whether this tab holds control, from the snapshot and the local take/release."""
@@ -60,5 +62,6 @@ class Tab:
         self.last_status = ""
         self.last_vib = np.full(4, -1.0)
         self.flags = {}
+        self.card_shown = ""
         if self.view is not None:
             self.view.invalidate()

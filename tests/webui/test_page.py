@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from records.store import TrialQuery
 from server import protocol as P
 from server.harness import free_port
 from webui import ConsoleUI
@@ -238,9 +239,32 @@ def test_page_shows_when_updates_stall(console: tuple[Any, ConsoleUI], browser: 
         page.close()
 
 
-def test_token_is_required(manager: Any, browser: Any) -> None:
+QUICK = {
+    "name": "quick-drill",
+    "title": "Quick drill",
+    "task": "cube",
+    "mode": "teleop",
+    "time_limit_s": 2.0,
+    "metrics": [{"name": "completion_time_s", "weight": 2}, {"name": "drops", "weight": 1}],
+    "pass_level": 60,
+}
+
+
+def test_a_trainee_signs_in_runs_an_exercise_and_sees_the_score_card(manager: Any, browser: Any) -> None:
+    """The token dialog takes a trainee's token (not a wrong one); the Training tab starts an
+    exercise as that trainee; when it ends (its time limit) the tab shows the score card against
+    the reference and the progress; a reload goes straight in, still signed in."""
+    from server.training import Desk
+    from tests.server.trials import ended_trial
+
+    store = manager.store
+    store.put_exercise(QUICK["name"], QUICK, create=True)
+    for k, t in enumerate((10.0, 12.0, 14.0)):  # an expert's completed reference trials
+        ended_trial(store, k, "expert", t, {"drops": 0.0}, exercise="quick-drill", tags=("reference",))
+    store.add_operator("ana")
+    token = store.issue_token("ana")["token"]
     session = manager.create(scene="romans_cell", clock="realtime")
-    ui = ConsoleUI(session, port=free_port(), token="s3cret-token", rendering="fast")
+    ui = ConsoleUI(session, port=free_port(), token="s3cret-token", rendering="fast", training=Desk(store))
     ui.start()
     page = open_page(browser, ui.url)
     try:
@@ -252,15 +276,36 @@ def test_token_is_required(manager: Any, browser: Any) -> None:
         dialog.get_by_role("button", name="Enter").click()
         page.get_by_text("Wrong token").first.wait_for(timeout=PAGE_READY_MS)
         assert page.locator(".sim-time").count() == 0
-        field.fill("s3cret-token")
+        assert ui._check_token("s3cret-token") == (True, None)  # the instructor's opens it too
+        field.fill(token)
         dialog.get_by_role("button", name="Enter").click()
         # (polled: the status is re-rendered 10 times a second, which can starve wait_for_selector)
         assert wait_until(lambda: page.locator(".sim-time").count() > 0, PAGE_WAIT_S)
-        # The token is remembered by the tab's browser: a reload goes straight in.
+
+        page.get_by_role("tab", name="Training").click()
+        assert "ana" in page.locator(".signed-in").first.inner_text(timeout=PAGE_READY_MS)
+        page.get_by_role("button", name="Take control").click()
+        assert wait_until(lambda: status(page, "control") == "you", PAGE_WAIT_S)
+        page.locator("input[value='seed-t-cube']").first.click()
+        page.get_by_role("option", name="quick-drill").click()
+        page.get_by_role("button", name="Start exercise").click()
+        # The trial times out (2 s): not completed, so not passed, but scored against the reference.
+        verdict = page.locator(".score-card .score-verdict").first
+        verdict.wait_for(timeout=PAGE_READY_MS)
+        assert "NOT PASSED" in verdict.inner_text()
+        card = page.locator(".score-card").first.inner_text()
+        assert "quick-drill" in card and "completion_time_s" in card and "drops" in card
+        assert "%" in page.locator(".score-overall").first.inner_text()
+        assert "1 trial of quick-drill" in page.locator(".progress-text").first.inner_text()
+        (trial,) = store.list_trials(TrialQuery(operator="ana"))["trials"]
+        assert (trial["operator"], trial["exercise"], trial["end_reason"]) == ("ana", "quick-drill", "time_limit")
+
+        # The token is remembered by the tab's browser: a reload goes straight in, signed in.
         page.reload()
         page.wait_for_selector("canvas", timeout=PAGE_READY_MS)
         assert wait_until(lambda: page.locator(".sim-time").count() > 0, PAGE_WAIT_S)
         assert page.get_by_role("dialog").count() == 0
+        assert wait_until(lambda: any(t.operator and t.operator["name"] == "ana" for t in ui._tabs.values()), 10)
     finally:
         page.close()
         ui.stop()
