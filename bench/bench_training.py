@@ -9,7 +9,10 @@ summary and its training metrics already kept (as after its first scoring). Figu
 and p95 of ``server.training.progress`` (every trial's score card, the pass streak, proficiency)
 and of ``server.training.score_trial`` (one card: the references are recomputed each call), and,
 once, the first scoring of a trial whose metrics come from its 60 s record (``--seconds``; the
-synthetic record of ``bench/bench_records.py``), as the ratio to the trial's length.
+synthetic record of ``bench/bench_records.py``), as the ratio to the trial's length; and the
+replay of that record (``server.replay``): the time from the record to the first snapshot (the
+replay page's start, target < 1 s; ``--runs`` runs, median and p95) and the cost of a snapshot,
+as the share of a 30 Hz frame it takes (the page draws one per frame while it plays).
 """
 
 from __future__ import annotations
@@ -134,6 +137,18 @@ def main() -> None:
             f"  first scoring of a {args.seconds:.0f} s recorded trial      {1e3 * first:7.1f} ms "
             f"({args.seconds / first:.0f}x its length); again (kept) {1e3 * again:.1f} ms"
         )
+        import scenes
+        from server.replay import Replay
+
+        scene = scenes.load("romans_cell")
+        path = Path(store.get_trial(tid)["record_path"])
+        start = _times(lambda: Replay(path, scene).snapshot_at(0.0), max(3, args.runs // 3))
+        print(_line(f"replay start of the {args.seconds:.0f} s record", start))
+        replay = Replay(path, scene)
+        ts = np.linspace(0.0, replay.duration_s, 300)
+        snaps = _times(lambda: [replay.snapshot_at(float(t)) for t in ts], 5)
+        per = statistics.median(snaps) / len(ts)
+        print(f"  replay snapshot                          {1e3 * per:7.3f} ms  ({per * 30:.1%} of a 30 Hz frame)")
         store.close()
 
 

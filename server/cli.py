@@ -1,9 +1,10 @@
 """``teleop-console``: the composition root, the one module that imports both server and webui.
 
-``teleop-console serve [--scene NAME] [--host 127.0.0.1] [--ui-port 8080] [--api-port 8000]
+``teleop-console serve [--scene NAME] [--host 127.0.0.1] [--ui-port 8080] [--replay-port 8081] [--api-port 8000]
 [--clock realtime|fast|lockstep] [--headless] [--rendering full|fast] [--token T] [--seed N] [--max-sessions N]
 [--idle-timeout-s S] [--stop-on-stdin-eof]`` creates the session
-``default`` and serves the API (uvicorn) and, unless ``--headless``, the viser page.
+``default`` and serves the API (uvicorn) and, unless ``--headless``, the viser page and the
+replay page (``webui.replay_page``).
 Binding to anything but loopback needs a token (``--token`` or ``TELEOP_CONSOLE_TOKEN``).
 A supervisor that starts the console as a child (the study harness, ``study/console.py``) passes
 ``--stop-on-stdin-eof`` and holds the console's stdin: when the supervisor ends, even by
@@ -44,6 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--scene", default="romans_cell", help=f"scene name ({', '.join(scenes.names())})")
     s.add_argument("--host", default="127.0.0.1")
     s.add_argument("--ui-port", type=int, default=8080)
+    s.add_argument("--replay-port", type=int, default=8081, help="the replay page's port")
     s.add_argument("--api-port", type=int, default=8000)
     s.add_argument("--clock", default="realtime", choices=CLOCKS)
     s.add_argument("--seed", type=int, default=0, help="object layout seed (0: the authored layout)")
@@ -224,27 +226,35 @@ def serve(args: argparse.Namespace) -> int:
         return 2
     if not args.no_scan:
         _scan_with_progress(session)
-    ui = None
+    ui = replay_ui = None
+    host_shown = "127.0.0.1" if args.host in ("0.0.0.0", "::") else args.host
     if not args.headless:
         from server.training import Desk
         from webui.console import ConsoleUI
+        from webui.replay_page import ReplayUI
 
+        desk = Desk(manager.store)
+        replay_ui = ReplayUI(
+            desk, session.scene, host=args.host, port=args.replay_port, token=token, rendering=args.rendering
+        )
         ui = ConsoleUI(
             session,
             host=args.host,
             port=args.ui_port,
             token=token,
             rendering=args.rendering,
-            training=Desk(manager.store),
+            training=desk,
+            replay_url=f"http://{host_shown}:{args.replay_port}/",
         )
     app = create_app(manager, token=token)
     config = uvicorn.Config(app, host=args.host, port=args.api_port, log_level="warning", ws="websockets-sansio")
     server = uvicorn.Server(config)
-    host_shown = "127.0.0.1" if args.host in ("0.0.0.0", "::") else args.host
-    if ui is not None:
+    if ui is not None and replay_ui is not None:
         ui.start()
+        replay_ui.start()
         hint = "  (the page asks for the token)" if token else ""
         print(f"teleop-console: page  http://{host_shown}:{args.ui_port}/{hint}", flush=True)
+        print(f"teleop-console: replay http://{host_shown}:{args.replay_port}/", flush=True)
     print(f"teleop-console: API   http://{host_shown}:{args.api_port}/  (websocket /ws/default)", flush=True)
     print(f"teleop-console: trials recorded in {manager.store.data_dir}", flush=True)
     print(f"teleop-console: session 'default', scene {args.scene}, clock {args.clock}. Ctrl-C stops.", flush=True)
@@ -255,6 +265,8 @@ def serve(args: argparse.Namespace) -> int:
     finally:
         if ui is not None:
             ui.stop()
+        if replay_ui is not None:
+            replay_ui.stop()
         manager.stop()
     return 0
 

@@ -327,14 +327,32 @@ def _moving_mean(ys: list[float], window: int) -> list[float]:
 
 
 class Desk:
-    """Training as the page reads it (``webui.training_tab.TrainingDesk``), over one store.
+    """Training as the pages read it (``webui.training_tab.TrainingDesk``,
+    ``webui.replay_page.ReplayDesk``), over one store.
 
     Every call may block on the store or on a record (scoring a trial the first time reads its
-    record): the page calls them off its update thread.
+    record): the pages call them off their update threads.
     """
 
     def __init__(self, store: Store) -> None:
         self.store = store
+
+    def trials(self, operator_id: str | None = None, limit: int = 50) -> list[dict[str, Any]]:
+        """The newest ended trials (an operator's, or everyone's), each as ``GET /trials`` lists it."""
+        q = TrialQuery(operator=operator_id) if operator_id is not None else TrialQuery()
+        rows = self.store.list_trials(q, limit=limit)["trials"]
+        return [r for r in rows if r["status"] != "recording"]
+
+    def references(self, exercise: str) -> list[dict[str, Any]]:
+        """The exercise's completed reference trials (the ghost a trainee may replay beside theirs)."""
+        rows = self.store.list_trials(TrialQuery(exercise=exercise, tag=(REFERENCE_TAG,)), limit=50)["trials"]
+        return [r for r in rows if r["status"] != "recording" and (r.get("summary") or {}).get("success")]
+
+    def record_path(self, trial_id: str) -> Path:
+        return Path(self.store.get_trial(trial_id)["record_path"])
+
+    def annotations(self, trial_id: str) -> list[dict[str, Any]]:
+        return self.store.annotations(trial_id)
 
     def exercises(self) -> list[dict[str, Any]]:
         """Each exercise's JSON (``server.exercises.Exercise.to_json``), built-in ones first."""

@@ -31,16 +31,13 @@ sending to a tab for good: see that module for the mechanism). The update thread
 exception of a frame or of one tab; a tab whose update failed is sent everything afresh next frame.
 When a tab stops getting updates, its own badge says so (``webui.heartbeat``).
 
-Access token: viser 1.1 does not pass the page URL or its query string to the server (the
-websocket path arrives as ``/``), so ``?token=`` cannot be checked. When a token is set, a tab
-sees an empty scene and a modal asking for the token; the token is remembered in the tab's
-browser localStorage. Until then the tab gets no session client, no scene and no controls:
-with a token, the cell is drawn per tab (client-scoped nodes) instead of once for all.
+Access token (``webui.gate``): when a token is set, a tab sees an empty scene and a modal asking
+for it (or a trainee's token). Until then the tab gets no session client, no scene and no
+controls: with a token, the cell is drawn per tab (client-scoped nodes) instead of once for all.
 """
 
 from __future__ import annotations
 
-import hmac
 import logging
 import threading
 import time
@@ -51,18 +48,18 @@ import numpy as np
 import viser
 
 from server import protocol
-from server.errors import ConfigError
 
 from .camera_view import CameraFeed
 from .cell_view import CellView
 from .commands import notify, send
+from .gate import TokenGate
 from .geoms import drawings
 from .hand import add_hand_gizmo
 from .heartbeat import STALL_AFTER_S, scene_heartbeat_html
 from .history import History
 from .loopsafe import LoopSafety
 from .panel import Panel, mode_names
-from .rendering import RENDERINGS, Rendering, apply_rendering, set_initial_camera
+from .rendering import Rendering, apply_rendering, check_page_settings, set_initial_camera
 from .session_view import SessionView
 from .tab import Tab
 from .training_tab import TrainingDesk, TrainingFeed
@@ -76,12 +73,6 @@ log = logging.getLogger(__name__)
 
 PING_PERIOD_S = 0.1  # keep-alive period while a tab holds control (watchdog: 200 ms)
 SLOW_PERIOD_S = 0.1  # status text, plots, the heartbeat badge: ~10 Hz
-TOKEN_KEY = "haptic_console_token"
-# How long a connecting tab's browser may take to answer the read of its stored token. A tab that
-# has just (re)loaded the page on a loaded machine with software WebGL answered after more than
-# 3 s, and was then asked for the token again although it had it; a slow answer only delays
-# that one tab (this runs in viser's callback for it).
-TOKEN_READ_TIMEOUT_S = 20.0
 
 
 class ConsoleUI:
@@ -92,8 +83,9 @@ class ConsoleUI:
     controls anything. ``rate_hz``: the update thread's frame rate, in [1, 120]; ``rendering``:
     the lighting each tab starts with, one of ``webui.rendering.RENDERINGS``; ``training``: the
     exercises, sign-in and scores of the Training tab (``server.training.Desk``; ``None``: no
-    such tab). With both a token and a desk, the token dialog also takes a trainee's token: the
-    tab is then signed in as that trainee.
+    such tab); ``replay_url``: the replay page's address, linked from that tab. With both a token
+    and a desk, the token dialog also takes a trainee's token: the tab is then signed in as that
+    trainee.
     """
 
     def __init__(
@@ -106,14 +98,10 @@ class ConsoleUI:
         rate_hz: float = 30.0,
         rendering: Rendering = "full",
         training: TrainingDesk | None = None,
+        replay_url: str | None = None,
     ) -> None:
-        if not (1.0 <= rate_hz <= 120.0):
-            raise ConfigError(f"rate_hz must be in [1, 120], got {rate_hz}")
-        if rendering not in RENDERINGS:
-            raise ConfigError(f"rendering must be one of {RENDERINGS}, got {rendering!r}")
+        check_page_settings(rate_hz, rendering, token)
         self._rendering = rendering
-        if token is not None and not token:
-            raise ConfigError("token must be a non-empty string or None")
         self._session = session
         self._host = host
         self._port = port
@@ -123,6 +111,7 @@ class ConsoleUI:
         self._geom_object = {g: o.name for o in session.scene.objects for g in o.geom_ids}
         self._history = History(window_s=10.0)
         self._training = TrainingFeed(training) if training is not None else None
+        self._gate = TokenGate(token, training)
         self._panel = Panel(
             session,
             self._history,
@@ -132,6 +121,7 @@ class ConsoleUI:
             views=self._views,
             rate_hz=self._rate_hz,
             training=self._training,
+            replay_url=replay_url,
         )
         self._server: viser.ViserServer | None = None
         self._shared: CellView | None = None
@@ -278,57 +268,7 @@ class ConsoleUI:
     def _on_connect(self, client: viser.ClientHandle) -> None:
         if self._rendering != "full":  # "full" is viser's default: nothing to send
             apply_rendering(client, self._rendering)
-        if self._token is None:
-            self._authorise(client)
-            return
-        try:
-            stored = client.local_storage.get_item(TOKEN_KEY, timeout=TOKEN_READ_TIMEOUT_S)
-        except (RuntimeError, TimeoutError):
-            stored = None
-        signed = self._check_token(stored) if stored is not None else None
-        if signed is not None:
-            self._authorise(client, signed[1])
-        else:
-            self._ask_token(client)
-
-    def _check_token(self, given: str) -> tuple[bool, dict[str, Any] | None] | None:
-        """``(True, None)`` for the console's token, ``(True, operator)`` for a live trainee token
-        (with a training desk), ``None`` for anything else."""
-        if self._token is not None and hmac.compare_digest(given.encode(), self._token.encode()):
-            return True, None
-        if self._training is not None and given:
-            try:
-                op = self._training.desk.sign_in(given)
-            except Exception:  # noqa: BLE001 - a store error is a refused token, not a dead dialog
-                log.exception("webui: trainee sign-in failed")
-                return None
-            if op is not None:
-                return True, {"id": op["id"], "name": op["name"]}
-        return None
-
-    def _ask_token(self, client: viser.ClientHandle) -> None:
-        assert self._token is not None
-        with client.gui.add_modal("Access token required") as modal:
-            client.gui.add_markdown(
-                "This console is protected. Enter the access token printed by the server"
-                + (", or your trainee token." if self._training is not None else ".")
-            )
-            text = client.gui.add_text("Token", "")
-            button = client.gui.add_button("Enter", icon=viser.Icon.LOCK_OPEN)
-
-        @button.on_click
-        def _(event: Any) -> None:
-            del event
-            given = text.value.strip()
-            signed = self._check_token(given)
-            if signed is not None:
-                if modal.closed:  # a double click
-                    return
-                modal.close()
-                client.local_storage.set_item(TOKEN_KEY, given)
-                self._authorise(client, signed[1])
-            else:
-                notify(client, "unauthorized", "Wrong token: ask whoever started the server.")
+        self._gate.on_connect(client, self._authorise)
 
     def _authorise(self, client: viser.ClientHandle, operator: dict[str, Any] | None = None) -> None:
         """Give the tab a session client, its scene (token mode), gizmo and panel; once.

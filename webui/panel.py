@@ -44,7 +44,7 @@ from .tuning_folder import build_tuning_folder
 if TYPE_CHECKING:
     from server.snapshot import Snapshot
 
-__all__ = ["PANEL_WIDTH_PX", "Panel", "mode_names", "vib_html"]
+__all__ = ["PANEL_WIDTH_PX", "PLOT_SCALES", "Panel", "add_cue_widgets", "mode_names", "vib_html"]
 
 PANEL_WIDTH_PX = 340
 MODE_USER_HOLD_S = 1.0  # the mode dropdown does not follow the snapshot this long after the operator set it
@@ -52,7 +52,7 @@ MODE_USER_HOLD_S = 1.0  # the mode dropdown does not follow the snapshot this lo
 # Plot scales, set once (viser 1.1's plot keeps its x window relative to the data's x span, and
 # under a starved browser a changing span or changed options make it drift; so the x data is a
 # fixed grid of ages, see History.resampled). y: at least [0, 1], growing with the data.
-_PLOT_SCALES: dict[str, Any] = {
+PLOT_SCALES: dict[str, Any] = {
     "x": viser.uplot.Scale(time=False, auto=True),
     "y": viser.uplot.Scale(
         auto=True,
@@ -68,6 +68,43 @@ def mode_names() -> tuple[str, ...]:
     except ImportError:
         return ("teleop",)
     return tuple(MODE_NAMES) or ("teleop",)
+
+
+def add_cue_widgets(gui: viser.GuiApi, h: dict[str, Any], plots_title: str, x: np.ndarray) -> None:
+    """The four bracelet meters (``h["vib"]``, ``h["vib_label"]``) and the plots of H and of |f|,
+    |f_c|, |f_g| (``h["plot_H"]``, ``h["plot_f"]``, x data ``x`` at first), in the folder being added
+    to: the live page's cues and the replay page's."""
+    with gui.add_folder("Vibration", order=1):
+        h["vib_label"], h["vib"] = [], []
+        for i in range(4):
+            h["vib_label"].append(gui.add_html(vib_html(i, 0.0)))
+            h["vib"].append(gui.add_progress_bar(0.0, color="teal"))
+    z = np.zeros(len(x))
+    with gui.add_folder(plots_title, order=2):
+        h["plot_H"] = gui.add_uplot(
+            (x, z),
+            (
+                viser.uplot.Series(label="t − now (s)"),
+                viser.uplot.Series(label="H", stroke="#c0392b", width=2),
+            ),
+            title="Constraint cost H",
+            scales=PLOT_SCALES,
+            legend=viser.uplot.Legend(show=True),
+            aspect=2.2,
+        )
+        h["plot_f"] = gui.add_uplot(
+            (x, z, z, z),
+            (
+                viser.uplot.Series(label="t − now (s)"),
+                viser.uplot.Series(label="|f| total (N)", stroke="#1e8cff", width=2),
+                viser.uplot.Series(label="|f_c| cue (N)", stroke="#ff8c00", width=2),
+                viser.uplot.Series(label="|f_g| guidance (N)", stroke="#28c85a", width=2),
+            ),
+            title="Feedback force |τ| (force part)",
+            scales=PLOT_SCALES,
+            legend=viser.uplot.Legend(show=True),
+            aspect=2.2,
+        )
 
 
 def vib_html(i: int, x: float) -> str:
@@ -99,6 +136,7 @@ class Panel:
     views: Callable[[Tab], list[CellView]]
     rate_hz: Callable[[], float]
     training: TrainingFeed | None = None
+    replay_url: str | None = None
 
     def _send(self, tab: Tab, cls: type[protocol.ClientModel], **fields: Any) -> bool:
         return send(self.session, tab, cls, **fields)
@@ -174,43 +212,14 @@ class Panel:
         cues = gui.add_panel()
         h["cues_panel"] = cues
         with cues.add_tab("Cues", icon=viser.Icon.ACTIVITY):
-            with gui.add_folder("Vibration", order=1):
-                h["vib_label"], h["vib"] = [], []
-                for i in range(4):
-                    h["vib_label"].append(gui.add_html(vib_html(i, 0.0)))
-                    h["vib"].append(gui.add_progress_bar(0.0, color="teal"))
-
-            with gui.add_folder("Plots (last 10 s)", order=2):
-                age = np.linspace(-self.history.window_s, 0.0, 2)
-                h["plot_H"] = gui.add_uplot(
-                    (age, np.zeros(2)),
-                    (
-                        viser.uplot.Series(label="t − now (s)"),
-                        viser.uplot.Series(label="H", stroke="#c0392b", width=2),
-                    ),
-                    title="Constraint cost H",
-                    scales=_PLOT_SCALES,
-                    legend=viser.uplot.Legend(show=True),
-                    aspect=2.2,
-                )
-                h["plot_f"] = gui.add_uplot(
-                    (age, np.zeros(2), np.zeros(2), np.zeros(2)),
-                    (
-                        viser.uplot.Series(label="t − now (s)"),
-                        viser.uplot.Series(label="|f| total (N)", stroke="#1e8cff", width=2),
-                        viser.uplot.Series(label="|f_c| cue (N)", stroke="#ff8c00", width=2),
-                        viser.uplot.Series(label="|f_g| guidance (N)", stroke="#28c85a", width=2),
-                    ),
-                    title="Feedback force |τ| (force part)",
-                    scales=_PLOT_SCALES,
-                    legend=viser.uplot.Legend(show=True),
-                    aspect=2.2,
-                )
+            add_cue_widgets(gui, h, "Plots (last 10 s)", np.linspace(-self.history.window_s, 0.0, 2))
         with cues.add_tab("Camera", icon=viser.Icon.CAMERA):
             add_camera_widgets(gui, h)
         if self.training is not None:
             with cues.add_tab("Training", icon=viser.Icon.SCHOOL):
-                build_training_tab(gui, tab, self.training.desk, lambda cls, **f: self._send(tab, cls, **f))
+                build_training_tab(
+                    gui, tab, self.training.desk, lambda cls, **f: self._send(tab, cls, **f), self.replay_url
+                )
         cues.dock_left()
         cues.set_width(PANEL_WIDTH_PX)
 

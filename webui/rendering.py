@@ -18,9 +18,11 @@ import mujoco
 import numpy as np
 import viser
 
+from server.errors import ConfigError
+
 from .geoms import GeomDrawing
 
-__all__ = ["CAMERA_OFFSET_M", "RENDERINGS", "Rendering", "apply_rendering", "set_initial_camera"]
+__all__ = ["CAMERA_OFFSET_M", "RENDERINGS", "Rendering", "apply_rendering", "check_page_settings", "set_initial_camera"]
 
 Rendering = Literal["full", "fast"]
 RENDERINGS: tuple[Rendering, ...] = get_args(Rendering)
@@ -62,3 +64,14 @@ def set_initial_camera(server: viser.ViserServer, model: mujoco.MjModel, geoms: 
     server.initial_camera.position = tuple(look_at + np.asarray(CAMERA_OFFSET_M))
     server.initial_camera.look_at = tuple(look_at)
     server.initial_camera.up = (0.0, 0.0, 1.0)
+
+
+def check_page_settings(rate_hz: float, rendering: str, token: str | None) -> None:
+    """A page's start-up settings (``ConsoleUI``, ``ReplayUI``): a frame rate in [1, 120], one of
+    :data:`RENDERINGS`, a token that is ``None`` or not empty; else :class:`ConfigError`."""
+    if not (1.0 <= rate_hz <= 120.0):
+        raise ConfigError(f"rate_hz must be in [1, 120], got {rate_hz}")
+    if rendering not in RENDERINGS:
+        raise ConfigError(f"rendering must be one of {RENDERINGS}, got {rendering!r}")
+    if token is not None and not token:
+        raise ConfigError("token must be a non-empty string or None")

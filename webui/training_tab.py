@@ -221,9 +221,11 @@ def build_training_tab(
     tab: Tab,
     desk: TrainingDesk,
     send: Callable[..., bool],
+    replay_url: str | None = None,
 ) -> None:
     """Add the training widgets to ``gui`` (inside the tab they go in) and their callbacks;
-    ``send(cls, **fields)`` acts on the session as the panel's controls do."""
+    ``send(cls, **fields)`` acts on the session as the panel's controls do; ``replay_url``: the
+    replay page (``webui.replay_page``), linked under the progress."""
     h = tab.h
     exercises = {e["name"]: e for e in desk.exercises()}
     names = tuple(exercises) or ("—",)
@@ -260,6 +262,12 @@ def build_training_tab(
             legend=viser.uplot.Legend(show=True),
             aspect=2.0,
         )
+    if replay_url is not None:
+        with gui.add_folder("Replay", order=5):
+            gui.add_html(
+                f"<div class='replay-link' style='font-size:0.85em'>Replay any of your trials, with a reference "
+                f"as a ghost: <a href='{html.escape(replay_url)}' target='_blank'>open the replay page</a></div>"
+            )
 
     @h["exercise"].on_update
     def _(event: Any) -> None:

@@ -118,9 +118,16 @@ def console(manager: Any) -> Iterator[tuple[Any, ConsoleUI]]:
     ui.stop()
 
 
-def test_page_is_live_and_takes_control(console: tuple[Any, ConsoleUI], browser: Any, tmp_path: Path) -> None:
+def test_page_is_live_and_takes_control_and_a_second_tab_sees_it(
+    console: tuple[Any, ConsoleUI], browser: Any, tmp_path: Path
+) -> None:
+    """One tab: live, takes control, keeps the watchdog fed, its gizmo drives the hand, the cue
+    shows (the README's screenshot). A second tab beside it: sees another tab in control, is
+    refused control with a notification, and its gizmo moves nothing. (One test: a software-
+    rendered tab takes tens of seconds to warm up on a loaded machine.)"""
     session, ui = console
     page = open_page(browser, ui.url)
+    second = None
     try:
         page.wait_for_selector(".sim-time", timeout=PAGE_READY_MS)
         assert page.locator("canvas").count() >= 1
@@ -160,24 +167,12 @@ def test_page_is_live_and_takes_control(console: tuple[Any, ConsoleUI], browser:
         page.screenshot(path=shot)
         assert Path(shot).stat().st_size > 20_000
 
-        page.get_by_role("button", name="Release control").click()
-        assert wait_until(lambda: session.snapshot().controller is None, PAGE_WAIT_S)
-    finally:
-        page.close()
-
-
-def test_second_tab_sees_another_tab_and_gets_an_error(console: tuple[Any, ConsoleUI], browser: Any) -> None:
-    session, ui = console
-    first, second = open_page(browser, ui.url), open_page(browser, ui.url)
-    try:
-        first.wait_for_selector(".sim-time", timeout=PAGE_READY_MS)
+        second = open_page(browser, ui.url)
         second.wait_for_selector(".sim-time", timeout=PAGE_READY_MS)
-        first.get_by_role("button", name="Take control").click()
-        assert wait_until(lambda: status(first, "control") == "you", PAGE_WAIT_S)
         assert wait_until(lambda: status(second, "control") == "another tab", PAGE_WAIT_S)
         second.get_by_role("button", name="Take control").click()
         second.get_by_text("control_taken").first.wait_for(timeout=PAGE_READY_MS)  # the transient notification
-        assert status(first, "control") == "you"
+        assert status(page, "control") == "you"
         # Dragging the gizmo in a tab that does not hold control moves nothing.
         move_hand(session, HAND_MID_M)
         close_notifications(second)
@@ -188,9 +183,15 @@ def test_second_tab_sees_another_tab_and_gets_an_error(console: tuple[Any, Conso
         # not awaited here: under a loaded CI machine the notification can come late)
         time.sleep(1.0)
         np.testing.assert_allclose(session.snapshot().hand.position, hand0, atol=1e-9)
+
+        page.get_by_role("button", name="Release control").click()
+        assert wait_until(lambda: session.snapshot().controller is None, PAGE_WAIT_S)
+        page.get_by_role("button", name="Take control").click()
+        assert wait_until(lambda: status(page, "control") == "you", PAGE_WAIT_S)
     finally:
-        first.close()
-        second.close()
+        page.close()
+        if second is not None:
+            second.close()
     # Closing the tabs disconnects their session clients, which releases control.
     assert wait_until(lambda: session.snapshot().controller is None, PAGE_WAIT_S)
 
@@ -244,18 +245,29 @@ QUICK = {
     "title": "Quick drill",
     "task": "cube",
     "mode": "teleop",
-    "time_limit_s": 2.0,
+    "time_limit_s": 4.0,
     "metrics": [{"name": "completion_time_s", "weight": 2}, {"name": "drops", "weight": 1}],
     "pass_level": 60,
 }
 
 
-def test_a_trainee_signs_in_runs_an_exercise_and_sees_the_score_card(manager: Any, browser: Any) -> None:
+def _canvas_pixels(page: Any) -> np.ndarray:
+    from io import BytesIO
+
+    from PIL import Image
+
+    return np.asarray(Image.open(BytesIO(page.locator("canvas").first.screenshot())).convert("L"), dtype=np.int16)
+
+
+def test_a_trainee_signs_in_runs_an_exercise_sees_the_score_card_and_replays_it(manager: Any, browser: Any) -> None:
     """The token dialog takes a trainee's token (not a wrong one); the Training tab starts an
     exercise as that trainee; when it ends (its time limit) the tab shows the score card against
-    the reference and the progress; a reload goes straight in, still signed in."""
+    the reference and the progress; a reload goes straight in, still signed in. The replay page
+    (its own token dialog) lists only the trainee's trials, opens the trial and plays it: the
+    arm moves on the canvas as it moved in the trial."""
     from server.training import Desk
     from tests.server.trials import ended_trial
+    from webui.replay_page import ReplayUI
 
     store = manager.store
     store.put_exercise(QUICK["name"], QUICK, create=True)
@@ -264,9 +276,13 @@ def test_a_trainee_signs_in_runs_an_exercise_and_sees_the_score_card(manager: An
     store.add_operator("ana")
     token = store.issue_token("ana")["token"]
     session = manager.create(scene="romans_cell", clock="realtime")
-    ui = ConsoleUI(session, port=free_port(), token="s3cret-token", rendering="fast", training=Desk(store))
+    desk = Desk(store)
+    ui = ConsoleUI(session, port=free_port(), token="s3cret-token", rendering="fast", training=desk)
+    replay_ui = ReplayUI(desk, session.scene, port=free_port(), token="s3cret-token")
     ui.start()
+    replay_ui.start()
     page = open_page(browser, ui.url)
+    replay = None
     try:
         dialog = page.get_by_role("dialog")
         dialog.wait_for(timeout=PAGE_READY_MS)
@@ -276,7 +292,7 @@ def test_a_trainee_signs_in_runs_an_exercise_and_sees_the_score_card(manager: An
         dialog.get_by_role("button", name="Enter").click()
         page.get_by_text("Wrong token").first.wait_for(timeout=PAGE_READY_MS)
         assert page.locator(".sim-time").count() == 0
-        assert ui._check_token("s3cret-token") == (True, None)  # the instructor's opens it too
+        assert ui._gate.check("s3cret-token") == (True, None)  # the instructor's opens it too
         field.fill(token)
         dialog.get_by_role("button", name="Enter").click()
         # (polled: the status is re-rendered 10 times a second, which can starve wait_for_selector)
@@ -289,7 +305,9 @@ def test_a_trainee_signs_in_runs_an_exercise_and_sees_the_score_card(manager: An
         page.locator("input[value='seed-t-cube']").first.click()
         page.get_by_role("option", name="quick-drill").click()
         page.get_by_role("button", name="Start exercise").click()
-        # The trial times out (2 s): not completed, so not passed, but scored against the reference.
+        assert wait_until(lambda: session.snapshot().trial.active, PAGE_WAIT_S)
+        move_hand(session, HAND_MID_M, duration_s=1.5)  # as the tab's gizmo would: the arm follows
+        # The trial times out (4 s): not completed, so not passed, but scored against the reference.
         verdict = page.locator(".score-card .score-verdict").first
         verdict.wait_for(timeout=PAGE_READY_MS)
         assert "NOT PASSED" in verdict.inner_text()
@@ -306,7 +324,35 @@ def test_a_trainee_signs_in_runs_an_exercise_and_sees_the_score_card(manager: An
         assert wait_until(lambda: page.locator(".sim-time").count() > 0, PAGE_WAIT_S)
         assert page.get_by_role("dialog").count() == 0
         assert wait_until(lambda: any(t.operator and t.operator["name"] == "ana" for t in ui._tabs.values()), 10)
+        page.close()
+
+        replay = open_page(browser, replay_ui.url)
+        dialog = replay.get_by_role("dialog")
+        dialog.wait_for(timeout=PAGE_READY_MS)
+        dialog.locator("input").first.fill(token)
+        dialog.get_by_role("button", name="Enter").click()
+        replay.wait_for_selector(".replay-status", timeout=PAGE_READY_MS)
+        assert wait_until(lambda: bool(replay_ui._tabs), PAGE_WAIT_S)
+        (rtab,) = replay_ui._tabs.values()
+        assert list(rtab.trials.values()) == [trial["id"]]  # not the expert's
+        replay.get_by_role("button", name="Open").click()
+        assert wait_until(lambda: "t = 0.00" in replay.locator(".replay-status").first.inner_text(), PAGE_WAIT_S)
+        settle(replay, 1.0)
+        before = _canvas_pixels(replay)
+        speed = replay.locator("input[value='1×']").first
+        speed.click()
+        replay.get_by_role("option", name="4×").click()
+        replay.get_by_role("button", name="Play").click()
+        assert wait_until(lambda: "paused" in replay.locator(".replay-status").first.inner_text()
+                          and rtab.t >= rtab.replay.duration_s, PAGE_WAIT_S)  # fmt: skip
+        settle(replay, 1.0)
+        after = _canvas_pixels(replay)
+        changed = float(np.mean(np.abs(after - before) > 16))
+        assert changed > 0.002, f"the replayed scene did not move ({changed:.4%} of the pixels changed)"
     finally:
         page.close()
+        if replay is not None:
+            replay.close()
+        replay_ui.stop()
         ui.stop()
         manager.delete(session.id)

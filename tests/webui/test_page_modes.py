@@ -36,7 +36,7 @@ pytestmark = [
 
 def take_control_as_tab(ui: ConsoleUI, session: Any) -> None:
     """Take control with the page tab's session client (the button click itself is tested in
-    test_page_is_live_and_takes_control; here a second realtime session and page share the two
+    test_page_is_live_and_takes_control_and_a_second_tab_sees_it; here a second realtime session and page share the two
     cores and a click can wait for the starved renderer longer than Playwright's timeout)."""
     assert wait_until(lambda: bool(ui._tabs), PAGE_WAIT_S)
     tab = next(iter(ui._tabs.values()))
