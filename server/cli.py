@@ -233,7 +233,7 @@ def serve(args: argparse.Namespace) -> int:
         from webui.console import ConsoleUI
         from webui.replay_page import ReplayUI
 
-        desk = Desk(manager.store)
+        desk = Desk(manager.store, manager.list)
         replay_ui = ReplayUI(
             desk, session.scene, host=args.host, port=args.replay_port, token=token, rendering=args.rendering
         )

@@ -127,6 +127,7 @@ class Session:
         self.store = store if store is not None else open_store(data_dir)
         self.data_dir = self.store.data_dir
         self._recording_id: str | None = None  # the trial the cell is recording
+        self._live_trial: dict[str, Any] | None = None  # its id, exercise and operator (the summary's "trial")
         self.regions = scene_regions(scene)  # bin and master workspace, for clients (hello, summary)
         self._ctl_lock = threading.RLock()  # guards clients, control and the forwarded state
         self._clients: set[str] = set()
@@ -211,6 +212,12 @@ class Session:
                 meta["operator_id"] = self.store.operator(operator, create=True)["id"]
             self.store.trial_started(meta)
             self._recording_id = meta["id"]
+            self._live_trial = {
+                "id": meta["id"],
+                "exercise": meta.get("exercise"),
+                "operator_id": meta.get("operator_id"),
+                "operator": operator,
+            }
         except (RecordError, sqlite3.Error) as exc:
             logger.error("session %s: the store could not index trial %s: %s", self.id, meta.get("id"), exc)
             self._notify("recording_failed", {"trial_id": meta.get("id"), "message": f"the store failed: {exc}"})
@@ -221,6 +228,7 @@ class Session:
             return
         if tid == self._recording_id:
             self._recording_id = None
+            self._live_trial = None
         try:
             self.store.trial_ended(tid, summary, summary.get("status", "complete"))
         except (RecordError, sqlite3.Error) as exc:
@@ -245,7 +253,7 @@ class Session:
         self.crash_text = text
         logger.error("session %s: the cell process died: %s", self.id, text.strip().splitlines()[-1] if text else "")
         recovered: dict[str, Any] = {}
-        tid, self._recording_id = self._recording_id, None
+        tid, self._recording_id, self._live_trial = self._recording_id, None, None
         if tid is not None:  # the record is whole up to its last block; the store says interrupted
             try:
                 recovered = {"id": tid, "status": "interrupted", **self.store.recover_trial(tid)}
@@ -617,6 +625,7 @@ class Session:
             "health": {**snap.health.to_wire(), "run": dict(snap.health.run)},
             "loop_alive": self._cell.alive if self.clock != "lockstep" else None,
             "trials": len(self.trial_summaries),
+            "trial": {**snap.trial.to_wire(), **(self._live_trial or {}), "t": snap.t} if snap.trial.active else None,
             "objects": list(self.present),
             "regions": self.regions,
             "perception": self._perception.wire_status(),

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -334,8 +335,20 @@ class Desk:
     record): the pages call them off their update threads.
     """
 
-    def __init__(self, store: Store) -> None:
+    def __init__(self, store: Store, sessions: Callable[[], list[dict[str, Any]]] | None = None) -> None:
         self.store = store
+        self._sessions = sessions  # the session manager's list (the instructor's view), if any
+
+    def live_sessions(self) -> list[dict[str, Any]]:
+        """Every live session's summary (``GET /sessions``), each with its owner's name (``owner_name``)."""
+        if self._sessions is None:
+            return []
+        names = {o["id"]: o["name"] for o in self.store.operators()}
+        return [{**s, "owner_name": names.get(s.get("owner") or "")} for s in self._sessions()]
+
+    def annotate(self, trial_id: str, t: float, text: str) -> dict[str, Any]:
+        """The instructor's note on a trial at ``t`` s (``POST /trials/{id}/annotations``)."""
+        return self.store.annotate(trial_id, t, text, "instructor")
 
     def trials(self, operator_id: str | None = None, limit: int = 50) -> list[dict[str, Any]]:
         """The newest ended trials (an operator's, or everyone's), each as ``GET /trials`` lists it."""

@@ -218,7 +218,12 @@ class Panel:
         if self.training is not None:
             with cues.add_tab("Training", icon=viser.Icon.SCHOOL):
                 build_training_tab(
-                    gui, tab, self.training.desk, lambda cls, **f: self._send(tab, cls, **f), self.replay_url
+                    gui,
+                    tab,
+                    self.training.desk,
+                    lambda cls, **f: self._send(tab, cls, **f),
+                    self.replay_url,
+                    self.session.snapshot,
                 )
         cues.dock_left()
         cues.set_width(PANEL_WIDTH_PX)

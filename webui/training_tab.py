@@ -46,6 +46,7 @@ __all__ = ["Scored", "TrainingDesk", "TrainingFeed", "build_training_tab", "refr
 log = logging.getLogger(__name__)
 
 END_WAIT_S = 30.0  # how long the feed waits for the store to have a finished trial's end
+SESSIONS_PERIOD_S = 1.0  # the instructor's list of live sessions is refreshed this often
 _COLOURS = {"green": "#2e9e44", "yellow": "#d4a017", "red": "#c0392b"}
 
 
@@ -59,6 +60,10 @@ class TrainingDesk(Protocol):
     def scored(self, trial_id: str) -> tuple[dict[str, Any], dict[str, Any] | None]: ...
 
     def ended(self, trial_id: str) -> bool: ...
+
+    def live_sessions(self) -> list[dict[str, Any]]: ...
+
+    def annotate(self, trial_id: str, t: float, text: str) -> dict[str, Any]: ...
 
 
 @dataclass(frozen=True)
@@ -167,12 +172,23 @@ class TrainingFeed:
         self.desk = desk
         self.end_wait_s = end_wait_s
         self.latest: Scored | None = None
+        self.sessions_html = sessions_html([])
         self.failures = 0
         self._seen_seq: int | None = None
         self._lock = threading.Lock()
+        self._listing = False
+        self._listed_at = -1e9
 
     def see(self, snap: Snapshot) -> None:
-        """Called with every slow frame's snapshot: starts the scoring of a newly finished trial."""
+        """Called with every slow frame's snapshot: starts the scoring of a newly finished trial,
+        and once a second the refresh of the live sessions' list."""
+        now = time.monotonic()
+        with self._lock:
+            relist = not self._listing and now - self._listed_at >= SESSIONS_PERIOD_S
+            if relist:
+                self._listing, self._listed_at = True, now
+        if relist:
+            threading.Thread(target=self._list, name="webui-sessions", daemon=True).start()
         with self._lock:
             if snap.trial_seq == self._seen_seq:
                 return
@@ -182,6 +198,14 @@ class TrainingFeed:
         if not tid or not exercise:
             return
         threading.Thread(target=self._score, args=(str(tid),), name="webui-score", daemon=True).start()
+
+    def _list(self) -> None:
+        try:
+            self.sessions_html = sessions_html(self.desk.live_sessions())
+        except Exception:  # noqa: BLE001 - the list stays as it was
+            log.exception("webui: listing the live sessions failed")
+        finally:
+            self._listing = False
 
     def _score(self, trial_id: str) -> None:
         try:
@@ -193,6 +217,33 @@ class TrainingFeed:
         except Exception:  # noqa: BLE001 - a trial that cannot be scored leaves the last card up
             self.failures += 1
             log.exception("webui: scoring trial %s failed", trial_id)
+
+
+def sessions_html(sessions: list[dict[str, Any]]) -> str:
+    """The instructor's table of live sessions: id, trainee, clients, the running trial."""
+    if not sessions:
+        return "<div class='live-sessions' style='font-size:0.85em;color:#666'>No live session.</div>"
+    rows = []
+    for s in sessions:
+        tr = s.get("trial")
+        if tr:
+            what = html.escape(str(tr.get("exercise") or f"task {tr.get('task')}"))
+            who = html.escape(str(tr.get("operator") or s.get("owner_name") or "—"))
+            trial = f"{what} · {who} · {float(tr.get('elapsed_s', 0.0)):.0f} s · in bin {len(tr.get('in_bin', []))}"
+        else:
+            trial = "<span style='color:#666'>no trial</span>"
+        owner = html.escape(str(s.get("owner_name") or "instructor"))
+        rows.append(
+            f"<tr><td><b>{html.escape(str(s['id']))}</b></td><td>{owner}</td>"
+            f"<td style='text-align:right'>{int(s.get('clients', 0))}</td><td>{trial}</td></tr>"
+        )
+    head = "<tr style='color:#666'><th>session</th><th>whose</th><th>tabs</th><th>trial</th></tr>"
+    return (
+        "<div class='live-sessions' style='font-size:0.8em'><table style='width:100%;border-collapse:collapse'>"
+        + head
+        + "".join(rows)
+        + "</table></div>"
+    )
 
 
 def _exercise_html(ex: dict[str, Any] | None) -> str:
@@ -222,10 +273,12 @@ def build_training_tab(
     desk: TrainingDesk,
     send: Callable[..., bool],
     replay_url: str | None = None,
+    snapshot: Callable[[], Snapshot] | None = None,
 ) -> None:
     """Add the training widgets to ``gui`` (inside the tab they go in) and their callbacks;
     ``send(cls, **fields)`` acts on the session as the panel's controls do; ``replay_url``: the
-    replay page (``webui.replay_page``), linked under the progress."""
+    replay page (``webui.replay_page``), linked under the progress; ``snapshot``: the session's
+    latest snapshot (the instructor's annotation of the running trial)."""
     h = tab.h
     exercises = {e["name"]: e for e in desk.exercises()}
     names = tuple(exercises) or ("—",)
@@ -262,6 +315,10 @@ def build_training_tab(
             legend=viser.uplot.Legend(show=True),
             aspect=2.0,
         )
+    with gui.add_folder("Instructor", order=6, visible=tab.operator is None) as h["instructor"]:
+        h["sessions"] = gui.add_html(sessions_html([]))
+        h["note"] = gui.add_text("Note", "", hint="A note on this session's running trial, at its current time")
+        h["annotate"] = gui.add_button("Annotate the running trial", icon=viser.Icon.NOTE)
     if replay_url is not None:
         with gui.add_folder("Replay", order=5):
             gui.add_html(
@@ -280,6 +337,20 @@ def build_training_tab(
         op = tab.operator["id"] if tab.operator is not None else None
         if send(protocol.TrialStart, exercise=name, operator=op):
             notify(tab.client, "exercise", f"{name} started", "blue", 3.0)
+
+    @h["annotate"].on_click
+    def _(event: Any) -> None:
+        text = str(h["note"].value).strip()
+        snap = snapshot() if snapshot is not None else None
+        if not text or snap is None or snap.recording.state != "recording" or snap.recording.trial_id is None:
+            notify(tab.client, "annotate", "Write a note while a trial of this session records.")
+            return
+        if tab.operator is not None:
+            notify(tab.client, "forbidden", "Only the instructor annotates a trial.")
+            return
+        note = desk.annotate(snap.recording.trial_id, snap.trial.elapsed_s, text)
+        h["note"].value = ""
+        notify(tab.client, "annotated", f"at {note['t']:.1f} s: {text[:60]}", "green", 3.0)
 
     @h["signin"].on_click
     def _(event: Any) -> None:
@@ -307,14 +378,17 @@ def _show_signed_in(tab: Tab) -> None:
     h["signin_token"].visible = not signed
     h["signin"].visible = not signed
     h["signout"].visible = signed
+    h["instructor"].visible = not signed
     if not tab.card_shown:
         h["progress_text"].content = _progress_html(None, signed)
 
 
 def refresh_training(tab: Tab, feed: TrainingFeed) -> None:
     """Show the feed's latest score card and curve in the tab if it has not got them (tab lock held)."""
-    scored = feed.latest
     h = tab.h
+    if "sessions" in h and tab.operator is None:
+        h["sessions"].content = feed.sessions_html
+    scored = feed.latest
     if scored is None or "score" not in h or tab.card_shown == scored.trial_id:
         return
     h["score"].content = scored.card_html

@@ -34,8 +34,12 @@ def recorded(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Any, di
             snap = s.step(cid, 10)
             if k % 25 == 24:
                 live[snap.tick] = snap
+        live_trial = s.summary()["trial"]  # what the instructor's list shows of the running trial
+        assert live_trial["active"] and live_trial["operator"] == "ana" and live_trial["elapsed_s"] > 1.5
+        assert live_trial["id"] == s.snapshot().recording.trial_id
         s.handle(cid, P.TrialStop())
         s.step(cid, 2)
+        assert s.summary()["trial"] is None
         tid = s.snapshot().trial_summary["id"]
         yield m.scene("romans_cell"), live, str(m.store.get_trial(tid)["record_path"])
     finally:

@@ -14,7 +14,7 @@ import numpy as np
 from records.store import Store
 from server.training import Desk
 from tests.server.trials import ended_trial
-from webui.training_tab import TrainingFeed, score_card_html, scored_of
+from webui.training_tab import TrainingFeed, score_card_html, scored_of, sessions_html
 
 CARD: dict[str, Any] = {
     "trial_id": "t1",
@@ -81,6 +81,12 @@ class FakeDesk:
         self.ended_after -= 1
         return self.ended_after < 0
 
+    def live_sessions(self) -> list[dict[str, Any]]:
+        return [{"id": "s1", "owner_name": "ana", "clients": 1, "trial": {"exercise": "drill", "elapsed_s": 3.2}}]
+
+    def annotate(self, trial_id: str, t: float, text: str) -> dict[str, Any]:
+        return {"trial_id": trial_id, "t": t, "text": text}
+
     def scored(self, trial_id: str) -> tuple[dict[str, Any], dict[str, Any] | None]:
         self.scored_ids.append(trial_id)
         if trial_id == "bad":
@@ -109,6 +115,20 @@ def test_the_feed_scores_each_finished_exercise_trial_once() -> None:
     feed.see(SimpleNamespace(trial_seq=3, trial_summary={"id": "bad", "exercise": "drill"}))  # type: ignore[arg-type]
     assert _wait(lambda: feed.failures == 1)
     assert desk.scored_ids == ["t1", "bad"] and feed.latest.trial_id == "t1"  # the last good card stays
+    assert _wait(lambda: "drill" in feed.sessions_html)  # the instructor's list, refreshed off the frame
+
+
+def test_the_instructor_list_of_live_sessions() -> None:
+    assert "No live session" in sessions_html([])
+    out = sessions_html(
+        [
+            {"id": "default", "owner_name": None, "clients": 2, "trial": None},
+            {"id": "b7", "owner_name": "<ana>", "clients": 1,
+             "trial": {"exercise": "seed-t-cube", "operator": "ana", "elapsed_s": 12.4, "in_bin": ["cube"]}},
+        ]
+    )  # fmt: skip
+    assert "default" in out and "instructor" in out and "no trial" in out
+    assert "&lt;ana&gt;" in out and "seed-t-cube · ana · 12 s · in bin 1" in out
 
 
 def test_the_desk_over_a_store(tmp_path: Path) -> None:
@@ -126,5 +146,10 @@ def test_the_desk_over_a_store(tmp_path: Path) -> None:
         card, prog = desk.scored(tid)
         assert card["exercise"] == "drill" and prog is not None and prog["operator"]["name"] == "ana"
         assert desk.ended(tid)
+        assert desk.live_sessions() == []  # no session manager given
+        note = desk.annotate(tid, 2.5, "late grasp")
+        assert store.annotations(tid)[0]["text"] == "late grasp" and note["author"] == "instructor"
+        listed = Desk(store, lambda: [{"id": "s1", "owner": store.operator("ana")["id"]}]).live_sessions()
+        assert listed == [{"id": "s1", "owner": store.operator("ana")["id"], "owner_name": "ana"}]
     finally:
         store.close()
