@@ -310,7 +310,7 @@ def build_training_tab(
             title="Overall score per attempt",
             scales={
                 "x": viser.uplot.Scale(time=False, auto=True),
-                "y": viser.uplot.Scale(auto=False, range=(0.0, 100.0)),
+                "y": viser.uplot.Scale(auto=False, range=(0.0, 108.0)),
             },
             legend=viser.uplot.Legend(show=True),
             aspect=2.0,
