@@ -130,6 +130,8 @@ class ReplayTab:
     speed: float = 1.0
     drawn_t: float = -1.0
     last_slow: float = 0.0
+    frames: int = 0  # snapshots drawn (bench/bench_replay.py counts them while it plays)
+    open_ms: float = 0.0  # how long the last Open took, from the record to the first drawn frame
     trials: dict[str, str] = field(default_factory=dict)  # label -> trial id
     jumps: dict[str, float] = field(default_factory=dict)  # label -> t
     refs: dict[str, str] = field(default_factory=dict)  # label -> reference trial id
@@ -282,13 +284,6 @@ class ReplayUI:
         tab.h["trial"].options = options
         tab.h["trial"].value = options[0]
 
-    def open(self, client_id: int, trial_id: str) -> None:
-        """Open ``trial_id`` in the tab of viser client ``client_id`` (scripts and tests)."""
-        with self._lock:
-            tab = self._tabs[client_id]
-        with tab.lock:
-            self._open(tab, trial_id)
-
     def _open(self, tab: ReplayTab, trial_id: str | None) -> None:
         if trial_id is None:
             notify(tab.client, "replay", "No trial chosen")
@@ -331,8 +326,9 @@ class ReplayUI:
             h["ghost"].options = (NONE, *tab.refs)
             h["ghost"].value = NONE
             h["ghost"].disabled = not tab.refs
-        log.info("webui: replay of %s ready in %.0f ms", trial_id, (time.perf_counter() - t0) * 1e3)
         self._draw(tab, force=True)
+        tab.open_ms = (time.perf_counter() - t0) * 1e3
+        log.info("webui: replay of %s ready in %.0f ms", trial_id, tab.open_ms)
 
     def _toggle(self, tab: ReplayTab) -> None:
         if tab.replay is None:
@@ -404,6 +400,7 @@ class ReplayUI:
                 if tab.ghost is not None and tab.ghost_replay is not None:
                     tab.ghost.update(tab.ghost_replay.snapshot_at(tab.t))
                 tab.drawn_t = tab.t
+                tab.frames += 1
             if slow:
                 tab.last_slow = now
                 tab.h["status"].content = self._status_html(tab, snap)
