@@ -6,9 +6,10 @@
 A synthetic trial of ``--seconds`` (``bench/bench_records.py``'s record, the console's columns)
 in a temporary store, the replay page (``webui.replay_page.ReplayUI``, fast rendering) and one
 tab of Debian's headless Chromium (software WebGL). Figures:
-- ``open``: from the Open click to the page showing ``t = 0.00`` (what the user waits), and the
-  server's part of it (the record read, the first snapshot and the scene sent: ``ReplayTab.open_ms``);
-  target < 1 s;
+- ``open``: a tab opens with the newest trial (the first time: the record read, the first
+  snapshot and the cell's meshes sent: ``ReplayTab.open_ms``); then, with the trial played to its
+  end, from a click on Open (the record read again, the scene moved back) to the page showing
+  ``t = 0.00``: what the user waits for when choosing a trial; target < 1 s;
 - ``play at 1×``: the play head's speed against the wall clock (1.00 is real time), the
   snapshots drawn per second against the page's frame rate (``rate_hz``, 30), the browser's
   frames per second (``requestAnimationFrame`` over 3 s).
@@ -64,9 +65,15 @@ def main() -> None:
                     time.sleep(0.05)
                 (tab,) = ui._tabs.values()
                 assert list(tab.trials.values()) == [tid]
+                status = page.locator(".replay-status").first
+                while "t = 0.00" not in status.inner_text():
+                    time.sleep(0.02)
+                print(f"the tab's first open of the newest trial (server): {tab.open_ms:.0f} ms")
+                tab.t = tab.replay.duration_s if tab.replay is not None else 0.0
+                while "t = 0.00" in status.inner_text():
+                    time.sleep(0.02)
                 t0 = time.monotonic()
                 page.get_by_role("button", name="Open").click()
-                status = page.locator(".replay-status").first
                 while "t = 0.00" not in status.inner_text():
                     time.sleep(0.02)
                 shown = time.monotonic() - t0

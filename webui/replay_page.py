@@ -5,7 +5,8 @@ that replays must not move the others' cell). ``ReplayUI`` serves it; ``teleop-c
 starts one beside the console page and the console's Training tab links to it. Each browser tab
 replays its own trial, in client-scoped scene nodes:
 
-- pick a trial (the newest ended ones; a tab signed in as a trainee sees only theirs), *Open*;
+- pick a trial (the newest ended ones; a tab signed in as a trainee sees only theirs), *Open*
+  (a tab opens with the newest one, paused at its start);
 - *Play* / *Pause*, the time slider to scrub, the speed (0.25× to 4×), *Jump to* an event
   (grasps, releases, lifts, objects in the bin, collisions, cue peaks: ``server.replay``) or an
   instructor's annotation;
@@ -226,7 +227,10 @@ class ReplayUI:
             self._build(tab)
         with self._lock:
             self._tabs[client.client_id] = tab
-        self._refresh_trials(tab)
+        with tab.lock:
+            self._refresh_trials(tab)
+            if tab.trials:  # the newest trial, paused at its start: the scene is there at once
+                self._open(tab, next(iter(tab.trials.values())))
 
     def _build(self, tab: ReplayTab) -> None:
         gui, h = tab.client.gui, tab.h
@@ -361,8 +365,15 @@ class ReplayUI:
 
     # ----------------------------------------------------------------------- frames
     def _update_loop(self) -> None:
-        last = time.monotonic()
-        while not self._stop.wait(self._period_s):
+        """A frame every period (deadlines, as the console's: a slow frame does not slow the next)."""
+        last = next_t = time.monotonic()
+        while not self._stop.is_set():
+            next_t += self._period_s
+            delay = next_t - time.monotonic()
+            if delay < -self._period_s:  # fell behind: do not try to catch up
+                next_t, delay = time.monotonic(), 0.0
+            if self._stop.wait(max(0.0, delay)):
+                break
             now = time.monotonic()
             dt, last = now - last, now
             with self._lock:
