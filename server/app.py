@@ -46,6 +46,7 @@ from server.protocol import (
     Ping,
     Step,
     Subscribe,
+    TakeControl,
     TrialStart,
     decode_json,
     message_type_of,
@@ -403,6 +404,8 @@ class _Connection:
         else:
             if isinstance(msg, TrialStart) and not self.principal.instructor:
                 msg = self._own_trial(msg)
+            if isinstance(msg, TakeControl) and msg.override:
+                self.principal.require_instructor("take_control with override (taking over a trainee)")
             session.handle(self.client_id, msg)
             if isinstance(msg, Ping):
                 await self.send({"type": "pong"})

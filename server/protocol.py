@@ -166,9 +166,14 @@ class ClientModel(BaseModel):
 
 
 class TakeControl(ClientModel):
-    """Ask for control of the slave. Reply: ``ack`` or ``error`` (``control_taken``)."""
+    """Ask for control of the slave. Reply: ``ack`` or ``error`` (``control_taken``; ``forbidden``
+    for a trainee's ``override``)."""
 
     type: Literal["take_control"] = "take_control"
+    override: bool = Field(
+        default=False,
+        description="the instructor takes control from whoever holds it (a trainee's token: forbidden)",
+    )
 
 
 class ReleaseControl(ClientModel):

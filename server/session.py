@@ -420,7 +420,7 @@ class Session:
             if client_id not in self._clients:
                 raise NotController(f"client {client_id!r} is not connected to session {self.id!r}")
             if isinstance(msg, P.TakeControl):
-                if self._controller not in (None, client_id):
+                if self._controller not in (None, client_id) and not msg.override:
                     raise ControlTaken("another client holds control; it must release it (or disconnect) first")
                 self._set_controller(client_id)
                 return

@@ -319,6 +319,9 @@ def build_training_tab(
         h["sessions"] = gui.add_html(sessions_html([]))
         h["note"] = gui.add_text("Note", "", hint="A note on this session's running trial, at its current time")
         h["annotate"] = gui.add_button("Annotate the running trial", icon=viser.Icon.NOTE)
+        h["takeover"] = gui.add_button(
+            "Take over control", icon=viser.Icon.HAND_STOP, hint="From whoever holds it (a trainee's tab)"
+        )
     if replay_url is not None:
         with gui.add_folder("Replay", order=5):
             gui.add_html(
@@ -351,6 +354,19 @@ def build_training_tab(
         note = desk.annotate(snap.recording.trial_id, snap.trial.elapsed_s, text)
         h["note"].value = ""
         notify(tab.client, "annotated", f"at {note['t']:.1f} s: {text[:60]}", "green", 3.0)
+
+    @h["takeover"].on_click
+    def _(event: Any) -> None:
+        if tab.operator is not None:
+            notify(tab.client, "forbidden", "Only the instructor takes over control.")
+            return
+        if send(protocol.TakeControl, override=True):
+            with tab.lock:
+                tab.holds_control, tab.took_control_at, tab.last_ping = True, time.monotonic(), 0.0
+                snap = snapshot() if snapshot is not None else None
+                if snap is not None and tab.gizmo is not None:  # from where the hand is
+                    tab.gizmo.position, tab.gizmo.wxyz = snap.hand.position, snap.hand.wxyz
+            notify(tab.client, "control", "You took over control", "blue", 3.0)
 
     @h["signin"].on_click
     def _(event: Any) -> None:

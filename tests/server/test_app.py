@@ -101,7 +101,7 @@ class FakeSession:
     def handle(self, client_id: str, msg: Any) -> None:
         with self._lock:
             if isinstance(msg, P.TakeControl):
-                if self.controller not in (None, client_id):
+                if self.controller not in (None, client_id) and not msg.override:
                     raise ControlTaken("another client holds control")
                 self.controller = client_id
             elif isinstance(msg, MOTION) and self.controller != client_id:
@@ -308,10 +308,18 @@ def test_trainee_sessions_are_their_own(tmp_path: Any) -> None:
             assert ws.receive_json()["type"] == "ack"
             ws.send_json({"type": "trial_start", "task": "cube"})
             assert ws.receive_json()["type"] == "ack"
+            ws.send_json({"type": "take_control", "override": True})  # a trainee may not take over
+            reply = ws.receive_json()
+            assert reply["code"] == "forbidden" and reply["of"] == "take_control", reply
+            with c.websocket_connect(f"/ws/{mine}?token=s3cret") as boss_ws:  # the instructor joins any session
+                _hello(boss_ws)
+                boss_ws.send_json({"type": "take_control"})
+                assert boss_ws.receive_json()["code"] == "control_taken"
+                boss_ws.send_json({"type": "take_control", "override": True})  # and takes over
+                assert boss_ws.receive_json()["type"] == "ack"
+                assert manager.sessions[mine].controller not in (None, "c1")
         starts = [m for _, m in manager.sessions[mine].handled if isinstance(m, P.TrialStart)]
         assert [m.operator for m in starts] == [ana, ana]  # the refused ones never reached the session
-        with c.websocket_connect(f"/ws/{mine}?token=s3cret") as ws:  # the instructor joins any session
-            _hello(ws)
 
 
 def test_cross_origin_browser_requests_refused_without_token(client: TestClient, manager: FakeManager) -> None:

@@ -78,6 +78,11 @@ def test_only_the_controller_moves_the_robot(scene: scenes.Scene, tmp_path: Path
     assert s.controller is None
     s.handle(other, P.TakeControl(type="take_control"))
     assert s.controller == other
+    third = s.connect()  # the instructor takes over: the previous controller's commands are refused
+    s.handle(third, P.TakeControl(type="take_control", override=True))
+    assert s.controller == third
+    with pytest.raises(NotController):
+        s.handle(other, pose([0.3, 0.3, 0.3]))
 
 
 def test_clutch_decouples_and_release_does_not_jump(scene: scenes.Scene, tmp_path: Path) -> None:
