@@ -595,6 +595,9 @@ class Cell:
                 started=trial.t_motion is not None,
                 grasped=tuple(sorted(trial.grasped)),
                 in_bin=tuple(sorted(trial.in_bin)),
+                path_m=float(trial.path_m),
+                collisions=int(trial.collisions),
+                peak_force_N=float(trial.force_peak),
             )
         else:
             status = TrialStatus()

@@ -667,6 +667,9 @@ class WireTrial(ServerModel):
     started: bool = Field(description="the slave has moved since trial_start")
     grasped: list[str] = Field(description="objects held by the gripper")
     in_bin: list[str] = Field(description="objects inside the bin")
+    path_m: float = Field(default=0.0, description="the gripper's path so far, m")
+    collisions: int = Field(default=0, description="collision onsets so far (server/metrics.py)")
+    peak_force_N: float = Field(default=0.0, description="the operator's peak hand force so far, N")
 
 
 class WireRecording(ServerModel):

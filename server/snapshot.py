@@ -59,6 +59,10 @@ class TrialStatus:
     started: bool = False  # the slave has moved since trial_start
     grasped: tuple[str, ...] = ()
     in_bin: tuple[str, ...] = ()
+    # live metrics so far (server.metrics.Trial): the gripper's path, collision onsets, peak |f_h|
+    path_m: float = 0.0
+    collisions: int = 0
+    peak_force_N: float = 0.0
 
     def to_wire(self) -> dict[str, Any]:
         return {
@@ -68,6 +72,9 @@ class TrialStatus:
             "started": self.started,
             "grasped": list(self.grasped),
             "in_bin": list(self.in_bin),
+            "path_m": self.path_m,
+            "collisions": self.collisions,
+            "peak_force_N": self.peak_force_N,
         }
 
 

@@ -229,7 +229,11 @@ def sessions_html(sessions: list[dict[str, Any]]) -> str:
         if tr:
             what = html.escape(str(tr.get("exercise") or f"task {tr.get('task')}"))
             who = html.escape(str(tr.get("operator") or s.get("owner_name") or "—"))
-            trial = f"{what} · {who} · {float(tr.get('elapsed_s', 0.0)):.0f} s · in bin {len(tr.get('in_bin', []))}"
+            trial = (
+                f"{what} · {who} · {float(tr.get('elapsed_s', 0.0)):.0f} s · in bin {len(tr.get('in_bin', []))} · "
+                f"path {float(tr.get('path_m', 0.0)):.2f} m · {int(tr.get('collisions', 0))} collisions · "
+                f"peak {float(tr.get('peak_force_N', 0.0)):.0f} N"
+            )
         else:
             trial = "<span style='color:#666'>no trial</span>"
         owner = html.escape(str(s.get("owner_name") or "instructor"))

@@ -36,6 +36,7 @@ def recorded(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Any, di
                 live[snap.tick] = snap
         live_trial = s.summary()["trial"]  # what the instructor's list shows of the running trial
         assert live_trial["active"] and live_trial["operator"] == "ana" and live_trial["elapsed_s"] > 1.5
+        assert live_trial["path_m"] > 0.1 and live_trial["collisions"] >= 0 and live_trial["peak_force_N"] > 0.0
         assert live_trial["id"] == s.snapshot().recording.trial_id
         s.handle(cid, P.TrialStop())
         s.step(cid, 2)

@@ -124,11 +124,12 @@ def test_the_instructor_list_of_live_sessions() -> None:
         [
             {"id": "default", "owner_name": None, "clients": 2, "trial": None},
             {"id": "b7", "owner_name": "<ana>", "clients": 1,
-             "trial": {"exercise": "seed-t-cube", "operator": "ana", "elapsed_s": 12.4, "in_bin": ["cube"]}},
+             "trial": {"exercise": "seed-t-cube", "operator": "ana", "elapsed_s": 12.4, "in_bin": ["cube"],
+                       "path_m": 0.42, "collisions": 1, "peak_force_N": 7.6}},
         ]
     )  # fmt: skip
     assert "default" in out and "instructor" in out and "no trial" in out
-    assert "&lt;ana&gt;" in out and "seed-t-cube · ana · 12 s · in bin 1" in out
+    assert "&lt;ana&gt;" in out and "seed-t-cube · ana · 12 s · in bin 1 · path 0.42 m · 1 collisions · peak 8 N" in out
 
 
 def test_the_desk_over_a_store(tmp_path: Path) -> None:
