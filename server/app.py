@@ -61,9 +61,8 @@ logger = logging.getLogger(__name__)
 MAX_FRAME_BYTES = 64 * 1024
 MAX_MESSAGES_PER_S = 1000.0
 CLOSE_UNAUTHORIZED = 4401
-CLOSE_UNKNOWN_SESSION = 4404
-
 CLOSE_FORBIDDEN = 4403
+CLOSE_UNKNOWN_SESSION = 4404
 
 _HTTP_STATUS = {"unauthorized": 401, "forbidden": 403, "unknown_session": 404, "internal": 500}
 
