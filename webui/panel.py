@@ -70,7 +70,9 @@ def mode_names() -> tuple[str, ...]:
     return tuple(MODE_NAMES) or ("teleop",)
 
 
-def add_cue_widgets(gui: viser.GuiApi, h: dict[str, Any], plots_title: str, x: np.ndarray) -> None:
+def add_cue_widgets(
+    gui: viser.GuiApi, h: dict[str, Any], plots_title: str, x: np.ndarray, x_label: str = "t − now (s)"
+) -> None:
     """The four bracelet meters (``h["vib"]``, ``h["vib_label"]``) and the plots of H and of |f|,
     |f_c|, |f_g| (``h["plot_H"]``, ``h["plot_f"]``, x data ``x`` at first), in the folder being added
     to: the live page's cues and the replay page's."""
@@ -84,7 +86,7 @@ def add_cue_widgets(gui: viser.GuiApi, h: dict[str, Any], plots_title: str, x: n
         h["plot_H"] = gui.add_uplot(
             (x, z),
             (
-                viser.uplot.Series(label="t − now (s)"),
+                viser.uplot.Series(label=x_label),
                 viser.uplot.Series(label="H", stroke="#c0392b", width=2),
             ),
             title="Constraint cost H",
@@ -95,7 +97,7 @@ def add_cue_widgets(gui: viser.GuiApi, h: dict[str, Any], plots_title: str, x: n
         h["plot_f"] = gui.add_uplot(
             (x, z, z, z),
             (
-                viser.uplot.Series(label="t − now (s)"),
+                viser.uplot.Series(label=x_label),
                 viser.uplot.Series(label="|f| total (N)", stroke="#1e8cff", width=2),
                 viser.uplot.Series(label="|f_c| cue (N)", stroke="#ff8c00", width=2),
                 viser.uplot.Series(label="|f_g| guidance (N)", stroke="#28c85a", width=2),

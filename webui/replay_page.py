@@ -252,9 +252,8 @@ class ReplayUI:
         gui.main_panel.set_width(PANEL_WIDTH_PX)
         cues = gui.add_panel()
         with cues.add_tab("Cues", icon=viser.Icon.ACTIVITY):
-            add_cue_widgets(
-                gui, h, f"Plots ({PLOT_WINDOW_S:g} s before the play head)", np.array([-PLOT_WINDOW_S, 0.0])
-            )
+            title = f"Plots ({PLOT_WINDOW_S:g} s before the play head)"
+            add_cue_widgets(gui, h, title, np.array([-PLOT_WINDOW_S, 0.0]), x_label="t (s)")
         cues.dock_left()
         cues.set_width(PANEL_WIDTH_PX)
 
