@@ -131,6 +131,7 @@ class ReplayTab:
     speed: float = 1.0
     drawn_t: float = -1.0
     last_slow: float = 0.0
+    slow_key: tuple[float, bool, float] | None = None  # the (t, playing, speed) the status last showed
     frames: int = 0  # snapshots drawn (bench/bench_replay.py counts them while it plays)
     open_ms: float = 0.0  # how long the last Open took, from the record to the first drawn frame
     trials: dict[str, str] = field(default_factory=dict)  # label -> trial id
@@ -395,9 +396,10 @@ class ReplayUI:
         if replay is None or tab.view is None:
             return
         now = time.monotonic()
-        slow = force or now - tab.last_slow >= SLOW_PERIOD_S
+        key = (tab.t, tab.playing, tab.speed)
+        slow = force or (now - tab.last_slow >= SLOW_PERIOD_S and key != tab.slow_key)
         if tab.t == tab.drawn_t and not slow:
-            return
+            return  # paused: nothing is re-sent
         snap = replay.snapshot_at(tab.t)
         with tab.client.atomic():
             if tab.t != tab.drawn_t:
@@ -412,7 +414,7 @@ class ReplayUI:
                 tab.drawn_t = tab.t
                 tab.frames += 1
             if slow:
-                tab.last_slow = now
+                tab.last_slow, tab.slow_key = now, key
                 tab.h["status"].content = self._status_html(tab, snap)
                 s = replay.series(tab.t - PLOT_WINDOW_S, tab.t, ("H", "|tau|", "|tau_c|", "|tau_g|"), 150)
                 tab.h["plot_H"].data = (s["t"], np.nan_to_num(s["H"]))
