@@ -75,14 +75,14 @@ class Replay:
         self._sim = Simulation(scene, int(rec.meta.get("seed", 0)), present)
         self._qpos0 = np.array(self._sim.data.qpos)
         self._geom_body = np.array(scene.mj_model.geom_bodyid, dtype=np.int64)
-        self._maps = [self._qpos_map(s.columns, present) for s in segs]
+        self._cols = [{c: k for k, c in enumerate(s.columns)} for s in segs]  # name -> index, per segment
+        self._maps = [self._qpos_map(idx, present) for idx in self._cols]
         self.duration_s = float(self._t[-1])
         self.events = self._events(rec.events, rec.meta)
 
     # ------------------------------------------------------------------ reading
-    def _qpos_map(self, cols: list[str], present: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray, int]:
+    def _qpos_map(self, idx: dict[str, int], present: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray, int]:
         """(qpos addresses, their column indices, the gripper width's column) of one segment."""
-        idx = {c: k for k, c in enumerate(cols)}
         adr: list[int] = []
         col: list[int] = []
         sc = self.scene
@@ -167,7 +167,7 @@ class Replay:
         """The snapshot of the trial ``t`` s after its first row (clipped to the trial)."""
         seg, r, row = self._row(t)
         s = self._segs[seg]
-        cols = {c: k for k, c in enumerate(s.columns)}
+        cols = self._cols[seg]
         adr, col, width_col = self._maps[seg]
         d = self._sim.data
         d.qpos[:] = self._qpos0

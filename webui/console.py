@@ -59,7 +59,7 @@ from .heartbeat import STALL_AFTER_S, scene_heartbeat_html
 from .history import History
 from .loopsafe import LoopSafety
 from .panel import Panel, mode_names
-from .rendering import Rendering, apply_rendering, check_page_settings, set_initial_camera
+from .rendering import Rendering, apply_rendering, check_page_settings, open_page_server, page_url
 from .session_view import SessionView
 from .tab import Tab
 from .training_tab import TrainingDesk, TrainingFeed
@@ -144,9 +144,7 @@ class ConsoleUI:
     @property
     def url(self) -> str:
         """The page's address, e.g. ``http://127.0.0.1:8080/``."""
-        port = self._server.get_port() if self._server is not None else self._port
-        host = "127.0.0.1" if self._host in ("0.0.0.0", "") else self._host
-        return f"http://{host}:{port}/"
+        return page_url(self._server, self._host, self._port)
 
     @property
     def running(self) -> bool:
@@ -162,20 +160,15 @@ class ConsoleUI:
         if self._server is not None:
             return
         self._stop.clear()
-        server = viser.ViserServer(host=self._host, port=self._port, verbose=False)
-        self._server = server
-        # Before anything else uses the server: every buffer's wake-up goes through the loop.
-        self._safety = LoopSafety(server, stall_after_s=STALL_AFTER_S)
-        self._safety.install()
-        server.gui.set_panel_label("Haptic shared-control console")
-        server.gui.configure_theme(
-            control_width="large",
-            show_logo=False,
-            show_share_button=False,
-            brand_color=(40, 110, 170),
+        server, self._safety = open_page_server(
+            self._host,
+            self._port,
+            "Haptic shared-control console",
+            self._session.scene.mj_model,
+            self._geoms,
+            STALL_AFTER_S,
         )
-        server.scene.set_up_direction("+z")
-        set_initial_camera(server, self._session.scene.mj_model, self._geoms)
+        self._server = server
         snap = self._session.snapshot()
         if self._token is None:
             with server.atomic():
@@ -379,10 +372,10 @@ class ConsoleUI:
         if server is None:
             return
         self._history.push(snap)
-        if self._training is not None:
-            self._training.see(snap)
         with self._lock:
             tabs = list(self._tabs.values())
+        if self._training is not None:  # the instructor's list: only while an instructor's tab is open
+            self._training.see(snap, any(t.operator is None for t in tabs))
         controller_tab = next((t for t in tabs if t.cid == snap.controller), None)
         hand = snap.hand.position
         if controller_tab is not None and controller_tab.dragging:

@@ -21,8 +21,18 @@ import viser
 from server.errors import ConfigError
 
 from .geoms import GeomDrawing
+from .loopsafe import LoopSafety
 
-__all__ = ["CAMERA_OFFSET_M", "RENDERINGS", "Rendering", "apply_rendering", "check_page_settings", "set_initial_camera"]
+__all__ = [
+    "CAMERA_OFFSET_M",
+    "RENDERINGS",
+    "Rendering",
+    "apply_rendering",
+    "check_page_settings",
+    "open_page_server",
+    "page_url",
+    "set_initial_camera",
+]
 
 Rendering = Literal["full", "fast"]
 RENDERINGS: tuple[Rendering, ...] = get_args(Rendering)
@@ -75,3 +85,30 @@ def check_page_settings(rate_hz: float, rendering: str, token: str | None) -> No
         raise ConfigError(f"rendering must be one of {RENDERINGS}, got {rendering!r}")
     if token is not None and not token:
         raise ConfigError("token must be a non-empty string or None")
+
+
+def open_page_server(
+    host: str, port: int, label: str, model: mujoco.MjModel, geoms: list[GeomDrawing], stall_after_s: float
+) -> tuple[viser.ViserServer, LoopSafety]:
+    """A page's viser server (``ConsoleUI``, ``ReplayUI``): made loop-safe before anything else
+    uses it (``webui.loopsafe``: every buffer's wake-up goes through the loop), themed, +z up,
+    first seen from the operator's side."""
+    server = viser.ViserServer(host=host, port=port, verbose=False)
+    safety = LoopSafety(server, stall_after_s=stall_after_s)
+    safety.install()
+    server.gui.set_panel_label(label)
+    server.gui.configure_theme(
+        control_width="large",
+        show_logo=False,
+        show_share_button=False,
+        brand_color=(40, 110, 170),
+    )
+    server.scene.set_up_direction("+z")
+    set_initial_camera(server, model, geoms)
+    return server, safety
+
+
+def page_url(server: viser.ViserServer | None, host: str, port: int) -> str:
+    """A page's address, e.g. ``http://127.0.0.1:8080/`` (the server's port once it runs)."""
+    shown = "127.0.0.1" if host in ("0.0.0.0", "") else host
+    return f"http://{shown}:{server.get_port() if server is not None else port}/"

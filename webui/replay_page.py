@@ -43,7 +43,7 @@ from .gate import TokenGate
 from .geoms import GeomDrawing, drawings
 from .loopsafe import LoopSafety
 from .panel import PANEL_WIDTH_PX, add_cue_widgets, vib_html
-from .rendering import Rendering, apply_rendering, check_page_settings, set_initial_camera
+from .rendering import Rendering, apply_rendering, check_page_settings, open_page_server, page_url
 
 if TYPE_CHECKING:
     import scenes
@@ -58,6 +58,7 @@ PLOT_WINDOW_S = 10.0
 SLOW_PERIOD_S = 0.1  # the status, the plots and the slider follow the play head at ~10 Hz
 GHOST_OPACITY = 0.3
 NONE = "—"
+REPLAY_STALL_AFTER_S = 5.0  # webui.loopsafe: a tab unserved this long counts as stalled (no badge here)
 
 
 class ReplayDesk(Protocol):
@@ -175,24 +176,16 @@ class ReplayUI:
 
     @property
     def url(self) -> str:
-        port = self._server.get_port() if self._server is not None else self._port
-        host = "127.0.0.1" if self._host in ("0.0.0.0", "") else self._host
-        return f"http://{host}:{port}/"
+        return page_url(self._server, self._host, self._port)
 
     def start(self) -> None:
         if self._server is not None:
             return
         self._stop.clear()
-        server = viser.ViserServer(host=self._host, port=self._port, verbose=False)
-        self._server = server
-        self._safety = LoopSafety(server, stall_after_s=5.0)
-        self._safety.install()
-        server.gui.set_panel_label("Trial replay")
-        server.gui.configure_theme(
-            control_width="large", show_logo=False, show_share_button=False, brand_color=(40, 110, 170)
+        server, self._safety = open_page_server(
+            self._host, self._port, "Trial replay", self.scene.mj_model, self._geoms, REPLAY_STALL_AFTER_S
         )
-        server.scene.set_up_direction("+z")
-        set_initial_camera(server, self.scene.mj_model, self._geoms)
+        self._server = server
         server.on_client_connect(self._on_connect)
         server.on_client_disconnect(self._on_disconnect)
         self._thread = threading.Thread(target=self._update_loop, name="webui-replay", daemon=True)

@@ -179,12 +179,12 @@ class TrainingFeed:
         self._listing = False
         self._listed_at = -1e9
 
-    def see(self, snap: Snapshot) -> None:
-        """Called with every slow frame's snapshot: starts the scoring of a newly finished trial,
-        and once a second the refresh of the live sessions' list."""
+    def see(self, snap: Snapshot, list_sessions: bool) -> None:
+        """Called with every frame's snapshot: starts the scoring of a newly finished trial and,
+        while an instructor's tab shows the list (``list_sessions``), once a second its refresh."""
         now = time.monotonic()
         with self._lock:
-            relist = not self._listing and now - self._listed_at >= SESSIONS_PERIOD_S
+            relist = list_sessions and not self._listing and now - self._listed_at >= SESSIONS_PERIOD_S
             if relist:
                 self._listing, self._listed_at = True, now
         if relist:

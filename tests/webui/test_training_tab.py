@@ -104,15 +104,17 @@ def _wait(pred: Any) -> bool:
 def test_the_feed_scores_each_finished_exercise_trial_once() -> None:
     desk = FakeDesk()
     feed = TrainingFeed(desk)
-    feed.see(SimpleNamespace(trial_seq=0, trial_summary=None))  # type: ignore[arg-type]
+    feed.see(SimpleNamespace(trial_seq=0, trial_summary=None), False)  # type: ignore[arg-type]
+    time.sleep(0.05)
+    assert "No live session" in feed.sessions_html  # no instructor's tab: not listed
     desk.ended_after = 3  # the store has the end only after a few looks
     snap = SimpleNamespace(trial_seq=1, trial_summary={"id": "t1", "exercise": "drill"})
     for _ in range(5):
-        feed.see(snap)  # type: ignore[arg-type]
+        feed.see(snap, False)  # type: ignore[arg-type]
     assert _wait(lambda: feed.latest is not None)
     assert feed.latest is not None and feed.latest.trial_id == "t1" and desk.scored_ids == ["t1"]
-    feed.see(SimpleNamespace(trial_seq=2, trial_summary={"id": "t2", "exercise": None}))  # type: ignore[arg-type]
-    feed.see(SimpleNamespace(trial_seq=3, trial_summary={"id": "bad", "exercise": "drill"}))  # type: ignore[arg-type]
+    feed.see(SimpleNamespace(trial_seq=2, trial_summary={"id": "t2", "exercise": None}), True)  # type: ignore[arg-type]
+    feed.see(SimpleNamespace(trial_seq=3, trial_summary={"id": "bad", "exercise": "drill"}), False)  # type: ignore[arg-type]
     assert _wait(lambda: feed.failures == 1)
     assert desk.scored_ids == ["t1", "bad"] and feed.latest.trial_id == "t1"  # the last good card stays
     assert _wait(lambda: "drill" in feed.sessions_html)  # the instructor's list, refreshed off the frame
