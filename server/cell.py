@@ -18,7 +18,8 @@ Every input is one the tick consumes, so a seed and a sequence of inputs give th
 Slow work goes through the cell's :class:`server.jobs.JobRunner` (synchronous in ``fast`` and
 ``lockstep``).
 
-Outputs: :meth:`publish` builds the immutable :class:`server.snapshot.Snapshot`; ``events`` lists
+Outputs: :meth:`pack` writes the snapshot of now into a fixed block (``server.snapshot_frame``),
+:meth:`publish` also returns it as an immutable :class:`server.snapshot.Snapshot`; ``events`` lists
 what changed rarely and is too large for every snapshot (a new perception state, a new plan
 message, a finished trial), for the host to forward.
 
@@ -55,7 +56,8 @@ from server.modes import MODES, Mode, ModeOutput, TickInput
 from server.perceive import PerceptionRunner
 from server.recording import StartState, TrialRecording, command_event, trial_meta
 from server.sim import Simulation
-from server.snapshot import Pose, RecordingStatus, Snapshot, TrialStatus, frozen_array
+from server.snapshot import RecordingStatus, Snapshot
+from server.snapshot_frame import Layout, Packer, Unpacker
 
 logger = logging.getLogger(__name__)
 H_BLOCK = 0.3  # cost above which the slave may not move further up H (control.dls.block_deeper)
@@ -217,6 +219,13 @@ class Cell:
         self._plan_key: str | None = None
         self._plan_msg: dict[str, Any] | None = None
         self.assistance = tunables.apply(assistance.AssistanceParams(), self.tuning)
+        model = self.sim.model
+        self._object_bodies = tuple((o.name, int(o.body_id)) for o in scene.objects)
+        self._packer = Packer(Layout(int(model.ngeom), int(model.nq), tuple(o.name for o in scene.objects)))
+        self._unpacker = Unpacker()
+        self._packs = 0
+        self._snap_cached: tuple[int, Snapshot] | None = None
+        self._plan_sent: dict[str, Any] | None = None
         self._reset_state(self.seed)
 
     # ------------------------------------------------------------------ inputs
@@ -574,33 +583,83 @@ class Cell:
 
     # ------------------------------------------------------------------ snapshots
     def publish(self) -> Snapshot:
-        """Build the snapshot of now (``self.snapshot``) and queue events for what changed."""
+        """Pack the snapshot of now (:meth:`pack`) and return it (in-process use and lockstep)."""
+        self.pack()
+        return self.snapshot
+
+    @property
+    def snapshot(self) -> Snapshot:
+        """The last packed snapshot, with this process's perception and plan (unpacked once per pack)."""
+        cached = self._snap_cached
+        if cached is not None and cached[0] == self._packs:
+            return cached[1]
+        snap = self._unpacker.unpack(self._packer.frame(), perception=self.perception.state, plan=self._plan_sent)
+        self._snap_cached = (self._packs, snap)
+        return snap
+
+    def pack(self) -> Packer:
+        """Write the snapshot of now into the packer's block and queue events for what changed.
+
+        The tick thread's side of a publish (``server.snapshot_frame``): no dataclass, no array copy
+        beyond the block; the host copies :meth:`Packer.parts` into the shared slot.
+        """
         sim = self.sim
-        p_s, R_s = sim.tcp_pose()
+        pk = self._packer
+        v = pk.view
         out = self._out
         ms = self.master_state
-        geom_xpos, geom_wxyz = sim.geom_poses()
-        objects = {}
-        for o in self.scene.objects:
-            if o.name not in self.present:
-                continue
-            pos, quat = sim.object_pose(o.body_id)
-            objects[o.name] = Pose(frozen_array(pos), frozen_array(quat))
+        p_s, R_s = sim.tcp_pose()
+        hold = self._hold
         trial = self.trial
-        if trial is not None:
-            status = TrialStatus(
-                active=True,
-                task=trial.task,
-                elapsed_s=trial.elapsed(sim.t),
-                started=trial.t_motion is not None,
-                grasped=tuple(sorted(trial.grasped)),
-                in_bin=tuple(sorted(trial.in_bin)),
-                path_m=float(trial.path_m),
-                collisions=int(trial.collisions),
-                peak_force_N=float(trial.force_peak),
-            )
+        v["tick"][0] = self.tick_count
+        v["t"][0] = sim.t
+        v["H"][0] = out.H
+        v["gripper_width_m"][0] = sim.gripper_width_m
+        v["clutch"][0] = self._clutch
+        v["estop"][0] = self._estop
+        v["watchdog_hold"][0] = hold
+        v["trial_seq"][0] = self._trial_seq
+        v["guide_index"][0] = -1 if out.guide_index is None else out.guide_index
+        v["overruns"][0] = self.meter.overruns
+        v["q"][:] = sim.q
+        for name, p, R in (("slave", p_s, R_s), ("master", ms.p, ms.R), ("hand", self.p_hand, self.R_hand)):
+            a = v[name]
+            a[:3] = p
+            a[3:] = matrix_to_quat(R)
+        v["tau_c"][:] = out.tau_c
+        mp = self.master_params
+        v["tau"][:] = master.saturate_wrench(out.tau, mp.max_force_N, mp.max_torque_Nm)
+        v["vibration"][:] = out.vibration
+        if out.tau_g is not None:
+            v["tau_g"][:] = out.tau_g
         else:
-            status = TrialStatus()
+            v["tau_g"][:] = 0.0
+        v["tau_h"][:] = self.tau_h
+        if trial is not None:
+            v["trial_active"][0] = 1.0
+            v["trial_elapsed_s"][0] = trial.elapsed(sim.t)
+            v["trial_started"][0] = trial.t_motion is not None
+            v["trial_path_m"][0] = trial.path_m
+            v["trial_collisions"][0] = trial.collisions
+            v["trial_peak_force_N"][0] = trial.force_peak
+            task, grasped, in_bin = trial.task, tuple(sorted(trial.grasped)), tuple(sorted(trial.in_bin))
+        else:
+            v["trial_active"][0] = 0.0
+            task, grasped, in_bin = None, (), ()
+        data = sim.data
+        objs = pk.objects
+        present = self.present
+        for i, (name, body) in enumerate(self._object_bodies):
+            if name in present:
+                objs[i, 0] = 1.0
+                objs[i, 1:4] = data.xpos[body]
+                objs[i, 4:] = data.xquat[body]
+            else:
+                objs[i, 0] = 0.0
+        geom_xpos, geom_wxyz = sim.geom_poses()
+        pk.geom_xpos[:] = geom_xpos
+        pk.geom_wxyz[:] = geom_wxyz
+        v["qpos"][:] = data.qpos
         rec = self.recording
         if rec is not None and rec.failed is not None and self._failure_reported != rec.trial_id:
             self._failure_reported = rec.trial_id
@@ -610,50 +669,23 @@ class Cell:
         if per.seq != self._perception_seq:
             self._perception_seq = per.seq
             self.events.append(("perception", per))
-        plan = self._plan_message()
-        self.snapshot = Snapshot(
-            tick=self.tick_count,
-            t=sim.t,
-            clock=self.clock,
-            mode=self._mode_name,
-            q=frozen_array(sim.q),
-            slave=Pose(frozen_array(p_s), frozen_array(matrix_to_quat(R_s))),
-            master=Pose(frozen_array(ms.p), frozen_array(matrix_to_quat(ms.R))),
-            hand=Pose(frozen_array(self.p_hand), frozen_array(matrix_to_quat(self.R_hand))),
-            H=float(out.H),
-            H_terms=dict(out.H_terms),
-            tau_c=frozen_array(out.tau_c),
-            tau=frozen_array(
-                master.saturate_wrench(out.tau, self.master_params.max_force_N, self.master_params.max_torque_Nm)
+        self._plan_sent = self._plan_message()
+        pk.set_meta(
+            (
+                self._mode_name,
+                self.clock,
+                out.H_terms,
+                task,
+                grasped,
+                in_bin,
+                self.camera_arm.status(),
+                out.extras,
+                self.selected_object,
             ),
-            vibration=frozen_array(out.vibration),
-            gripper_width_m=sim.gripper_width_m,
-            clutch=self._clutch,
-            estop=self._estop,
-            controller=None,
-            watchdog_hold=self._hold,
-            trial=status,
-            health=self.meter.health(),
-            geom_xpos=frozen_array(geom_xpos),
-            geom_wxyz=frozen_array(geom_wxyz),
-            objects=objects,
-            extras={
-                "tau_h": self.tau_h.tolist(),
-                "overruns": self.meter.overruns,
-                "camera": self.camera_arm.status(),
-                "mode": self._out.extras,
-            },
-            qpos=frozen_array(sim.data.qpos),
-            plan=plan,
-            trial_seq=self._trial_seq,
-            trial_summary=self._trial_summary,
-            tau_g=frozen_array(out.tau_g if out.tau_g is not None else np.zeros(6)),
-            guide_index=out.guide_index,
-            selected_object=self.selected_object,
-            perception=per,
-            recording=self._recording_status,
+            (self.meter.health(), self._recording_status, self._trial_summary),
         )
-        return self.snapshot
+        self._packs += 1
+        return pk
 
     def _plan_message(self) -> dict[str, Any] | None:
         """The mode's ``plan`` message, rebuilt (and queued as an event) only when its key changed."""

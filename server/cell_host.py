@@ -6,8 +6,9 @@ slow-work worker process, ``server.jobs``) from the fork server (``server.procs`
 - **commands in**: one socket (``multiprocessing.Pipe``); the tick thread drains it at the start
   of every tick (``realtime``, ``fast``) or blocks on it (``lockstep``);
 - **snapshots out**: the shared :class:`server.shm.SnapshotBuffer` (a seqlock double buffer, never
-  torn, never blocking the tick), written every ``PUBLISH_EVERY_TICKS`` ticks (realtime) or
-  ``PUBLISH_EVERY_S`` of wall time (fast) and after every ``step`` (lockstep);
+  torn, never blocking the tick), a packed frame (``server.snapshot_frame``) written every
+  ``PUBLISH_EVERY_TICKS`` ticks (realtime) or ``PUBLISH_EVERY_S`` of wall time (fast) and after
+  every ``step`` (lockstep);
 - **events out**: the same socket back: a new perception state or plan message (too large for
   every snapshot), finished trials, ``step`` replies, and ``crashed`` with the traceback when a
   tick raises. The tick thread only puts events on a queue; a sender thread in the normal
@@ -27,7 +28,6 @@ Parent → cell messages: ``("cmd", command)`` (queued for the next tick), ``("s
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import gc
 import inspect
 import itertools
@@ -52,6 +52,7 @@ from server.jobs import scene as job_scene
 from server.loop import DT, MAX_LAG_TICKS
 from server.shm import DEFAULT_SLOT_BYTES, SnapshotBuffer
 from server.snapshot import Snapshot
+from server.snapshot_frame import Unpacker
 
 logger = logging.getLogger(__name__)
 PUBLISH_EVERY_TICKS = 4  # realtime: 250 snapshots/s
@@ -96,8 +97,7 @@ class _Host:
         self._out.put((kind, payload))
 
     def publish(self) -> None:
-        snap = self.cell.publish()
-        self.buf.write(dataclasses.replace(snap, perception=None, plan=None))
+        self.buf.write_parts(self.cell.pack().parts())
         for kind, payload in self.cell.take_events():
             self.emit(kind, payload)
 
@@ -332,6 +332,7 @@ class CellProcess:
         self.alive = True
         reduction.send_handle(self._conn, self.buf.fd, self.proc.pid)
         self._cache: tuple[int, Snapshot] | None = None
+        self._unpacker = Unpacker()
         self._reader = threading.Thread(target=self._read, name=f"cell-reader-{spec.session_id}", daemon=True)
         self._reader.start()
         deadline = time.monotonic() + START_TIMEOUT_S
@@ -395,11 +396,12 @@ class CellProcess:
         cached = self._cache
         if cached is not None and cached[0] == v:
             return cached[1]
-        got = self.buf.read()
+        got = self.buf.read_bytes()
         if got is None:
             raise CellGone(f"cell {self.spec.session_id} has not published yet")
-        self._cache = (got[0], got[1])
-        return got[1]
+        snap = self._unpacker.unpack(got[1])
+        self._cache = (got[0], snap)
+        return snap
 
     def _read(self) -> None:
         conn = self._conn

@@ -3,7 +3,7 @@
 Layout of the buffer (``memfd``, mapped by the cell and by the session)::
 
     header (64 B, uint64): [latest slot, slot 0 seq, slot 1 seq, slot 0 length, slot 1 length, ...]
-    slot 0, slot 1: ``slot_bytes`` each, a pickled snapshot
+    slot 0, slot 1: ``slot_bytes`` each, a snapshot frame (``server.snapshot_frame``; any bytes)
 
 The writer (the cell's tick thread) writes into the slot that is *not* the latest: it makes the
 slot's sequence number odd, copies the bytes, stores the length, makes the sequence even again,
@@ -59,14 +59,22 @@ class SnapshotBuffer:
 
     # ------------------------------------------------------------------ writer
     def write_bytes(self, data: bytes | memoryview) -> None:
-        n = len(data)
+        self.write_parts((data,))
+
+    def write_parts(self, parts: tuple[bytes | memoryview, ...]) -> None:
+        """Write the concatenation of ``parts`` as one snapshot, copying each once into the slot."""
+        n = sum(len(p) for p in parts)
         if n > self.slot_bytes:
             raise SnapshotTooLarge(f"snapshot of {n} bytes exceeds the {self.slot_bytes}-byte slot")
         hdr = self._hdr
         slot = 1 - int(hdr[_LATEST]) if self.writes else 0
         hdr[_SEQ0 + slot] += 1  # odd: being written
-        start = HEADER_BYTES + slot * self.slot_bytes
-        self._view[start : start + n] = data
+        k = HEADER_BYTES + slot * self.slot_bytes
+        view = self._view
+        for p in parts:
+            m = len(p)
+            view[k : k + m] = p
+            k += m
         hdr[_LEN0 + slot] = n
         hdr[_SEQ0 + slot] += 1  # even: whole
         hdr[_LATEST] = slot
