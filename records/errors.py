@@ -62,6 +62,13 @@ class UnknownExercise(RecordError):
     status = 404
 
 
+class NotReexecutable(RecordError):
+    """A trial whose record cannot be re-executed (recorded without a start state, or unreadable)."""
+
+    code = "not_reexecutable"
+    status = 409
+
+
 class BadQuery(RecordError):
     """Invalid filters, tags or names; ``fields`` lists every bad one (``{"field", "message"}``)."""
 

@@ -48,6 +48,7 @@ from control.rotations import matrix_to_quat, quat_to_matrix
 from records.store import default_data_dir, new_trial_id
 from server import camera_arm as camera_arm_mod
 from server import protocol as P
+from server import reexecute
 from server import tuning as tuning_mod
 from server.jobs import JobRunner, register_scene
 from server.loop import DT, HealthMeter
@@ -187,7 +188,7 @@ class Cell:
         self._recording_status = RecordingStatus()
         self._failure_reported: str | None = None
         self.jobs = jobs if jobs is not None else JobRunner()
-        self.jobs.on_applied = self._on_job_applied
+        self.jobs.on_applied = self.on_job_applied
         self._inbox: deque[Any] = deque()
         self.meter = HealthMeter()
         arm = scene.gripper_arm
@@ -250,6 +251,11 @@ class Cell:
     def close(self, reason: str = "session_closed") -> None:
         if self.trial is not None:
             self._finish_trial(reason, wait=True)
+
+    @property
+    def mode_output(self) -> ModeOutput:
+        """The last tick's mode output."""
+        return self._out
 
     @property
     def clutch(self) -> bool:
@@ -509,7 +515,7 @@ class Cell:
         for name in sorted(trial.in_bin - b0):
             rec.event(tick, "in_bin", {"object": name})
 
-    def _on_job_applied(self, kind: str, result: Any, pickled: bytes | None) -> None:
+    def on_job_applied(self, kind: str, result: Any, pickled: bytes | None) -> None:
         """Every slow-work result the tick applies goes into the record (exact re-execution)."""
         rec = self.recording
         if rec is not None:
@@ -547,6 +553,10 @@ class Cell:
         self.recording.event(self.tick_count, "trial_start", {"task": task, "exercise": exercise})
         start = StartState.of(self)
         self.recording.blob(self.tick_count, "start_state", {"tick": start.tick, "t": start.t}, start)
+        # the whole state, pickled now (the cell goes on changing): re-execution starts from it
+        self.recording.blob(
+            self.tick_count, reexecute.CELL_STATE, {"tick": self.tick_count}, None, reexecute.capture(self)
+        )
         self.events.append(("trial_begun", meta))
 
     def _assistance_json(self) -> dict[str, bool]:

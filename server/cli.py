@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import datetime as dt
+import json
 import os
 import sqlite3
 import sys
@@ -125,6 +126,13 @@ def _add_records_commands(sub: Any) -> None:
     pg.add_argument("--csv", type=Path, default=None, help="write the table here (default: print it)")
     pg.add_argument("--png", type=Path, default=None, help="write the learning curves here")
     pg.add_argument("--data-dir", **data_dir)
+    rx = sub.add_parser(
+        "reexecute",
+        help="re-execute a trial from its record in a lockstep cell; compare the states (exit 1 if they differ)",
+    )
+    rx.add_argument("trial_id")
+    rx.add_argument("--json", action="store_true", help="print the report as JSON")
+    rx.add_argument("--data-dir", **data_dir)
     ops = sub.add_parser("operators", help="manage operators").add_subparsers(dest="operators_command", required=True)
     d = ops.add_parser("delete", help="delete an operator and all their trials")
     d.add_argument("name_or_id")
@@ -132,11 +140,13 @@ def _add_records_commands(sub: Any) -> None:
 
 
 def records_command(args: argparse.Namespace) -> int:
-    """``export``, ``prune``, ``progress``, ``operators delete``: on the data directory's store, no console started."""
+    """``export``, ``prune``, ``progress``, ``reexecute``, ``operators delete``: on the data directory's
+    store, no console started."""
     from records import export
     from records.errors import BadQuery, RecordError, UnknownDataset, UnknownExercise, UnknownOperator, UnknownTrial
     from records.store import open_store
     from server.errors import BadMessage
+    from server.reexecute import ReexecutionFailed
 
     try:
         store = open_store(args.data_dir)
@@ -165,6 +175,22 @@ def records_command(args: argparse.Namespace) -> int:
             if args.png is not None:
                 training.progress_png(prog, args.png)
                 print(args.png)
+        elif args.command == "reexecute":
+            from server.reexecute import reexecute
+
+            trial = store.get_trial(args.trial_id)
+            rep = reexecute(Path(trial["record_path"]))
+            if args.json:
+                print(json.dumps(rep.to_json()))
+            else:
+                verdict = "identical" if rep.identical else f"DIFFERENT from tick {rep.first_divergence}"
+                print(
+                    f"trial {rep.trial_id} ({rep.clock}): {rep.ticks} ticks in {rep.segments} segment(s) re-executed "
+                    f"from {rep.commands} commands and {rep.job_results} slow-work results: {verdict} "
+                    f"(max |diff| {rep.max_abs_diff:g}; ended {rep.end_reason!r}, "
+                    f"re-executed {rep.reexecuted_end_reason!r})"
+                )
+            return 0 if rep.identical else 1
         elif args.command == "prune":
             n = store.prune(args.before)
             when = dt.datetime.fromtimestamp(args.before, dt.UTC).isoformat()
@@ -181,6 +207,9 @@ def records_command(args: argparse.Namespace) -> int:
     except RecordError as e:
         print(f"teleop-console: {e.message}", file=sys.stderr)
         return 1
+    except ReexecutionFailed as e:
+        print(f"teleop-console: {e}", file=sys.stderr)
+        return 2
     return 0
 
 
@@ -330,7 +359,7 @@ def main(argv: list[str] | None = None) -> int:
         for n in scenes.names():
             print(f"{n}: {scenes.SPECS[n].description}")
         return 0
-    if args.command in ("export", "prune", "operators", "progress"):
+    if args.command in ("export", "prune", "operators", "progress", "reexecute"):
         return records_command(args)
     return serve(args)
 

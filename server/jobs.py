@@ -168,6 +168,26 @@ class JobRunner:
                 self.on_applied(kind, result, data)
             p.on_result(result)
 
+    def in_flight(self) -> dict[str, Any]:
+        """The jobs in flight, by kind, with their appliers (a cell's state at a trial's start:
+        ``server.reexecute`` pickles it with the cell, so a result that arrives later applies again)."""
+        return dict(self._pending)
+
+    def restore_in_flight(self, pending: dict[str, Any]) -> None:
+        self._pending.update(pending)
+
+    def track(self, kind: str, on_result: Callable[[Any], None], on_progress: Callable[[Any], None] | None) -> bool:
+        """Mark ``kind`` in flight with its appliers; False if one already is."""
+        if kind in self._pending:
+            return False
+        self._pending[kind] = _Pending(on_result, on_progress)
+        return True
+
+    def settle(self, kind: str) -> Callable[[Any], None] | None:
+        """End the job in flight of ``kind``: its result's applier, or None if none is in flight."""
+        p = self._pending.pop(kind, None)
+        return None if p is None else p.on_result
+
     def forget(self, kind: str) -> None:
         """Drop the in-flight job of ``kind``: its result will be ignored (a reset made it stale)."""
         self._pending.pop(kind, None)

@@ -22,6 +22,7 @@ object layout); the grasp set is cached here under the scan's key.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import logging
 import os
@@ -279,11 +280,9 @@ class PerceptionRunner:
         self.jobs.forget("scan")
         self._publish(gen, status="scanning", progress=0.0, message="scanning the cell")
         job = Job("scan", scan_job, (self.scene.name, np.array(data.qpos, dtype=float), tuple(present)), progress=True)
-        self.jobs.submit(
-            job,
-            lambda res: self._on_result(gen, res),
-            lambda p: self._publish(gen, status=p[0], progress=p[1], message=p[2]),
-        )
+        # appliers as partials, not lambdas: a job in flight is part of a trial's start state
+        # (server.reexecute pickles it)
+        self.jobs.submit(job, functools.partial(self._on_result, gen), functools.partial(self._on_progress, gen))
 
     @property
     def busy(self) -> bool:
@@ -301,7 +300,7 @@ class PerceptionRunner:
             moved_objects,
             (st.scanned_positions, {n: np.array(p, dtype=float) for n, p in positions.items()}, frozenset(held or ())),
         )
-        self.jobs.submit(job, lambda moved: self.drop(st, moved))
+        self.jobs.submit(job, functools.partial(self.drop, st))
 
     def drop(self, st: PerceptionState, moved: Any) -> bool:
         """Remove the candidates of ``moved`` objects from ``st`` if it is still the current state."""

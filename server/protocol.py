@@ -614,6 +614,17 @@ def validate_client_message(obj: Any) -> ClientModel:
     return msg
 
 
+def recorded_message(obj: dict[str, Any]) -> ClientModel:
+    """A message as a trial record holds it (``model_dump(mode="json")`` of a validated message) back
+    into its model, without validating it again: it was validated when it arrived, and validating
+    again could re-normalise a quaternion by one ulp (re-execution must be exact)."""
+    model = _BY_TYPE.get(str(obj.get("type")))
+    if model is None:
+        raise BadMessage(f"a recorded message of unknown type {obj.get('type')!r}")
+    fields: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in obj.items()}
+    return model.model_construct(None, **fields)
+
+
 def parse_client_message(raw: str | bytes) -> ClientModel:
     """Parse and validate one client → server websocket message.
 

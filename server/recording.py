@@ -54,7 +54,11 @@ def command_event(msg: Any) -> dict[str, Any]:
     if dump is not None:
         return dict(dump(mode="json"))
     if dataclasses.is_dataclass(msg) and not isinstance(msg, type):
-        fields = {f.name: to_json(getattr(msg, f.name)) for f in dataclasses.fields(msg)}
+        fields = {
+            f.name: command_event(v) if hasattr(v, "model_dump") else to_json(v)
+            for f in dataclasses.fields(msg)
+            for v in (getattr(msg, f.name),)
+        }
         return {"type": type(msg).__name__, **fields}
     return {"type": type(msg).__name__, "repr": repr(msg)}
 
@@ -116,12 +120,12 @@ MJ_START_STATE = int(mujoco.mjtState.mjSTATE_INTEGRATION)
 class StartState:
     """The cell as a trial starts, before its first tick steps: the record's ``start_state`` blob.
 
-    The first piece of re-executing a trial from its record (the training issue's replay): with
-    the recorded commands and slow-work results at their ticks, these are the tick's inputs.
-    ``tick`` is the cell's tick count as the trial starts (its first row is ``tick + 1``);
+    A readable summary of the start, for tools that read records without the console's code
+    paths: ``tick`` is the cell's tick count as the trial starts (its first row is ``tick + 1``);
     ``mj_state`` is ``mujoco.mj_getState(…, MJ_START_STATE)`` (restore with ``mj_setState``);
-    the rest is the cell's own state. Not yet in it: the mode's internal state (filters, plans),
-    the camera arm's and the perception's (their results arrive as recorded blobs).
+    the rest is the cell's own state. Re-execution starts from the whole state instead (the
+    ``cell_state`` blob beside it, ``server.reexecute``: the mode's filters and plans, the camera
+    arm's tracker and the perception's grasp set are not in this one).
     """
 
     tick: int

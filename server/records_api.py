@@ -19,10 +19,13 @@ datasets, tokens or storage, and changes nothing (403 ``forbidden``).
 
 from __future__ import annotations
 
+import asyncio
 import dataclasses
 import importlib
+import json
 import logging
 import math
+import sys
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
@@ -37,7 +40,7 @@ from starlette.concurrency import run_in_threadpool
 from records import blockfile as bf
 from records import reader
 from records.blockfile import Kind
-from records.errors import BadQuery, RecordCorrupt, RecordError
+from records.errors import BadQuery, NotReexecutable, RecordCorrupt, RecordError
 from records.jsonable import finite
 from records.store import FILTER_FIELDS, Store, check_name, parse_paging, parse_query
 from server.errors import BadMessage, ServerFault
@@ -501,6 +504,35 @@ def router(store: Store, authorize: Callable[[Request], Principal]) -> APIRouter
         body = await _body(request, TagsRequest, _check_tags)
         tags = await run_in_threadpool(store.tag, trial_id, body.add, body.remove)
         return json_response({"id": trial_id, "tags": tags})
+
+    reexecutions = asyncio.Semaphore(1)  # one at a time: each takes a core for seconds
+
+    @api.post("/trials/{trial_id}/reexecute")
+    async def reexecute_trial(trial_id: str, request: Request) -> JSONResponse:
+        """Re-execute the trial from its record (its start state, its commands and slow-work results at
+        their ticks) in a lockstep cell, in a process of its own, and compare the states tick by tick
+        (``server.reexecute``): the report. 409 ``not_reexecutable`` for a record without a start state."""
+        QueryParams(request, ()).check()
+        trial = await run_in_threadpool(own_trial, request, store, trial_id)
+        if trial["status"] == "recording":
+            raise NotReexecutable(f"trial {trial_id!r} is still recording")
+        async with reexecutions:
+            proc = await asyncio.create_subprocess_exec(
+                sys.executable,
+                "-m",
+                "server.reexecute",
+                str(trial["record_path"]),
+                stdout=asyncio.subprocess.PIPE,
+                stderr=asyncio.subprocess.PIPE,
+            )
+            out, err = await proc.communicate()
+        try:
+            report = json.loads(out.decode().strip().splitlines()[-1])
+        except (ValueError, IndexError):
+            raise ServerFault(f"re-execution of {trial_id!r} failed: {err.decode()[-2000:]}") from None
+        if proc.returncode == 2:
+            raise NotReexecutable(f"trial {trial_id!r}: {report.get('error')}")
+        return json_response(report)
 
     @api.delete("/trials/{trial_id}")
     def delete_trial(trial_id: str, request: Request) -> JSONResponse:

@@ -20,6 +20,7 @@ from server.errors import CellCrashed
 from server.session import Session
 from server.sessions import SessionManager
 from server.shm import SnapshotBuffer
+from tests.waiting import wait_until
 
 DOWN = (0.0, 0.0, 1.0, 0.0)
 
@@ -27,15 +28,6 @@ DOWN = (0.0, 0.0, 1.0, 0.0)
 @pytest.fixture(scope="module")
 def scene() -> scenes.Scene:
     return scenes.load("romans_cell")
-
-
-def wait_until(pred, timeout_s: float = 30.0) -> bool:  # type: ignore[no-untyped-def]
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(0.02)
-    return bool(pred())
 
 
 def _script(s: Session) -> list[dict]:
