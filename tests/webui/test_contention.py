@@ -26,6 +26,7 @@ import numpy as np
 import pytest
 
 from server.harness import free_port
+from tests.waiting import wait_until
 from tests.webui.wire import WireClient
 from webui import ConsoleUI
 
@@ -37,15 +38,6 @@ NOISE_NODES = 4
 CONTENTION_S = 20.0  # how long the hammer threads run
 DELIVERY_TIMEOUT_S = 20.0  # generous: a marker not delivered by then is a stalled sender
 SWITCH_INTERVAL_S = 1e-6
-
-
-def wait_until(pred: Any, timeout_s: float, period_s: float = 0.02) -> bool:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(period_s)
-    return bool(pred())
 
 
 @pytest.fixture

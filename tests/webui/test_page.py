@@ -19,6 +19,7 @@ import pytest
 from records.store import TrialQuery
 from server import protocol as P
 from server.harness import free_port
+from tests.waiting import wait_until
 from webui import ConsoleUI
 from webui.headless import page_pixel
 
@@ -36,15 +37,6 @@ PAGE_WAIT_S = 60.0
 VIEWPORT = {"width": 1440, "height": 860}
 HAND_FAR_M = (0.85, 0.45, 0.85)  # far and high: romans_cell draws a large, mostly downward cue
 HAND_MID_M = (0.48, 0.0, 0.45)  # above the table, clear of the panels and the notifications
-
-
-def wait_until(pred: Any, timeout_s: float = 10.0, period_s: float = 0.05) -> bool:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(period_s)
-    return bool(pred())
 
 
 def open_page(browser: Any, url: str) -> Any:

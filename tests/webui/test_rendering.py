@@ -14,7 +14,7 @@ from typing import Any
 import pytest
 
 from server.harness import free_port
-from tests.webui.test_page import wait_until
+from tests.waiting import wait_until
 from tests.webui.wire import WireClient
 from webui import ConsoleUI
 from webui.rendering import apply_rendering
