@@ -274,6 +274,7 @@ def serve(args: argparse.Namespace) -> int:
             rendering=args.rendering,
             training=desk,
             replay_url=f"http://{host_shown}:{args.replay_port}/",
+            sessions=manager,
         )
     app = create_app(manager, token=token)
     config = uvicorn.Config(app, host=args.host, port=args.api_port, log_level="warning", ws="websockets-sansio")

@@ -125,6 +125,11 @@ class SessionManager:
             )
         return s
 
+    def live(self) -> builtins.list[Session]:
+        """The live sessions (the page's session picker, ``webui.session_view.SessionDirectory``)."""
+        with self._lock:
+            return [s for s in self._sessions.values() if s.status != "closing"]
+
     def list(self) -> list[dict[str, Any]]:
         with self._lock:
             items = list(self._sessions.values())

@@ -8,6 +8,7 @@
 - :func:`score_trial`: a trial's score card (``server.scoring.score_card``) as JSON: each metric's
   value, score, weight, colour, direction, safety, unit and explanation, the overall score,
   pass, and the metrics without a reference;
+- :func:`live_score`: a running trial's score so far, from its live metrics (the instructor's list);
 - :func:`progress`: one operator's trials of an exercise, oldest first (the learning curves of
   the overall score and of each metric), their sittings, best and last, the pass streak and
   proficiency; :func:`progress_csv` and :func:`progress_png` write it as a table and a plot.
@@ -27,6 +28,7 @@ from __future__ import annotations
 
 import logging
 import math
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -40,6 +42,7 @@ from server.training_metrics import record_metrics
 
 logger = logging.getLogger(__name__)
 REFERENCE_TAG = "reference"
+REFS_TTL_S = 10.0  # the instructor's list reads an exercise's references again after this long
 SITTING_GAP_S = 1800.0  # a pause longer than this (between two trials' starts) begins a new sitting
 
 
@@ -327,6 +330,35 @@ def _moving_mean(ys: list[float], window: int) -> list[float]:
     return out
 
 
+#: the live metrics of a running trial (``state.trial``, the session summary's ``trial``) by the
+#: metric each is so far: all grow during a trial and are lower-is-better, so a score from them is
+#: the best the trial can still get on them
+LIVE_METRICS: dict[str, str] = {
+    "completion_time_s": "elapsed_s",
+    "linear_path_m": "path_m",
+    "collisions": "collisions",
+    "peak_operator_force_N": "peak_force_N",
+}
+
+
+def live_score(
+    exercise: ex_mod.Exercise, refs: dict[str, scoring.Reference], live: dict[str, Any]
+) -> dict[str, Any] | None:
+    """The running trial's score so far: each of its exercise's metrics that is live
+    (:data:`LIVE_METRICS`) scored against the reference, and their weighted overall (an upper
+    bound of the final score on them: they only grow). None without a reference for any of them."""
+    values = {m: float(live[k]) for m, k in LIVE_METRICS.items() if isinstance(live.get(k), (int, float))}
+    profile = [m for m in exercise.metrics if m.name in values and math.isfinite(values[m.name])]
+    if not any(m.name in refs for m in profile):
+        return None
+    card = scoring.score_card(values, profile, refs, exercise.pass_level)
+    return {
+        "overall": card.overall,
+        "pass_level": card.pass_level,
+        "metrics": {s.name: {"value": s.value, "score": s.score, "colour": s.colour} for s in card.metrics},
+    }
+
+
 class Desk:
     """Training as the pages read it (``webui.training_tab.TrainingDesk``,
     ``webui.replay_page.ReplayDesk``), over one store.
@@ -338,13 +370,35 @@ class Desk:
     def __init__(self, store: Store, sessions: Callable[[], list[dict[str, Any]]] | None = None) -> None:
         self.store = store
         self._sessions = sessions  # the session manager's list (the instructor's view), if any
+        self._refs: dict[str, tuple[float, ex_mod.Exercise, dict[str, scoring.Reference]]] = {}
+
+    def _references(self, name: str) -> tuple[ex_mod.Exercise, dict[str, scoring.Reference]]:
+        """An exercise and its references, read again at most every REFS_TTL_S (the list is once a second)."""
+        now = time.monotonic()
+        got = self._refs.get(name)
+        if got is None or now - got[0] > REFS_TTL_S:
+            exercise = exercise_of(self.store, name)
+            got = self._refs[name] = (now, exercise, references(self.store, exercise))
+        return got[1], got[2]
 
     def live_sessions(self) -> list[dict[str, Any]]:
-        """Every live session's summary (``GET /sessions``), each with its owner's name (``owner_name``)."""
+        """Every live session's summary (``GET /sessions``), each with its owner's name (``owner_name``)
+        and, for a running exercise trial, its score so far (``trial.live_score``, :func:`live_score`)."""
         if self._sessions is None:
             return []
         names = {o["id"]: o["name"] for o in self.store.operators()}
-        return [{**s, "owner_name": names.get(s.get("owner") or "")} for s in self._sessions()]
+        out = []
+        for s in self._sessions():
+            s = {**s, "owner_name": names.get(s.get("owner") or "")}
+            tr = s.get("trial")
+            if tr and tr.get("exercise"):
+                try:
+                    exercise, refs = self._references(str(tr["exercise"]))
+                    s["trial"] = {**tr, "live_score": live_score(exercise, refs, tr)}
+                except (UnknownExercise, BadQuery):
+                    pass
+            out.append(s)
+        return out
 
     def annotate(self, trial_id: str, t: float, text: str) -> dict[str, Any]:
         """The instructor's note on a trial at ``t`` s (``POST /trials/{id}/annotations``)."""

@@ -60,9 +60,10 @@ from .history import History
 from .loopsafe import LoopSafety
 from .panel import Panel, mode_names
 from .rendering import Rendering, apply_rendering, check_page_settings, open_page_server, page_url
-from .session_view import SessionView
+from .session_view import SessionDirectory, SessionView
 from .tab import Tab
 from .training_tab import TrainingDesk, TrainingFeed
+from .tuning_folder import show_tuning
 
 if TYPE_CHECKING:
     from server.snapshot import Snapshot
@@ -85,7 +86,10 @@ class ConsoleUI:
     exercises, sign-in and scores of the Training tab (``server.training.Desk``; ``None``: no
     such tab); ``replay_url``: the replay page's address, linked from that tab. With both a token
     and a desk, the token dialog also takes a trainee's token: the tab is then signed in as that
-    trainee.
+    trainee. ``sessions``: the live sessions (``server.sessions.SessionManager``); with it, each
+    tab has a Session dropdown and shows the session it picks (of the page's scene: the
+    instructor any, a signed-in trainee the page's own and theirs), each drawn in the tab's own
+    scene; without it, the page shows ``session`` only.
     """
 
     def __init__(
@@ -99,22 +103,25 @@ class ConsoleUI:
         rendering: Rendering = "full",
         training: TrainingDesk | None = None,
         replay_url: str | None = None,
+        sessions: SessionDirectory | None = None,
     ) -> None:
         check_page_settings(rate_hz, rendering, token)
         self._rendering = rendering
         self._session = session
+        self._directory = sessions
+        self._per_tab_scene = token is not None or sessions is not None
         self._host = host
         self._port = port
         self._token = token
         self._period_s = 1.0 / rate_hz
         self._geoms = drawings(session.scene.mj_model)
         self._geom_object = {g: o.name for o in session.scene.objects for g in o.geom_ids}
-        self._history = History(window_s=10.0)
+        self._histories: dict[str, History] = {}  # per session id: the plotted signals
+        self._cameras: dict[str, CameraFeed] = {}  # per session id: the camera arm's image
         self._training = TrainingFeed(training) if training is not None else None
         self._gate = TokenGate(token, training)
         self._panel = Panel(
-            session,
-            self._history,
+            self._history_of,
             modes=mode_names(),
             object_names=tuple(o.name for o in session.scene.objects),
             rendering=rendering,
@@ -122,6 +129,8 @@ class ConsoleUI:
             rate_hz=self._rate_hz,
             training=self._training,
             replay_url=replay_url,
+            sessions_of=self._sessions_of if sessions is not None else None,
+            switch=self._switch if sessions is not None else None,
         )
         self._server: viser.ViserServer | None = None
         self._shared: CellView | None = None
@@ -137,7 +146,6 @@ class ConsoleUI:
         self._safety: LoopSafety | None = None
         self._scene_heartbeat: Any = None  # the shared scene's badge (no token)
         self._scene_heartbeats = 0
-        self._camera = CameraFeed(session.scene)
 
     # ----------------------------------------------------------------------- lifecycle
 
@@ -152,8 +160,64 @@ class ConsoleUI:
 
     @property
     def camera_frames(self) -> int:
-        """Camera arm images rendered so far (``webui.camera_view.CameraFeed``)."""
-        return self._camera.frames
+        """Camera arm images rendered so far (``webui.camera_view.CameraFeed``), of every session."""
+        return sum(c.frames for c in list(self._cameras.values()))
+
+    def _history_of(self, session: SessionView) -> History:
+        h = self._histories.get(session.id)
+        if h is None:
+            h = self._histories.setdefault(session.id, History(window_s=10.0))
+        return h
+
+    def _camera_of(self, session: SessionView) -> CameraFeed:
+        c = self._cameras.get(session.id)
+        if c is None:
+            c = self._cameras.setdefault(session.id, CameraFeed(session.scene))
+        return c
+
+    # ----------------------------------------------------------------------- sessions
+
+    def _visible(self, tab: Tab) -> list[SessionView]:
+        """The sessions ``tab`` may show: of the page's scene; a trainee's own and the page's."""
+        if self._directory is None:
+            return [self._session]
+        scene = self._session.scene.name
+        op = tab.operator["id"] if tab.operator is not None else None
+        out = [
+            session
+            for session in self._directory.live()
+            if session.scene.name == scene and (op is None or session.owner == op or session.id == self._session.id)
+        ]
+        return sorted(out, key=lambda session: (session.id != self._session.id, session.id))
+
+    def _sessions_of(self, tab: Tab) -> tuple[str, ...]:
+        ids = [s.id for s in self._visible(tab)]
+        if tab.session.id not in ids:
+            ids.insert(0, tab.session.id)
+        return tuple(ids)
+
+    def _switch(self, tab: Tab, session_id: str) -> bool:
+        """Move ``tab`` to the session ``session_id`` (one it may show): a client there, the old
+        one released (its control with it), everything sent afresh."""
+        session = next((s for s in self._visible(tab) if s.id == session_id), None)
+        if session is None:
+            notify(tab.client, "session", f"Session {session_id!r} is not one this tab may show.", "red", 5.0)
+            return False
+        try:
+            cid = session.connect()
+        except Exception as e:  # noqa: BLE001 - a closing or crashed session: say so, stay
+            notify(tab.client, "session", f"Session {session_id!r}: {e}", "red", 5.0)
+            return False
+        with tab.lock:
+            old, old_cid = tab.session, tab.cid
+            tab.session, tab.cid = session, cid
+            tab.holds_control = False
+            tab.dragging = False
+            tab.invalidate()
+            show_tuning(tab.h.get("tune", {}), session.tuning)
+        self._safe(lambda: old.disconnect(old_cid))
+        notify(tab.client, "session", f"Showing session {session.id}", "blue", 3.0)
+        return True
 
     def start(self) -> None:
         """Start the viser server, the 30 Hz update thread and the keep-alive thread."""
@@ -170,7 +234,7 @@ class ConsoleUI:
         )
         self._server = server
         snap = self._session.snapshot()
-        if self._token is None:
+        if not self._per_tab_scene:
             with server.atomic():
                 self._shared = CellView(server.scene, self._geoms, snap, self._geom_object, self._on_object_click)
             self._scene_heartbeat = server.gui.add_html(scene_heartbeat_html(0), order=-0.5)
@@ -191,7 +255,7 @@ class ConsoleUI:
             tabs = list(self._tabs.values())
             self._tabs.clear()
         for tab in tabs:
-            self._safe(lambda tab=tab: self._session.disconnect(tab.cid))
+            self._safe(lambda tab=tab: tab.session.disconnect(tab.cid))
         if self._safety is not None:
             self._safety.stop()
             self._safety = None
@@ -200,7 +264,9 @@ class ConsoleUI:
             self._server = None
         self._shared = None
         self._scene_heartbeat = None
-        self._safe(self._camera.close)
+        for cam in list(self._cameras.values()):
+            self._safe(cam.close)
+        self._cameras.clear()
 
     def frame_stats(self) -> dict[str, float]:
         """Compute time of the recent update frames (up to 600): count, mean, p50, p95, p99, max
@@ -273,12 +339,12 @@ class ConsoleUI:
             self._pending.add(vid)
         try:
             cid = self._session.connect()
-            tab = Tab(client=client, cid=cid, operator=operator)
+            tab = Tab(client=client, cid=cid, session=self._session, operator=operator)
             snap = self._session.snapshot()
             with client.atomic():
-                if self._token is not None:
+                if self._per_tab_scene:
                     tab.view = CellView(client.scene, self._geoms, snap, self._geom_object, self._on_object_click)
-                add_hand_gizmo(tab, snap, self._session)
+                add_hand_gizmo(tab, snap)
                 self._panel.build(tab)
             with self._lock:
                 if vid in self._gone or self._stop.is_set():  # left while being set up
@@ -299,7 +365,7 @@ class ConsoleUI:
             tab = self._tabs.get(client.client_id)
         if tab is None:
             return
-        if send(self._session, tab, protocol.SelectObject, object=name):
+        if send(tab.session, tab, protocol.SelectObject, object=name):
             notify(tab.client, "target", f"{name} selected (mode fixed points at it)", "blue", 3.0)
             if "target" in tab.h and name in tab.h["target"].options:
                 tab.h["target"].value = name
@@ -313,7 +379,7 @@ class ConsoleUI:
             tab = self._tabs.pop(client.client_id, None)
             self._gone.add(client.client_id)
         if tab is not None:
-            self._safe(lambda: self._session.disconnect(tab.cid))
+            self._safe(lambda: tab.session.disconnect(tab.cid))
 
     @staticmethod
     def _safe(fn: Any) -> None:
@@ -366,37 +432,46 @@ class ConsoleUI:
             log.error(what, exc_info=e)
 
     def _frame(self, snap: Snapshot, *, slow: bool, errors: dict[str, float] | None = None) -> None:
-        """One frame: the shared scene, then each tab on its own (one tab's failure is logged,
-        that tab is sent everything afresh next frame, and the other tabs are updated)."""
+        """One frame: the shared scene, then each session's tabs, each tab on its own (one tab's
+        failure is logged, that tab is sent everything afresh next frame, and the other tabs are
+        updated). ``snap`` is the page's own session's."""
         server = self._server
         if server is None:
             return
-        self._history.push(snap)
         with self._lock:
             tabs = list(self._tabs.values())
-        if self._training is not None:  # the instructor's list: only while an instructor's tab is open
-            self._training.see(snap, any(t.operator is None for t in tabs))
-        controller_tab = next((t for t in tabs if t.cid == snap.controller), None)
-        hand = snap.hand.position
-        if controller_tab is not None and controller_tab.dragging:
-            hand = controller_tab.gizmo.position  # the live hand, ahead of the snapshot
-        if self._shared is not None:
-            with server.atomic():
-                self._shared.update(snap, hand)
-                if slow and self._scene_heartbeat is not None:
-                    self._scene_heartbeats += 1
-                    self._scene_heartbeat.content = scene_heartbeat_html(self._scene_heartbeats)
-        image = self._camera.image(snap, bool(tabs))
-        live = server.get_clients()
+        groups: dict[str, tuple[SessionView, list[Tab]]] = {self._session.id: (self._session, [])}
         for tab in tabs:
-            if tab.client.client_id not in live:  # closed, its disconnect callback not yet run
-                continue
-            try:
-                self._frame_tab(tab, snap, hand, image, slow=slow)
-            except Exception as e:  # noqa: BLE001 - one tab must not stop the others
-                self.frame_errors += 1
-                self._log_frame_error(errors if errors is not None else {}, e, "webui: update of a tab failed")
-                tab.invalidate()
+            groups.setdefault(tab.session.id, (tab.session, []))[1].append(tab)
+        instructor_looks = any(t.operator is None for t in tabs)  # the instructor's list only then
+        live = server.get_clients()
+        for sid, (session, group) in groups.items():
+            s_snap = snap if session is self._session else session.snapshot()
+            self._history_of(session).push(s_snap)
+            if self._training is not None:
+                self._training.see(s_snap, instructor_looks, sid)
+            controller_tab = next((t for t in group if t.cid == s_snap.controller), None)
+            hand = s_snap.hand.position
+            if controller_tab is not None and controller_tab.dragging:
+                hand = controller_tab.gizmo.position  # the live hand, ahead of the snapshot
+            if self._shared is not None and session is self._session:
+                with server.atomic():
+                    self._shared.update(s_snap, hand)
+                    if slow and self._scene_heartbeat is not None:
+                        self._scene_heartbeats += 1
+                        self._scene_heartbeat.content = scene_heartbeat_html(self._scene_heartbeats)
+            image = self._camera_of(session).image(s_snap, bool(group))
+            for tab in group:
+                if tab.client.client_id not in live:  # closed, its disconnect callback not yet run
+                    continue
+                try:
+                    if tab.session is not session:  # switched during this frame: next frame
+                        continue
+                    self._frame_tab(tab, s_snap, hand, image, slow=slow)
+                except Exception as e:  # noqa: BLE001 - one tab must not stop the others
+                    self.frame_errors += 1
+                    self._log_frame_error(errors if errors is not None else {}, e, "webui: update of a tab failed")
+                    tab.invalidate()
 
     def _frame_tab(self, tab: Tab, snap: Snapshot, hand: Any, image: Any, *, slow: bool) -> None:
         with tab.client.atomic():
@@ -405,7 +480,7 @@ class ConsoleUI:
             self._panel.refresh_fast(tab, snap)
             if slow:
                 self._panel.refresh_slow(tab, snap)
-            self._camera.show(tab, snap, image)
+            self._camera_of(tab.session).show(tab, snap, image)
 
     def _ping_loop(self) -> None:
         """The keep-alive thread: a ``Ping`` every PING_PERIOD_S from the tab in control (the
@@ -416,10 +491,14 @@ class ConsoleUI:
                 now = time.monotonic()
                 with self._lock:
                     tabs = list(self._tabs.values())
-                snap = self._session.snapshot()
+                snaps: dict[str, Snapshot] = {}
                 for tab in tabs:
+                    session = tab.session
+                    snap = snaps.get(session.id)
+                    if snap is None:
+                        snap = snaps[session.id] = session.snapshot()
                     if tab.in_control(snap) and now - tab.last_ping >= PING_PERIOD_S:
                         tab.last_ping = now
-                        send(self._session, tab, protocol.Ping, quiet=True)
+                        send(session, tab, protocol.Ping, quiet=True)
             except BaseException as e:  # noqa: B036 - the watchdog's feed must go on
                 self._log_frame_error(errors, e, "webui: keep-alive failed")

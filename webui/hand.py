@@ -19,7 +19,6 @@ from server import protocol
 
 from .cell_view import POSE_EPS
 from .commands import notify, send
-from .session_view import SessionView
 from .tab import Tab
 
 if TYPE_CHECKING:
@@ -30,7 +29,7 @@ __all__ = ["add_hand_gizmo", "follow_hand"]
 HINT_EVERY_S = 3.0  # "take control" hints to a tab at most this often
 
 
-def add_hand_gizmo(tab: Tab, snap: Snapshot, session: SessionView) -> None:
+def add_hand_gizmo(tab: Tab, snap: Snapshot) -> None:
     """Add the tab's gizmo at the hand's pose (``tab.gizmo``) and handle its drags."""
     gizmo = tab.client.scene.add_transform_controls(
         "/hand",
@@ -50,6 +49,7 @@ def add_hand_gizmo(tab: Tab, snap: Snapshot, session: SessionView) -> None:
     async def _(event: viser.TransformControlsEvent) -> None:
         phase = getattr(event, "phase", "update")
         tab.dragging = phase != "end"
+        session = tab.session  # the one the tab shows now (its Session dropdown may change it)
         snap_now = session.snapshot()
         if not tab.in_control(snap_now):
             # On release, when the gizmo snaps back to the hand (a hint at "start" was seen

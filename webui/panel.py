@@ -119,9 +119,12 @@ def vib_html(i: int, x: float) -> str:
 
 @dataclass(frozen=True, eq=False)
 class Panel:
-    """Builds and refreshes the panels of every tab of one session's page.
+    """Builds and refreshes the panels of every tab of a page; each tab acts on ``tab.session``.
 
-    ``history``: the plotted signals (cleared when a tab resets the scene); ``modes``: the mode
+    ``history_of(session)``: a session's plotted signals (cleared when a tab resets the scene);
+    ``sessions_of(tab)``: the ids of the sessions the tab may pick in its Session dropdown
+    (``None``: no dropdown, the page shows one session) and ``switch(tab, session_id)`` moves the
+    tab to one (returns whether it did); ``modes``: the mode
     dropdown's choices; ``object_names``: the target dropdown's; ``rendering``: the lighting a
     tab starts with (``webui.rendering.RENDERINGS``); ``views(tab)``: the cell views whose
     show-flags the tab's checkboxes set; ``rate_hz()``: the update thread's frame rate (shown in
@@ -129,8 +132,7 @@ class Panel:
     desk the Training tab reads (``None``: no Training tab).
     """
 
-    session: SessionView
-    history: History
+    history_of: Callable[[SessionView], History]
     _: KW_ONLY
     modes: tuple[str, ...]
     object_names: tuple[str, ...]
@@ -139,9 +141,11 @@ class Panel:
     rate_hz: Callable[[], float]
     training: TrainingFeed | None = None
     replay_url: str | None = None
+    sessions_of: Callable[[Tab], tuple[str, ...]] | None = None
+    switch: Callable[[Tab, str], bool] | None = None
 
     def _send(self, tab: Tab, cls: type[protocol.ClientModel], **fields: Any) -> bool:
-        return send(self.session, tab, cls, **fields)
+        return send(tab.session, tab, cls, **fields)
 
     def build(self, tab: Tab) -> None:
         """Add the tab's panels and their callbacks (``tab.h``: name -> widget handle)."""
@@ -152,6 +156,15 @@ class Panel:
         h["status"] = gui.add_html("<div>connecting…</div>", order=0)
 
         with gui.add_folder("Control", order=1):
+            if self.sessions_of is not None:
+                ids = self.sessions_of(tab)
+                h["session"] = gui.add_dropdown(
+                    "Session",
+                    ids or (tab.session.id,),
+                    initial_value=tab.session.id,
+                    hint="The session this tab shows and controls (a trainee's own, or any for the instructor).",
+                )
+                tab.flags["sessions"] = ids
             h["take"] = gui.add_button("Take control", icon=viser.Icon.HAND_GRAB)
             h["release"] = gui.add_button("Release control", icon=viser.Icon.HAND_OFF)
             h["clutch"] = gui.add_checkbox(
@@ -205,7 +218,7 @@ class Panel:
 
         with gui.add_folder("Tuning", order=5, expand_by_default=False):
             h["tune"] = build_tuning_folder(
-                gui, self.session.tuning, lambda params: self._send(tab, protocol.Tune, params=params)
+                gui, tab.session.tuning, lambda params: self._send(tab, protocol.Tune, params=params)
             )
 
         # The cues (meters, plots) in their own panel on the left, the controls on the right.
@@ -214,7 +227,8 @@ class Panel:
         cues = gui.add_panel()
         h["cues_panel"] = cues
         with cues.add_tab("Cues", icon=viser.Icon.ACTIVITY):
-            add_cue_widgets(gui, h, "Plots (last 10 s)", np.linspace(-self.history.window_s, 0.0, 2))
+            window_s = self.history_of(tab.session).window_s
+            add_cue_widgets(gui, h, "Plots (last 10 s)", np.linspace(-window_s, 0.0, 2))
         with cues.add_tab("Camera", icon=viser.Icon.CAMERA):
             add_camera_widgets(gui, h)
         if self.training is not None:
@@ -225,7 +239,7 @@ class Panel:
                     self.training.desk,
                     lambda cls, **f: self._send(tab, cls, **f),
                     self.replay_url,
-                    self.session.snapshot,
+                    lambda: tab.session.snapshot(),
                 )
         cues.dock_left()
         cues.set_width(PANEL_WIDTH_PX)
@@ -237,7 +251,7 @@ class Panel:
                 tab.holds_control = True
                 tab.took_control_at = time.monotonic()
                 tab.last_ping = 0.0
-                snap = self.session.snapshot()
+                snap = tab.session.snapshot()
                 tab.gizmo.position = snap.hand.position  # start from where the hand is
                 tab.gizmo.wxyz = snap.hand.wxyz
                 self.refresh_slow(tab, snap)
@@ -246,7 +260,7 @@ class Panel:
         def _(event: Any) -> None:
             tab.holds_control = False
             self._send(tab, protocol.ReleaseControl)
-            self.refresh_slow(tab, self.session.snapshot())
+            self.refresh_slow(tab, tab.session.snapshot())
 
         @h["clutch"].on_update
         def _(event: Any) -> None:
@@ -263,7 +277,7 @@ class Panel:
 
         @h["estop"].on_click
         def _(event: Any) -> None:
-            engaged = not bool(self.session.snapshot().estop)
+            engaged = not bool(tab.session.snapshot().estop)
             self._send(tab, protocol.EStop, engaged=engaged)
 
         @h["open"].on_click
@@ -283,7 +297,7 @@ class Panel:
         @h["reset"].on_click
         def _(event: Any) -> None:
             if self._send(tab, protocol.Reset):
-                self.history.clear()
+                self.history_of(tab.session).clear()
 
         @h["trial_start"].on_click
         def _(event: Any) -> None:
@@ -307,6 +321,16 @@ class Panel:
             if event.client is None or h["target"].value == "—":
                 return
             self._send(tab, protocol.SelectObject, object=str(h["target"].value))
+
+        def on_session(event: Any) -> None:
+            picked = str(h["session"].value)
+            if event.client is None or self.switch is None or picked == tab.session.id:
+                return
+            if not self.switch(tab, picked):
+                h["session"].value = tab.session.id
+
+        if "session" in h:
+            h["session"].on_update(on_session)
 
         @h["fast_render"].on_update
         def _(event: Any) -> None:
@@ -356,7 +380,7 @@ class Panel:
         you = tab.in_control(snap)
         if snap.controller is not None and snap.controller != tab.cid:
             tab.holds_control = False
-        status = status_html(snap, you=tab.in_control(snap), status=self.session.status)
+        status = status_html(snap, you=tab.in_control(snap), status=tab.session.status)
         if status != tab.last_status:
             h["status"].content = status
             tab.last_status = status
@@ -400,7 +424,13 @@ class Panel:
             h["mode"].value = snap.mode
         tab.flags = flags
 
-        age, H, f, f_c, f_g = self.history.resampled()
+        if self.sessions_of is not None and "session" in h:
+            ids = self.sessions_of(tab)
+            if old.get("sessions") != ids or h["session"].value != tab.session.id:
+                h["session"].options = ids or (tab.session.id,)
+                h["session"].value = tab.session.id
+            flags["sessions"] = ids
+        age, H, f, f_c, f_g = self.history_of(tab.session).resampled()
         h["plot_H"].data = (age, H)
         h["plot_f"].data = (age, f, f_c, f_g)
         if self.training is not None:

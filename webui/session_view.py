@@ -9,7 +9,7 @@ member may be called from any thread (``server.session``'s contract).
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING, Protocol
 
 if TYPE_CHECKING:
@@ -17,9 +17,10 @@ if TYPE_CHECKING:
     from control.params import TuneValue
     from server.protocol import ClientMessage
     from server.session import Session, Status
+    from server.sessions import SessionManager
     from server.snapshot import Snapshot
 
-__all__ = ["SessionView"]
+__all__ = ["SessionDirectory", "SessionView"]
 
 
 class SessionView(Protocol):
@@ -31,8 +32,15 @@ class SessionView(Protocol):
     ``status``: ``running``, ``paused``, ``crashed`` or ``closing`` (the status table's loop row).
     ``connect()`` gives a tab its session client id, ``disconnect(client_id)`` releases it;
     ``handle(client_id, msg)`` applies a ``server.protocol`` message or raises a ``ConsoleError``;
-    ``snapshot()`` is the latest immutable snapshot and never blocks.
+    ``snapshot()`` is the latest immutable snapshot and never blocks. ``id``: the session's id;
+    ``owner``: the trainee operator id whose session it is, or None (the instructor's).
     """
+
+    @property
+    def id(self) -> str: ...
+
+    @property
+    def owner(self) -> str | None: ...
 
     @property
     def scene(self) -> scenes.Scene: ...
@@ -52,7 +60,16 @@ class SessionView(Protocol):
     def snapshot(self) -> Snapshot: ...
 
 
+class SessionDirectory(Protocol):
+    """The live sessions a page may show (``server.sessions.SessionManager``): ``live()`` lists them."""
+
+    def live(self) -> Sequence[SessionView]: ...
+
+
 if TYPE_CHECKING:
 
     def _session_is_a_session_view(session: Session) -> SessionView:
         return session  # mypy: the real session satisfies the protocol
+
+    def _manager_is_a_directory(manager: SessionManager) -> SessionDirectory:
+        return manager

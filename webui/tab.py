@@ -1,7 +1,7 @@
 """One connected, authorised browser tab: its session client, its widgets and what was sent to it.
 
 Owns ``Tab``, the per-tab state that the update thread, the keep-alive thread and viser's
-callback threads share (under ``Tab.lock``): the session client id, the hand gizmo, the
+callback threads share (under ``Tab.lock``): the session it shows and its client id there, the hand gizmo, the
 client-scoped cell (token mode only), the signed-in trainee, the panel's widget handles, the local view of control
 (``in_control``: the snapshot may lag a just-granted take_control), and the last values pushed
 to the panel, forgotten by ``invalidate`` so that the next frame sends everything afresh.
@@ -22,6 +22,8 @@ from .cell_view import CellView
 if TYPE_CHECKING:
     from server.snapshot import Snapshot
 
+    from .session_view import SessionView
+
 __all__ = ["CONTROL_LAG_S", "Tab"]
 
 CONTROL_LAG_S = 0.5  # a take_control granted this recently counts even if the snapshot lags it
@@ -33,6 +35,7 @@ class Tab:
 
     client: viser.ClientHandle
     cid: str  # session client id
+    session: SessionView  # the session the tab shows (the page's, or one picked in its Session dropdown)
     view: CellView | None = None  # client-scoped cell (token mode only)
     gizmo: Any = None
     dragging: bool = False

@@ -166,22 +166,24 @@ def scored_of(trial_id: str, card: dict[str, Any], prog: dict[str, Any] | None) 
 
 
 class TrainingFeed:
-    """Scores each finished exercise trial of the session once, in a thread of its own."""
+    """Scores each finished exercise trial of the page's sessions once, in a thread of its own;
+    ``latest[session_id]`` is the last one scored of each session (the card its tabs show)."""
 
     def __init__(self, desk: TrainingDesk, *, end_wait_s: float = END_WAIT_S) -> None:
         self.desk = desk
         self.end_wait_s = end_wait_s
-        self.latest: Scored | None = None
+        self.latest: dict[str, Scored] = {}
         self.sessions_html = sessions_html([])
         self.failures = 0
-        self._seen_seq: int | None = None
+        self._seen_seq: dict[str, int] = {}
         self._lock = threading.Lock()
         self._listing = False
         self._listed_at = -1e9
 
-    def see(self, snap: Snapshot, list_sessions: bool) -> None:
-        """Called with every frame's snapshot: starts the scoring of a newly finished trial and,
-        while an instructor's tab shows the list (``list_sessions``), once a second its refresh."""
+    def see(self, snap: Snapshot, list_sessions: bool, session_id: str = "default") -> None:
+        """Called with every frame's snapshot of each session shown: starts the scoring of a newly
+        finished trial of ``session_id`` and, while an instructor's tab shows the list
+        (``list_sessions``), once a second its refresh."""
         now = time.monotonic()
         with self._lock:
             relist = list_sessions and not self._listing and now - self._listed_at >= SESSIONS_PERIOD_S
@@ -190,14 +192,14 @@ class TrainingFeed:
         if relist:
             threading.Thread(target=self._list, name="webui-sessions", daemon=True).start()
         with self._lock:
-            if snap.trial_seq == self._seen_seq:
+            if snap.trial_seq == self._seen_seq.get(session_id):
                 return
-            self._seen_seq = snap.trial_seq
+            self._seen_seq[session_id] = snap.trial_seq
         summary = snap.trial_summary or {}
         tid, exercise = summary.get("id"), summary.get("exercise")
         if not tid or not exercise:
             return
-        threading.Thread(target=self._score, args=(str(tid),), name="webui-score", daemon=True).start()
+        threading.Thread(target=self._score, args=(str(tid), session_id), name="webui-score", daemon=True).start()
 
     def _list(self) -> None:
         try:
@@ -207,13 +209,13 @@ class TrainingFeed:
         finally:
             self._listing = False
 
-    def _score(self, trial_id: str) -> None:
+    def _score(self, trial_id: str, session_id: str) -> None:
         try:
             end = time.monotonic() + self.end_wait_s
             while not self.desk.ended(trial_id) and time.monotonic() < end:
                 time.sleep(0.1)
             card, prog = self.desk.scored(trial_id)
-            self.latest = scored_of(trial_id, card, prog)
+            self.latest[session_id] = scored_of(trial_id, card, prog)
         except Exception:  # noqa: BLE001 - a trial that cannot be scored leaves the last card up
             self.failures += 1
             log.exception("webui: scoring trial %s failed", trial_id)
@@ -232,7 +234,7 @@ def sessions_html(sessions: list[dict[str, Any]]) -> str:
             trial = (
                 f"{what} · {who} · {float(tr.get('elapsed_s', 0.0)):.0f} s · in bin {len(tr.get('in_bin', []))} · "
                 f"path {float(tr.get('path_m', 0.0)):.2f} m · {int(tr.get('collisions', 0))} collisions · "
-                f"peak {float(tr.get('peak_force_N', 0.0)):.0f} N"
+                f"peak {float(tr.get('peak_force_N', 0.0)):.0f} N{_live_score_html(tr.get('live_score'))}"
             )
         else:
             trial = "<span style='color:#666'>no trial</span>"
@@ -248,6 +250,18 @@ def sessions_html(sessions: list[dict[str, Any]]) -> str:
         + "".join(rows)
         + "</table></div>"
     )
+
+
+def _live_score_html(live: dict[str, Any] | None) -> str:
+    """The running trial's score so far (``server.training.live_score``): the best it can still
+    get on its live metrics, each one's colour."""
+    if not live or live.get("overall") is None:
+        return ""
+    dots = "".join(
+        f"<span title='{html.escape(name)}' style='color:{_COLOURS.get(m.get('colour') or '', '#bbb')}'>●</span>"
+        for name, m in live.get("metrics", {}).items()
+    )
+    return f" · <span class='live-score'><b>≤ {float(live['overall']):.0f} %</b> so far {dots}</span>"
 
 
 def _exercise_html(ex: dict[str, Any] | None) -> str:
@@ -408,7 +422,7 @@ def refresh_training(tab: Tab, feed: TrainingFeed) -> None:
     h = tab.h
     if "sessions" in h and tab.operator is None:
         h["sessions"].content = feed.sessions_html
-    scored = feed.latest
+    scored = feed.latest.get(tab.session.id)
     if scored is None or "score" not in h or tab.card_shown == scored.trial_id:
         return
     h["score"].content = scored.card_html

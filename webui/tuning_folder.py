@@ -20,7 +20,7 @@ import viser
 if TYPE_CHECKING:
     from control.params import TuneValue
 
-__all__ = ["TUNE_GUI", "build_tuning_folder"]
+__all__ = ["TUNE_GUI", "build_tuning_folder", "show_tuning"]
 
 TUNE_GUI: tuple[str, ...] = ("number", "choice", "bool")  # the order of the groups
 
@@ -37,15 +37,14 @@ def build_tuning_folder(
     widgets: dict[str, Any] = {}
     for t in shown:
         assert t.page is not None
-        value = tuning.get(t.name, t.default)
+        initial = _page_value(t, tuning)
         if t.kind == "number":
             lo, hi = t.page_range
-            initial = min(max(float(value) * t.page.scale, lo), hi)
             widgets[t.name] = gui.add_slider(t.page.label, min=lo, max=hi, step=t.page.step, initial_value=initial)
         elif t.kind == "choice":
-            widgets[t.name] = gui.add_dropdown(t.page.label, t.choices, initial_value=str(value))
+            widgets[t.name] = gui.add_dropdown(t.page.label, t.choices, initial_value=initial)
         else:
-            widgets[t.name] = gui.add_checkbox(t.page.label, bool(value))
+            widgets[t.name] = gui.add_checkbox(t.page.label, initial)
 
     for t in shown:
         assert t.page is not None
@@ -68,3 +67,22 @@ def build_tuning_folder(
 
         widgets[t.name].on_update(changed)
     return widgets
+
+
+def _page_value(t: Any, tuning: Mapping[str, TuneValue]) -> Any:
+    """The widget value of tunable ``t`` in ``tuning`` (a slider's in page units, inside its range)."""
+    value = tuning.get(t.name, t.default)
+    if t.kind == "number":
+        lo, hi = t.page_range
+        return min(max(float(value) * t.page.scale, lo), hi)
+    return str(value) if t.kind == "choice" else bool(value)
+
+
+def show_tuning(widgets: Mapping[str, Any], tuning: Mapping[str, TuneValue]) -> None:
+    """Set the folder's widgets to ``tuning`` (another session's, after a switch); nothing is sent."""
+    from server.tuning import TUNABLES
+
+    for name, handle in widgets.items():
+        value = _page_value(TUNABLES[name], tuning)
+        if handle.value != value:
+            handle.value = value

@@ -199,3 +199,50 @@ def test_metrics_of_a_record_still_being_written_are_not_kept(client: TestClient
     card = client.get(f"/trials/{tid}/score").json()
     assert [m["name"] for m in card["metrics"]] == ["completion_time_s", "drops"]
     assert store.scoring_row(tid)["metrics"] is None
+
+
+def test_the_instructors_list_scores_a_running_exercise_trial_so_far(store: Store) -> None:
+    """Live score by hand: time refs 10, 12, 14 s (μ 12, σ 2), path refs 1.0, 1.2, 1.4 m (μ 1.2,
+    σ 0.2). 15 s so far is 1.5 σ worse: 100 (1 − 1.5/3) = 50, yellow; 1.1 m is better than μ: 100,
+    green; weights 2 and 1: (2·50 + 100)/3 = 66.67. Collisions have no reference: unscored."""
+    from server.training import Desk
+
+    ex = {
+        "name": "live-drill",
+        "task": "cube",
+        "mode": "teleop",
+        "metrics": [
+            {"name": "completion_time_s", "weight": 2},
+            {"name": "linear_path_m", "weight": 1},
+            {"name": "collisions", "weight": 1},
+            {"name": "drops", "weight": 1},
+        ],
+        "pass_level": 60,
+    }
+    store.put_exercise("live-drill", ex, create=True)
+    for k, (t, p) in enumerate(((10.0, 1.0), (12.0, 1.2), (14.0, 1.4))):
+        ended_trial(store, k, "expert", t, {"linear_path_m": p}, exercise="live-drill", tags=("reference",))
+    running = {
+        "exercise": "live-drill",
+        "task": "cube",
+        "elapsed_s": 15.0,
+        "path_m": 1.1,
+        "collisions": 2,
+        "peak_force_N": 3.0,
+    }
+    sessions = [{"id": "s1", "owner": None, "clients": 1, "trial": running}, {"id": "s2", "owner": None, "trial": None}]
+    desk = Desk(store, lambda: sessions)
+    s1, s2 = desk.live_sessions()
+    live = s1["trial"]["live_score"]
+    assert live["overall"] == pytest.approx(200.0 / 3.0)
+    assert live["metrics"]["completion_time_s"] == {"value": 15.0, "score": pytest.approx(50.0), "colour": "yellow"}
+    assert live["metrics"]["linear_path_m"]["score"] == 100.0 and live["metrics"]["linear_path_m"]["colour"] == "green"
+    assert live["metrics"]["collisions"]["score"] is None  # no reference for it
+    assert "drops" not in live["metrics"]  # not a live metric: only at the end
+    assert s2["trial"] is None
+    from webui.training_tab import sessions_html
+
+    assert "≤ 67 %" in sessions_html([s1, s2])
+    # a trial of an exercise without references: no live score, the raw metrics only
+    sessions[0] = {"id": "s1", "trial": {**running, "exercise": "seed-t-cube"}}
+    assert desk.live_sessions()[0]["trial"]["live_score"] is None

@@ -348,3 +348,55 @@ def test_a_trainee_signs_in_runs_an_exercise_sees_the_score_card_and_replays_it(
         replay_ui.stop()
         ui.stop()
         manager.delete(session.id)
+
+
+def test_an_instructor_tab_picks_a_trainees_live_session_and_takes_over(manager: Any, browser: Any) -> None:
+    """The page serves any session: the instructor's tab picks the trainee's session in its Session
+    dropdown, sees its running trial in the status, takes over control from the trainee (who is
+    then refused), annotates the trial, and goes back to the page's own session (releasing it)."""
+    from server.errors import NotController
+    from server.training import Desk
+
+    store = manager.store
+    ana = store.operator("bea", create=True)["id"]  # (the module's manager: ana is taken)
+    own = manager.create(scene="romans_cell", clock="realtime")
+    theirs = manager.create(scene="romans_cell", clock="realtime", owner=ana)
+    trainee = theirs.connect()
+    theirs.handle(trainee, P.TakeControl())
+    theirs.handle(trainee, P.TrialStart(task="cube", operator=ana))
+    ui = ConsoleUI(own, port=free_port(), rendering="fast", training=Desk(store, manager.list), sessions=manager)
+    ui.start()
+    page = open_page(browser, ui.url)
+    try:
+        assert wait_until(lambda: page.locator(".sim-time").count() > 0, PAGE_WAIT_S)
+        assert wait_until(lambda: bool(ui._tabs), PAGE_WAIT_S)
+        (tab,) = ui._tabs.values()
+        ids = ui._sessions_of(tab)  # the page's own first (the module's manager may hold others)
+        assert tab.session is own and ids[0] == own.id and theirs.id in ids
+        assert status(page, "trial") == "idle"
+        page.get_by_label("Session").click()
+        page.get_by_role("option", name=theirs.id).click()
+        assert wait_until(lambda: tab.session is theirs, PAGE_WAIT_S)
+        assert wait_until(lambda: "cube" in status(page, "trial"), PAGE_WAIT_S)  # the trainee's trial
+        assert status(page, "control") == "another tab"
+        page.get_by_role("tab", name="Training").click()
+        page.get_by_role("button", name="Take over control").click()
+        assert wait_until(lambda: status(page, "control") == "you", PAGE_WAIT_S)
+        with pytest.raises(NotController):
+            theirs.handle(trainee, P.Clutch(engaged=True))
+        tab.h["note"].value = "took over"  # (typed into the field; the button reads it)
+        page.get_by_role("button", name="Annotate the running trial").click()
+        trial_id = theirs.snapshot().recording.trial_id
+        assert trial_id is not None
+        assert wait_until(lambda: [n["text"] for n in store.annotations(trial_id)] == ["took over"], PAGE_WAIT_S)
+        page.get_by_label("Session").click()
+        page.get_by_role("option", name=own.id).click()
+        assert wait_until(lambda: tab.session is own, PAGE_WAIT_S)
+        assert wait_until(lambda: theirs.snapshot().controller is None, PAGE_WAIT_S)  # left: released
+        assert wait_until(lambda: status(page, "trial") == "idle", PAGE_WAIT_S)
+    finally:
+        page.close()
+        ui.stop()
+        theirs.disconnect(trainee)
+        manager.delete(theirs.id)
+        manager.delete(own.id)

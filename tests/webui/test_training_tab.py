@@ -111,12 +111,16 @@ def test_the_feed_scores_each_finished_exercise_trial_once() -> None:
     snap = SimpleNamespace(trial_seq=1, trial_summary={"id": "t1", "exercise": "drill"})
     for _ in range(5):
         feed.see(snap, False)  # type: ignore[arg-type]
-    assert _wait(lambda: feed.latest is not None)
-    assert feed.latest is not None and feed.latest.trial_id == "t1" and desk.scored_ids == ["t1"]
+    assert _wait(lambda: "default" in feed.latest)
+    assert feed.latest["default"].trial_id == "t1" and desk.scored_ids == ["t1"]
     feed.see(SimpleNamespace(trial_seq=2, trial_summary={"id": "t2", "exercise": None}), True)  # type: ignore[arg-type]
     feed.see(SimpleNamespace(trial_seq=3, trial_summary={"id": "bad", "exercise": "drill"}), False)  # type: ignore[arg-type]
     assert _wait(lambda: feed.failures == 1)
-    assert desk.scored_ids == ["t1", "bad"] and feed.latest.trial_id == "t1"  # the last good card stays
+    assert desk.scored_ids == ["t1", "bad"] and feed.latest["default"].trial_id == "t1"  # the last good card stays
+    # another session's trial of the same number is scored for that session, not lost as "seen"
+    feed.see(SimpleNamespace(trial_seq=1, trial_summary={"id": "t9", "exercise": "drill"}), False, "s2")  # type: ignore[arg-type]
+    assert _wait(lambda: "s2" in feed.latest)
+    assert feed.latest["s2"].trial_id == "t9" and feed.latest["default"].trial_id == "t1"
     assert _wait(lambda: "drill" in feed.sessions_html)  # the instructor's list, refreshed off the frame
 
 
