@@ -29,6 +29,7 @@ import io
 import logging
 import pickle
 import tempfile
+import threading
 from collections import defaultdict, deque
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -115,12 +116,28 @@ def _references(cell: Cell) -> dict[int, tuple[str, ...]]:
 
 
 class _Capturer(pickle.Pickler):
+    """Pickles the references by name. ``reducer_override`` rather than ``persistent_id``: the
+    pickler does not call it for ints, floats, strings and plain containers (``persistent_id`` is
+    called for every object: half the capture's time, on the tick)."""
+
     def __init__(self, file: io.BytesIO, refs: dict[int, tuple[str, ...]]) -> None:
         super().__init__(file, protocol=pickle.HIGHEST_PROTOCOL)
         self._refs = refs
 
-    def persistent_id(self, obj: Any) -> tuple[str, ...] | None:
-        return self._refs.get(id(obj))
+    def reducer_override(self, obj: Any) -> Any:
+        ref = self._refs.get(id(obj))
+        return NotImplemented if ref is None else (_reference, ref)
+
+
+_RESTORING = threading.local()  # the cell a restore() in this thread is filling
+
+
+def _reference(*ref: str) -> Any:
+    """A reference of a captured state, resolved against the cell being restored (:func:`restore`)."""
+    cell = getattr(_RESTORING, "cell", None)
+    if cell is None:
+        raise pickle.UnpicklingError("a cell state refers to its cell's scene and runner: read it with restore()")
+    return _resolve(cell, ref)
 
 
 def capture(cell: Cell) -> bytes:
@@ -140,40 +157,40 @@ def capture(cell: Cell) -> bytes:
     return buf.getvalue()
 
 
-class _Restorer(pickle.Unpickler):
-    def __init__(self, data: bytes, cell: Cell) -> None:
-        super().__init__(io.BytesIO(data))
-        self._cell = cell
-
-    def persistent_load(self, pid: Any) -> Any:
-        cell, scene = self._cell, self._cell.scene
-        kind = pid[0]
-        if kind == "scene":
-            return scene
-        if kind == "mj_model":
-            return scene.mj_model
-        if kind == "mj_data":
-            return cell.sim.data
-        if kind == "pin_data":
-            return cell.sim.pin_data
-        if kind == "jobs":
-            return cell.jobs
-        if kind == "meter":
-            return cell.meter
-        if kind == "arm":
-            return getattr(scene, pid[1])
-        if kind == "pin_model":
-            return getattr(scene, pid[1]).model
-        if kind == "object":
-            return scene.objects[int(pid[1])]
-        if kind == "recording":
-            return None  # the re-execution opens its own
-        raise pickle.UnpicklingError(f"unknown reference {pid!r} in a cell state")
+def _resolve(cell: Cell, pid: tuple[str, ...]) -> Any:
+    """The object a captured reference names, in ``cell`` (a fresh cell of the same scene)."""
+    scene = cell.scene
+    kind = pid[0]
+    if kind == "scene":
+        return scene
+    if kind == "mj_model":
+        return scene.mj_model
+    if kind == "mj_data":
+        return cell.sim.data
+    if kind == "pin_data":
+        return cell.sim.pin_data
+    if kind == "jobs":
+        return cell.jobs
+    if kind == "meter":
+        return cell.meter
+    if kind == "arm":
+        return getattr(scene, pid[1])
+    if kind == "pin_model":
+        return getattr(scene, pid[1]).model
+    if kind == "object":
+        return scene.objects[int(pid[1])]
+    if kind == "recording":
+        return None  # the re-execution opens its own
+    raise pickle.UnpicklingError(f"unknown reference {pid!r} in a cell state")
 
 
 def restore(cell: Cell, data: bytes) -> dict[str, Any]:
     """Put a :func:`capture` into ``cell`` (a fresh cell of the same scene); returns the jobs in flight."""
-    payload = _Restorer(data, cell).load()
+    _RESTORING.cell = cell
+    try:
+        payload = pickle.loads(data)
+    finally:
+        _RESTORING.cell = None
     if payload.get("version") != STATE_VERSION:
         raise ReexecutionFailed(f"cell state version {payload.get('version')!r}; this console reads {STATE_VERSION}")
     sim = cell.sim
@@ -422,9 +439,12 @@ def main(argv: list[str] | None = None) -> int:
     if len(args) != 1:
         print("usage: python -m server.reexecute RECORD.tcr", file=sys.stderr)
         return 2
+    # the module by its name, not as __main__: a captured state refers to server.reexecute's functions
+    from server import reexecute as module
+
     try:
-        rep = reexecute(Path(args[0]))
-    except (ReexecutionFailed, OSError) as e:
+        rep = module.reexecute(Path(args[0]))
+    except (module.ReexecutionFailed, OSError) as e:
         print(json.dumps({"error": str(e)}))
         return 2
     print(json.dumps(rep.to_json()))
