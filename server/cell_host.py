@@ -27,6 +27,7 @@ Parent → cell messages: ``("cmd", command)`` (queued for the next tick), ``("s
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import gc
 import inspect
@@ -94,6 +95,13 @@ class _Host:
                 return  # the session went away: the tick thread notices on its next read
 
     def emit(self, kind: str, payload: Any) -> None:
+        if self.clock == "lockstep":  # no deadline to keep: sent at once, in order (one thread hop less a step)
+            try:
+                with self._send_lock:
+                    self.conn.send((kind, payload))
+            except (OSError, ValueError):
+                pass  # the session went away: the next read ends the cell
+            return
         self._out.put((kind, payload))
 
     def publish(self) -> None:
@@ -303,7 +311,7 @@ class CellProcess:
         self._conn, child = ctx.Pipe(duplex=True)
         self._send_lock = threading.Lock()
         self._tokens = itertools.count(1)
-        self._waiters: dict[int, threading.Event] = {}
+        self._waiters: dict[int, Callable[[], None]] = {}  # request token -> its wake-up
         self._ready = threading.Event()
         self._stopped = threading.Event()
         self._stopping = False
@@ -367,7 +375,7 @@ class CellProcess:
     def _request(self, msg_head: tuple[Any, ...]) -> None:
         token = next(self._tokens)
         ev = threading.Event()
-        self._waiters[token] = ev
+        self._waiters[token] = ev.set
         try:
             self.send((*msg_head, token))
             while not ev.wait(0.5):
@@ -381,6 +389,32 @@ class CellProcess:
     def step(self, n: int) -> None:
         """Lockstep: advance ``n`` ticks; returns once the snapshot after the last is published."""
         self._request(("step", int(n)))
+
+    async def step_async(self, n: int) -> None:
+        """:meth:`step` for an event loop: the reply wakes the loop itself (no worker thread between)."""
+        loop = asyncio.get_running_loop()
+        fut: asyncio.Future[None] = loop.create_future()
+
+        def done() -> None:
+            if not fut.done():
+                fut.set_result(None)
+
+        def wake() -> None:
+            with contextlib.suppress(RuntimeError):  # the loop closed meanwhile: nobody waits
+                loop.call_soon_threadsafe(done)
+
+        token = next(self._tokens)
+        self._waiters[token] = wake
+        try:
+            self.send(("step", int(n), token))
+            while not fut.done():  # woken by the reply, or by the reader when the cell ends
+                await asyncio.wait({fut}, timeout=0.5)
+                if not self.alive:
+                    break
+        finally:
+            self._waiters.pop(token, None)
+        if not self.alive:
+            raise CellGone(f"cell {self.spec.session_id} ended during the request")
 
     def now(self, cmd: Any) -> None:
         """Apply ``cmd`` at once (outside a tick) and wait until the cell has published."""
@@ -414,9 +448,9 @@ class CellProcess:
                 logger.exception("cell %s: unreadable event", self.spec.session_id)
                 continue
             if kind in ("stepped", "synced"):
-                ev = self._waiters.get(payload)
-                if ev is not None:
-                    ev.set()
+                wake = self._waiters.get(payload)
+                if wake is not None:
+                    wake()
             elif kind == "ready":
                 self.info = dict(payload)
                 self._ready.set()
@@ -433,8 +467,8 @@ class CellProcess:
             self._emit("crashed", self.crash_text or f"the cell process ended (exit code {code})")
         self.alive = False
         self._ready.set()
-        for ev in list(self._waiters.values()):
-            ev.set()
+        for wake in list(self._waiters.values()):
+            wake()
 
     def _emit(self, kind: str, payload: Any) -> None:
         fn = self._on_event_ref()

@@ -542,12 +542,25 @@ class Session:
     # ------------------------------------------------------------------ stepping
     def step(self, client_id: str | None, n: int) -> Snapshot:
         """Lockstep: apply the queued commands, advance ``n`` ticks, return the last snapshot."""
+        self._check_step(n)
+        try:
+            self._cell.step(n)
+        except CellGone:
+            raise self._crashed() from None
+        return self.snapshot()
+
+    def _check_step(self, n: int) -> None:
         if self.clock != "lockstep":
             raise WrongClock(f"step is only allowed in a lockstep session; this one is {self.clock!r}")
         if not isinstance(n, int) or isinstance(n, bool) or not 1 <= n <= 100_000:
             raise BadMessage("step n must be an integer in 1..100000")
+
+    async def step_async(self, client_id: str | None, n: int) -> Snapshot:
+        """:meth:`step` from an event loop (the websocket's ``step``): the cell's reply wakes the
+        loop directly, with no worker thread in between."""
+        self._check_step(n)
         try:
-            self._cell.step(n)
+            await self._cell.step_async(n)
         except CellGone:
             raise self._crashed() from None
         return self.snapshot()

@@ -129,6 +129,9 @@ class FakeSession:
             )
             return self._snap
 
+    async def step_async(self, client_id: str, n: int) -> Snapshot:
+        return self.step(client_id, n)
+
     def snapshot(self) -> Snapshot:
         return self._snap
 
