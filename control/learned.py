@@ -1,0 +1,200 @@
+"""Seed 003 (``shared/seeds/003_5d1ee983a63b0ac1.txt``): the demonstrated trajectory distribution,
+its cue's stiffness and damping, and the information gain of a new execution (eq. 8-16).
+
+Pure numpy: arrays in, arrays out. Shapes: ``N`` demonstrations, ``T`` time steps, context
+dimension ``k`` (the target object's position, 3), state dimension ``d`` (6: position and the
+rotation vector of :func:`pose_features`).
+
+- **Locality weights** (eq. 8): ``w_i = exp(−‖s_i − s_test‖² / h)``.
+- **LWR** (eq. 9): the printed solution ``[a_tᵀ; A_t] = (SᵀWS + λI)⁻¹ SᵀWX_t`` stacks the bias row on
+  top; read it so that eq. 9, ``E[x(t) | s] = A_t s + a_t``, holds (``A_t`` is d × k). It penalises
+  the bias too, and with identical contexts ``SᵀWS`` is singular: :func:`lwr_fit` centres the contexts
+  on their weighted mean and leaves the bias unpenalised, which is the same ridge regression
+  without a penalty on ``a_t``. With one context (all the same) ``A_t = 0`` and the prediction is the
+  weighted mean of the demonstrations.
+- **Covariance** (eq. 10) as written: the weighted residuals around each sample's prediction
+  ``μ^i = A_t s^i + a_t``, plus :data:`SIGMA_FLOOR` ``· I`` so that Σ is never singular.
+- **Stiffness** (eq. 12-13): ``K = V k₀ e^(−α S) Vᵀ`` from the eigen-decomposition ``Σ = V S Vᵀ``, a
+  scalar ``k₀`` per block (per-axis gains would jump when eigenvalues reorder over t).
+- **Damping** (eq. 14): printed as ``2 (M^-½ K M^-½)^½``, which has units of 1/s; the critically
+  damped damping is ``B = 2 M^½ (M^-½ K M^-½)^½ M^½`` (= ``2 √(m K)`` for ``M = m I``).
+- **Information gain** (eq. 15-16): the joint Gaussian of ``[s; x(t)]`` over a dataset per t
+  (maximum likelihood, plus the floor), and ``Σ_t D_KL(N_D' ‖ N_D)`` with ``D' = D ∪ D_new``.
+
+Orientation: the paper's Euler angles φ and T(φ) are replaced by the rotation vector of R
+relative to a rest orientation, in the world frame (:func:`pose_features`), whose errors are
+world-frame rotation vectors (``docs/conventions.md``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from control.errors import ParameterError
+from control.rotations import log_so3
+
+FloatArray = npt.NDArray[np.float64]
+
+#: δ of Σ + δI (eq. 10, 15): 1e-8 (a 0.1 mm or 0.1 mrad standard deviation), so that Σ is never singular
+SIGMA_FLOOR = 1e-8
+
+__all__ = [
+    "SIGMA_FLOOR",
+    "LwrFit",
+    "damping",
+    "information_gain",
+    "joint_gaussian",
+    "kl_gaussian",
+    "locality_weights",
+    "lwr_fit",
+    "pose_features",
+    "resample",
+    "stiffness",
+]
+
+
+def locality_weights(S: npt.ArrayLike, s_test: npt.ArrayLike, h: float) -> FloatArray:
+    """Eq. 8: ``w_i = exp(−(s_i − s_test)ᵀ(s_i − s_test) / h)`` for the N contexts ``S`` (N, k)."""
+    if not (h > 0.0 and np.isfinite(h)):
+        raise ParameterError(f"the bandwidth h must be > 0, got {h!r}")
+    diff = np.asarray(S, dtype=float) - np.asarray(s_test, dtype=float)[None, :]
+    out: FloatArray = np.exp(-np.einsum("nk,nk->n", diff, diff) / h)
+    return out
+
+
+@dataclass(frozen=True)
+class LwrFit:
+    """The local linear model of every time step (eq. 9-10) at one query's weights.
+
+    ``A`` (T, d, k), ``a`` (T, d): ``E[x(t) | s] = A_t s + a_t``; ``cov`` (T, d, d): eq. 10 plus the floor.
+    """
+
+    A: FloatArray
+    a: FloatArray
+    cov: FloatArray
+
+    def mean(self, s: npt.ArrayLike) -> FloatArray:
+        """Eq. 9 at context ``s`` (k,): (T, d)."""
+        out: FloatArray = np.einsum("tdk,k->td", self.A, np.asarray(s, dtype=float)) + self.a
+        return out
+
+
+def lwr_fit(S: npt.ArrayLike, X: npt.ArrayLike, w: npt.ArrayLike, ridge: float) -> LwrFit:
+    """Weighted ridge regression of the states ``X`` (N, T, d) on the contexts ``S`` (N, k) with the
+    weights ``w`` (N,), every time step at once (module docstring: centred, bias unpenalised)."""
+    S = np.asarray(S, dtype=float)
+    X = np.asarray(X, dtype=float)
+    w = np.asarray(w, dtype=float)
+    if S.ndim != 2 or X.ndim != 3 or w.shape != (S.shape[0],) or X.shape[0] != S.shape[0]:
+        raise ParameterError(f"shapes S {S.shape}, X {X.shape}, w {w.shape}: want (N, k), (N, T, d), (N,)")
+    if not ridge >= 0.0:
+        raise ParameterError(f"the ridge must be ≥ 0, got {ridge!r}")
+    W = float(w.sum())
+    if not W > 0.0:
+        raise ParameterError("the weights sum to 0: no demonstration near this context")
+    k = S.shape[1]
+    s_bar = w @ S / W  # (k,)
+    x_bar = np.einsum("n,ntd->td", w, X) / W  # (T, d)
+    Sc = S - s_bar
+    G = Sc.T @ (w[:, None] * Sc) + ridge * np.eye(k)  # (k, k)
+    C = np.einsum("n,nk,ntd->tdk", w, Sc, X - x_bar[None])  # Xcᵀ W Sc, per t: (T, d, k)
+    A = np.linalg.solve(G.T, C.reshape(-1, k).T).T.reshape(C.shape) if k else C
+    a = x_bar - np.einsum("tdk,k->td", A, s_bar)
+    mu_i = np.einsum("tdk,nk->ntd", A, S) + a[None]  # each sample's prediction μ^i(t)
+    r = X - mu_i
+    cov = np.einsum("n,nti,ntj->tij", w, r, r) / W + SIGMA_FLOOR * np.eye(X.shape[2])
+    return LwrFit(A=A, a=a, cov=cov)
+
+
+def _sym_fn(M: FloatArray, fn: np.ufunc | object) -> FloatArray:
+    """``V f(S) Vᵀ`` of symmetric matrices ``M`` (..., n, n) with eigenvalues ``S``."""
+    s, V = np.linalg.eigh(M)
+    fs = fn(s)  # type: ignore[operator]
+    out: FloatArray = np.einsum("...ij,...j,...kj->...ik", V, fs, V)
+    return out
+
+
+def stiffness(cov: npt.ArrayLike, k0: float, alpha: float) -> FloatArray:
+    """Eq. 12-13: ``K = V k₀ e^(−α S) Vᵀ`` for covariance blocks ``cov`` (..., 3, 3)."""
+    if not (k0 > 0.0 and alpha > 0.0):
+        raise ParameterError(f"k0 and alpha must be > 0, got {k0!r}, {alpha!r}")
+    c = np.asarray(cov, dtype=float)
+    c = 0.5 * (c + np.swapaxes(c, -1, -2))
+    return _sym_fn(c, lambda s: k0 * np.exp(-alpha * np.maximum(s, 0.0)))
+
+
+def damping(K: npt.ArrayLike, mass: float | npt.ArrayLike) -> FloatArray:
+    """Eq. 14, corrected (module docstring): ``B = 2 M^½ (M^-½ K M^-½)^½ M^½``; ``mass`` a scalar
+    (``M = m I``) or an SPD matrix."""
+    Kf = np.asarray(K, dtype=float)
+    n = Kf.shape[-1]
+    M = np.asarray(mass, dtype=float)
+    M = M * np.eye(n) if M.ndim == 0 else M
+    if np.any(np.linalg.eigvalsh(M) <= 0.0):
+        raise ParameterError("the inertia must be positive definite")
+    Mh = _sym_fn(M, np.sqrt)
+    Mih = _sym_fn(M, lambda s: 1.0 / np.sqrt(s))
+    inner = Mih @ Kf @ Mih
+    inner = 0.5 * (inner + np.swapaxes(inner, -1, -2))
+    root = _sym_fn(inner, lambda s: np.sqrt(np.maximum(s, 0.0)))
+    out: FloatArray = 2.0 * Mh @ root @ Mh
+    return out
+
+
+def kl_gaussian(mu1: npt.ArrayLike, S1: npt.ArrayLike, mu0: npt.ArrayLike, S0: npt.ArrayLike) -> float:
+    """``D_KL(N(μ₁, Σ₁) ‖ N(μ₀, Σ₀))`` = ½ (log det Σ₀/det Σ₁ − n + tr(Σ₀⁻¹Σ₁) + (μ₀−μ₁)ᵀΣ₀⁻¹(μ₀−μ₁))
+    (eq. 16's summand, with ``N₁ = N_D'`` and ``N₀ = N_D``)."""
+    S0 = np.asarray(S0, dtype=float)
+    S1 = np.asarray(S1, dtype=float)
+    d = np.asarray(mu0, dtype=float) - np.asarray(mu1, dtype=float)
+    n = S0.shape[0]
+    _, ld0 = np.linalg.slogdet(S0)
+    _, ld1 = np.linalg.slogdet(S1)
+    S0_inv_S1 = np.linalg.solve(S0, S1)
+    maha = float(d @ np.linalg.solve(S0, d))
+    return float(0.5 * (ld0 - ld1 - n + np.trace(S0_inv_S1) + maha))
+
+
+def joint_gaussian(S: npt.ArrayLike, X: npt.ArrayLike) -> tuple[FloatArray, FloatArray]:
+    """Eq. 15: the Gaussian of ``[s; x(t)]`` over a dataset, per t: means (T, k+d), covariances
+    (T, k+d, k+d) (maximum likelihood, plus the floor)."""
+    S = np.asarray(S, dtype=float)
+    X = np.asarray(X, dtype=float)
+    N, T, _ = X.shape
+    Z = np.concatenate([np.broadcast_to(S[:, None, :], (N, T, S.shape[1])), X], axis=2)
+    mu = Z.mean(axis=0)
+    r = Z - mu[None]
+    cov = np.einsum("nti,ntj->tij", r, r) / N + SIGMA_FLOOR * np.eye(Z.shape[2])
+    return mu, cov
+
+
+def information_gain(S: npt.ArrayLike, X: npt.ArrayLike, S_new: npt.ArrayLike, X_new: npt.ArrayLike) -> float:
+    """Eq. 16: ``I(D, D_new) = Σ_t D_KL(N_D'(t) ‖ N_D(t))``, ``D' = D ∪ D_new`` (0 when D_new is empty)."""
+    S_new = np.asarray(S_new, dtype=float)
+    if len(S_new) == 0:
+        return 0.0
+    mu_d, cov_d = joint_gaussian(S, X)
+    mu_n, cov_n = joint_gaussian(np.vstack([np.asarray(S, float), S_new]), np.concatenate([X, X_new]))
+    return float(sum(kl_gaussian(mu_n[t], cov_n[t], mu_d[t], cov_d[t]) for t in range(len(mu_d))))
+
+
+def resample(t: npt.ArrayLike, x: npt.ArrayLike, T: int) -> FloatArray:
+    """A demonstration's samples ``x`` (n, d) at increasing times ``t`` (n,) at ``T`` uniform times
+    from its first to its last (linear interpolation): the time index of eq. 6-7."""
+    t = np.asarray(t, dtype=float)
+    x = np.asarray(x, dtype=float)
+    if len(t) < 2 or T < 2 or not np.all(np.diff(t) > 0):
+        raise ParameterError("resampling needs at least 2 samples at increasing times, and T ≥ 2")
+    grid = np.linspace(t[0], t[-1], T)
+    return np.stack([np.interp(grid, t, x[:, j]) for j in range(x.shape[1])], axis=1)
+
+
+def pose_features(p: npt.ArrayLike, R: npt.ArrayLike, R_rest: npt.ArrayLike) -> FloatArray:
+    """``x_M = (p, log(R R_restᵀ))``: the position and the world-frame rotation vector from the rest
+    orientation (instead of the paper's Euler angles)."""
+    R = np.asarray(R, dtype=float)
+    phi = log_so3(R @ np.asarray(R_rest, dtype=float).T)
+    return np.concatenate([np.asarray(p, dtype=float), phi])
