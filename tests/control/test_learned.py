@@ -159,3 +159,51 @@ def test_pose_features_are_the_position_and_the_world_rotation_vector_from_rest(
     R = exp_so3([0.0, 0.0, 0.3]) @ R_rest
     f = L.pose_features(np.array([0.1, 0.2, 0.3]), R, R_rest)
     np.testing.assert_allclose(f, [0.1, 0.2, 0.3, 0.0, 0.0, 0.3], atol=1e-12)
+
+
+def _pumped(tank: bool) -> tuple[float, float, float]:
+    """A 1-D mass on the learned spring and damper, its stiffness switched between 100 and 900 N/m
+    in step with the motion (stiff at the turning points, soft at the crossings): parametric pumping.
+    Returns (start energy, end energy, the most the mass + spring ever held) over 3 s."""
+    m, b, dt = 0.5, 0.5, 1e-4
+    x, v, k, E = 0.05, 0.0, 100.0, 0.0
+    e_prev = x
+    start = 0.5 * k * x * x
+    peak = start
+    for _ in range(30_000):
+        k_des = 900.0 if abs(v) < 0.3 * np.sqrt(900.0 / m) * 0.05 else 100.0
+        if tank:
+            K, E = L.stiffness_tank(np.array([[k]]), np.array([[k_des]]), [x], [e_prev], np.array([[b]]), dt, E, 1.0)
+            k = float(K[0, 0])
+        else:
+            k = k_des
+        e_prev = x
+        a = (-k * x - b * v) / m
+        v += a * dt
+        x += v * dt
+        peak = max(peak, 0.5 * m * v * v + 0.5 * k * x * x)
+    return start, 0.5 * m * v * v + 0.5 * k * x * x, peak
+
+
+def test_a_varying_stiffness_through_the_tank_injects_no_energy() -> None:
+    start, end, peak = _pumped(tank=False)
+    assert peak > 5 * start  # without the tank, switching the stiffness pumps the mass up
+    start, end, peak = _pumped(tank=True)
+    assert peak <= start * 1.001 and end < start  # with it, never more than it started with
+
+
+def test_the_tank_by_hand() -> None:
+    K0, K1 = np.diag([100.0, 100.0, 100.0]), np.diag([500.0, 100.0, 100.0])
+    e = np.array([0.01, 0.0, 0.0])
+    # the jump stores ½ · 400 · 0.01² = 0.02 J; the tank holds 0.005 J and the damper adds nothing
+    K, E = L.stiffness_tank(K0, K1, e, e, np.eye(3), 1e-3, 0.005, 1.0)
+    np.testing.assert_allclose(K, K0 + 0.25 * (K1 - K0))
+    assert E == 0.0
+    # the damper dissipated ≥ ‖Δe‖²_B/dt = 1 · 0.001² / 1e-3 = 0.001 J; with 0.03 J the whole jump is paid
+    K, E = L.stiffness_tank(K0, K1, e, e - [0.001, 0, 0], np.eye(3), 1e-3, 0.03, 1.0)
+    np.testing.assert_allclose(K, K1)
+    assert E == pytest.approx(0.03 + 0.001 - 0.02)
+    # softening gives the energy back to the tank (capped at E_max)
+    K, E = L.stiffness_tank(K1, K0, e, e, np.eye(3), 1e-3, 0.0, 0.015)
+    np.testing.assert_allclose(K, K0)
+    assert E == pytest.approx(0.015)
