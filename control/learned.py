@@ -32,13 +32,13 @@ world-frame rotation vectors (``docs/conventions.md``).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
 
 from control.errors import ParameterError
-from control.rotations import log_so3
+from control.rotations import exp_so3, log_so3
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -58,6 +58,11 @@ __all__ = [
     "resample",
     "stiffness",
     "stiffness_tank",
+    "LearnedParams",
+    "LearnedTable",
+    "impedance_cue",
+    "phase_index",
+    "tabulate",
 ]
 
 
@@ -238,3 +243,110 @@ def stiffness_tank(
         s = avail / dP
     K = K_prev + s * dK
     return K, float(min(E_max, max(0.0, avail - s * dP)))
+
+
+@dataclass(frozen=True)
+class LearnedParams:
+    """The learned cue's gains (the issue's starting values): ``K_p0`` N/m (above the 300 N/m hand
+    spring, so the handle's offset shows), ``alpha_p`` m⁻², ``K_phi0`` N·m/rad, ``alpha_phi`` rad⁻²,
+    the kernel bandwidth ``h`` m², the ``ridge`` of eq. 9 and ``T`` time steps."""
+
+    K_p0: float = 500.0
+    alpha_p: float = 5e3
+    K_phi0: float = 5.0
+    alpha_phi: float = 100.0
+    h: float = 0.01
+    ridge: float = 1e-6
+    T: int = 200
+
+    def __post_init__(self) -> None:
+        for name in ("K_p0", "alpha_p", "K_phi0", "alpha_phi", "h"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
+                raise ParameterError(f"{name} must be a finite number > 0, got {v!r}")
+        if not (np.isfinite(self.ridge) and self.ridge >= 0):
+            raise ParameterError(f"ridge must be ≥ 0, got {self.ridge!r}")
+        if not (isinstance(self.T, int) and self.T >= 2):
+            raise ParameterError(f"T must be an integer ≥ 2, got {self.T!r}")
+
+
+@dataclass(frozen=True)
+class LearnedTable:
+    """The distribution at one context, tabulated over the T steps (slow work; the tick looks it up):
+    ``mean`` (T, 6) ``(p, φ)``; ``v_d`` (T, 6) its rate per second of phase; ``cov`` (T, 6, 6); the
+    gains ``K_p``, ``B_p``, ``K_phi``, ``B_phi`` (T, 3, 3)."""
+
+    mean: FloatArray
+    v_d: FloatArray
+    cov: FloatArray
+    K_p: FloatArray
+    B_p: FloatArray
+    K_phi: FloatArray
+    B_phi: FloatArray
+    duration_s: float = field(default=1.0)
+
+
+def tabulate(
+    S: npt.ArrayLike,
+    X: npt.ArrayLike,
+    durations_s: npt.ArrayLike,
+    s_test: npt.ArrayLike,
+    params: LearnedParams,
+    mass_kg: float,
+    inertia: npt.ArrayLike,
+) -> LearnedTable:
+    """Fit eq. 8-10 at ``s_test`` and the gains of eq. 12-14 at every step. The phase's duration is
+    the weighted mean of the demonstrations' (``durations_s``); ``inertia`` (3,) or (3, 3) is the
+    handle's rotational inertia (``M_φ`` of eq. 14), ``mass_kg`` its mass (``M_p = m I``)."""
+    w = locality_weights(S, s_test, params.h)
+    fit = lwr_fit(S, X, w, params.ridge)
+    mean = fit.mean(s_test)
+    duration = float(np.asarray(durations_s, dtype=float) @ w / w.sum())
+    v_d = np.gradient(mean, axis=0) * (mean.shape[0] - 1) / max(duration, 1e-6)
+    K_p = stiffness(fit.cov[:, :3, :3], params.K_p0, params.alpha_p)
+    K_phi = stiffness(fit.cov[:, 3:, 3:], params.K_phi0, params.alpha_phi)
+    I = np.asarray(inertia, dtype=float)
+    I = np.diag(I) if I.ndim == 1 else I
+    return LearnedTable(
+        mean=mean,
+        v_d=v_d,
+        cov=fit.cov,
+        K_p=K_p,
+        B_p=damping(K_p, mass_kg),
+        K_phi=K_phi,
+        B_phi=damping(K_phi, I),
+        duration_s=duration,
+    )
+
+
+def phase_index(elapsed_s: float, duration_s: float, T: int) -> int:
+    """The step of the table at ``elapsed_s`` into an execution: time scaled by the demonstrations'
+    mean duration, held at the last step."""
+    if not duration_s > 0:
+        return T - 1
+    return int(min(T - 1, max(0, round(elapsed_s / duration_s * (T - 1)))))
+
+
+def impedance_cue(
+    table: LearnedTable,
+    i: int,
+    p_m: npt.ArrayLike,
+    R_m: npt.ArrayLike,
+    v_m: npt.ArrayLike,
+    R_rest: npt.ArrayLike,
+    K_p: npt.ArrayLike | None = None,
+    K_phi: npt.ArrayLike | None = None,
+) -> FloatArray:
+    """Eq. 11 at step ``i``: ``τ = B ė + K e`` (6,) on the handle, ``e = x_d − x_M`` with the
+    world-frame rotation error ``log(R_d R_mᵀ)`` (``R_d = exp(φ_d) R_rest``) and ``ė = ẋ_d − v_m``.
+    The ``M ẍ_d`` term is dropped: the handle weighs 0.5 kg and the mean's second differences are
+    noise (``docs/conventions.md``). ``K_p``, ``K_phi``: the gains as a tank let them change
+    (:func:`stiffness_tank`; default: the table's)."""
+    x_d, v_d = table.mean[i], table.v_d[i]
+    e_p = x_d[:3] - np.asarray(p_m, dtype=float)
+    R_d = exp_so3(x_d[3:]) @ np.asarray(R_rest, dtype=float)
+    e_phi = log_so3(R_d @ np.asarray(R_m, dtype=float).T)
+    de = v_d - np.asarray(v_m, dtype=float)
+    Kp = table.K_p[i] if K_p is None else np.asarray(K_p, dtype=float)
+    Kr = table.K_phi[i] if K_phi is None else np.asarray(K_phi, dtype=float)
+    return np.concatenate([Kp @ e_p + table.B_p[i] @ de[:3], Kr @ e_phi + table.B_phi[i] @ de[3:]])

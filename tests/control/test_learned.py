@@ -207,3 +207,49 @@ def test_the_tank_by_hand() -> None:
     K, E = L.stiffness_tank(K1, K0, e, e, np.eye(3), 1e-3, 0.0, 0.015)
     np.testing.assert_allclose(K, K0)
     assert E == pytest.approx(0.015)
+
+
+def _table(N: int = 8, T: int = 20, spread: float = 0.0) -> tuple[L.LearnedTable, np.ndarray]:
+    R_rest = exp_so3([np.pi, 0.0, 0.0])
+    S = np.tile([0.5, 0.0, 0.05], (N, 1))
+    u = np.linspace(0.0, 1.0, T)
+    path = np.stack([0.3 + 0.2 * u, 0.1 * u, 0.4 - 0.3 * u, 0 * u, 0 * u, 0.2 * u], axis=1)
+    X = path[None] + spread * RNG.normal(size=(N, T, 6))
+    table = L.tabulate(S, X, np.full(N, 2.0), S[0], L.LearnedParams(T=T), 0.5, [0.01, 0.01, 0.01])
+    return table, R_rest
+
+
+def test_zero_cue_on_the_mean_path_at_its_speed_and_a_pull_toward_it_off_it() -> None:
+    table, R_rest = _table()
+    i = 7
+    x_d = table.mean[i]
+    R_d = exp_so3(x_d[3:]) @ R_rest
+    np.testing.assert_allclose(L.impedance_cue(table, i, x_d[:3], R_d, table.v_d[i], R_rest), 0.0, atol=1e-9)
+    # identical demonstrations: the floor variance, nearly the full stiffness K_p0 on every axis
+    np.testing.assert_allclose(table.K_p[i], 500.0 * np.exp(-5e3 * L.SIGMA_FLOOR) * np.eye(3), rtol=1e-9)
+    # 1 cm off in +x, at rest on the path's speed: pulled back in −x by K_p · 1 cm
+    tau = L.impedance_cue(table, i, x_d[:3] + [0.01, 0, 0], R_d, table.v_d[i], R_rest)
+    k = 500.0 * np.exp(-5e3 * L.SIGMA_FLOOR)
+    np.testing.assert_allclose(tau[:3], [-k * 0.01, 0, 0], atol=1e-9)
+    # turned 0.1 rad about +z from the path: a torque about −z, K_phi · 0.1
+    tau = L.impedance_cue(table, i, x_d[:3], exp_so3([0, 0, 0.1]) @ R_d, table.v_d[i], R_rest)
+    np.testing.assert_allclose(tau[3:], [0, 0, -5.0 * np.exp(-100.0 * L.SIGMA_FLOOR) * 0.1], atol=1e-9)
+    # moving slower than the path: the damper pushes along it
+    tau = L.impedance_cue(table, i, x_d[:3], R_d, np.zeros(6), R_rest)
+    assert float(tau[:3] @ table.v_d[i, :3]) > 0
+
+
+def test_the_table_is_stiff_where_the_demonstrations_agree_and_soft_where_they_vary() -> None:
+    tight, _ = _table(spread=0.001)
+    loose, _ = _table(spread=0.02)
+    assert np.trace(tight.K_p[5]) > 2 * np.trace(loose.K_p[5])
+    assert tight.duration_s == pytest.approx(2.0)
+    np.testing.assert_allclose(tight.v_d[5, :3], np.array([0.2, 0.1, -0.3]) / 2.0, rtol=0.05)
+
+
+def test_the_phase_advances_with_time_scaled_by_the_mean_duration_and_holds_at_the_end() -> None:
+    assert L.phase_index(0.0, 2.0, 200) == 0
+    assert L.phase_index(1.0, 2.0, 200) == 100  # round(99.5)
+    assert L.phase_index(5.0, 2.0, 200) == 199
+    with pytest.raises(ParameterError):
+        L.LearnedParams(K_p0=-1.0)
