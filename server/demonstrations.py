@@ -1,0 +1,136 @@
+"""Demonstrations for mode ``learned`` (seed 003 §IV): a recorded trial turned into ``(s, ξ)``.
+
+A demonstration is a recorded trial (tagged ``demonstration``, the assistance switched off). Its
+record gives, per tick, the master handle's pose and the objects' poses. :func:`demonstration_of`
+keeps the stretch from the first motion (the trial metrics' definition, ``server.metrics``: the
+gripper 2 mm or 1° away from its pose at the trial's start) to the first closing of the gripper
+(a ``gripper`` command ``close``, or a width at or below :data:`CLOSE_WIDTH_M`; without one, the
+end of the record), and resamples the handle's pose features (``control.learned.pose_features``:
+position and the world-frame rotation vector from the rest orientation) to ``T`` steps.
+
+The context ``s`` is the target object's position at the end of that stretch: the object the
+operator selected (a ``select_object`` command before it), else the object nearest to the gripper,
+horizontally, as the cell picks it. It is the object's true pose (the simulation's); the camera
+arm's estimate is in the record too (the ``job`` blobs), not used here.
+
+A demonstration shorter than :data:`MIN_DURATION_S` or with a gripper path shorter than
+:data:`MIN_PATH_M` is refused with why (:class:`DemonstrationRejected`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from control.learned import pose_features, resample
+from control.rotations import quat_to_matrix
+from records.reader import Record, Segment
+from server.errors import BadMessage
+from server.metrics import MOTION_M, MOTION_RAD
+
+FloatArray = npt.NDArray[np.float64]
+
+MIN_DURATION_S = 0.5
+MIN_PATH_M = 0.05
+CLOSE_WIDTH_M = 0.05  # a width command at or below this closes the gripper on an object
+#: the handle's rest orientation: the gripper pointing down (π about y), the cell's home pose
+R_REST = quat_to_matrix((0.0, 0.0, 1.0, 0.0))
+
+
+class DemonstrationRejected(BadMessage):
+    """A recorded trial that cannot be a demonstration (too short, no motion, no object); says why."""
+
+
+@dataclass(frozen=True)
+class Demonstration:
+    """One demonstration: ``s`` (3,) the target's position (m, W), ``X`` (T, 6) the handle's pose
+    features at T uniform steps, ``duration_s`` from the first motion to the gripper's closing."""
+
+    trial_id: str
+    target: str
+    s: FloatArray
+    X: FloatArray
+    duration_s: float
+    path_m: float
+
+
+def _cols(seg: Segment, prefix: str) -> FloatArray:
+    return np.stack(
+        [seg.column(f"{prefix}_{c}").astype(np.float64) for c in ("p_x", "p_y", "p_z", "q_w", "q_x", "q_y", "q_z")],
+        axis=1,
+    )
+
+
+def _closing_tick(rec: Record, after: int) -> int | None:
+    for tick, kind, data in rec.events:
+        if kind != "command" or data.get("type") != "gripper" or int(tick) < after:
+            continue
+        w = data.get("width_m")
+        if data.get("command") == "close" or (w is not None and float(w) <= CLOSE_WIDTH_M):
+            return int(tick)
+    return None
+
+
+def _selected(rec: Record, before: int) -> str | None:
+    chosen = None
+    for tick, kind, data in rec.events:
+        if kind == "command" and data.get("type") == "select_object" and int(tick) <= before:
+            chosen = str(data.get("object"))
+    return chosen
+
+
+def demonstration_of(rec: Record, T: int = 200, R_rest: npt.ArrayLike = R_REST) -> Demonstration:
+    """The demonstration a trial's record holds (module docstring); raises :class:`DemonstrationRejected`."""
+    tid = str(rec.meta.get("id"))
+    segs = [s for s in rec.segments if len(s.ticks)]
+    if not segs:
+        raise DemonstrationRejected(f"trial {tid}: its record has no rows")
+    seg = segs[0]  # a demonstration is one mode (the first segment; a mode switch ends it)
+    slave = _cols(seg, "slave")
+    p0, R0 = slave[0, :3], quat_to_matrix(slave[0, 3:])
+    moved = np.linalg.norm(slave[:, :3] - p0, axis=1) > MOTION_M
+    for k in np.flatnonzero(~moved):  # the angle only where the position has not told yet
+        Rk = quat_to_matrix(slave[k, 3:])
+        c = (np.trace(R0.T @ Rk) - 1.0) / 2.0
+        if np.arccos(np.clip(c, -1.0, 1.0)) > MOTION_RAD:
+            moved[k] = True
+    if not moved.any():
+        raise DemonstrationRejected(f"trial {tid}: the gripper never moved")
+    i0 = int(np.argmax(moved))
+    close = _closing_tick(rec, int(seg.ticks[i0]))
+    i1 = len(seg.ticks) - 1 if close is None else int(np.searchsorted(seg.ticks, close, side="right")) - 1
+    i1 = max(i0, min(i1, len(seg.ticks) - 1))
+    duration = float(seg.t[i1] - seg.t[i0])
+    path = float(np.linalg.norm(np.diff(slave[i0 : i1 + 1, :3], axis=0), axis=1).sum())
+    if duration < MIN_DURATION_S or path < MIN_PATH_M:
+        raise DemonstrationRejected(
+            f"trial {tid}: a demonstration needs at least {MIN_DURATION_S:g} s and {MIN_PATH_M * 100:g} cm of "
+            f"gripper path from the first motion to the gripper's closing; this one has {duration:.2f} s "
+            f"and {path * 100:.1f} cm"
+        )
+    objects = [c[len("obj_") : -len("_p_x")] for c in seg.columns if c.startswith("obj_") and c.endswith("_p_x")]
+    if not objects:
+        raise DemonstrationRejected(f"trial {tid}: no object on the table")
+    target = _selected(rec, int(seg.ticks[i1]))
+    if target not in objects:
+        p_end = slave[i1, :3]
+        dist = [float(np.linalg.norm(_cols(seg, f"obj_{o}")[i1, :2] - p_end[:2])) for o in objects]
+        target = objects[int(np.argmin(dist))]
+    s = _cols(seg, f"obj_{target}")[i1, :3]
+    master = _cols(seg, "master")[i0 : i1 + 1]
+    feats = np.stack([pose_features(m[:3], quat_to_matrix(m[3:]), R_rest) for m in master])
+    X = resample(seg.t[i0 : i1 + 1], feats, T)
+    return Demonstration(trial_id=tid, target=target, s=s, X=X, duration_s=duration, path_m=path)
+
+
+__all__ = [
+    "CLOSE_WIDTH_M",
+    "MIN_DURATION_S",
+    "MIN_PATH_M",
+    "R_REST",
+    "Demonstration",
+    "DemonstrationRejected",
+    "demonstration_of",
+]
