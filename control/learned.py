@@ -38,6 +38,7 @@ import numpy as np
 import numpy.typing as npt
 
 from control.errors import ParameterError
+from control.params import tunable
 from control.rotations import exp_so3, log_so3
 
 FloatArray = npt.NDArray[np.float64]
@@ -54,6 +55,7 @@ __all__ = [
     "kl_gaussian",
     "locality_weights",
     "lwr_fit",
+    "tracking_error",
     "pose_features",
     "resample",
     "stiffness",
@@ -249,18 +251,43 @@ def stiffness_tank(
 class LearnedParams:
     """The learned cue's gains (the issue's starting values): ``K_p0`` N/m (above the 300 N/m hand
     spring, so the handle's offset shows), ``alpha_p`` m⁻², ``K_phi0`` N·m/rad, ``alpha_phi`` rad⁻²,
-    the kernel bandwidth ``h`` m², the ``ridge`` of eq. 9 and ``T`` time steps."""
+    the kernel bandwidth ``h`` m², the ``ridge`` of eq. 9 and ``T`` time steps (not live-tunable:
+    the demonstrations are resampled to it when the mode is entered)."""
 
-    K_p0: float = 500.0
-    alpha_p: float = 5e3
-    K_phi0: float = 5.0
-    alpha_phi: float = 100.0
-    h: float = 0.01
-    ridge: float = 1e-6
+    K_p0: float = tunable(
+        500.0, name="learned_K_p0_N_per_m", lo=0.0, hi=2000.0, unit="N/m", doc="k_0 of the position stiffness (eq. 13)"
+    )
+    alpha_p: float = tunable(
+        5e3, name="learned_alpha_p_per_m2", lo=1.0, hi=1e6, unit="1/m²", doc="α of the position stiffness (eq. 13)"
+    )
+    K_phi0: float = tunable(
+        5.0,
+        name="learned_K_phi0_Nm_per_rad",
+        lo=0.0,
+        hi=20.0,
+        unit="N·m/rad",
+        doc="k_0 of the orientation stiffness (eq. 13)",
+    )
+    alpha_phi: float = tunable(
+        100.0,
+        name="learned_alpha_phi_per_rad2",
+        lo=0.1,
+        hi=1e5,
+        unit="1/rad²",
+        doc="α of the orientation stiffness (eq. 13)",
+    )
+    h: float = tunable(
+        0.01, name="learned_h_m2", lo=1e-5, hi=10.0, unit="m²", doc="bandwidth of the locality weights (eq. 8)"
+    )
+    ridge: float = tunable(1e-6, name="learned_ridge", lo=0.0, hi=10.0, unit="", doc="ridge λ of the LWR (eq. 9)")
     T: int = 200
 
     def __post_init__(self) -> None:
-        for name in ("K_p0", "alpha_p", "K_phi0", "alpha_phi", "h"):
+        for name in ("K_p0", "K_phi0"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
+                raise ParameterError(f"{name} must be a finite number >= 0, got {v!r}")
+        for name in ("alpha_p", "alpha_phi", "h"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
                 raise ParameterError(f"{name} must be a finite number > 0, got {v!r}")
@@ -327,6 +354,16 @@ def phase_index(elapsed_s: float, duration_s: float, T: int) -> int:
     return int(min(T - 1, max(0, round(elapsed_s / duration_s * (T - 1)))))
 
 
+def tracking_error(
+    table: LearnedTable, i: int, p_m: npt.ArrayLike, R_m: npt.ArrayLike, R_rest: npt.ArrayLike
+) -> FloatArray:
+    """``e = x_d − x_M`` (6,) at step ``i``: the position error and the world-frame rotation error
+    ``log(R_d R_mᵀ)`` with ``R_d = exp(φ_d) R_rest``."""
+    x_d = table.mean[i]
+    R_d = exp_so3(x_d[3:]) @ np.asarray(R_rest, dtype=float)
+    return np.concatenate([x_d[:3] - np.asarray(p_m, dtype=float), log_so3(R_d @ np.asarray(R_m, dtype=float).T)])
+
+
 def impedance_cue(
     table: LearnedTable,
     i: int,
@@ -337,16 +374,12 @@ def impedance_cue(
     K_p: npt.ArrayLike | None = None,
     K_phi: npt.ArrayLike | None = None,
 ) -> FloatArray:
-    """Eq. 11 at step ``i``: ``τ = B ė + K e`` (6,) on the handle, ``e = x_d − x_M`` with the
-    world-frame rotation error ``log(R_d R_mᵀ)`` (``R_d = exp(φ_d) R_rest``) and ``ė = ẋ_d − v_m``.
-    The ``M ẍ_d`` term is dropped: the handle weighs 0.5 kg and the mean's second differences are
-    noise (``docs/conventions.md``). ``K_p``, ``K_phi``: the gains as a tank let them change
-    (:func:`stiffness_tank`; default: the table's)."""
-    x_d, v_d = table.mean[i], table.v_d[i]
-    e_p = x_d[:3] - np.asarray(p_m, dtype=float)
-    R_d = exp_so3(x_d[3:]) @ np.asarray(R_rest, dtype=float)
-    e_phi = log_so3(R_d @ np.asarray(R_m, dtype=float).T)
-    de = v_d - np.asarray(v_m, dtype=float)
+    """Eq. 11 at step ``i``: ``τ = B ė + K e`` (6,) on the handle, ``e`` of :func:`tracking_error` and
+    ``ė = ẋ_d − v_m``. The ``M ẍ_d`` term is dropped: the handle weighs 0.5 kg and the mean's second
+    differences are noise (``docs/conventions.md``). ``K_p``, ``K_phi``: the gains as a tank let
+    them change (:func:`stiffness_tank`; default: the table's)."""
+    e = tracking_error(table, i, p_m, R_m, R_rest)
+    de = table.v_d[i] - np.asarray(v_m, dtype=float)
     Kp = table.K_p[i] if K_p is None else np.asarray(K_p, dtype=float)
     Kr = table.K_phi[i] if K_phi is None else np.asarray(K_phi, dtype=float)
-    return np.concatenate([Kp @ e_p + table.B_p[i] @ de[:3], Kr @ e_phi + table.B_phi[i] @ de[3:]])
+    return np.concatenate([Kp @ e[:3] + table.B_p[i] @ de[:3], Kr @ e[3:] + table.B_phi[i] @ de[3:]])

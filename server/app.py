@@ -64,7 +64,13 @@ CLOSE_UNAUTHORIZED = 4401
 CLOSE_FORBIDDEN = 4403
 CLOSE_UNKNOWN_SESSION = 4404
 
-_HTTP_STATUS = {"unauthorized": 401, "forbidden": 403, "unknown_session": 404, "internal": 500}
+_HTTP_STATUS = {
+    "unauthorized": 401,
+    "forbidden": 403,
+    "unknown_session": 404,
+    "mode_unavailable": 409,
+    "internal": 500,
+}
 
 
 class SessionLike(Protocol):

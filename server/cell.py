@@ -50,6 +50,7 @@ from server import camera_arm as camera_arm_mod
 from server import protocol as P
 from server import reexecute
 from server import tuning as tuning_mod
+from server.demonstrations import DemonstrationSet
 from server.jobs import JobRunner, register_scene
 from server.loop import DT, HealthMeter
 from server.metrics import ObjectMonitor, ObjectStates, TickRecord, Trial
@@ -89,6 +90,14 @@ class SetTuning:
 
 
 @dataclass(frozen=True)
+class SetDemonstrations:
+    """The demonstrations a mode with ``needs_demonstrations`` runs on (``server.demonstrations``),
+    loaded from the store by the session; sent before the ``mode`` message that needs them."""
+
+    demos: DemonstrationSet
+
+
+@dataclass(frozen=True)
 class StartExercise:
     """Start a trial of an exercise (``server.exercises``; the session has set its mode, tuning and
     seed by the commands before this one): ``start`` with its task, ended ``time_limit`` after
@@ -115,6 +124,7 @@ CellCommand = (
     | SetControlled
     | SetWatchdog
     | SetTuning
+    | SetDemonstrations
     | StartExercise
 )
 
@@ -211,6 +221,7 @@ class Cell:
         self.perception = PerceptionRunner(scene, self.jobs)
         self.camera_arm = camera_arm_mod.CameraArm(scene, self.jobs, seed=self.seed)
         self._scan_wanted = bool(spec.scan)
+        self.demonstrations: DemonstrationSet | None = None  # for modes with needs_demonstrations
         self.selected_object: str | None = None
         self._mode_name = spec.mode
         self._controlled = False
@@ -298,6 +309,8 @@ class Cell:
         self._mode_name = name
         self._mode = MODES[name](self.scene)
         self._mode.tune(self.tuning)
+        if self._mode.needs_demonstrations:
+            self._mode.set_demonstrations(self.demonstrations)
         self._ensure_perception()
         if self._mode.selects_object and self.selected_object is None:
             self.selected_object = self._nearest_object()
@@ -336,6 +349,8 @@ class Cell:
         source = self._mode.target_source
         if name is None or source == "none":
             return None
+        if source == "truth":  # the simulation's body position (a demonstration's context)
+            return self.sim.data.xpos[self.scene.object(name).body_id].copy()
         if source == "camera":  # seed 000 §IV: the planner works with the camera arm's estimates (30 Hz, noisy)
             est = self.camera_arm.estimate(name)
             if est is not None:
@@ -391,6 +406,10 @@ class Cell:
             self.tuning = dict(msg.tuning)
             self._mode.tune(self.tuning)
             self.assistance = tunables.apply(self.assistance, self.tuning)
+        elif isinstance(msg, SetDemonstrations):
+            self.demonstrations = msg.demos
+            if self._mode.needs_demonstrations:
+                self._mode.set_demonstrations(msg.demos)
         elif isinstance(msg, P.Clutch):
             self._clutch = bool(msg.engaged)
         elif isinstance(msg, P.Gripper):

@@ -19,14 +19,19 @@ A demonstration shorter than :data:`MIN_DURATION_S` or with a gripper path short
 
 from __future__ import annotations
 
+import hashlib
+from collections.abc import Iterable
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
 
 from control.learned import pose_features, resample
 from control.rotations import quat_to_matrix
-from records.reader import Record, Segment
+from records.errors import RecordError
+from records.reader import Record, Segment, read_record
+from records.store import Store, TrialQuery
 from server.errors import BadMessage
 from server.metrics import MOTION_M, MOTION_RAD
 
@@ -125,8 +130,81 @@ def demonstration_of(rec: Record, T: int = 200, R_rest: npt.ArrayLike = R_REST) 
     return Demonstration(trial_id=tid, target=target, s=s, X=X, duration_s=duration, path_m=path)
 
 
+@dataclass(frozen=True, eq=False)
+class DemonstrationSet:
+    """The dataset D a mode ``learned`` execution runs on: ``S`` (N, 3) contexts, ``X`` (N, T, 6)
+    the resampled pose features, ``durations_s`` (N,), the trials' ids and a ``version``: the first
+    12 hex digits of the SHA-1 of the sorted ids, so that the same demonstrations give the same
+    version in every session and a change of the set a new one."""
+
+    S: FloatArray
+    X: FloatArray
+    durations_s: FloatArray
+    trial_ids: tuple[str, ...]
+    version: str
+
+    @property
+    def n(self) -> int:
+        return len(self.trial_ids)
+
+    @classmethod
+    def of(cls, demos: Iterable[Demonstration]) -> DemonstrationSet:
+        ds = sorted(demos, key=lambda d: d.trial_id)
+        if not ds:
+            raise DemonstrationRejected("no demonstrations")
+        ids = tuple(d.trial_id for d in ds)
+        return cls(
+            S=np.stack([d.s for d in ds]),
+            X=np.stack([d.X for d in ds]),
+            durations_s=np.array([d.duration_s for d in ds]),
+            trial_ids=ids,
+            version=hashlib.sha1("\n".join(ids).encode()).hexdigest()[:12],
+        )
+
+
+TAG = "demonstration"
+
+
+def load(
+    store: Store, scene: str, T: int, cache: dict[tuple[str, int], Demonstration | str]
+) -> tuple[list[Demonstration], dict[str, str]]:
+    """The usable demonstrations of ``scene`` in ``store`` (trials tagged :data:`TAG`, finished,
+    recorded with the assistance switched off) and, by trial id, why each other tagged one was
+    refused. ``cache`` keeps what a record gave (a demonstration or the reason), by id and ``T``:
+    a finished record never changes."""
+    usable: list[Demonstration] = []
+    refused: dict[str, str] = {}
+    for tid in store.trial_ids(TrialQuery(tag=(TAG,))):
+        row = store.get_trial(tid)
+        if row.get("scene") != scene:
+            continue
+        if row.get("status") == "recording":
+            refused[tid] = "still recording"
+            continue
+        got = cache.get((tid, T))
+        if got is None:
+            if any(bool(v) for v in (row.get("assistance") or {}).values()):
+                got = "recorded with the assistance on (a demonstration needs it all off: τ = 0)"
+            else:
+                try:
+                    got = demonstration_of(read_record(Path(row["record_path"])), T)
+                except DemonstrationRejected as exc:
+                    got = exc.message
+                except (OSError, RecordError) as exc:
+                    got = f"its record cannot be read ({exc})"
+            cache[(tid, T)] = got
+        if isinstance(got, str):
+            refused[tid] = got
+        else:
+            usable.append(got)
+    return usable, refused
+
+
 __all__ = [
     "CLOSE_WIDTH_M",
+    "TAG",
+    "load",
+    "DemonstrationSet",
     "MIN_DURATION_S",
     "MIN_PATH_M",
     "R_REST",

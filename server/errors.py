@@ -83,6 +83,12 @@ class UnknownMode(ConsoleError):
     code = "unknown_mode"
 
 
+class ModeUnavailable(ConsoleError):
+    """A mode that cannot be entered now (mode ``learned`` without usable demonstrations)."""
+
+    code = "mode_unavailable"
+
+
 class UnknownObject(ConsoleError):
     """An object name that is not in the session's cell."""
 

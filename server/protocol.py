@@ -50,6 +50,8 @@ ERROR_CODES: dict[str, str] = {
     "unknown_session": "no session with this id",
     "unknown_scene": "no scene with this name",
     "unknown_mode": "no mode with this name",
+    "mode_unavailable": "a mode that cannot be entered now (mode learned with no usable demonstrations): "
+    "the mode is not entered",
     "unknown_object": "no object with this name in the session's cell",
     "estop_engaged": "a motion command while the emergency stop is engaged",
     "rate_limited": "more than the allowed messages per second: the excess was dropped",
@@ -71,6 +73,7 @@ ErrorCode = Literal[
     "unknown_session",
     "unknown_scene",
     "unknown_mode",
+    "mode_unavailable",
     "unknown_object",
     "estop_engaged",
     "rate_limited",

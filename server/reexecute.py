@@ -42,6 +42,7 @@ import numpy as np
 import scenes
 from records.reader import Record, read_blobs, read_record
 from server import protocol as P
+from server.demonstrations import DemonstrationSet
 from server.errors import ServerFault
 from server.jobs import Job, JobRunner
 
@@ -307,6 +308,16 @@ def _command(d: dict[str, Any]) -> Any:
         return cell_mod.SetWatchdog(bool(d["hold"]))
     if t == "SetTuning":
         return cell_mod.SetTuning(dict(d["tuning"]))
+    if t == "SetDemonstrations":
+        d = d["demos"]
+        demos = DemonstrationSet(
+            S=np.asarray(d["S"], dtype=float),
+            X=np.asarray(d["X"], dtype=float),
+            durations_s=np.asarray(d["durations_s"], dtype=float),
+            trial_ids=tuple(d["trial_ids"]),
+            version=str(d["version"]),
+        )
+        return cell_mod.SetDemonstrations(demos)
     if t == "StartExercise":
         start = P.recorded_message(d["start"])
         if not isinstance(start, P.TrialStart):

@@ -42,13 +42,16 @@ from pathlib import Path
 from typing import Any, Literal
 
 import scenes
+from control.learned import LearnedParams
 from records.errors import RecordError, UnknownExercise
 from records.store import Store, open_store
+from server import demonstrations as demos_mod
 from server import protocol as P
 from server import tuning as tuning_mod
 from server.cell import (
     CellSpec,
     SetControlled,
+    SetDemonstrations,
     SetTuning,
     SetWatchdog,
     StartExercise,
@@ -62,6 +65,7 @@ from server.errors import (
     CellGone,
     ControlTaken,
     EStopEngaged,
+    ModeUnavailable,
     NotController,
     SessionClosing,
     UnknownMode,
@@ -152,6 +156,11 @@ class Session:
         self._snap_cache: tuple[Any, Snapshot] | None = None
         self._last_snap: Snapshot | None = None
         self.crash_text: str | None = None
+        #: the demonstrations the cell was last given, and what each tagged record gave (by id and T)
+        self._demos: demos_mod.DemonstrationSet | None = None
+        self._demo_cache: dict[tuple[str, int], demos_mod.Demonstration | str] = {}
+        if MODES[mode].needs_demonstrations:
+            self._demos = self._demonstrations(mode)
         self._cell: CellProcess = self._spawn(scan=bool(scan))
         self._stop_threads = threading.Event()
         # a session dropped without close() (a script, a test) still stops its cell
@@ -184,7 +193,25 @@ class Session:
         cell = CellProcess(spec, self._on_event)
         if self._controller is not None:
             cell.send(("cmd", SetControlled(True)))
+        if self._demos is not None:
+            cell.send(("cmd", SetDemonstrations(self._demos)))
         return cell
+
+    def _demonstrations(self, mode: str) -> demos_mod.DemonstrationSet:
+        """The store's usable demonstrations for ``mode`` (``server.demonstrations.load``), or
+        :class:`ModeUnavailable` saying how many tagged trials there are and why each was refused."""
+        T = LearnedParams().T  # the steps the demonstrations are resampled to (not live-tunable)
+        usable, refused = demos_mod.load(self.store, self.scene.name, T, self._demo_cache)
+        if usable:
+            return demos_mod.DemonstrationSet.of(usable)
+        why = "; ".join(f"{tid}: {reason}" for tid, reason in list(refused.items())[:5])
+        more = f" (and {len(refused) - 5} more)" if len(refused) > 5 else ""
+        raise ModeUnavailable(
+            f"mode {mode!r} needs demonstrations: trials of scene {self.scene.name!r} tagged "
+            f"{demos_mod.TAG!r}, recorded with the assistance switched off (tune assist_constraints, "
+            f"assist_guidance and assist_mode_cue false), from the first motion to the gripper's closing; "
+            + (f"{len(refused)} tagged trial(s) refused: {why}{more}" if refused else "there are none")
+        )
 
     def _on_event(self, kind: str, payload: Any) -> None:
         """Cell events, on the cell's reader thread."""
@@ -465,6 +492,9 @@ class Session:
         cmd: Any = msg
         if isinstance(msg, P.Mode) and msg.mode not in MODES:
             raise UnknownMode(f"unknown mode {msg.mode!r}; modes: {', '.join(MODES)}")
+        demos = None
+        if isinstance(msg, P.Mode) and MODES[msg.mode].needs_demonstrations:
+            demos = self._demonstrations(msg.mode)  # each entry reloads: new demonstrations count
         if isinstance(msg, P.Gripper) and self._estop:
             raise EStopEngaged("gripper command rejected: the emergency stop is engaged")
         if isinstance(msg, P.TrialStart) and msg.exercise is not None:
@@ -489,6 +519,9 @@ class Session:
             cmd = SetTuning(dict(tuning))
         if crashed:  # a reset after a crash: a fresh cell, then the reset itself
             self._restart()
+        if demos is not None:
+            self._send(("cmd", SetDemonstrations(demos)))
+            self._demos = demos
         self._send(("cmd", cmd))
         self._last_cmd_wall = time.monotonic()
         self.tuning = tuning
@@ -521,6 +554,9 @@ class Session:
         # (not on top of the session's: a previous exercise's switches must not carry over)
         tuning = tuning_mod.validate(tuning_mod.defaults(), dict(ex.tuning))
         cmds: list[Any] = []
+        demos = self._demonstrations(ex.mode) if MODES[ex.mode].needs_demonstrations else None
+        if demos is not None:
+            cmds.append(SetDemonstrations(demos))
         if ex.seed is not None:  # its layout, fresh (objects a previous trial moved are put back)
             cmds.append(P.Reset(type="reset", seed=ex.seed))
         if ex.mode != self._mode_name:
@@ -536,6 +572,8 @@ class Session:
         self._last_cmd_wall = time.monotonic()
         self.tuning = tuning
         self._mode_name = ex.mode
+        if demos is not None:
+            self._demos = demos
         if ex.seed is not None:
             self.seed = int(ex.seed)
 

@@ -10,9 +10,10 @@ from server.modes.base import Mode, ModeOutput, TickInput
 from server.modes.fixed import FixedMode
 from server.modes.guided import GuidedMode
 from server.modes.integral import IntegralMode
+from server.modes.learned import LearnedMode
 from server.modes.teleop import TeleopMode
 
-MODES: dict[str, type[Mode]] = {m.name: m for m in (TeleopMode, FixedMode, GuidedMode, IntegralMode)}
+MODES: dict[str, type[Mode]] = {m.name: m for m in (TeleopMode, FixedMode, GuidedMode, IntegralMode, LearnedMode)}
 MODE_NAMES: tuple[str, ...] = tuple(MODES)
 
 __all__ = [
@@ -25,4 +26,5 @@ __all__ = [
     "FixedMode",
     "GuidedMode",
     "IntegralMode",
+    "LearnedMode",
 ]

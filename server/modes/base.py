@@ -12,8 +12,11 @@ to :meth:`Mode.apply_job` on the tick; the mode drops a result that is stale by 
 Everything the host (cell, session, page) needs to know about a mode is declared here, so that no
 host code names a mode: whether it needs the scan (``needs_perception``), where its target object's
 centre comes from (``target_source``), whether it picks the nearest object when none is selected
-(``selects_object``), whether it has a plan (``has_plan``: :meth:`plan_reset`, :meth:`plan_key`,
-:meth:`plan_message`), and what the page draws for it (``drawings``).
+(``selects_object``), whether it runs on recorded demonstrations (``needs_demonstrations``: the
+session loads them from the store and the cell hands them to :meth:`Mode.set_demonstrations`;
+entering the mode without any is refused with ``mode_unavailable``), whether it has a plan
+(``has_plan``: :meth:`plan_reset`, :meth:`plan_key`, :meth:`plan_message`), and what the page
+draws for it (``drawings``).
 
 Tuning: a mode declares the parameter objects it lets the session tune in ``tuned_params``
 (attribute name -> frozen dataclass); the fields of those dataclasses declared with
@@ -38,11 +41,13 @@ from control import params as tunables
 from scenes import Scene
 
 if TYPE_CHECKING:
+    from server.demonstrations import DemonstrationSet
     from server.jobs import Job
 
-TargetSource = Literal["none", "perception", "camera"]
-"""Where ``TickInput.target_p`` comes from: nowhere (None), the scan's object centres, or the
-camera arm's 30 Hz estimates (falling back to the scan's, then to the object's drawn pose)."""
+TargetSource = Literal["none", "perception", "camera", "truth"]
+"""Where ``TickInput.target_p`` comes from: nowhere (None), the scan's object centres, the
+camera arm's 30 Hz estimates (falling back to the scan's, then to the object's drawn pose), or the
+simulation's true body position of the object (what a recorded demonstration's context is)."""
 Drawing = Literal["grasps", "plan"]
 """What the page draws for a mode: the grasp candidates and cloud, the planned trajectory."""
 
@@ -105,6 +110,7 @@ class Mode(ABC):
     target_source: ClassVar[TargetSource] = "none"
     selects_object: ClassVar[bool] = False  # select the object nearest the gripper when none is
     has_plan: ClassVar[bool] = False  # plan_reset / plan_key / plan_message are meaningful
+    needs_demonstrations: ClassVar[bool] = False  # set_demonstrations is called before reset
     drawings: ClassVar[frozenset[Drawing]] = frozenset()
     #: attribute -> the frozen dataclass it holds, whose tunable fields :meth:`tune` sets
     tuned_params: ClassVar[Mapping[str, type]] = {}
@@ -129,6 +135,9 @@ class Mode(ABC):
 
     def apply_job(self, result: Any) -> None:  # noqa: B027 - optional hook
         """Take a slow-work result on the tick (a ``server.jobs.JobFailed`` if the job raised)."""
+
+    def set_demonstrations(self, demos: DemonstrationSet | None) -> None:  # noqa: B027 - optional hook
+        """Take the dataset the mode runs on (modes with ``needs_demonstrations``)."""
 
     def plan_reset(self, inp: TickInput) -> None:
         """Re-plan from the current state (modes with ``has_plan``)."""

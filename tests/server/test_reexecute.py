@@ -171,3 +171,33 @@ def test_the_api_reexecutes_a_stored_trial_in_a_process_of_its_own(
     assert "no start state" in r.json()["message"]
     assert store.get_trial(old)["status"] == "complete"
     assert client.post("/trials/19990101T000000000-00000000/reexecute").status_code == 404
+
+
+def test_a_trial_that_enters_mode_learned_reexecutes_bit_for_bit(scene: scenes.Scene, tmp_path: Path) -> None:
+    """The demonstrations handed to the cell mid-trial are a recorded input like any other."""
+    from server.cell import SetDemonstrations
+    from server.demonstrations import Demonstration, DemonstrationSet
+
+    c = LocalCell(scene, tmp_path)
+    c.step("c", 50)
+    c.handle("c", P.TrialStart(type="trial_start", task="cube"))
+    s = c.sim.data.xpos[scene.object("wooden_cube").body_id].copy()
+    u = np.linspace(0.0, 1.0, 40)[:, None]
+    paths = [np.hstack([[0.48, 0.03, 0.6] + u * [0.05, -0.1 - 0.01 * k, -0.3], np.zeros((40, 3))]) for k in range(3)]
+    demos = [Demonstration(f"d{k}", "wooden_cube", s + [0.01 * k, 0, 0], X, 1.5, 0.3) for k, X in enumerate(paths)]
+    for k in range(30):
+        c.handle("c", _hand(k))
+        if k == 5:
+            c.handle("c", SetDemonstrations(DemonstrationSet.of(demos)))
+            c.handle("c", P.Mode(type="mode", mode="learned"))
+        c.step("c", 20)
+    c.handle("c", P.TrialStop(type="trial_stop"))
+    c.step("c", 1)
+    path = Path(c.cell.trial_summaries[-1]["record"])
+    rec = read_record(path)
+    assert [seg.mode for seg in rec.segments] == ["teleop", "learned"]
+    assert "mode_tau_learn_1" in rec.segments[1].columns
+    assert np.nanmax(np.abs(rec.segments[1].column("mode_tau_learn_1"))) > 0.1  # the cue acted
+    rep = reexecute(path, scene)
+    assert rep.identical, rep.first_divergence
+    assert rep.ticks == rec.rows == 600 and rep.max_abs_diff == 0.0

@@ -1,0 +1,209 @@
+"""Mode ``learned``: learning-based shared control from demonstrations (seed 003 §III-V).
+
+The operator teleoperates as in mode ``teleop`` (the coupling of eq. 3, the constraint cues τ_c,
+the handle damping) and the handle is drawn along the approach the demonstrations took to the
+target object, by the impedance of eq. 11 (``control.learned``)::
+
+    τ = τ_teleop + τ_learn,    τ_learn = K(t) e + B(t) ė,    e = x_d(t) − x_M,    ė = ẋ_d(t) − v_m
+
+- **The distribution** at the context s (the selected object's true position, else the nearest
+  object's: ``target_source = "truth"``, what a demonstration's context is) is fitted from the
+  session's demonstrations (eq. 8-10) and tabulated over the T steps with ``K`` (eq. 12-13) and the
+  critically damped ``B`` (eq. 14 corrected) as slow work (:func:`table_job`); the tick looks the
+  step up. A new fit is asked for when the context moves by a 5 mm grid step, the dataset or the
+  tuning changes; in ``realtime`` the cue starts once the first fit has arrived.
+- **The phase** starts when the gripper first moves (2 mm or 1° from its pose when the mode was
+  entered, the demonstrations' start) and advances with elapsed time scaled by the weighted mean
+  demonstration duration; it holds at the last step (``control.learned.phase_index``).
+- **Fading**: the cue fades in over :data:`FADE_S` on entering the mode (and after a clutch or a
+  hold) and out once the gripper holds the object (the execution is over: carrying it to the bin
+  is plain teleop with its constraint cues) or while the master is decoupled.
+- **Passivity**: the stiffness changes along the path and with the fade; each change goes
+  through the energy tank of ``control.learned.stiffness_tank`` (filled by the damper's
+  dissipation, starting full at :data:`TANK_J`), so that a changing stiffness injects no more
+  than the tank holds. The damping follows the fade directly (it only dissipates).
+
+``extras`` (``state.mode_state``): ``phase`` (0..1), ``step``, ``fade``, ``tank_J``,
+``stiffness_N_per_m`` (the mean eigenvalue of the position stiffness now acting), ``tau_learn``
+(6,), ``n_demos``, ``dataset_version``, ``object``; recorded per tick: ``tau_learn``, ``phase``,
+``fade``, ``tank_J``.
+
+Tunables: those of mode ``teleop`` and ``learned_*`` of ``control.learned.LearnedParams``.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from control import learned
+from control.master import MasterParams
+from control.rotations import log_so3
+from scenes import Scene
+from server.demonstrations import R_REST, DemonstrationSet
+from server.jobs import Job
+from server.metrics import MOTION_M, MOTION_RAD
+from server.modes.base import ModeOutput, TickInput
+from server.modes.teleop import TeleopMode
+
+FADE_S = 0.5  # the cue's fade in and out, s
+TANK_J = 0.5  # the energy tank's capacity and its content on entering the mode, J
+CONTEXT_GRID_M = 0.005  # a new fit when the context moves by a step of this grid
+_MASTER = MasterParams()
+
+
+@dataclass(frozen=True, eq=False)
+class Table:
+    """A fitted distribution (``control.learned.LearnedTable``) with the 6 × 6 gains per step and the
+    key it was fitted for (the dataset version, the parameters, the context on its grid)."""
+
+    key: tuple[Any, ...]
+    table: learned.LearnedTable
+    K6: np.ndarray  # (T, 6, 6) blockdiag(K_p, K_φ)
+    B6: np.ndarray  # (T, 6, 6) blockdiag(B_p, B_φ)
+
+
+def table_job(
+    key: tuple[Any, ...],
+    S: np.ndarray,
+    X: np.ndarray,
+    durations_s: np.ndarray,
+    s_test: np.ndarray,
+    params: learned.LearnedParams,
+) -> Table:
+    """Slow work: eq. 8-14 at ``s_test`` for every step (``control.learned.tabulate``)."""
+    tab = learned.tabulate(S, X, durations_s, s_test, params, _MASTER.mass_kg, _MASTER.inertia_kgm2)
+    T = tab.mean.shape[0]
+    K6 = np.zeros((T, 6, 6))
+    B6 = np.zeros((T, 6, 6))
+    K6[:, :3, :3], K6[:, 3:, 3:] = tab.K_p, tab.K_phi
+    B6[:, :3, :3], B6[:, 3:, 3:] = tab.B_p, tab.B_phi
+    return Table(key=key, table=tab, K6=K6, B6=B6)
+
+
+class LearnedMode(TeleopMode):
+    """Seed 003's learned impedance cue on top of mode teleop (module docstring)."""
+
+    name = "learned"
+    seed_ref = "seed 003 §III-V, eq. 8-14"
+    slow_every_n_ticks = 50  # checks whether a new fit is due; the fit itself runs only then
+    target_source = "truth"
+    selects_object = True
+    needs_demonstrations = True
+    tuned_params = {**TeleopMode.tuned_params, "learned_params": learned.LearnedParams}
+    record_fields = (("tau_learn", 6), ("phase", 1), ("fade", 1), ("tank_J", 1))
+
+    def __init__(self, scene: Scene, **kw: Any) -> None:
+        super().__init__(scene, **kw)
+        self.learned_params = learned.LearnedParams()
+        self.demos: DemonstrationSet | None = None
+        self._table: Table | None = None
+        self._asked: tuple[Any, ...] | None = None
+        self._seqs = itertools.count()
+        self._start_execution(None)
+
+    def set_demonstrations(self, demos: DemonstrationSet | None) -> None:
+        self.demos = demos
+
+    def _start_execution(self, inp: TickInput | None) -> None:
+        self._p0 = None if inp is None else inp.p_s.copy()
+        self._R0 = None if inp is None else inp.R_s.copy()
+        self._t_motion: float | None = None
+        self._done = False
+        self._fade = 0.0
+        self._K = np.zeros((6, 6))
+        self._E = TANK_J
+        self._e_prev = np.zeros(6)
+
+    def reset(self, inp: TickInput) -> None:
+        super().reset(inp)
+        self._start_execution(inp)
+
+    # ------------------------------------------------------------------ slow work
+    def _key(self, inp: TickInput) -> tuple[Any, ...] | None:
+        if self.demos is None or inp.target_p is None:
+            return None
+        cell = tuple(int(v) for v in np.round(np.asarray(inp.target_p) / CONTEXT_GRID_M))
+        return (self.demos.version, self.learned_params, cell)
+
+    def slow_job(self, inp: TickInput) -> Job | None:
+        """A new fit when the key changed since the last one asked for (else None)."""
+        key = self._key(inp)
+        if key is None or key == self._asked or self.demos is None or self._done:
+            return None
+        self._asked = key
+        d = self.demos
+        s_test = np.asarray(key[2], dtype=float) * CONTEXT_GRID_M
+        return Job("learned_fit", table_job, (key, d.S, d.X, d.durations_s, s_test, self.learned_params))
+
+    def apply_job(self, result: Any) -> None:
+        """Take a fit of the current dataset and tuning (a stale one, or a failure, is dropped)."""
+        if isinstance(result, Table) and self.demos is not None and result.key[:2] == self._asked_prefix():
+            self._table = result
+
+    def _asked_prefix(self) -> tuple[Any, ...] | None:
+        return None if self.demos is None else (self.demos.version, self.learned_params)
+
+    # ------------------------------------------------------------------ tick
+    def _moved(self, inp: TickInput) -> bool:
+        if self._p0 is None or self._R0 is None:
+            self._p0, self._R0 = inp.p_s.copy(), inp.R_s.copy()
+            return False
+        if float(np.linalg.norm(inp.p_s - self._p0)) > MOTION_M:
+            return True
+        return float(np.linalg.norm(log_so3(inp.R_s @ self._R0.T))) > MOTION_RAD
+
+    def update(self, inp: TickInput) -> ModeOutput:
+        v_s, tau, tau_c, ev, vib = self._parts(inp)
+        if self._t_motion is None and self._moved(inp):
+            self._t_motion = inp.t
+        if inp.holding:
+            self._done = True  # the execution ends at the grasp
+        tab = self._table
+        if tab is not None and tab.key[:2] != self._asked_prefix():
+            tab = None  # fitted for another dataset or tuning: wait for the new fit
+        want = 1.0 if (tab is not None and not inp.decoupled and not self._done) else 0.0
+        step = inp.dt / FADE_S
+        self._fade = min(want, self._fade + step) if want > self._fade else max(want, self._fade - step)
+        extras: dict[str, Any] = {
+            "fade": self._fade,
+            "n_demos": 0 if self.demos is None else self.demos.n,
+            "dataset_version": None if self.demos is None else self.demos.version,
+        }
+        if tab is None:
+            self._K[:] = 0.0
+            extras.update(phase=0.0, step=0, tank_J=self._E, stiffness_N_per_m=0.0, tau_learn=[0.0] * 6)
+        else:
+            t = tab.table
+            T = t.mean.shape[0]
+            elapsed = 0.0 if self._t_motion is None else inp.t - self._t_motion
+            i = learned.phase_index(elapsed, t.duration_s, T)
+            e = learned.tracking_error(t, i, inp.p_m, inp.R_m, R_REST)
+            de = t.v_d[i] - inp.v_m
+            B = self._fade * tab.B6[i]
+            K, self._E = learned.stiffness_tank(
+                self._K, self._fade * tab.K6[i], e, self._e_prev, B, inp.dt, self._E, TANK_J
+            )
+            self._K, self._e_prev = K, e
+            tau_learn = K @ e + B @ de
+            tau = tau + tau_learn
+            extras.update(
+                phase=i / (T - 1),
+                step=i,
+                tank_J=self._E,
+                stiffness_N_per_m=float(np.trace(K[:3, :3]) / 3.0),
+                tau_learn=tau_learn.tolist(),
+            )
+        return ModeOutput(
+            v_s=v_s,
+            tau=tau,
+            tau_c=tau_c,
+            H=float(ev.H),
+            H_terms=dict(ev.H_terms),
+            vibration=vib,
+            dH_dq=ev.dH_dq,
+            extras=extras,
+        )

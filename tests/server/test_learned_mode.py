@@ -1,0 +1,131 @@
+"""Mode ``learned`` in an in-process cell (seed 003 eq. 8-14 on the tick): the handle drawn toward
+the demonstrations' mean, the fade, the tank, the dataset's version in the state; the session's
+refusal with no demonstrations (``mode_unavailable``, the mode is not entered)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import scenes
+from control.learned import pose_features
+from control.rotations import quat_to_matrix
+from records.store import Store
+from server import protocol as P
+from server.cell import SetDemonstrations
+from server.demonstrations import R_REST, Demonstration, DemonstrationSet
+from server.errors import ModeUnavailable
+from server.modes.learned import FADE_S, TANK_J
+from server.session import Session
+from tests.server.cellrig import LocalCell
+
+OFFSET = np.array([0.0, 0.05, 0.0])  # the demonstrations start 5 cm along +y of the home handle
+
+
+@pytest.fixture(scope="module")
+def scene() -> scenes.Scene:
+    return scenes.load("romans_cell")
+
+
+def _demos(p0: np.ndarray, s: np.ndarray, n: int = 4, spread_m: float = 0.0, T: int = 50) -> DemonstrationSet:
+    """``n`` straight approaches from ``p0 + OFFSET`` down toward ``s`` (gripper pointing down), the
+    k-th shifted by ``k · spread_m`` along x; 2 s each."""
+    out = []
+    for k in range(n):
+        a = p0 + OFFSET + [k * spread_m, 0.0, 0.0]
+        b = s + [k * spread_m, 0.0, 0.15]
+        u = np.linspace(0.0, 1.0, T)[:, None]
+        X = np.hstack([a + u * (b - a), np.zeros((T, 3))])
+        out.append(Demonstration(f"d{k}", "wooden_cube", s.copy(), X, 2.0, float(np.linalg.norm(b - a))))
+    return DemonstrationSet.of(out)
+
+
+def _cell(scene: scenes.Scene, tmp_path: Path, **kw: float) -> tuple[LocalCell, np.ndarray, DemonstrationSet]:
+    c = LocalCell(scene, tmp_path)
+    snap = c.step("c", 5)
+    p0 = np.array(snap.master.position)
+    s = c.sim.data.xpos[scene.object("wooden_cube").body_id].copy()
+    demos = _demos(p0, s, **kw)  # type: ignore[arg-type]
+    c.handle("c", SetDemonstrations(demos))
+    c.handle("c", P.Mode(type="mode", mode="learned"))
+    return c, p0, demos
+
+
+def test_the_handle_is_drawn_toward_the_demonstrations_mean(scene: scenes.Scene, tmp_path: Path) -> None:
+    c, p0, demos = _cell(scene, tmp_path)
+    hand = c.snapshot().hand
+    snap = c.step("c", 100)
+    ms = snap.state_message()["mode_state"]
+    assert snap.mode == "learned" and ms["n_demos"] == 4 and ms["dataset_version"] == demos.version
+    assert 0.0 < ms["fade"] < 1.0  # fading in over FADE_S
+    rows = []
+    for _ in range(15):  # 1.5 s, the hand held where it was
+        c.handle("c", P.HandPose(type="hand_pose", position=list(hand.position), wxyz=list(hand.wxyz)))
+        snap = c.step("c", 100)
+        rows.append(snap.state_message())
+    last = rows[-1]["mode_state"]
+    assert last["fade"] == 1.0 and 0.0 <= last["tank_J"] <= TANK_J
+    # first pulled along +y toward the mean's start (5 cm off) against the 300 N/m hand spring
+    dy = [r["master"]["position"][1] - p0[1] for r in rows[:5]]
+    assert 0.012 < max(dy) < OFFSET[1], dy
+    assert max(r["mode_state"]["tau_learn"][1] for r in rows[:3]) > 1.0
+    # then drawn down along the mean as the phase advances: the gripper follows the handle
+    assert last["phase"] > 0.5 and last["step"] > 0
+    assert rows[-1]["master"]["position"][2] - p0[2] < -0.05
+    assert rows[-1]["slave"]["position"][2] - p0[2] < -0.05
+    assert rows[-1]["mode_state"]["tau_learn"][2] < 0.0
+
+
+def test_the_cue_fades_out_while_decoupled_and_the_stiffness_follows_the_spread(
+    scene: scenes.Scene, tmp_path: Path
+) -> None:
+    c, _, _ = _cell(scene, tmp_path)
+    snap = c.step("c", int(FADE_S * 1000) + 50)
+    stiff = snap.state_message()["mode_state"]["stiffness_N_per_m"]
+    assert stiff == pytest.approx(500.0, rel=0.02)  # identical demonstrations: Σ = δI, K ≈ K_p0
+    c.handle("c", P.Clutch(type="clutch", engaged=True))
+    snap = c.step("c", int(FADE_S * 1000) + 10)
+    ms = snap.state_message()["mode_state"]
+    assert ms["fade"] == 0.0 and max(abs(v) for v in ms["tau_learn"]) < 1e-9
+    # spread demonstrations (±6 cm along x): softer along x, the eigenvalue mean lower
+    c2, _, _ = _cell(scene, tmp_path / "b", spread_m=0.04)
+    ms2 = c2.step("c", int(FADE_S * 1000) + 50).state_message()["mode_state"]
+    assert ms2["stiffness_N_per_m"] < 0.8 * stiff
+
+
+def test_a_new_dataset_refits_and_the_version_shows(scene: scenes.Scene, tmp_path: Path) -> None:
+    c, p0, demos = _cell(scene, tmp_path)
+    c.step("c", 60)
+    s = c.sim.data.xpos[scene.object("wooden_cube").body_id].copy()
+    more = _demos(p0, s, n=6)
+    assert more.version != demos.version
+    c.handle("c", SetDemonstrations(more))
+    ms = c.step("c", 60).state_message()["mode_state"]
+    assert ms["n_demos"] == 6 and ms["dataset_version"] == more.version
+    assert c.mode._table is not None and c.mode._table.key[0] == more.version
+
+
+def test_recorded_demonstration_features_match_the_mode_rest(scene: scenes.Scene) -> None:
+    # the mode and the demonstrations share the rest orientation: the home handle has zero rotation
+    R_home = quat_to_matrix((0.0, 0.0, 1.0, 0.0))
+    np.testing.assert_allclose(pose_features(np.zeros(3), R_home, R_REST)[3:], 0.0, atol=1e-12)
+
+
+def test_entering_learned_without_demonstrations_is_refused_and_changes_nothing(
+    scene: scenes.Scene, tmp_path: Path
+) -> None:
+    store = Store(tmp_path)
+    with pytest.raises(ModeUnavailable, match="needs demonstrations.*there are none"):
+        Session(scene, clock="lockstep", store=store, mode="learned")
+    sess = Session(scene, clock="lockstep", store=store)
+    try:
+        cid = sess.connect()
+        sess.handle(cid, P.TakeControl(type="take_control"))
+        with pytest.raises(ModeUnavailable) as err:
+            sess.handle(cid, P.Mode(type="mode", mode="learned"))
+        assert err.value.code == "mode_unavailable"
+        assert sess.step(cid, 5).mode == "teleop"
+    finally:
+        sess.close()
