@@ -33,6 +33,7 @@ world-frame rotation vectors (``docs/conventions.md``).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -60,6 +61,8 @@ __all__ = [
     "resample",
     "stiffness",
     "stiffness_tank",
+    "AggregatePolicy",
+    "AggregationParams",
     "LearnedParams",
     "LearnedTable",
     "impedance_cue",
@@ -295,6 +298,27 @@ class LearnedParams:
             raise ParameterError(f"ridge must be ≥ 0, got {self.ridge!r}")
         if not (isinstance(self.T, int) and self.T >= 2):
             raise ParameterError(f"T must be an integer ≥ 2, got {self.T!r}")
+
+
+AggregatePolicy = Literal["threshold", "always"]
+
+
+@dataclass(frozen=True)
+class AggregationParams:
+    """Algorithm 1's aggregation: an execution joins the dataset when its information gain (eq. 16,
+    nats) exceeds ``I0`` (``policy`` ``threshold``), or always (``always``: the paper's run, §VI)."""
+
+    I0: float = tunable(
+        5.0, name="learned_I0", lo=0.0, hi=1e6, unit="nat", doc="information-gain threshold I_0 (Algorithm 1)"
+    )
+    policy: AggregatePolicy = tunable(
+        "threshold",
+        name="learned_aggregate",
+        doc="aggregate an execution when I > I_0 (threshold) or always (the paper's experiment)",
+    )
+
+    def aggregates(self, gain: float) -> bool:
+        return self.policy == "always" or gain > self.I0
 
 
 @dataclass(frozen=True)

@@ -385,6 +385,7 @@ class Cell:
             grasp_R=per.grasp_R,
             target_p=self._target(),
             holding=self._holding,
+            gripper_target_m=sim.gripper_target_m,
             scene_name=self.scene.name,
         )
 
@@ -589,6 +590,9 @@ class Cell:
         summary["mode"] = self._mode_name
         summary["exercise"] = self._trial_exercise
         summary["seed"] = self.seed
+        info = self._mode.trial_info()
+        if info:
+            summary["mode_info"] = info
         rec = self.recording
         if rec is not None:
             failed = rec.failed

@@ -166,12 +166,13 @@ TAG = "demonstration"
 
 
 def load(
-    store: Store, scene: str, T: int, cache: dict[tuple[str, int], Demonstration | str]
+    store: Store, scene: str, T: int, cache: dict[tuple[str, int], Demonstration | str], executions_of: str = ""
 ) -> tuple[list[Demonstration], dict[str, str]]:
     """The usable demonstrations of ``scene`` in ``store`` (trials tagged :data:`TAG`, finished,
-    recorded with the assistance switched off) and, by trial id, why each other tagged one was
-    refused. ``cache`` keeps what a record gave (a demonstration or the reason), by id and ``T``:
-    a finished record never changes."""
+    recorded with the assistance switched off, or aggregated executions: trials that started in
+    mode ``executions_of``, whose cue was on) and, by trial id, why each other tagged one was
+    refused. ``cache`` keeps what a finished record gave (a demonstration or the reason), by id
+    and ``T``; a record that cannot be read yet (still being written) is tried again next time."""
     usable: list[Demonstration] = []
     refused: dict[str, str] = {}
     for tid in store.trial_ids(TrialQuery(tag=(TAG,))):
@@ -183,7 +184,8 @@ def load(
             continue
         got = cache.get((tid, T))
         if got is None:
-            if any(bool(v) for v in (row.get("assistance") or {}).values()):
+            execution = bool(executions_of) and row.get("mode") == executions_of
+            if not execution and any(bool(v) for v in (row.get("assistance") or {}).values()):
                 got = "recorded with the assistance on (a demonstration needs it all off: τ = 0)"
             else:
                 try:
@@ -191,7 +193,8 @@ def load(
                 except DemonstrationRejected as exc:
                     got = exc.message
                 except (OSError, RecordError) as exc:
-                    got = f"its record cannot be read ({exc})"
+                    refused[tid] = f"its record cannot be read ({exc})"
+                    continue
             cache[(tid, T)] = got
         if isinstance(got, str):
             refused[tid] = got

@@ -159,6 +159,8 @@ class Session:
         #: the demonstrations the cell was last given, and what each tagged record gave (by id and T)
         self._demos: demos_mod.DemonstrationSet | None = None
         self._demo_cache: dict[tuple[str, int], demos_mod.Demonstration | str] = {}
+        #: executions aggregated since the cell's dataset was loaded: reload at the next reset
+        self._aggregated: set[str] = set()
         if MODES[mode].needs_demonstrations:
             self._demos = self._demonstrations(mode)
         self._cell: CellProcess = self._spawn(scan=bool(scan))
@@ -201,7 +203,7 @@ class Session:
         """The store's usable demonstrations for ``mode`` (``server.demonstrations.load``), or
         :class:`ModeUnavailable` saying how many tagged trials there are and why each was refused."""
         T = LearnedParams().T  # the steps the demonstrations are resampled to (not live-tunable)
-        usable, refused = demos_mod.load(self.store, self.scene.name, T, self._demo_cache)
+        usable, refused = demos_mod.load(self.store, self.scene.name, T, self._demo_cache, executions_of=mode)
         if usable:
             return demos_mod.DemonstrationSet.of(usable)
         why = "; ".join(f"{tid}: {reason}" for tid, reason in list(refused.items())[:5])
@@ -224,11 +226,25 @@ class Session:
         elif kind == "trial":
             self._interrupt_reported = payload.get("reason") == "interrupted"
             self._trial_ended(payload)
+            self._aggregate(payload)
             self._record_trial(payload)
         elif kind == "recording_failed":
             self._notify("recording_failed", payload)
         elif kind == "crashed":
             self._on_crash(str(payload))
+
+    def _aggregate(self, summary: dict[str, Any]) -> None:
+        """Algorithm 1: an execution the mode marked for aggregation (``mode_info.aggregate``) is
+        tagged ``demonstration``; the next ``reset`` or entry into the mode loads the grown dataset."""
+        info = summary.get("mode_info") or {}
+        tid = summary.get("id")
+        if not info.get("aggregate") or tid is None or summary.get("status") != "complete":
+            return
+        try:
+            self.store.tag(tid, add=[demos_mod.TAG])
+            self._aggregated.add(tid)
+        except (RecordError, sqlite3.Error) as exc:
+            logger.error("session %s: could not aggregate trial %s: %s", self.id, tid, exc)
 
     def _trial_begun(self, meta: dict[str, Any]) -> None:
         """Index the trial the cell started recording (``records.store``)."""
@@ -495,6 +511,11 @@ class Session:
         demos = None
         if isinstance(msg, P.Mode) and MODES[msg.mode].needs_demonstrations:
             demos = self._demonstrations(msg.mode)  # each entry reloads: new demonstrations count
+        elif isinstance(msg, P.Reset) and self._aggregated and MODES[self._mode_name].needs_demonstrations:
+            try:  # the next execution runs on the dataset with the aggregated ones
+                demos = self._demonstrations(self._mode_name)
+            except ModeUnavailable:
+                demos = None
         if isinstance(msg, P.Gripper) and self._estop:
             raise EStopEngaged("gripper command rejected: the emergency stop is engaged")
         if isinstance(msg, P.TrialStart) and msg.exercise is not None:
@@ -522,6 +543,7 @@ class Session:
         if demos is not None:
             self._send(("cmd", SetDemonstrations(demos)))
             self._demos = demos
+            self._aggregated -= set(demos.trial_ids)  # one still being written: again at the next reset
         self._send(("cmd", cmd))
         self._last_cmd_wall = time.monotonic()
         self.tuning = tuning

@@ -52,6 +52,7 @@ SOURCES: tuple[type, ...] = (
     plan_cost.IntegralCostParams,
     IntegralModeParams,
     learned.LearnedParams,  # seed 003 eq. 8-14 (mode learned)
+    learned.AggregationParams,  # seed 003 eq. 15-16, Algorithm 1
     assistance.AssistanceParams,  # the assistance switch (every mode; applied by the cell)
 )
 #: The parameter dataclasses the cell itself reads for every mode (not a mode's ``tuned_params``).

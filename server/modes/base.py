@@ -81,6 +81,7 @@ class TickInput:
     grasp_R: FloatArray = field(default_factory=lambda: _EMPTY_R)  # (N, 3, 3) TCP orientations at the grasps
     target_p: FloatArray | None = None  # (3,) centre of the selected object (mode fixed), or None
     holding: bool = False  # the gripper holds an object (both fingers on it; checked every 0.1 s)
+    gripper_target_m: float = 0.08  # the gripper's commanded width (m; the last gripper command's)
     scene_name: str = ""  # the scene, by name, for slow-work jobs (``server.jobs.scene``)
 
 
@@ -138,6 +139,11 @@ class Mode(ABC):
 
     def set_demonstrations(self, demos: DemonstrationSet | None) -> None:  # noqa: B027 - optional hook
         """Take the dataset the mode runs on (modes with ``needs_demonstrations``)."""
+
+    def trial_info(self) -> dict[str, Any]:
+        """What the mode adds to a trial's summary as ``mode_info`` when the trial ends (default:
+        nothing): e.g. the dataset an execution of mode ``learned`` ran on."""
+        return {}
 
     def plan_reset(self, inp: TickInput) -> None:
         """Re-plan from the current state (modes with ``has_plan``)."""

@@ -23,9 +23,18 @@ target object, by the impedance of eq. 11 (``control.learned``)::
   dissipation, starting full at :data:`TANK_J`), so that a changing stiffness injects no more
   than the tank holds. The damping follows the fade directly (it only dissipates).
 
+- **Executions and aggregation** (eq. 15-16, Algorithm 1): an execution runs from the first
+  motion to the gripper's closing (a command at or below 5 cm, as a demonstration's stretch) or
+  the grasp; the handle's path over it becomes a demonstration at the end context and its
+  information gain against the dataset is slow work (:func:`gain_job`). Whether it is aggregated
+  (``learned_I0``, ``learned_aggregate``) goes into the trial's summary (``mode_info``, with the
+  dataset's version it ran on); the session tags the trial ``demonstration`` then, and the next
+  ``reset`` or entry into the mode runs on the grown dataset.
+
 ``extras`` (``state.mode_state``): ``phase`` (0..1), ``step``, ``fade``, ``tank_J``,
 ``stiffness_N_per_m`` (the mean eigenvalue of the position stiffness now acting), ``tau_learn``
-(6,), ``n_demos``, ``dataset_version``, ``object``; recorded per tick: ``tau_learn``, ``phase``,
+(6,), ``n_demos``, ``dataset_version``, ``executing``, ``information_gain`` and ``aggregate`` of the
+execution (None until computed); recorded per tick: ``tau_learn``, ``phase``,
 ``fade``, ``tank_J``.
 
 Tunables: those of mode ``teleop`` and ``learned_*`` of ``control.learned.LearnedParams``.
@@ -43,13 +52,14 @@ from control import learned
 from control.master import MasterParams
 from control.rotations import log_so3
 from scenes import Scene
-from server.demonstrations import R_REST, DemonstrationSet
+from server.demonstrations import CLOSE_WIDTH_M, MIN_DURATION_S, R_REST, DemonstrationSet
 from server.jobs import Job
 from server.metrics import MOTION_M, MOTION_RAD
 from server.modes.base import ModeOutput, TickInput
 from server.modes.teleop import TeleopMode
 
 FADE_S = 0.5  # the cue's fade in and out, s
+MAX_SAMPLES = 600_000  # an execution's handle poses kept for its information gain (10 min at 1 kHz)
 TANK_J = 0.5  # the energy tank's capacity and its content on entering the mode, J
 CONTEXT_GRID_M = 0.005  # a new fit when the context moves by a step of this grid
 _MASTER = MasterParams()
@@ -84,6 +94,34 @@ def table_job(
     return Table(key=key, table=tab, K6=K6, B6=B6)
 
 
+@dataclass(frozen=True)
+class Gain:
+    """The information gain (eq. 16, nats) of one execution against the dataset it ran on."""
+
+    execution: int  # the execution's token (stale results are dropped)
+    version: str  # the dataset's version
+    information_gain: float
+    duration_s: float
+
+
+def gain_job(
+    execution: int,
+    version: str,
+    S: np.ndarray,
+    X: np.ndarray,
+    t: np.ndarray,
+    P: list[np.ndarray],
+    R: list[np.ndarray],
+    s_new: np.ndarray,
+) -> Gain:
+    """Slow work: the execution's handle path as a demonstration (pose features resampled to the
+    dataset's T) and its information gain ``I(D, D_new)`` (``control.learned.information_gain``)."""
+    feats = np.stack([learned.pose_features(p, Rk, R_REST) for p, Rk in zip(P, R, strict=True)])
+    X_new = learned.resample(t, feats, X.shape[1])
+    gain = learned.information_gain(S, X, s_new[None, :], X_new[None, :, :])
+    return Gain(execution, version, float(gain), float(t[-1] - t[0]))
+
+
 class LearnedMode(TeleopMode):
     """Seed 003's learned impedance cue on top of mode teleop (module docstring)."""
 
@@ -93,12 +131,18 @@ class LearnedMode(TeleopMode):
     target_source = "truth"
     selects_object = True
     needs_demonstrations = True
-    tuned_params = {**TeleopMode.tuned_params, "learned_params": learned.LearnedParams}
+    tuned_params = {
+        **TeleopMode.tuned_params,
+        "learned_params": learned.LearnedParams,
+        "aggregation": learned.AggregationParams,
+    }
     record_fields = (("tau_learn", 6), ("phase", 1), ("fade", 1), ("tank_J", 1))
 
     def __init__(self, scene: Scene, **kw: Any) -> None:
         super().__init__(scene, **kw)
         self.learned_params = learned.LearnedParams()
+        self.aggregation = learned.AggregationParams()
+        self._executions = itertools.count(1)
         self.demos: DemonstrationSet | None = None
         self._table: Table | None = None
         self._asked: tuple[Any, ...] | None = None
@@ -113,6 +157,13 @@ class LearnedMode(TeleopMode):
         self._R0 = None if inp is None else inp.R_s.copy()
         self._t_motion: float | None = None
         self._done = False
+        self._execution = next(self._executions)
+        self._path_t: list[float] = []
+        self._path_p: list[np.ndarray] = []
+        self._path_R: list[np.ndarray] = []
+        self._s_end: np.ndarray | None = None
+        self._gain_due = False
+        self._gain: Gain | None = None
         self._fade = 0.0
         self._K = np.zeros((6, 6))
         self._E = TANK_J
@@ -130,7 +181,13 @@ class LearnedMode(TeleopMode):
         return (self.demos.version, self.learned_params, cell)
 
     def slow_job(self, inp: TickInput) -> Job | None:
-        """A new fit when the key changed since the last one asked for (else None)."""
+        """The information gain of an execution that has just ended, else a new fit when the key
+        changed since the last one asked for (else None)."""
+        if self._gain_due and self.demos is not None and self._s_end is not None:
+            self._gain_due = False
+            d = self.demos
+            args = (self._execution, d.version, d.S, d.X, np.array(self._path_t), self._path_p, self._path_R)
+            return Job("learned_gain", gain_job, (*args, self._s_end))
         key = self._key(inp)
         if key is None or key == self._asked or self.demos is None or self._done:
             return None
@@ -140,12 +197,44 @@ class LearnedMode(TeleopMode):
         return Job("learned_fit", table_job, (key, d.S, d.X, d.durations_s, s_test, self.learned_params))
 
     def apply_job(self, result: Any) -> None:
-        """Take a fit of the current dataset and tuning (a stale one, or a failure, is dropped)."""
+        """Take a fit of the current dataset and tuning, or the gain of the current execution (a
+        stale one, or a failure, is dropped)."""
+        if isinstance(result, Gain):
+            if result.execution == self._execution:
+                self._gain = result
+            return
         if isinstance(result, Table) and self.demos is not None and result.key[:2] == self._asked_prefix():
             self._table = result
 
     def _asked_prefix(self) -> tuple[Any, ...] | None:
         return None if self.demos is None else (self.demos.version, self.learned_params)
+
+    # ------------------------------------------------------------------ executions
+    def _end_execution(self, inp: TickInput) -> None:
+        self._done = True
+        t = self._path_t
+        if self.demos is not None and inp.target_p is not None and t and t[-1] - t[0] >= MIN_DURATION_S:
+            self._s_end = np.asarray(inp.target_p, dtype=float).copy()
+            self._gain_due = True  # too short an execution has no gain (it would not be a demonstration)
+
+    def _gain_extras(self) -> dict[str, Any]:
+        g = self._gain
+        if g is None:
+            return {"information_gain": None, "aggregate": None}
+        return {"information_gain": g.information_gain, "aggregate": self.aggregation.aggregates(g.information_gain)}
+
+    def trial_info(self) -> dict[str, Any]:
+        """The dataset the execution ran on, its information gain and whether it is to be aggregated
+        (the session tags the trial ``demonstration`` then: Algorithm 1)."""
+        if self.demos is None:
+            return {}
+        return {
+            "dataset_version": self.demos.version,
+            "n_demos": self.demos.n,
+            "I0": self.aggregation.I0,
+            "policy": self.aggregation.policy,
+            **self._gain_extras(),
+        }
 
     # ------------------------------------------------------------------ tick
     def _moved(self, inp: TickInput) -> bool:
@@ -160,8 +249,15 @@ class LearnedMode(TeleopMode):
         v_s, tau, tau_c, ev, vib = self._parts(inp)
         if self._t_motion is None and self._moved(inp):
             self._t_motion = inp.t
-        if inp.holding:
-            self._done = True  # the execution ends at the grasp
+        if not self._done and self._t_motion is not None:
+            if inp.gripper_target_m <= CLOSE_WIDTH_M or inp.holding:
+                self._end_execution(inp)  # it ends at the gripper's closing, as a demonstration does
+            elif len(self._path_t) < MAX_SAMPLES:
+                self._path_t.append(inp.t)
+                self._path_p.append(inp.p_m)  # new arrays every tick: kept by reference
+                self._path_R.append(inp.R_m)
+        elif inp.holding:
+            self._done = True
         tab = self._table
         if tab is not None and tab.key[:2] != self._asked_prefix():
             tab = None  # fitted for another dataset or tuning: wait for the new fit
@@ -172,6 +268,8 @@ class LearnedMode(TeleopMode):
             "fade": self._fade,
             "n_demos": 0 if self.demos is None else self.demos.n,
             "dataset_version": None if self.demos is None else self.demos.version,
+            "executing": self._t_motion is not None and not self._done,
+            **self._gain_extras(),
         }
         if tab is None:
             self._K[:] = 0.0

@@ -63,16 +63,36 @@ def test_demonstrations_then_the_handle_is_drawn_along_the_learned_approach(api_
         # three demonstrations down to 12 cm above the cube, from slightly different sides
         for dy in (-0.02, 0.0, 0.02):
             _demonstrate(conn, cube + [0.0, dy, 0.12], 150)
-        conn.tune(ON)
+        conn.tune({**ON, "learned_aggregate": "always"})  # Algorithm 1 as the paper ran it
         conn.reset(seed=0)
         st = conn.step(20)
         p0, hand, wxyz = np.array(st["master"]["position"]), st["hand"]["position"], st["hand"]["wxyz"]
         conn.mode("learned")
+        n_trials = len(conn.trials)
+        conn.trial_start("cube")  # an execution
         rows = []
         for _ in range(25):  # 2.5 s, the hand held where it was
             conn.hand_pose(hand, wxyz)
             rows.append(conn.step(100))
+        conn.gripper("close")
+        after = conn.step(100)["mode_state"]
+        conn.trial_stop()
+        for _ in range(50):
+            if len(conn.trials) > n_trials:
+                break
+            conn.step(10)
+        execution = conn.trials[-1]
+        conn.reset(seed=0)  # the next execution runs on the grown dataset
+        grown = conn.step(5)["mode_state"]
+        tags = client.request("GET", f"/trials/{execution['id']}")["tags"]
     client.delete_session(sid)
+    # the execution's information gain, aggregated (tagged), the next one on 4 demonstrations
+    assert after["executing"] is False and after["information_gain"] > 0.0 and after["aggregate"] is True
+    info = execution["mode_info"]
+    assert info["dataset_version"] == rows[-1]["mode_state"]["dataset_version"] and info["n_demos"] == 3
+    assert info["information_gain"] == after["information_gain"] and info["aggregate"] is True
+    assert "demonstration" in tags
+    assert grown["n_demos"] == 4 and grown["dataset_version"] != info["dataset_version"]
     ms = rows[-1]["mode_state"]
     assert rows[-1]["mode"] == "learned" and ms["n_demos"] == 3 and len(ms["dataset_version"]) == 12
     assert ms["fade"] == 1.0 and ms["phase"] > 0.5

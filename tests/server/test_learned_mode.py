@@ -129,3 +129,38 @@ def test_entering_learned_without_demonstrations_is_refused_and_changes_nothing(
         assert sess.step(cid, 5).mode == "teleop"
     finally:
         sess.close()
+
+
+def test_an_execution_ends_at_the_gripper_closing_with_its_information_gain(
+    scene: scenes.Scene, tmp_path: Path
+) -> None:
+    c, _, demos = _cell(scene, tmp_path, spread_m=0.01)
+    c.handle("c", P.TrialStart(type="trial_start", task="cube"))
+    hand = c.snapshot().hand
+    for _ in range(12):  # 1.2 s drawn along the mean
+        c.handle("c", P.HandPose(type="hand_pose", position=list(hand.position), wxyz=list(hand.wxyz)))
+        ms = c.step("c", 100).state_message()["mode_state"]
+    assert ms["executing"] is True and ms["information_gain"] is None
+    c.handle("c", P.Gripper(type="gripper", command="close"))
+    ms = c.step("c", 60).state_message()["mode_state"]  # the gain job is due within 50 ticks
+    assert ms["executing"] is False and ms["fade"] < 1.0  # fading out
+    gain = ms["information_gain"]
+    assert gain is not None and gain > 0.0
+    assert ms["aggregate"] is (gain > 5.0)
+    # the gain is eq. 16 of the handle's path against the dataset
+    c.handle("c", P.Tune(type="tune", params={"learned_aggregate": "always"}))
+    c.handle("c", P.TrialStop(type="trial_stop"))
+    c.step("c", 1)
+    info = c.cell.trial_summaries[-1]["mode_info"]
+    assert info["dataset_version"] == demos.version and info["n_demos"] == 4
+    assert info["information_gain"] == gain and info["aggregate"] is True and info["policy"] == "always"
+
+
+def test_an_execution_shorter_than_a_demonstration_has_no_gain(scene: scenes.Scene, tmp_path: Path) -> None:
+    c, _, _ = _cell(scene, tmp_path)
+    hand = c.snapshot().hand
+    c.handle("c", P.HandPose(type="hand_pose", position=list(hand.position), wxyz=list(hand.wxyz)))
+    c.step("c", 300)
+    c.handle("c", P.Gripper(type="gripper", command="close"))
+    ms = c.step("c", 200).state_message()["mode_state"]
+    assert ms["executing"] is False and ms["information_gain"] is None

@@ -16,7 +16,7 @@ from typing import Any, get_args
 import pytest
 
 import scenes
-from control import constraints, guidance, params
+from control import constraints, guidance, learned, params
 from server import tuning
 from server.errors import BadMessage, OutOfRange
 from server.modes import MODES
@@ -128,8 +128,9 @@ def test_literal_choices_are_the_tunables_choices() -> None:
     assert tuning.TUNABLES["guidance_pose"].choices == get_args(GuidancePose) == ("commanded", "measured")
     assert tuning.TUNABLES["guidance_variant"].choices == get_args(guidance.GuidanceVariant)
     assert tuning.TUNABLES["vibration_mode"].choices == get_args(constraints.VibrationMode)
+    assert tuning.TUNABLES["learned_aggregate"].choices == get_args(learned.AggregatePolicy)
     choices = {n for n, t in tuning.TUNABLES.items() if t.kind == "choice"}
-    assert choices == {"guidance_pose", "guidance_variant", "vibration_mode"}
+    assert choices == {"guidance_pose", "guidance_variant", "vibration_mode", "learned_aggregate"}
 
 
 def test_defaults_are_the_dataclass_defaults() -> None:
