@@ -76,8 +76,37 @@ def _fast_run(manager: SessionManager, mode: str, seconds: float, r: int) -> tup
     return (n1 - n0) / (t1 - t0), p50
 
 
+def record_demonstrations(manager: SessionManager, n: int = 4) -> None:
+    """``n`` demonstrations for mode ``learned`` (lockstep, assistance off, tagged ``demonstration``):
+    the hand in a straight line from home to 12 cm above the cube, 1.5 s, then the gripper closed."""
+    s = manager.create(clock="lockstep")
+    cid = s.connect()
+    s.handle(cid, P.TakeControl(type="take_control"))
+    off = {"assist_constraints": False, "assist_guidance": False, "assist_mode_cue": False}
+    s.handle(cid, P.Tune(type="tune", params=off))
+    for k in range(n):
+        s.handle(cid, P.Reset(type="reset", seed=0))
+        snap = s.step(cid, 20)
+        start = list(snap.hand.position)
+        goal = [*snap.objects["wooden_cube"].position[:2], snap.objects["wooden_cube"].position[2] + 0.12]
+        goal[1] += 0.01 * (k - n / 2)
+        s.handle(cid, P.TrialStart(type="trial_start", task="cube", tags=("demonstration",)))
+        s.step(cid, 50)
+        for i in range(1, 151):
+            p = [a + (b - a) * i / 150 for a, b in zip(start, goal, strict=True)]
+            s.handle(cid, P.HandPose(type="hand_pose", position=p, wxyz=DOWN))
+            s.step(cid, 10)
+        s.handle(cid, P.Gripper(type="gripper", command="close"))
+        s.step(cid, 100)
+        s.handle(cid, P.TrialStop(type="trial_stop"))
+        s.step(cid, 20)
+    manager.delete(s.id)
+
+
 def bench_fast(manager: SessionManager, modes: list[str], runs: int = 5, seconds: float = 2.0) -> dict[str, float]:
     """Ticks/s per mode, the modes interleaved run by run so that load changes hit them alike."""
+    if "learned" in modes:
+        record_demonstrations(manager)
     rates: dict[str, list[float]] = {m: [] for m in modes}
     p50s: dict[str, list[float]] = {m: [] for m in modes}
     for m in modes:  # the first scan of a guided/fixed session is not part of the figure
@@ -264,7 +293,10 @@ def _run(args: argparse.Namespace, which: set[str]) -> None:
                     print(f"fast [teleop] / bare mj_step: {base / bare:.3f}")
                     for m, r in rates.items():
                         if m != "teleop":
-                            print(f"fast [{m}] / [teleop]: {r / base:.2f} (targets: guided ≥ 0.80, integral ≥ 0.25)")
+                            print(
+                                f"fast [{m}] / [teleop]: {r / base:.2f} "
+                                "(targets: guided ≥ 0.80, integral ≥ 0.5, learned ≥ 1/1.2 = 0.83)"
+                            )
             if "rtt" in which:
                 bench_rtt(url)
             if "realtime" in which:

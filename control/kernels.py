@@ -22,7 +22,9 @@ LAPACK, the one the docstrings derive) stays beside it and is what the tests com
 - :func:`record_rows` — a flush of a trial record's rows (``server.recording``, against
   ``TrialRecording.reference_row``);
 - :func:`pose_distance` — the distance and rotation angle between two poses (the trial's path
-  and motion metrics, ``server.metrics.Trial``), against numpy and ``log_so3``.
+  and motion metrics, ``server.metrics.Trial``), against numpy and ``log_so3``;
+- :func:`learned_cue` — :func:`control.learned.cue_step` (mode ``learned``'s cue through the
+  energy tank: :func:`control.learned.tracking_error` and :func:`control.learned.stiffness_tank`).
 
 Why compiled: in the tick these are a handful of 6×6 operations each, and the cost of calling
 SciPy's LAPACK wrappers (argument checks, array creation, several calls per kernel) was about
@@ -62,6 +64,7 @@ __all__ = [
     "det_grad",
     "dls_qdot",
     "geom_quats",
+    "learned_cue",
     "master_hand_wrench",
     "master_step",
     "object_states",
@@ -703,3 +706,41 @@ def pose_distance(p, R, p_ref, R_ref):  # type: ignore[no-untyped-def]
     dx, dy, dz = p[0] - p_ref[0], p[1] - p_ref[1], p[2] - p_ref[2]
     x, y, z = _log9(_mul_abt9(_r9(R), _r9(R_ref)))
     return math.sqrt(dx * dx + dy * dy + dz * dz), math.sqrt(x * x + y * y + z * z)
+
+
+# ---------------------------------------------------------------- the learned cue (seed 003, eq. 11-14)
+@njit(
+    nb.Tuple((_C1, _C2, _C1, _F8))(_RO1, _RO1, _RO2, _RO2, _F8, _RO2, _RO1, _F8, _F8, _RO1, _RO2, _RO1, _RO2, _F8),
+    cache=True,
+    nogil=True,
+)
+def learned_cue(x_d, v_d, K_i, B_i, fade, K_prev, e_prev, E, E_max, p_m, R_m, v_m, R_rest, dt):  # type: ignore[no-untyped-def]
+    """``(τ, K, e, E)`` of :func:`control.learned.cue_step`: the tracking error at the step's mean
+    ``x_d`` (6,), the stiffness ``fade · K_i`` through the energy tank from ``K_prev``, and
+    ``τ = K e + fade · B_i (v_d − v_m)``."""
+    e = np.empty(6)
+    for i in range(3):
+        e[i] = x_d[i] - p_m[i]
+    R_d = _mul9(_exp9(x_d[3], x_d[4], x_d[5]), _r9(R_rest))
+    e[3], e[4], e[5] = _log9(_mul_abt9(R_d, _r9(R_m)))
+    diss = 0.0  # (e − e_prev)ᵀ B (e − e_prev)
+    dP = 0.0  # ½ eᵀ (K_des − K_prev) e
+    for i in range(6):
+        di = e[i] - e_prev[i]
+        for j in range(6):
+            diss += di * fade * B_i[i, j] * (e[j] - e_prev[j])
+            dP += e[i] * (fade * K_i[i, j] - K_prev[i, j]) * e[j]
+    avail = E + diss / dt
+    dP *= 0.5
+    s = 1.0 if dP <= avail else avail / dP
+    K = np.empty((6, 6))
+    for i in range(6):
+        for j in range(6):
+            K[i, j] = K_prev[i, j] + s * (fade * K_i[i, j] - K_prev[i, j])
+    tau = np.empty(6)
+    for i in range(6):
+        acc = 0.0
+        for j in range(6):
+            acc += K[i, j] * e[j] + fade * B_i[i, j] * (v_d[j] - v_m[j])
+        tau[i] = acc
+    return tau, K, e, min(E_max, max(0.0, avail - s * dP))

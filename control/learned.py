@@ -61,6 +61,7 @@ __all__ = [
     "resample",
     "stiffness",
     "stiffness_tank",
+    "cue_step",
     "AggregatePolicy",
     "AggregationParams",
     "LearnedParams",
@@ -386,6 +387,37 @@ def tracking_error(
     x_d = table.mean[i]
     R_d = exp_so3(x_d[3:]) @ np.asarray(R_rest, dtype=float)
     return np.concatenate([x_d[:3] - np.asarray(p_m, dtype=float), log_so3(R_d @ np.asarray(R_m, dtype=float).T)])
+
+
+def cue_step(
+    x_d: npt.ArrayLike,
+    v_d: npt.ArrayLike,
+    K_i: npt.ArrayLike,
+    B_i: npt.ArrayLike,
+    fade: float,
+    K_prev: npt.ArrayLike,
+    e_prev: npt.ArrayLike,
+    E: float,
+    E_max: float,
+    p_m: npt.ArrayLike,
+    R_m: npt.ArrayLike,
+    v_m: npt.ArrayLike,
+    R_rest: npt.ArrayLike,
+    dt: float,
+) -> tuple[FloatArray, FloatArray, FloatArray, float]:
+    """One tick of the learned cue (eq. 11) with the step's mean ``x_d``, its rate ``v_d`` and gains
+    ``K_i``, ``B_i`` (6 × 6, ``blockdiag(K_p, K_φ)``, ``blockdiag(B_p, B_φ)``) scaled by ``fade``:
+    the stiffness moves toward ``fade · K_i`` through the energy tank (:func:`stiffness_tank`), the
+    damping is ``fade · B_i``; returns ``(τ, K, e, E)``. The tick calls the compiled
+    ``control.kernels.learned_cue``; this is its reference."""
+    x_d = np.asarray(x_d, dtype=float)
+    e_p = x_d[:3] - np.asarray(p_m, dtype=float)
+    R_d = exp_so3(x_d[3:]) @ np.asarray(R_rest, dtype=float)
+    e = np.concatenate([e_p, log_so3(R_d @ np.asarray(R_m, dtype=float).T)])
+    B = fade * np.asarray(B_i, dtype=float)
+    K, E_new = stiffness_tank(K_prev, fade * np.asarray(K_i, dtype=float), e, e_prev, B, dt, E, E_max)
+    tau = K @ e + B @ (np.asarray(v_d, dtype=float) - np.asarray(v_m, dtype=float))
+    return tau, K, e, E_new
 
 
 def impedance_cue(

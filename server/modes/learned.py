@@ -43,12 +43,14 @@ Tunables: those of mode ``teleop`` and ``learned_*`` of ``control.learned.Learne
 from __future__ import annotations
 
 import itertools
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from control import learned
+from control.lazy import kernels
 from control.master import MasterParams
 from control.rotations import log_so3
 from scenes import Scene
@@ -151,6 +153,17 @@ class LearnedMode(TeleopMode):
 
     def set_demonstrations(self, demos: DemonstrationSet | None) -> None:
         self.demos = demos
+        self._check_table()
+
+    def tune(self, tuning: Mapping[str, Any]) -> None:
+        super().tune(tuning)
+        self._check_table()
+        self._gain_info = self._gain_extras()  # the aggregation threshold may have changed
+
+    def _check_table(self) -> None:
+        """Drop the table if it was fitted for another dataset or tuning (the tick waits for a new fit)."""
+        if self._table is not None and self._table.key[:2] != self._asked_prefix():
+            self._table = None
 
     def _start_execution(self, inp: TickInput | None) -> None:
         self._p0 = None if inp is None else inp.p_s.copy()
@@ -164,6 +177,7 @@ class LearnedMode(TeleopMode):
         self._s_end: np.ndarray | None = None
         self._gain_due = False
         self._gain: Gain | None = None
+        self._gain_info = self._gain_extras()
         self._fade = 0.0
         self._K = np.zeros((6, 6))
         self._E = TANK_J
@@ -202,6 +216,7 @@ class LearnedMode(TeleopMode):
         if isinstance(result, Gain):
             if result.execution == self._execution:
                 self._gain = result
+                self._gain_info = self._gain_extras()
             return
         if isinstance(result, Table) and self.demos is not None and result.key[:2] == self._asked_prefix():
             self._table = result
@@ -258,9 +273,7 @@ class LearnedMode(TeleopMode):
                 self._path_R.append(inp.R_m)
         elif inp.holding:
             self._done = True
-        tab = self._table
-        if tab is not None and tab.key[:2] != self._asked_prefix():
-            tab = None  # fitted for another dataset or tuning: wait for the new fit
+        tab = self._table  # of the current dataset and tuning (_check_table)
         want = 1.0 if (tab is not None and not inp.decoupled and not self._done) else 0.0
         step = inp.dt / FADE_S
         self._fade = min(want, self._fade + step) if want > self._fade else max(want, self._fade - step)
@@ -269,7 +282,7 @@ class LearnedMode(TeleopMode):
             "n_demos": 0 if self.demos is None else self.demos.n,
             "dataset_version": None if self.demos is None else self.demos.version,
             "executing": self._t_motion is not None and not self._done,
-            **self._gain_extras(),
+            **self._gain_info,
         }
         if tab is None:
             self._K[:] = 0.0
@@ -279,20 +292,17 @@ class LearnedMode(TeleopMode):
             T = t.mean.shape[0]
             elapsed = 0.0 if self._t_motion is None else inp.t - self._t_motion
             i = learned.phase_index(elapsed, t.duration_s, T)
-            e = learned.tracking_error(t, i, inp.p_m, inp.R_m, R_REST)
-            de = t.v_d[i] - inp.v_m
-            B = self._fade * tab.B6[i]
-            K, self._E = learned.stiffness_tank(
-                self._K, self._fade * tab.K6[i], e, self._e_prev, B, inp.dt, self._E, TANK_J
-            )
-            self._K, self._e_prev = K, e
-            tau_learn = K @ e + B @ de
+            tau_learn, K, self._e_prev, self._E = kernels().learned_cue(
+                t.mean[i], t.v_d[i], tab.K6[i], tab.B6[i], self._fade, self._K, self._e_prev, self._E, TANK_J,
+                inp.p_m, inp.R_m, inp.v_m, R_REST, inp.dt,
+            )  # fmt: skip
+            self._K = K
             tau = tau + tau_learn
             extras.update(
                 phase=i / (T - 1),
                 step=i,
                 tank_J=self._E,
-                stiffness_N_per_m=float(np.trace(K[:3, :3]) / 3.0),
+                stiffness_N_per_m=(K[0, 0] + K[1, 1] + K[2, 2]) / 3.0,
                 tau_learn=tau_learn.tolist(),
             )
         return ModeOutput(

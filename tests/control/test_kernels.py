@@ -304,3 +304,27 @@ def test_geom_quat_kernel_matches_the_batched_product() -> None:
     ref *= np.sign(ref[:, :1] + (ref[:, :1] == 0.0))
     np.testing.assert_allclose(kernels.geom_quats(xquat, body, local), ref, rtol=0, atol=1e-15)
     assert kernels.geom_quats(xquat, body[:0], local[:0]).shape == (0, 4)
+
+
+@pytest.mark.parametrize("fade", [0.0, 0.3, 1.0])
+def test_learned_cue_kernel_matches_the_reference(fade: float) -> None:
+    from control.learned import cue_step
+
+    rng = np.random.default_rng(7)
+    R_rest = exp_so3([0.0, math.pi, 0.0])
+    for k in range(50):
+        A = rng.normal(size=(6, 6))
+        K_i = A @ A.T * 50.0
+        B_i = np.diag(rng.uniform(1.0, 30.0, 6))
+        K_prev = (k % 3 != 0) * (A @ A.T * 40.0)  # also from zero: a jump the tank must pay
+        args = (
+            rng.normal(scale=0.1, size=6), rng.normal(size=6), K_i, B_i, fade, K_prev,
+            rng.normal(scale=0.01, size=6), float(rng.uniform(0.0, 0.5)), 0.5,
+            rng.normal(scale=0.1, size=3), exp_so3(rng.normal(scale=0.3, size=3)) @ R_rest,
+            rng.normal(size=6), R_rest, 1e-3,
+        )  # fmt: skip
+        ref = cue_step(*args)
+        got = kernels.learned_cue(*args)
+        for a, b in zip(got, ref, strict=True):
+            np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-12)
+        assert 0.0 <= got[3] <= 0.5
