@@ -666,6 +666,14 @@ class Store:
             "trials": [self._trial_dict(r, tags[r["id"]], ops) for r in rows],
         }
 
+    def count_trials(self, q: TrialQuery, *, scene: str | None = None) -> int:
+        """How many trials match ``q`` (and were recorded in ``scene``, if given)."""
+        where, args = self._where(q)
+        if scene is not None:
+            where = f"{where} AND t.scene = ?" if where else " WHERE t.scene = ?"
+            args = [*args, scene]
+        return int(self._query(f"SELECT COUNT(*) FROM trials t{where}", args)[0][0])
+
     def trial_ids(self, q: TrialQuery) -> list[str]:
         where, args = self._where(q)
         return [r["id"] for r in self._query(f"SELECT t.id FROM trials t{where} ORDER BY t.started, t.id", args)]

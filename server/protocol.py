@@ -805,6 +805,25 @@ class Plan(ServerModel):
     final_pose: WirePose = Field(description="the pre-grasp pose at u = 1")
 
 
+class LearnedPath(ServerModel):
+    """Mode learned: the predicted distribution at the target (seed 003 eq. 8-13), sent when it is refitted."""
+
+    model_config = ConfigDict(extra="allow")
+    type: Literal["learned_path"] = "learned_path"
+    key: str = Field(description="changes with every fit (a new dataset, tuning or context)")
+    mean: list[list[float]] = Field(description="the mean handle positions (T, 3), m, W, over the phase")
+    wxyz: list[list[float]] = Field(description="the mean handle orientations (T, 4)")
+    sigma_m: list[float] = Field(description="the largest positional standard deviation per step (T,), m")
+    stiffness_N_per_m: list[float] = Field(
+        description="the position stiffness per step (T,): the mean eigenvalue of K_p (eq. 13), N/m"
+    )
+    K_p0: float = Field(description="k_0 of eq. 13 (the stiffness of a step all demonstrations agree on), N/m")
+    duration_s: float = Field(description="the phase's duration: the demonstrations' weighted mean, s")
+    context: list[float] = Field(description="the context s the distribution was fitted at (3,), m, W")
+    dataset_version: str
+    n_demos: int
+
+
 class TrialSummary(ServerModel):
     """Sent once when a trial ends (trial_stop, completion or timeout)."""
 
@@ -864,10 +883,20 @@ class Hello(ServerModel):
 
 
 ServerMessage = Annotated[
-    Hello | State | Grasps | Plan | TrialSummary | Error | Pong | Ack,
+    Hello | State | Grasps | Plan | LearnedPath | TrialSummary | Error | Pong | Ack,
     Field(discriminator="type"),
 ]
-SERVER_MESSAGES: tuple[type[ServerModel], ...] = (Hello, State, Grasps, Plan, TrialSummary, Error, Pong, Ack)
+SERVER_MESSAGES: tuple[type[ServerModel], ...] = (
+    Hello,
+    State,
+    Grasps,
+    Plan,
+    LearnedPath,
+    TrialSummary,
+    Error,
+    Pong,
+    Ack,
+)
 
 
 def export_json_schema() -> dict[str, Any]:

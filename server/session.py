@@ -44,7 +44,7 @@ from typing import Any, Literal
 import scenes
 from control.learned import LearnedParams
 from records.errors import RecordError, UnknownExercise
-from records.store import Store, open_store
+from records.store import Store, TrialQuery, open_store
 from server import demonstrations as demos_mod
 from server import protocol as P
 from server import tuning as tuning_mod
@@ -161,6 +161,7 @@ class Session:
         self._demo_cache: dict[tuple[str, int], demos_mod.Demonstration | str] = {}
         #: executions aggregated since the cell's dataset was loaded: reload at the next reset
         self._aggregated: set[str] = set()
+        self._demo_count: tuple[float, int] | None = None
         if MODES[mode].needs_demonstrations:
             self._demos = self._demonstrations(mode)
         self._cell: CellProcess = self._spawn(scan=bool(scan))
@@ -232,6 +233,19 @@ class Session:
             self._notify("recording_failed", payload)
         elif kind == "crashed":
             self._on_crash(str(payload))
+
+    def demonstration_count(self) -> int:
+        """The trials of this scene tagged ``demonstration`` in the store (cached for a second)."""
+        now = time.monotonic()
+        cached = self._demo_count
+        if cached is not None and now - cached[0] < 1.0:
+            return cached[1]
+        try:
+            n = self.store.count_trials(TrialQuery(tag=(demos_mod.TAG,)), scene=self.scene.name)
+        except sqlite3.Error:
+            n = cached[1] if cached is not None else 0
+        self._demo_count = (now, n)
+        return n
 
     def _aggregate(self, summary: dict[str, Any]) -> None:
         """Algorithm 1: an execution the mode marked for aggregation (``mode_info.aggregate``) is

@@ -9,7 +9,9 @@ visible MJCF geom (``webui.geoms``), moved every frame from ``Snapshot.geom_xpos
 hand-master spring), and one arrows node with the force parts of the constraint cue tau_c
 (orange), of the guidance tau_g (green) and of the total feedback tau (blue), drawn from S and
 from M at ``FORCE_SCALE_M_PER_N``; the merged point cloud and the grasp candidates as gripper
-outlines (the guiding one red); mode integral's plan. Only what changed is re-sent
+outlines (the guiding one red); mode integral's plan; mode learned's predicted mean path and its
+±2σ tube coloured by stiffness (blue soft, red at K_p0), and its cue τ_learn (purple arrow). Only
+what changed is re-sent
 (``POSE_EPS``). Conventions (viser's and ours): world frame W, +z up, metres; quaternions
 (w, x, y, z); every pose set on a node is the world pose of that node (nodes hang under the root).
 """
@@ -45,6 +47,11 @@ POSE_EPS = 1e-6  # pose change below which a node is not re-sent (m, quaternion 
 TAU_C_RGB = (255, 140, 0)
 TAU_RGB = (30, 140, 255)
 TAU_G_RGB = (40, 200, 90)
+TAU_LEARN_RGB = (170, 60, 220)
+LEARNED_SOFT_RGB = (40, 110, 255)  # mode learned: stiffness 0
+LEARNED_STIFF_RGB = (230, 40, 40)  # mode learned: stiffness K_p0
+TUBE_RINGS = 20  # rings of the ±2σ tube along the learned path
+TUBE_SEGMENTS = 16
 SPRING_RGB = (150, 150, 150)
 GRASP_RGB = (40, 90, 255)  # grasp candidates (seed 001 Fig. 4: blue)
 GUIDE_RGB = (230, 30, 30)  # the candidate that drives the guidance (red)
@@ -179,7 +186,11 @@ class CellView:
             visible=False,
         )
         self.plan_final = scene.add_icosphere("/plan/final", radius=0.015, color=(250, 210, 30), visible=False)
+        # Mode learned (seed 003): the predicted mean, coloured by stiffness, and its ±2σ tube as rings.
+        self.learned_mean = hidden_lines(scene, "/learned/mean", LEARNED_STIFF_RGB, 5.0)
+        self.learned_tube = hidden_lines(scene, "/learned/tube", LEARNED_STIFF_RGB, 1.5)
         self._plan_key: str | None = None
+        self._learned_key: str | None = None
         self._plan_drawn_at = 0.0
         self._perception_seq = -1
         self._guide: int | None = None
@@ -207,6 +218,7 @@ class CellView:
         self._perception_seq = -1
         self._guide = -2
         self._plan_key = "\0"
+        self._learned_key = "\0"
         self._plan_drawn_at = 0.0
         self._arrows_visible = not self._arrows_visible
         self._arrow_colors = np.zeros((0, 3), np.uint8)
@@ -240,6 +252,34 @@ class CellView:
         shown = self.show_grasps and self._n_grasps > 0
         if self.grasps.visible != shown:
             self.grasps.visible = shown
+
+    def _update_learned(self, snap: Snapshot) -> bool:
+        """Mode learned's path (a ``learned_path`` plan); returns whether there is one."""
+        plan = snap.plan
+        nodes = (self.learned_mean, self.learned_tube)
+        if plan is None or plan.get("type") != "learned_path":
+            if self._learned_key is not None:
+                self._learned_key = None
+                for n in nodes:
+                    n.visible = False
+            return False
+        if plan.get("key") == self._learned_key:
+            return True
+        self._learned_key = plan.get("key")
+        mean = np.asarray(plan["mean"], dtype=np.float64).reshape(-1, 3)
+        k = np.asarray(plan["stiffness_N_per_m"], dtype=np.float64) / max(float(plan.get("K_p0") or 1.0), 1e-9)
+        rgb = stiffness_colors(k)
+        if len(mean) >= 2:
+            self.learned_mean.points = np.stack([mean[:-1], mean[1:]], axis=1).astype(np.float32)
+            self.learned_mean.colors = np.repeat(rgb[:-1, None, :], 2, axis=1)
+            idx = np.unique(np.linspace(0, len(mean) - 1, TUBE_RINGS).round().astype(int))
+            rings = tube_rings(mean, 2.0 * np.asarray(plan["sigma_m"], dtype=np.float64), idx, TUBE_SEGMENTS)
+            self.learned_tube.points = rings
+            self.learned_tube.colors = np.repeat(np.repeat(rgb[idx], TUBE_SEGMENTS, axis=0)[:, None, :], 2, axis=1)
+            for n in nodes:
+                if not n.visible:
+                    n.visible = True
+        return True
 
     def _update_plan(self, snap: Snapshot) -> None:
         plan = snap.plan
@@ -294,6 +334,7 @@ class CellView:
         self._update_objects(snap)
         self._update_perception(snap)
         self._update_plan(snap)
+        self._update_learned(snap)
         pos = np.asarray(snap.geom_xpos)[self._dyn]
         wxyz = np.asarray(snap.geom_wxyz)[self._dyn]
         moved = np.flatnonzero(
@@ -326,6 +367,9 @@ class CellView:
         cues = [(snap.tau_c, TAU_C_RGB), (snap.tau, TAU_RGB)]
         if self.show_guidance:
             cues.insert(1, (snap.tau_g, TAU_G_RGB))
+        tau_learn = (snap.extras.get("mode") or {}).get("tau_learn")
+        if tau_learn is not None:
+            cues.insert(1, (tau_learn, TAU_LEARN_RGB))
         for wrench, rgb in cues:
             f = np.asarray(wrench[:3], dtype=np.float64)
             if np.linalg.norm(f) > FORCE_MIN_N:
@@ -341,6 +385,31 @@ class CellView:
             self.arrows.visible = shown
             self._arrows_visible = shown
         return len(moved)
+
+
+def stiffness_colors(k: Any) -> np.ndarray:
+    """(n, 3) uint8: blue at 0 to red at 1 (the stiffness over K_p0, clipped)."""
+    t = np.clip(np.asarray(k, dtype=np.float64), 0.0, 1.0)[:, None]
+    return ((1 - t) * np.array(LEARNED_SOFT_RGB) + t * np.array(LEARNED_STIFF_RGB)).astype(np.uint8)
+
+
+def tube_rings(mean: Any, radius: Any, idx: Any, segments: int) -> np.ndarray:
+    """(len(idx) · segments, 2, 3) float32 line segments: a circle of ``radius[i]`` about ``mean[i]``
+    in the plane normal to the path there, for each ``i`` in ``idx``."""
+    mean = np.asarray(mean, dtype=np.float64)
+    tangent = np.gradient(mean, axis=0)
+    out = np.zeros((len(idx), segments, 2, 3), np.float32)
+    ang = np.linspace(0.0, 2.0 * np.pi, segments + 1)
+    for r, i in enumerate(idx):
+        t = tangent[i]
+        n = np.linalg.norm(t)
+        t = t / n if n > 1e-12 else np.array([0.0, 0.0, 1.0])
+        a = np.cross(t, [1.0, 0.0, 0.0] if abs(t[0]) < 0.9 else [0.0, 1.0, 0.0])
+        a /= np.linalg.norm(a)
+        b = np.cross(t, a)
+        ring = mean[i] + float(radius[i]) * (np.cos(ang)[:, None] * a + np.sin(ang)[:, None] * b)
+        out[r, :, 0], out[r, :, 1] = ring[:-1], ring[1:]
+    return out.reshape(-1, 2, 3)
 
 
 def plan_frames(P: Any, wxyz: Any, length: float) -> np.ndarray:

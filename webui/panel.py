@@ -31,6 +31,8 @@ from server import protocol
 from .camera_view import add_camera_widgets
 from .cell_view import CellView
 from .commands import send
+from .demonstrations import add_demonstration_widgets, refresh_demonstrations
+from .demonstrations import toggle as toggle_demonstration
 from .hand import follow_hand
 from .heartbeat import HEARTBEAT_STYLE_HTML, heartbeat_html
 from .history import History
@@ -208,6 +210,9 @@ class Panel:
             h["show_grasps"] = gui.add_checkbox("Show candidates", True)
             h["show_cloud"] = gui.add_checkbox("Show point cloud", True)
 
+        with gui.add_folder("Demonstrations (learned)", order=4.2, expand_by_default=False):
+            add_demonstration_widgets(gui, h)
+
         with gui.add_folder("View", order=4.5, expand_by_default=False):
             h["fast_render"] = gui.add_checkbox(
                 "Fast rendering",
@@ -308,6 +313,12 @@ class Panel:
         def _(event: Any) -> None:
             self._send(tab, protocol.TrialStop)
 
+        @h["demo"].on_click
+        def _(event: Any) -> None:
+            with tab.lock:
+                op = tab.operator["id"] if tab.operator is not None else None
+                toggle_demonstration(tab, str(h["task"].value), op)
+
         @h["scan"].on_click
         def _(event: Any) -> None:
             self._send(tab, protocol.Scan)
@@ -403,6 +414,7 @@ class Panel:
             h["reset"].disabled = not you
             h["trial_start"].disabled = not you
             h["trial_stop"].disabled = not you
+            h["demo"].disabled = not you
             if "exercise_start" in h:
                 h["exercise_start"].disabled = not you
             h["scan"].disabled = not you
@@ -433,6 +445,7 @@ class Panel:
         age, H, f, f_c, f_g = self.history_of(tab.session).resampled()
         h["plot_H"].data = (age, H)
         h["plot_f"].data = (age, f, f_c, f_g)
+        refresh_demonstrations(tab, snap)
         if self.training is not None:
             refresh_training(tab, self.training)
         # Last: a badge that arrives says that the whole refresh before it did.

@@ -33,7 +33,9 @@ class SessionView(Protocol):
     ``connect()`` gives a tab its session client id, ``disconnect(client_id)`` releases it;
     ``handle(client_id, msg)`` applies a ``server.protocol`` message or raises a ``ConsoleError``;
     ``snapshot()`` is the latest immutable snapshot and never blocks. ``id``: the session's id;
-    ``owner``: the trainee operator id whose session it is, or None (the instructor's).
+    ``owner``: the trainee operator id whose session it is, or None (the instructor's);
+    ``demonstration_count()``: the trials of the session's scene tagged ``demonstration`` in the
+    store (mode learned's dataset; cached for a second, so a panel may ask every refresh).
     """
 
     @property
@@ -58,6 +60,8 @@ class SessionView(Protocol):
     def handle(self, client_id: str, msg: ClientMessage) -> None: ...
 
     def snapshot(self) -> Snapshot: ...
+
+    def demonstration_count(self) -> int: ...
 
 
 class SessionDirectory(Protocol):

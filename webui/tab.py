@@ -52,6 +52,9 @@ class Tab:
     heartbeats: int = 0  # badges sent (see webui.heartbeat.heartbeat_html)
     operator: dict[str, Any] | None = None  # the signed-in trainee (id, name), else None
     card_shown: str = ""  # the trial whose score card the training tab shows
+    demo_saved: dict[str, Any] | None = None  # recording a demonstration: the assistance to put back
+    demo_started_seen: bool = False  # its trial has been seen active
+    demo_info_shown: str = ""
 
     def in_control(self, snap: Snapshot) -> bool:
         """Whether this tab holds control, from the snapshot and the local take/release."""

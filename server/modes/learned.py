@@ -20,8 +20,11 @@ target object, by the impedance of eq. 11 (``control.learned``)::
   is plain teleop with its constraint cues) or while the master is decoupled.
 - **Passivity**: the stiffness changes along the path and with the fade; each change goes
   through the energy tank of ``control.learned.stiffness_tank`` (filled by the damper's
-  dissipation, starting full at :data:`TANK_J`), so that a changing stiffness injects no more
-  than the tank holds. The damping follows the fade directly (it only dissipates).
+  dissipation, full at :data:`TANK_J` whenever the cue engages from off: on entering the mode, after
+  a clutch or a hold), so that a changing stiffness injects no more than the tank holds, at most
+  ``TANK_J`` per engagement beyond what the damper dissipated. Far from the mean the stiffness can
+  then grow only as far as ``½ eᵀ K e ≤ TANK_J`` allows (0.5 J: 100 N/m at 10 cm); the damping
+  follows the fade directly (it only dissipates). The phase's clock runs only while coupled.
 
 - **Executions and aggregation** (eq. 15-16, Algorithm 1): an execution runs from the first
   motion to the gripper's closing (a command at or below 5 cm, as a demonstration's stretch) or
@@ -52,7 +55,7 @@ import numpy as np
 from control import learned
 from control.lazy import kernels
 from control.master import MasterParams
-from control.rotations import log_so3
+from control.rotations import exp_so3, log_so3, matrix_to_quat
 from scenes import Scene
 from server.demonstrations import CLOSE_WIDTH_M, MIN_DURATION_S, R_REST, DemonstrationSet
 from server.jobs import Job
@@ -133,6 +136,7 @@ class LearnedMode(TeleopMode):
     target_source = "truth"
     selects_object = True
     needs_demonstrations = True
+    has_plan = True  # the fitted distribution is sent as a ``learned_path``; plan_reset restarts the execution
     tuned_params = {
         **TeleopMode.tuned_params,
         "learned_params": learned.LearnedParams,
@@ -147,6 +151,7 @@ class LearnedMode(TeleopMode):
         self._executions = itertools.count(1)
         self.demos: DemonstrationSet | None = None
         self._table: Table | None = None
+        self._table_seq = 0  # fits taken (the learned_path message's key)
         self._asked: tuple[Any, ...] | None = None
         self._seqs = itertools.count()
         self._start_execution(None)
@@ -169,6 +174,7 @@ class LearnedMode(TeleopMode):
         self._p0 = None if inp is None else inp.p_s.copy()
         self._R0 = None if inp is None else inp.R_s.copy()
         self._t_motion: float | None = None
+        self._elapsed = 0.0  # coupled time since the first motion (the phase's clock), s
         self._done = False
         self._execution = next(self._executions)
         self._path_t: list[float] = []
@@ -220,9 +226,39 @@ class LearnedMode(TeleopMode):
             return
         if isinstance(result, Table) and self.demos is not None and result.key[:2] == self._asked_prefix():
             self._table = result
+            self._table_seq += 1
 
     def _asked_prefix(self) -> tuple[Any, ...] | None:
         return None if self.demos is None else (self.demos.version, self.learned_params)
+
+    # ------------------------------------------------------------------ the drawn distribution
+    def plan_reset(self, inp: TickInput) -> None:
+        """Restart the execution from here: the phase from 0 at the next motion, the cue faded in."""
+        self._start_execution(inp)
+        self._p0, self._R0 = inp.p_s.copy(), inp.R_s.copy()
+
+    def plan_key(self, out: ModeOutput) -> str | None:
+        return None if self._table is None else f"learned:{self._table_seq}"
+
+    def plan_message(self) -> dict[str, Any] | None:
+        """The fitted distribution as a ``learned_path`` message (``docs/protocol.md``)."""
+        tab, d = self._table, self.demos
+        if tab is None or d is None:
+            return None
+        t = tab.table
+        R = [exp_so3(phi) @ R_REST for phi in t.mean[:, 3:]]
+        return {
+            "type": "learned_path",
+            "mean": t.mean[:, :3].tolist(),
+            "wxyz": [matrix_to_quat(Rk).tolist() for Rk in R],
+            "sigma_m": np.sqrt(np.linalg.eigvalsh(t.cov[:, :3, :3])[:, -1]).tolist(),
+            "stiffness_N_per_m": (np.trace(t.K_p, axis1=1, axis2=2) / 3.0).tolist(),
+            "K_p0": self.learned_params.K_p0,
+            "duration_s": t.duration_s,
+            "context": [float(v) * CONTEXT_GRID_M for v in tab.key[2]],
+            "dataset_version": d.version,
+            "n_demos": d.n,
+        }
 
     # ------------------------------------------------------------------ executions
     def _end_execution(self, inp: TickInput) -> None:
@@ -264,6 +300,8 @@ class LearnedMode(TeleopMode):
         v_s, tau, tau_c, ev, vib = self._parts(inp)
         if self._t_motion is None and self._moved(inp):
             self._t_motion = inp.t
+        elif self._t_motion is not None and not inp.decoupled:
+            self._elapsed += inp.dt  # the phase holds while the master is decoupled (clutch, hold)
         if not self._done and self._t_motion is not None:
             if inp.gripper_target_m <= CLOSE_WIDTH_M or inp.holding:
                 self._end_execution(inp)  # it ends at the gripper's closing, as a demonstration does
@@ -276,6 +314,8 @@ class LearnedMode(TeleopMode):
         tab = self._table  # of the current dataset and tuning (_check_table)
         want = 1.0 if (tab is not None and not inp.decoupled and not self._done) else 0.0
         step = inp.dt / FADE_S
+        if want > 0.0 and self._fade == 0.0:
+            self._E = TANK_J  # each engagement of the cue starts with a full tank (module docstring)
         self._fade = min(want, self._fade + step) if want > self._fade else max(want, self._fade - step)
         extras: dict[str, Any] = {
             "fade": self._fade,
@@ -290,8 +330,7 @@ class LearnedMode(TeleopMode):
         else:
             t = tab.table
             T = t.mean.shape[0]
-            elapsed = 0.0 if self._t_motion is None else inp.t - self._t_motion
-            i = learned.phase_index(elapsed, t.duration_s, T)
+            i = learned.phase_index(self._elapsed, t.duration_s, T)
             tau_learn, K, self._e_prev, self._E = kernels().learned_cue(
                 t.mean[i], t.v_d[i], tab.K6[i], tab.B6[i], self._fade, self._K, self._e_prev, self._E, TANK_J,
                 inp.p_m, inp.R_m, inp.v_m, R_REST, inp.dt,
@@ -302,7 +341,7 @@ class LearnedMode(TeleopMode):
                 phase=i / (T - 1),
                 step=i,
                 tank_J=self._E,
-                stiffness_N_per_m=(K[0, 0] + K[1, 1] + K[2, 2]) / 3.0,
+                stiffness_N_per_m=float(K[0, 0] + K[1, 1] + K[2, 2]) / 3.0,
                 tau_learn=tau_learn.tolist(),
             )
         return ModeOutput(

@@ -85,10 +85,16 @@ def test_the_cue_fades_out_while_decoupled_and_the_stiffness_follows_the_spread(
     snap = c.step("c", int(FADE_S * 1000) + 50)
     stiff = snap.state_message()["mode_state"]["stiffness_N_per_m"]
     assert stiff == pytest.approx(500.0, rel=0.02)  # identical demonstrations: Σ = δI, K ≈ K_p0
+    phase = snap.state_message()["mode_state"]["phase"]
+    assert phase > 0.0
     c.handle("c", P.Clutch(type="clutch", engaged=True))
     snap = c.step("c", int(FADE_S * 1000) + 10)
     ms = snap.state_message()["mode_state"]
     assert ms["fade"] == 0.0 and max(abs(v) for v in ms["tau_learn"]) < 1e-9
+    assert ms["phase"] == phase  # the phase's clock holds while decoupled
+    c.handle("c", P.Clutch(type="clutch", engaged=False))
+    ms = c.step("c", 100).state_message()["mode_state"]
+    assert 0.0 < ms["fade"] < 1.0 and ms["phase"] > phase and ms["tank_J"] <= TANK_J  # re-engaged, tank refilled
     # spread demonstrations (±6 cm along x): softer along x, the eigenvalue mean lower
     c2, _, _ = _cell(scene, tmp_path / "b", spread_m=0.04)
     ms2 = c2.step("c", int(FADE_S * 1000) + 50).state_message()["mode_state"]
