@@ -315,10 +315,12 @@ class Cell:
         if self._mode.selects_object and self.selected_object is None:
             self.selected_object = self._nearest_object()
 
-    def _reset_state(self, seed: int) -> None:
-        """Scene reset: home pose, objects laid by ``seed``; the mode, tuning and e-stop are kept."""
-        self.sim.reset(seed, self.present)
+    def _reset_state(self, seed: int, fixture: str | None = None) -> None:
+        """Scene reset: home pose, objects laid by ``seed`` (and a ``fixture``, ``server.sim.FIXTURES``);
+        the mode, tuning and e-stop are kept."""
+        self.sim.reset(seed, self.present, fixture)
         self.seed = seed
+        self.fixture = fixture
         self._holding = False  # the gripper holds an object (updated every PERCEPTION_CHECK_TICKS)
         self.perception.clear()
         self.camera_arm.reset(self.sim.data)
@@ -428,7 +430,7 @@ class Cell:
                 self._finish_trial("reset")
             if msg.objects is not None:
                 self.present = tuple(o.name for o in self.scene.objects if o.name in msg.objects)
-            self._reset_state(self.seed if msg.seed is None else msg.seed)
+            self._reset_state(self.seed if msg.seed is None else msg.seed, msg.fixture)
         elif isinstance(msg, P.SelectObject):
             if msg.object in self.present:
                 self.selected_object = msg.object
@@ -564,6 +566,7 @@ class Cell:
             "tags": list(msg.tags),
             "assistance": self._assistance_json(),
             "exercise": exercise,
+            "fixture": self.fixture,
             "time_limit_s": time_limit_s,
         }
         meta = trial_meta(self, trial_id, task, path, extra)

@@ -267,6 +267,11 @@ class Reset(ClientModel):
         default=None,
         description="names of the objects on the table (the others leave the cell); default: the session's set",
     )
+    fixture: Literal["box"] | None = Field(
+        default=None,
+        description='"box": a 12 x 12 x 16 cm box on the table under the wooden cube, the cube on it '
+        "(seed 003's test condition); default: no fixture (a later reset without it removes it)",
+    )
 
 
 class SelectObject(ClientModel):

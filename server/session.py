@@ -542,6 +542,8 @@ class Session:
         present = self.present
         if isinstance(msg, P.Reset) and msg.objects is not None:
             present = self._check_objects(msg.objects)
+        if isinstance(msg, P.Reset) and msg.fixture is not None and "wooden_cube" not in present:
+            raise BadMessage(f"fixture {msg.fixture!r} stands under the wooden_cube: reset with it in objects")
         if isinstance(msg, P.SelectObject) and msg.object not in self.present:
             raise UnknownObject(f"unknown object {msg.object!r}; objects on the table: {', '.join(self.present)}")
         if isinstance(msg, P.PlanReset) and not MODES[self._mode_name].has_plan:

@@ -20,6 +20,8 @@ from scenes import Scene
 FloatArray = NDArray[np.float64]
 PARK_XY = (-2.4, 2.4)  # m, on the floor, far from both arms and the scanned region
 PARK_Z = -0.7495  # the floor plane is at z = -0.75; object origins are on their bottom faces
+#: fixtures a reset may place (``reset {fixture}``): name -> (mocap body, height m, the object it lifts)
+FIXTURES = {"box": ("box_fixture", 0.16, "wooden_cube")}
 
 
 class Simulation:
@@ -48,15 +50,25 @@ class Simulation:
         self.reset(seed, objects)
 
     # -- state changes -------------------------------------------------------------------
-    def reset(self, seed: int = 0, objects: tuple[str, ...] | None = None) -> None:
+    def reset(self, seed: int = 0, objects: tuple[str, ...] | None = None, fixture: str | None = None) -> None:
         """Home keyframe; seed 0 keeps the authored object layout, any other seed re-lays it.
 
         ``objects``: the names of the objects on the table (default: all); the others are parked
         on the floor outside the cell (``PARK_XY``), where nothing reaches or scans them.
+        ``fixture`` (:data:`FIXTURES`): ``"box"`` stands the 16 cm box on the table under the
+        wooden cube and the cube on it (seed 003 §VI's test condition); None parks it under the floor.
         """
         mujoco.mj_resetDataKeyframe(self.model, self.data, self.scene.home_key_id)
         if seed:
             scenes.relayout(self.scene, self.data, seed)
+        if fixture is not None:
+            body, height, lifted = FIXTURES[fixture]
+            o = self.scene.object(lifted)
+            mocap = int(self.model.body(body).mocapid[0])
+            x, y = self.data.qpos[o.qpos_adr : o.qpos_adr + 2]
+            self.data.mocap_pos[mocap] = [x, y, 0.0]
+            self.data.mocap_quat[mocap] = self.data.qpos[o.qpos_adr + 3 : o.qpos_adr + 7]
+            self.data.qpos[o.qpos_adr + 2] += height
         present = set(objects) if objects is not None else {o.name for o in self.scene.objects}
         for k, o in enumerate(self.scene.objects):
             if o.name not in present:

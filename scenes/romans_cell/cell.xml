@@ -80,6 +80,11 @@
       <geom name="l_shape_large_a" class="object" type="box" size="0.05 0.013 0.02" pos="0.05 0.013 0.02" mass="0.0806" rgba="0.75 0.45 0.4 1"/>
       <geom name="l_shape_large_b" class="object" type="box" size="0.013 0.055 0.045" pos="0.013 0.081 0.045" mass="0.1994" rgba="0.75 0.45 0.4 1"/>
     </body>
+    <!-- A 12 x 12 x 16 cm box fixture (seed 003's test condition: the object on a box). A mocap
+         body: parked under the floor, put under the wooden cube by `reset {fixture: "box"}`. -->
+    <body name="box_fixture" mocap="true" pos="0 0 -3">
+      <geom name="box_fixture" class="static" type="box" size="0.06 0.06 0.08" pos="0 0 0.08" rgba="0.45 0.5 0.58 1"/>
+    </body>
   </worldbody>
 
   <actuator>

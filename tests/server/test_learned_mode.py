@@ -170,3 +170,17 @@ def test_an_execution_shorter_than_a_demonstration_has_no_gain(scene: scenes.Sce
     c.handle("c", P.Gripper(type="gripper", command="close"))
     ms = c.step("c", 200).state_message()["mode_state"]
     assert ms["executing"] is False and ms["information_gain"] is None
+
+
+def test_the_box_fixture_stands_the_cube_16_cm_up_until_a_plain_reset(scene: scenes.Scene, tmp_path: Path) -> None:
+    c = LocalCell(scene, tmp_path)
+    z0 = c.step("c", 5).objects["wooden_cube"].position[2]
+    c.handle("c", P.Reset(type="reset", fixture="box"))
+    snap = c.step("c", 500)  # it settles on the box and stays
+    cube = snap.objects["wooden_cube"].position
+    assert cube[2] - z0 == pytest.approx(0.16, abs=0.003)
+    box = c.sim.data.mocap_pos[0]
+    assert np.linalg.norm(np.asarray(cube[:2]) - box[:2]) < 0.01  # on top, centred
+    c.handle("c", P.Reset(type="reset"))
+    snap = c.step("c", 200)
+    assert snap.objects["wooden_cube"].position[2] == pytest.approx(z0, abs=0.003) and c.sim.data.mocap_pos[0][2] < -2
