@@ -98,7 +98,8 @@ class ConsoleConnection:
         last_state: the newest ``state`` message received, or None.
         grasps: the newest ``grasps`` message (grasp candidates), or None.
         plan: the newest ``plan`` message (mode integral's trajectory), or None; ``plans`` keeps
-            the last 1,000 (clear it to collect new ones).
+            the last 1,000 (clear it to collect new ones); learned_path: the newest
+            ``learned_path`` message (mode learned's fitted distribution), or None.
     """
 
     def __init__(self, ws: ClientConnection, *, timeout: float = 10.0) -> None:
@@ -110,6 +111,7 @@ class ConsoleConnection:
         self.grasps: dict[str, Any] | None = None  # the newest ``grasps`` message
         self.plan: dict[str, Any] | None = None  # the newest ``plan`` message (mode integral)
         self.plans: deque[dict[str, Any]] = deque(maxlen=1000)  # recent ones, oldest first
+        self.learned_path: dict[str, Any] | None = None  # the newest ``learned_path`` (mode learned)
         self._pending: deque[dict[str, Any]] = deque(maxlen=10_000)
         hello = self._read(timeout)
         if hello.get("type") == "error":
@@ -154,6 +156,8 @@ class ConsoleConnection:
         elif msg.get("type") == "plan":
             self.plan = msg
             self.plans.append(msg)
+        elif msg.get("type") == "learned_path":
+            self.learned_path = msg
         return msg
 
     def recv(self, timeout: float | None = None) -> dict[str, Any]:
@@ -258,10 +262,17 @@ class ConsoleConnection:
         self._request({"type": "estop", "engaged": bool(engaged)}, "ack", timeout)
 
     def reset(
-        self, seed: int | None = None, objects: Sequence[str] | None = None, timeout: float | None = None
+        self,
+        seed: int | None = None,
+        objects: Sequence[str] | None = None,
+        timeout: float | None = None,
+        fixture: str | None = None,
     ) -> None:
-        """Reset the cell; ``objects``: the objects on the table (the others leave the cell)."""
+        """Reset the cell; ``objects``: the objects on the table (the others leave the cell);
+        ``fixture``: ``"box"`` stands the wooden cube on a 16 cm box."""
         msg: dict[str, Any] = {"type": "reset"}
+        if fixture is not None:
+            msg["fixture"] = fixture
         if seed is not None:
             msg["seed"] = int(seed)
         if objects is not None:

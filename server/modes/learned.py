@@ -46,6 +46,7 @@ Tunables: those of mode ``teleop`` and ``learned_*`` of ``control.learned.Learne
 from __future__ import annotations
 
 import itertools
+import zlib
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -151,7 +152,6 @@ class LearnedMode(TeleopMode):
         self._executions = itertools.count(1)
         self.demos: DemonstrationSet | None = None
         self._table: Table | None = None
-        self._table_seq = 0  # fits taken (the learned_path message's key)
         self._asked: tuple[Any, ...] | None = None
         self._seqs = itertools.count()
         self._start_execution(None)
@@ -226,7 +226,6 @@ class LearnedMode(TeleopMode):
             return
         if isinstance(result, Table) and self.demos is not None and result.key[:2] == self._asked_prefix():
             self._table = result
-            self._table_seq += 1
 
     def _asked_prefix(self) -> tuple[Any, ...] | None:
         return None if self.demos is None else (self.demos.version, self.learned_params)
@@ -238,7 +237,13 @@ class LearnedMode(TeleopMode):
         self._p0, self._R0 = inp.p_s.copy(), inp.R_s.copy()
 
     def plan_key(self, out: ModeOutput) -> str | None:
-        return None if self._table is None else f"learned:{self._table_seq}"
+        """The fit's identity: its dataset, parameters and context (a new mode instance that fits
+        the same again gives the same key, the clients already have it)."""
+        tab = self._table
+        if tab is None:
+            return None
+        version, params, cell = tab.key
+        return f"learned:{version}:{zlib.crc32(repr(params).encode()):08x}:{','.join(map(str, cell))}"
 
     def plan_message(self) -> dict[str, Any] | None:
         """The fitted distribution as a ``learned_path`` message (``docs/protocol.md``)."""
