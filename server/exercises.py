@@ -272,6 +272,14 @@ BUILTIN: dict[str, Exercise] = {
         _builtin("seed-t-all", "T: teleoperation, every object", "all", "teleop", 240.0, "seed 001 §4.4, T"),
         _builtin("seed-sh-all", "SH: haptic guidance, every object", "all", "guided", 240.0, "seed 001 §4.4, SH"),
         _builtin("seed-integral-cube", "Integral assistance, cube", "cube", "integral", 120.0, "seed 000"),
+        _builtin(
+            "seed-learned-cube",
+            "Learned assistance, cube",
+            "cube",
+            "learned",
+            120.0,
+            "seed 003: the handle drawn along the demonstrations' approach (needs demonstrations of the scene)",
+        ),
         # a course: guided first, then the cues off, then every object without help
         _builtin(
             "course-1-guided-cube",

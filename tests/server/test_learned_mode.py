@@ -133,6 +133,11 @@ def test_entering_learned_without_demonstrations_is_refused_and_changes_nothing(
             sess.handle(cid, P.Mode(type="mode", mode="learned"))
         assert err.value.code == "mode_unavailable"
         assert sess.step(cid, 5).mode == "teleop"
+        # the built-in learned exercise likewise: refused whole, no trial, no reset
+        with pytest.raises(ModeUnavailable):
+            sess.handle(cid, P.TrialStart(type="trial_start", exercise="seed-learned-cube"))
+        snap = sess.step(cid, 5)
+        assert snap.mode == "teleop" and not snap.trial.active and snap.t > 0.005
     finally:
         sess.close()
 
