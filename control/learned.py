@@ -39,7 +39,7 @@ import numpy as np
 import numpy.typing as npt
 
 from control.errors import ParameterError
-from control.params import tunable
+from control.params import PageWidget, tunable
 from control.rotations import exp_so3, log_so3
 
 FloatArray = npt.NDArray[np.float64]
@@ -259,10 +259,22 @@ class LearnedParams:
     the demonstrations are resampled to it when the mode is entered)."""
 
     K_p0: float = tunable(
-        500.0, name="learned_K_p0_N_per_m", lo=0.0, hi=2000.0, unit="N/m", doc="k_0 of the position stiffness (eq. 13)"
+        500.0,
+        name="learned_K_p0_N_per_m",
+        lo=0.0,
+        hi=2000.0,
+        unit="N/m",
+        doc="k_0 of the position stiffness (eq. 13)",
+        page=PageWidget("Learned K_p0 (N/m)", step=10.0),
     )
     alpha_p: float = tunable(
-        5e3, name="learned_alpha_p_per_m2", lo=1.0, hi=1e6, unit="1/m²", doc="α of the position stiffness (eq. 13)"
+        5e3,
+        name="learned_alpha_p_per_m2",
+        lo=1.0,
+        hi=1e6,
+        unit="1/m²",
+        doc="α of the position stiffness (eq. 13)",
+        page=PageWidget("Learned α_p (1/m²)", lo=100.0, hi=5e4, step=100.0),
     )
     K_phi0: float = tunable(
         5.0,
@@ -271,6 +283,7 @@ class LearnedParams:
         hi=20.0,
         unit="N·m/rad",
         doc="k_0 of the orientation stiffness (eq. 13)",
+        page=PageWidget("Learned K_φ0 (N·m/rad)", step=0.1),
     )
     alpha_phi: float = tunable(
         100.0,
@@ -279,9 +292,16 @@ class LearnedParams:
         hi=1e5,
         unit="1/rad²",
         doc="α of the orientation stiffness (eq. 13)",
+        page=PageWidget("Learned α_φ (1/rad²)", lo=1.0, hi=2000.0, step=1.0),
     )
     h: float = tunable(
-        0.01, name="learned_h_m2", lo=1e-5, hi=10.0, unit="m²", doc="bandwidth of the locality weights (eq. 8)"
+        0.01,
+        name="learned_h_m2",
+        lo=1e-5,
+        hi=10.0,
+        unit="m²",
+        doc="bandwidth of the locality weights (eq. 8)",
+        page=PageWidget("Learned h (cm²)", lo=1.0, hi=1000.0, step=1.0, scale=1e4),
     )
     ridge: float = tunable(1e-6, name="learned_ridge", lo=0.0, hi=10.0, unit="", doc="ridge λ of the LWR (eq. 9)")
     T: int = 200
@@ -310,12 +330,19 @@ class AggregationParams:
     nats) exceeds ``I0`` (``policy`` ``threshold``), or always (``always``: the paper's run, §VI)."""
 
     I0: float = tunable(
-        5.0, name="learned_I0", lo=0.0, hi=1e6, unit="nat", doc="information-gain threshold I_0 (Algorithm 1)"
+        5.0,
+        name="learned_I0",
+        lo=0.0,
+        hi=1e6,
+        unit="nat",
+        doc="information-gain threshold I_0 (Algorithm 1)",
+        page=PageWidget("Learned I_0 (nats)", lo=0.0, hi=1000.0, step=1.0),
     )
     policy: AggregatePolicy = tunable(
         "threshold",
         name="learned_aggregate",
         doc="aggregate an execution when I > I_0 (threshold) or always (the paper's experiment)",
+        page=PageWidget("Learned aggregation"),
     )
 
     def aggregates(self, gain: float) -> bool:

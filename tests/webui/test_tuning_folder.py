@@ -17,7 +17,8 @@ from webui.tuning_folder import build_tuning_folder
 
 DEG = 180.0 / math.pi
 
-# (name, label, page min, page max, step, page units per SI unit): the page before this change.
+# (name, label, page min, page max, step, page units per SI unit): the page before this change,
+# plus mode learned's.
 SLIDERS = [
     ("rho_p_N", "ρ_p peak force (N)", 0.0, 20.0, 0.1, 1.0),
     ("rho_theta_Nm", "ρ_θ peak torque (N·m)", 0.0, 2.0, 0.01, 1.0),
@@ -31,11 +32,19 @@ SLIDERS = [
     ("B_lin_Ns_per_m", "B linear (N·s/m)", 0.0, 100.0, 0.5, 1.0),
     ("B_rot_Nms_per_rad", "B angular (N·m·s/rad)", 0.0, 2.0, 0.01, 1.0),
     ("k_sf_per_s", "k SF gain (1/s)", 0.0, 10.0, 0.1, 1.0),
+    # mode learned (seed 003)
+    ("learned_K_p0_N_per_m", "Learned K_p0 (N/m)", 0.0, 2000.0, 10.0, 1.0),
+    ("learned_alpha_p_per_m2", "Learned α_p (1/m²)", 100.0, 5e4, 100.0, 1.0),
+    ("learned_K_phi0_Nm_per_rad", "Learned K_φ0 (N·m/rad)", 0.0, 20.0, 0.1, 1.0),
+    ("learned_alpha_phi_per_rad2", "Learned α_φ (1/rad²)", 1.0, 2000.0, 1.0, 1.0),
+    ("learned_h_m2", "Learned h (cm²)", 1.0, 1000.0, 1.0, 1e4),
+    ("learned_I0", "Learned I_0 (nats)", 0.0, 1000.0, 1.0, 1.0),
 ]
 DROPDOWNS = [
     ("guidance_variant", "Guidance eq. 13-14", ("paper", "continuous")),
     ("guidance_pose", "Guidance at pose", ("commanded", "measured")),
     ("vibration_mode", "Vibration", ("uniform", "directional")),
+    ("learned_aggregate", "Learned aggregation", ("threshold", "always")),
 ]
 CHECKBOXES = [
     ("guidance_fade", "Fade near a candidate (eq. 18)"),
