@@ -38,6 +38,7 @@ from server.errors import (
     WrongClock,
 )
 from server.identity import INSTRUCTOR, Principal, resolve
+from server.modes import MODES
 from server.protocol import (
     ACKED_TYPES,
     PROTOCOL_VERSION,
@@ -502,6 +503,22 @@ def create_app(
         """Every live-tunable gain and threshold (``tune`` message): name, unit, range, default."""
         authorize(request)
         return tuning_table()
+
+    @app.get("/modes")
+    async def modes(request: Request) -> list[dict[str, Any]]:
+        """Every mode: its name, seed reference, sub-states (``mode_substate``), whether it needs
+        demonstrations (``mode_unavailable`` without) and whether it has a plan (``plan_reset``)."""
+        authorize(request)
+        return [
+            {
+                "name": name,
+                "seed_ref": m.seed_ref,
+                "substates": list(m.substates),
+                "needs_demonstrations": m.needs_demonstrations,
+                "has_plan": m.has_plan,
+            }
+            for name, m in MODES.items()
+        ]
 
     @app.get("/scenes")
     async def scenes(request: Request) -> list[str]:

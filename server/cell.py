@@ -119,6 +119,7 @@ CellCommand = (
     | P.SelectObject
     | P.Scan
     | P.PlanReset
+    | P.ModeSubstate
     | P.TrialStart
     | P.TrialStop
     | SetControlled
@@ -222,6 +223,7 @@ class Cell:
         self.camera_arm = camera_arm_mod.CameraArm(scene, self.jobs, seed=self.seed)
         self._scan_wanted = bool(spec.scan)
         self.demonstrations: DemonstrationSet | None = None  # for modes with needs_demonstrations
+        self._substates: dict[str, str] = {}  # mode -> its sub-state (mode_substate), kept across resets
         self.selected_object: str | None = None
         self._mode_name = spec.mode
         self._controlled = False
@@ -311,6 +313,9 @@ class Cell:
         self._mode.tune(self.tuning)
         if self._mode.needs_demonstrations:
             self._mode.set_demonstrations(self.demonstrations)
+        sub = self._substates.get(name)
+        if sub is not None:
+            self._mode.set_substate(sub)
         self._ensure_perception()
         if self._mode.selects_object and self.selected_object is None:
             self.selected_object = self._nearest_object()
@@ -435,6 +440,10 @@ class Cell:
             if msg.object in self.present:
                 self.selected_object = msg.object
                 self._mode.reset(self._tick_input(decoupled=True))
+        elif isinstance(msg, P.ModeSubstate):
+            if msg.substate in self._mode.substates:
+                self._substates[self._mode_name] = msg.substate  # kept across resets
+                self._mode.set_substate(msg.substate)
         elif isinstance(msg, P.PlanReset):
             if self._mode.has_plan:
                 self._mode.plan_reset(self._tick_input(decoupled=True))

@@ -301,6 +301,14 @@ class PlanReset(ClientModel):
     type: Literal["plan_reset"] = "plan_reset"
 
 
+class ModeSubstate(ClientModel):
+    """A sub-state of the active mode (mode learned: ``execute``, the learned cue on, or
+    ``demonstrate``, the master fully compliant, τ = 0; ``GET /modes`` lists each mode's)."""
+
+    type: Literal["mode_substate"] = "mode_substate"
+    substate: str = Field(min_length=1, max_length=32, description="one of the active mode's sub-states")
+
+
 class Scan(ClientModel):
     """Scan the cell again and recompute the grasp candidates (``grasps`` follows)."""
 
@@ -388,6 +396,7 @@ ClientMessage = Annotated[
         | Tune
         | Scan
         | PlanReset
+        | ModeSubstate
         | TrialStart
         | TrialStop
         | Subscribe
@@ -411,6 +420,7 @@ CLIENT_MESSAGES: tuple[type[ClientModel], ...] = (
     Tune,
     Scan,
     PlanReset,
+    ModeSubstate,
     TrialStart,
     TrialStop,
     Subscribe,

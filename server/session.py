@@ -94,6 +94,7 @@ MOTION = (
     P.Tune,
     P.Scan,
     P.PlanReset,
+    P.ModeSubstate,
     P.TrialStart,
     P.TrialStop,
 )
@@ -546,6 +547,10 @@ class Session:
             raise BadMessage(f"fixture {msg.fixture!r} stands under the wooden_cube: reset with it in objects")
         if isinstance(msg, P.SelectObject) and msg.object not in self.present:
             raise UnknownObject(f"unknown object {msg.object!r}; objects on the table: {', '.join(self.present)}")
+        if isinstance(msg, P.ModeSubstate) and msg.substate not in MODES[self._mode_name].substates:
+            subs = MODES[self._mode_name].substates
+            have = f"its sub-states: {', '.join(subs)}" if subs else "it has none"
+            raise BadMessage(f"mode {self._mode_name!r} has no sub-state {msg.substate!r}; {have}")
         if isinstance(msg, P.PlanReset) and not MODES[self._mode_name].has_plan:
             plan_modes = ", ".join(n for n, m in MODES.items() if m.has_plan)
             raise BadMessage(f"plan_reset needs a mode with a plan ({plan_modes}); the mode is {self._mode_name!r}")

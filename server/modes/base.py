@@ -112,6 +112,8 @@ class Mode(ABC):
     selects_object: ClassVar[bool] = False  # select the object nearest the gripper when none is
     has_plan: ClassVar[bool] = False  # plan_reset / plan_key / plan_message are meaningful
     needs_demonstrations: ClassVar[bool] = False  # set_demonstrations is called before reset
+    #: the sub-states ``mode_substate`` may select, the first the one a mode starts in (none: refused)
+    substates: ClassVar[tuple[str, ...]] = ()
     drawings: ClassVar[frozenset[Drawing]] = frozenset()
     #: attribute -> the frozen dataclass it holds, whose tunable fields :meth:`tune` sets
     tuned_params: ClassVar[Mapping[str, type]] = {}
@@ -139,6 +141,9 @@ class Mode(ABC):
 
     def set_demonstrations(self, demos: DemonstrationSet | None) -> None:  # noqa: B027 - optional hook
         """Take the dataset the mode runs on (modes with ``needs_demonstrations``)."""
+
+    def set_substate(self, substate: str) -> None:  # noqa: B027 - optional hook
+        """Enter one of :attr:`substates` (validated by the session)."""
 
     def trial_info(self) -> dict[str, Any]:
         """What the mode adds to a trial's summary as ``mode_info`` when the trial ends (default:

@@ -34,7 +34,12 @@ target object, by the impedance of eq. 11 (``control.learned``)::
   dataset's version it ran on); the session tags the trial ``demonstration`` then, and the next
   ``reset`` or entry into the mode runs on the grown dataset.
 
-``extras`` (``state.mode_state``): ``phase`` (0..1), ``step``, ``fade``, ``tank_J``,
+- **Sub-states** (``mode_substate``): ``execute`` (the default) and ``demonstrate``, where the
+  master is fully compliant (τ = 0: no learned, constraint or damping cue) so that a trial
+  tagged ``demonstration`` recorded in it adds to the dataset; back in ``execute`` a new execution
+  starts.
+
+``extras`` (``state.mode_state``): ``substate``, ``phase`` (0..1), ``step``, ``fade``, ``tank_J``,
 ``stiffness_N_per_m`` (the mean eigenvalue of the position stiffness now acting), ``tau_learn``
 (6,), ``n_demos``, ``dataset_version``, ``executing``, ``information_gain`` and ``aggregate`` of the
 execution (None until computed); recorded per tick: ``tau_learn``, ``phase``,
@@ -138,6 +143,7 @@ class LearnedMode(TeleopMode):
     selects_object = True
     needs_demonstrations = True
     has_plan = True  # the fitted distribution is sent as a ``learned_path``; plan_reset restarts the execution
+    substates = ("execute", "demonstrate")
     tuned_params = {
         **TeleopMode.tuned_params,
         "learned_params": learned.LearnedParams,
@@ -148,6 +154,8 @@ class LearnedMode(TeleopMode):
     def __init__(self, scene: Scene, **kw: Any) -> None:
         super().__init__(scene, **kw)
         self.learned_params = learned.LearnedParams()
+        self.substate = "execute"
+        self._restart_due = False
         self.aggregation = learned.AggregationParams()
         self._executions = itertools.count(1)
         self.demos: DemonstrationSet | None = None
@@ -155,6 +163,13 @@ class LearnedMode(TeleopMode):
         self._asked: tuple[Any, ...] | None = None
         self._seqs = itertools.count()
         self._start_execution(None)
+
+    def set_substate(self, substate: str) -> None:
+        """``execute``: the learned cue (a new execution from the next tick); ``demonstrate``: the
+        master fully compliant (τ = 0, no cue of any kind) for recording a demonstration."""
+        if substate != self.substate:
+            self.substate = substate
+            self._restart_due = True
 
     def set_demonstrations(self, demos: DemonstrationSet | None) -> None:
         self.demos = demos
@@ -303,6 +318,20 @@ class LearnedMode(TeleopMode):
 
     def update(self, inp: TickInput) -> ModeOutput:
         v_s, tau, tau_c, ev, vib = self._parts(inp)
+        if self._restart_due:
+            self._restart_due = False
+            self._start_execution(inp)
+        if self.substate == "demonstrate":  # fully compliant: τ = 0 (seed 003 §IV)
+            return ModeOutput(
+                v_s=v_s,
+                tau=np.zeros(6),
+                tau_c=np.zeros(6),
+                H=float(ev.H),
+                H_terms=dict(ev.H_terms),
+                vibration=np.zeros(4),
+                dH_dq=ev.dH_dq,
+                extras={"substate": "demonstrate", "n_demos": 0 if self.demos is None else self.demos.n},
+            )
         if self._t_motion is None and self._moved(inp):
             self._t_motion = inp.t
         elif self._t_motion is not None and not inp.decoupled:
@@ -323,6 +352,7 @@ class LearnedMode(TeleopMode):
             self._E = TANK_J  # each engagement of the cue starts with a full tank (module docstring)
         self._fade = min(want, self._fade + step) if want > self._fade else max(want, self._fade - step)
         extras: dict[str, Any] = {
+            "substate": "execute",
             "fade": self._fade,
             "n_demos": 0 if self.demos is None else self.demos.n,
             "dataset_version": None if self.demos is None else self.demos.version,

@@ -189,3 +189,31 @@ def test_the_box_fixture_stands_the_cube_16_cm_up_until_a_plain_reset(scene: sce
     c.handle("c", P.Reset(type="reset"))
     snap = c.step("c", 200)
     assert snap.objects["wooden_cube"].position[2] == pytest.approx(z0, abs=0.003) and c.sim.data.mocap_pos[0][2] < -2
+
+
+def test_the_demonstrate_substate_makes_the_master_fully_compliant(scene: scenes.Scene, tmp_path: Path) -> None:
+    c, _, _ = _cell(scene, tmp_path)
+    st = c.step("c", 300).state_message()
+    assert st["mode_state"]["substate"] == "execute" and np.abs(st["tau"]).max() > 0.5
+    c.handle("c", P.ModeSubstate(type="mode_substate", substate="demonstrate"))
+    st = c.step("c", 5).state_message()
+    assert st["mode_state"]["substate"] == "demonstrate" and np.abs(st["tau"]).max() == 0.0
+    c.handle("c", P.Reset(type="reset"))  # kept across resets
+    assert c.step("c", 5).state_message()["mode_state"]["substate"] == "demonstrate"
+    c.handle("c", P.ModeSubstate(type="mode_substate", substate="execute"))
+    ms = c.step("c", 300).state_message()["mode_state"]
+    assert ms["substate"] == "execute" and 0.0 < ms["fade"] <= 1.0  # a new execution fades in
+
+
+def test_a_substate_the_mode_lacks_is_a_bad_message(scene: scenes.Scene, tmp_path: Path) -> None:
+    from server.errors import BadMessage
+
+    sess = Session(scene, clock="lockstep", store=Store(tmp_path))
+    try:
+        cid = sess.connect()
+        sess.handle(cid, P.TakeControl(type="take_control"))
+        with pytest.raises(BadMessage, match="mode 'teleop' has no sub-state 'demonstrate'; it has none") as err:
+            sess.handle(cid, P.ModeSubstate(type="mode_substate", substate="demonstrate"))
+        assert err.value.code == "bad_message" and sess.step(cid, 2).mode == "teleop"
+    finally:
+        sess.close()

@@ -81,6 +81,8 @@ GOOD = [
     ({"type": "tune", "params": {"rho_p_N": 3, "guidance_variant": "continuous", "guidance_fade": False}}, Tune),
     ({"type": "scan"}, Scan),
     ({"type": "plan_reset"}, PlanReset),
+    ({"type": "mode_substate", "substate": "demonstrate"}, protocol.ModeSubstate),
+    ({"type": "reset", "seed": 0, "fixture": "box"}, Reset),
 ]
 
 
@@ -110,6 +112,10 @@ def test_models_accept_lists_and_numpy_from_python() -> None:
 
 
 BAD = [
+    # mode learned's
+    ('{"type": "mode_substate"}', "bad_message"),
+    ('{"type": "mode_substate", "substate": ""}', "bad_message"),
+    ('{"type": "reset", "fixture": "table"}', "out_of_range"),
     # the issue-3 messages
     ('{"type": "tune", "params": {}}', "bad_message"),
     ('{"type": "tune", "params": {"rho_p_N": NaN}}', "bad_message"),
