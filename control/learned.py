@@ -68,6 +68,7 @@ __all__ = [
     "LearnedTable",
     "impedance_cue",
     "phase_index",
+    "project_phase",
     "tabulate",
 ]
 
@@ -445,6 +446,16 @@ def cue_step(
     K, E_new = stiffness_tank(K_prev, fade * np.asarray(K_i, dtype=float), e, e_prev, B, dt, E, E_max)
     tau = K @ e + B @ (np.asarray(v_d, dtype=float) - np.asarray(v_m, dtype=float))
     return tau, K, e, E_new
+
+
+def project_phase(mean_p: npt.ArrayLike, p: npt.ArrayLike, i_prev: int, window: int) -> int:
+    """The phase by projection onto the mean path: the step in ``[i_prev, i_prev + window]`` whose
+    mean position (``mean_p`` (T, 3)) is nearest ``p``; never back (an operator who stops holds the
+    phase; one who hurries moves it on at most ``window`` steps a call)."""
+    mean_p = np.asarray(mean_p, dtype=float)
+    hi = min(len(mean_p), i_prev + window + 1)
+    d = mean_p[i_prev:hi] - np.asarray(p, dtype=float)
+    return int(i_prev + np.argmin(np.einsum("ij,ij->i", d, d)))
 
 
 def impedance_cue(

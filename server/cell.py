@@ -353,7 +353,7 @@ class Cell:
     def _target(self) -> np.ndarray | None:
         """The selected object's centre, from where the mode takes it (``Mode.target_source``)."""
         name = self.selected_object
-        source = self._mode.target_source
+        source = self._mode.current_target_source()
         if name is None or source == "none":
             return None
         if source == "truth":  # the simulation's body position (a demonstration's context)

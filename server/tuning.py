@@ -35,6 +35,7 @@ from server.errors import BadMessage, OutOfRange, ServerFault
 from server.modes import MODES
 from server.modes.guided import GuidedModeParams
 from server.modes.integral import IntegralModeParams
+from server.modes.learned import LearnedModeParams
 
 __all__ = ["SOURCES", "TUNABLES", "Tunable", "TuneValue", "Tuning", "defaults", "markdown", "table", "validate"]
 
@@ -53,6 +54,7 @@ SOURCES: tuple[type, ...] = (
     IntegralModeParams,
     learned.LearnedParams,  # seed 003 eq. 8-14 (mode learned)
     learned.AggregationParams,  # seed 003 eq. 15-16, Algorithm 1
+    LearnedModeParams,
     assistance.AssistanceParams,  # the assistance switch (every mode; applied by the cell)
 )
 #: The parameter dataclasses the cell itself reads for every mode (not a mode's ``tuned_params``).

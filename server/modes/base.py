@@ -142,6 +142,10 @@ class Mode(ABC):
     def set_demonstrations(self, demos: DemonstrationSet | None) -> None:  # noqa: B027 - optional hook
         """Take the dataset the mode runs on (modes with ``needs_demonstrations``)."""
 
+    def current_target_source(self) -> TargetSource:
+        """Where the target comes from now: :attr:`target_source`, unless a mode makes it a setting."""
+        return self.target_source
+
     def set_substate(self, substate: str) -> None:  # noqa: B027 - optional hook
         """Enter one of :attr:`substates` (validated by the session)."""
 

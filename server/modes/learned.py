@@ -14,7 +14,11 @@ target object, by the impedance of eq. 11 (``control.learned``)::
   tuning changes; in ``realtime`` the cue starts once the first fit has arrived.
 - **The phase** starts when the gripper first moves (2 mm or 1° from its pose when the mode was
   entered, the demonstrations' start) and advances with elapsed time scaled by the weighted mean
-  demonstration duration; it holds at the last step (``control.learned.phase_index``).
+  demonstration duration; it holds at the last step (``control.learned.phase_index``). With
+  ``learned_phase = projection`` it is instead the nearest step of the mean path ahead of the
+  last one (``control.learned.project_phase``, at most 5 steps a tick): an operator who stops is
+  not pulled on along the path. ``learned_context = perceived`` takes the context from the camera
+  arm's estimate instead of the object's true pose (the demonstrations' are true poses).
 - **Fading**: the cue fades in over :data:`FADE_S` on entering the mode (and after a clutch or a
   hold) and out once the gripper holds the object (the execution is over: carrying it to the bin
   is plain teleop with its constraint cues) or while the master is decoupled.
@@ -54,26 +58,53 @@ import itertools
 import zlib
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
 from control import learned
 from control.lazy import kernels
 from control.master import MasterParams
+from control.params import PageWidget, tunable
 from control.rotations import exp_so3, log_so3, matrix_to_quat
 from scenes import Scene
 from server.demonstrations import CLOSE_WIDTH_M, MIN_DURATION_S, R_REST, DemonstrationSet
 from server.jobs import Job
 from server.metrics import MOTION_M, MOTION_RAD
-from server.modes.base import ModeOutput, TickInput
+from server.modes.base import ModeOutput, TargetSource, TickInput
 from server.modes.teleop import TeleopMode
 
 FADE_S = 0.5  # the cue's fade in and out, s
 MAX_SAMPLES = 600_000  # an execution's handle poses kept for its information gain (10 min at 1 kHz)
 TANK_J = 0.5  # the energy tank's capacity and its content on entering the mode, J
+PROJECTION_WINDOW = 5  # phase by projection: steps it may move on per tick
 CONTEXT_GRID_M = 0.005  # a new fit when the context moves by a step of this grid
 _MASTER = MasterParams()
+
+
+PhaseSource = Literal["time", "projection"]
+ContextSource = Literal["true", "perceived"]
+
+
+@dataclass(frozen=True)
+class LearnedModeParams:
+    """How an execution reads the distribution: the phase from elapsed time (seed 003) or by
+    projection onto the mean path; the context from the object's true pose or the camera arm's
+    estimate (the demonstrations' contexts are true poses, from their records)."""
+
+    phase: PhaseSource = tunable(
+        "time",
+        name="learned_phase",
+        doc="the phase: elapsed time scaled by the demonstrations' duration (seed 003), or the nearest "
+        "point of the mean path ahead (projection)",
+        page=PageWidget("Learned phase"),
+    )
+    context: ContextSource = tunable(
+        "true",
+        name="learned_context",
+        doc="the context s: the target object's true position, or the camera arm's estimate (perceived)",
+        page=PageWidget("Learned context"),
+    )
 
 
 @dataclass(frozen=True, eq=False)
@@ -148,6 +179,7 @@ class LearnedMode(TeleopMode):
         **TeleopMode.tuned_params,
         "learned_params": learned.LearnedParams,
         "aggregation": learned.AggregationParams,
+        "mode_params": LearnedModeParams,
     }
     record_fields = (("tau_learn", 6), ("phase", 1), ("fade", 1), ("tank_J", 1))
 
@@ -157,12 +189,16 @@ class LearnedMode(TeleopMode):
         self.substate = "execute"
         self._restart_due = False
         self.aggregation = learned.AggregationParams()
+        self.mode_params = LearnedModeParams()
         self._executions = itertools.count(1)
         self.demos: DemonstrationSet | None = None
         self._table: Table | None = None
         self._asked: tuple[Any, ...] | None = None
         self._seqs = itertools.count()
         self._start_execution(None)
+
+    def current_target_source(self) -> TargetSource:
+        return "camera" if self.mode_params.context == "perceived" else "truth"
 
     def set_substate(self, substate: str) -> None:
         """``execute``: the learned cue (a new execution from the next tick); ``demonstrate``: the
@@ -190,6 +226,7 @@ class LearnedMode(TeleopMode):
         self._R0 = None if inp is None else inp.R_s.copy()
         self._t_motion: float | None = None
         self._elapsed = 0.0  # coupled time since the first motion (the phase's clock), s
+        self._step = 0  # the phase's step at the last tick
         self._done = False
         self._execution = next(self._executions)
         self._path_t: list[float] = []
@@ -365,7 +402,11 @@ class LearnedMode(TeleopMode):
         else:
             t = tab.table
             T = t.mean.shape[0]
-            i = learned.phase_index(self._elapsed, t.duration_s, T)
+            if self.mode_params.phase == "projection":
+                i = learned.project_phase(t.mean[:, :3], inp.p_m, self._step, PROJECTION_WINDOW)
+            else:
+                i = learned.phase_index(self._elapsed, t.duration_s, T)
+            self._step = i
             tau_learn, K, self._e_prev, self._E = kernels().learned_cue(
                 t.mean[i], t.v_d[i], tab.K6[i], tab.B6[i], self._fade, self._K, self._e_prev, self._E, TANK_J,
                 inp.p_m, inp.R_m, inp.v_m, R_REST, inp.dt,

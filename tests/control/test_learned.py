@@ -253,3 +253,17 @@ def test_the_phase_advances_with_time_scaled_by_the_mean_duration_and_holds_at_t
     assert L.phase_index(5.0, 2.0, 200) == 199
     with pytest.raises(ParameterError):
         L.LearnedParams(K_p0=-1.0)
+
+
+def test_projection_onto_the_mean_path_is_nearest_and_never_goes_back() -> None:
+    from control.learned import project_phase
+
+    T = 101
+    mean = np.stack([np.linspace(0.0, 1.0, T), np.zeros(T), np.zeros(T)], axis=1)  # 1 m along x
+    assert project_phase(mean, [0.403, 0.05, 0.0], 0, T) == 40  # the nearest step
+    assert project_phase(mean, [0.403, 0.0, 0.0], 60, 5) == 60  # behind: the phase holds
+    assert project_phase(mean, [0.9, 0.0, 0.0], 10, 5) == 15  # ahead: at most the window
+    i = 0
+    for x in np.linspace(0.0, 0.5, 200):  # following the path
+        i = project_phase(mean, [x, 0.0, 0.0], i, 5)
+    assert i == 50

@@ -217,3 +217,31 @@ def test_a_substate_the_mode_lacks_is_a_bad_message(scene: scenes.Scene, tmp_pat
         assert err.value.code == "bad_message" and sess.step(cid, 2).mode == "teleop"
     finally:
         sess.close()
+
+
+def test_by_projection_the_phase_waits_for_an_operator_who_holds_back(scene: scenes.Scene, tmp_path: Path) -> None:
+    phases = {}
+    for how in ("time", "projection"):
+        c, _, _ = _cell(scene, tmp_path / how)
+        c.handle("c", P.Tune(type="tune", params={"learned_phase": how, "assist_mode_cue": False}))  # no pull
+        hand = c.snapshot().hand
+        held = (np.asarray(hand.position) + [0.0, 0.03, 0.0]).tolist()  # a first motion, then still
+        for _ in range(25):  # 2.5 s, longer than the demonstrations
+            c.handle("c", P.HandPose(type="hand_pose", position=held, wxyz=list(hand.wxyz)))
+            c.step("c", 100)
+        phases[how] = c.mode._step
+    assert phases["time"] == 49  # time ran the phase to the end
+    assert phases["projection"] <= 5  # the handle is still near the path's start
+
+
+def test_the_perceived_context_is_the_camera_arms_estimate(scene: scenes.Scene, tmp_path: Path) -> None:
+    c, _, _ = _cell(scene, tmp_path)
+    c.handle("c", P.Tune(type="tune", params={"learned_context": "perceived"}))
+    c.step("c", 400)
+    est = c.cell.camera_arm.estimate("wooden_cube")
+    true = c.sim.data.xpos[scene.object("wooden_cube").body_id]
+    assert c.mode.current_target_source() == "camera" and c.mode._table is not None
+    fitted_at = np.asarray(c.mode._table.key[2]) * 0.005
+    if est is not None:  # the tracker has it: the context is its estimate, on the 5 mm grid
+        np.testing.assert_allclose(fitted_at, np.round(np.asarray(est) / 0.005) * 0.005, atol=1e-9)
+    assert np.linalg.norm(fitted_at - true) < 0.05

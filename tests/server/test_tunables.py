@@ -130,7 +130,14 @@ def test_literal_choices_are_the_tunables_choices() -> None:
     assert tuning.TUNABLES["vibration_mode"].choices == get_args(constraints.VibrationMode)
     assert tuning.TUNABLES["learned_aggregate"].choices == get_args(learned.AggregatePolicy)
     choices = {n for n, t in tuning.TUNABLES.items() if t.kind == "choice"}
-    assert choices == {"guidance_pose", "guidance_variant", "vibration_mode", "learned_aggregate"}
+    assert choices == {
+        "guidance_pose",
+        "guidance_variant",
+        "vibration_mode",
+        "learned_aggregate",
+        "learned_phase",
+        "learned_context",
+    }
 
 
 def test_defaults_are_the_dataclass_defaults() -> None:

@@ -45,6 +45,8 @@ DROPDOWNS = [
     ("guidance_pose", "Guidance at pose", ("commanded", "measured")),
     ("vibration_mode", "Vibration", ("uniform", "directional")),
     ("learned_aggregate", "Learned aggregation", ("threshold", "always")),
+    ("learned_phase", "Learned phase", ("time", "projection")),
+    ("learned_context", "Learned context", ("true", "perceived")),
 ]
 CHECKBOXES = [
     ("guidance_fade", "Fade near a candidate (eq. 18)"),
