@@ -194,7 +194,6 @@ class LearnedMode(TeleopMode):
         self.demos: DemonstrationSet | None = None
         self._table: Table | None = None
         self._asked: tuple[Any, ...] | None = None
-        self._seqs = itertools.count()
         self._start_execution(None)
 
     def current_target_source(self) -> TargetSource:
