@@ -407,12 +407,10 @@ def phase_index(elapsed_s: float, duration_s: float, T: int) -> int:
     return int(min(T - 1, max(0, round(elapsed_s / duration_s * (T - 1)))))
 
 
-def tracking_error(
-    table: LearnedTable, i: int, p_m: npt.ArrayLike, R_m: npt.ArrayLike, R_rest: npt.ArrayLike
-) -> FloatArray:
-    """``e = x_d − x_M`` (6,) at step ``i``: the position error and the world-frame rotation error
-    ``log(R_d R_mᵀ)`` with ``R_d = exp(φ_d) R_rest``."""
-    x_d = table.mean[i]
+def tracking_error(x_d: npt.ArrayLike, p_m: npt.ArrayLike, R_m: npt.ArrayLike, R_rest: npt.ArrayLike) -> FloatArray:
+    """``e = x_d − x_M`` (6,) for the mean ``x_d = (p_d, φ_d)`` of a step: the position error and the
+    world-frame rotation error ``log(R_d R_mᵀ)`` with ``R_d = exp(φ_d) R_rest``."""
+    x_d = np.asarray(x_d, dtype=float)
     R_d = exp_so3(x_d[3:]) @ np.asarray(R_rest, dtype=float)
     return np.concatenate([x_d[:3] - np.asarray(p_m, dtype=float), log_so3(R_d @ np.asarray(R_m, dtype=float).T)])
 
@@ -438,10 +436,7 @@ def cue_step(
     the stiffness moves toward ``fade · K_i`` through the energy tank (:func:`stiffness_tank`), the
     damping is ``fade · B_i``; returns ``(τ, K, e, E)``. The tick calls the compiled
     ``control.kernels.learned_cue``; this is its reference."""
-    x_d = np.asarray(x_d, dtype=float)
-    e_p = x_d[:3] - np.asarray(p_m, dtype=float)
-    R_d = exp_so3(x_d[3:]) @ np.asarray(R_rest, dtype=float)
-    e = np.concatenate([e_p, log_so3(R_d @ np.asarray(R_m, dtype=float).T)])
+    e = tracking_error(x_d, p_m, R_m, R_rest)
     B = fade * np.asarray(B_i, dtype=float)
     K, E_new = stiffness_tank(K_prev, fade * np.asarray(K_i, dtype=float), e, e_prev, B, dt, E, E_max)
     tau = K @ e + B @ (np.asarray(v_d, dtype=float) - np.asarray(v_m, dtype=float))
@@ -472,7 +467,7 @@ def impedance_cue(
     ``ė = ẋ_d − v_m``. The ``M ẍ_d`` term is dropped: the handle weighs 0.5 kg and the mean's second
     differences are noise (``docs/conventions.md``). ``K_p``, ``K_phi``: the gains as a tank let
     them change (:func:`stiffness_tank`; default: the table's)."""
-    e = tracking_error(table, i, p_m, R_m, R_rest)
+    e = tracking_error(table.mean[i], p_m, R_m, R_rest)
     de = table.v_d[i] - np.asarray(v_m, dtype=float)
     Kp = table.K_p[i] if K_p is None else np.asarray(K_p, dtype=float)
     Kr = table.K_phi[i] if K_phi is None else np.asarray(K_phi, dtype=float)

@@ -46,10 +46,12 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from control.learned import information_gain  # noqa: E402
+from control.min_jerk import min_jerk  # noqa: E402
 from records.reader import read_record  # noqa: E402
 from server.client import ConsoleClient, ConsoleConnection  # noqa: E402
 from server.demonstrations import Demonstration, demonstration_of  # noqa: E402
 from server.harness import serve_in_thread  # noqa: E402
+from server.metrics import MOTION_M  # noqa: E402
 from server.sessions import SessionManager  # noqa: E402
 
 N_DEMOS = 20
@@ -64,10 +66,6 @@ STEP_TICKS = 10
 OFF = {"assist_constraints": False, "assist_guidance": False, "assist_mode_cue": False}
 ON = dict.fromkeys(OFF, True)
 DOCS = ROOT / "docs"
-
-
-def min_jerk(u: float) -> float:
-    return float(10 * u**3 - 15 * u**4 + 6 * u**5)
 
 
 def path_point(a: np.ndarray, b: np.ndarray, bulge: np.ndarray, u: float) -> np.ndarray:
@@ -138,7 +136,7 @@ def hand_wrench(rec: Any, demo: Demonstration) -> tuple[float, float]:
     f = np.stack([seg.column(f"hand_wrench_{s}") for s in ("fx", "fy", "fz")], axis=1).astype(float)
     m = np.stack([seg.column(f"hand_wrench_{s}") for s in ("tx", "ty", "tz")], axis=1).astype(float)
     p = np.stack([seg.column(f"slave_p_{a}") for a in "xyz"], axis=1).astype(float)
-    moved = np.flatnonzero(np.linalg.norm(p - p[0], axis=1) > 0.002)
+    moved = np.flatnonzero(np.linalg.norm(p - p[0], axis=1) > MOTION_M)
     i0 = int(moved[0]) if len(moved) else 0
     i1 = min(len(t) - 1, int(np.searchsorted(t, t[i0] + demo.duration_s)))
     return float(np.linalg.norm(f[i0 : i1 + 1], axis=1).mean()), float(np.linalg.norm(m[i0 : i1 + 1], axis=1).mean())

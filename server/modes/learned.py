@@ -285,7 +285,6 @@ class LearnedMode(TeleopMode):
     def plan_reset(self, inp: TickInput) -> None:
         """Restart the execution from here: the phase from 0 at the next motion, the cue faded in."""
         self._start_execution(inp)
-        self._p0, self._R0 = inp.p_s.copy(), inp.R_s.copy()
 
     def plan_key(self, out: ModeOutput) -> str | None:
         """The fit's identity: its dataset, parameters and context (a new mode instance that fits
