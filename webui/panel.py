@@ -438,10 +438,13 @@ class Panel:
 
         if self.sessions_of is not None and "session" in h:
             ids = self.sessions_of(tab)
-            if old.get("sessions") != ids or h["session"].value != tab.session.id:
+            # Only when the list or the tab's session changed: resetting the value whenever it
+            # differs raced the operator's pick (the value changes before its callback switches).
+            if old.get("sessions") != ids or old.get("session_shown") != tab.session.id:
                 h["session"].options = ids or (tab.session.id,)
                 h["session"].value = tab.session.id
             flags["sessions"] = ids
+            flags["session_shown"] = tab.session.id
         age, H, f, f_c, f_g = self.history_of(tab.session).resampled()
         h["plot_H"].data = (age, H)
         h["plot_f"].data = (age, f, f_c, f_g)
