@@ -6,7 +6,10 @@ N and N·m), it keeps the last ``window_s`` seconds of
 - ``H``: the constraint cost of the active mode (dimensionless);
 - ``f``: |tau[:3]|, the norm of the total feedback force on the master (N);
 - ``f_c``: |tau_c[:3]|, the norm of the constraint-cue force (N);
-- ``f_g``: |tau_g[:3]|, the norm of the grasp-guidance force (N; 0 without ``tau_g``).
+- ``f_g``: |tau_g[:3]|, the norm of the grasp-guidance force (N; 0 without ``tau_g``);
+- ``f_learn``: |tau_learn[:3]|, mode learned's cue force (N; 0 in other modes), from
+  ``extras["mode"]``;
+- ``k_learn``: the position stiffness acting in mode learned (N/m; 0 in other modes).
 
 A snapshot whose time is not newer than the last one is ignored; one older than the last by more
 than ``reset_tol_s`` (the scene was reset, time restarted) clears the buffer first.
@@ -26,14 +29,14 @@ __all__ = ["History"]
 
 
 class History:
-    """Fixed-capacity ring buffer of (t, H, f, f_c, f_g); thread-safe."""
+    """Fixed-capacity ring buffer of (t, H, f, f_c, f_g, f_learn, k_learn); thread-safe."""
 
     def __init__(self, *, window_s: float = 10.0, capacity: int = 2048, reset_tol_s: float = 1e-9):
         if not (window_s > 0.0 and capacity >= 2):
             raise ConfigError(f"window_s must be > 0 and capacity >= 2, got {window_s}, {capacity}")
         self.window_s = float(window_s)
         self._reset_tol_s = reset_tol_s
-        self._buf = np.full((capacity, 5), np.nan)
+        self._buf = np.full((capacity, 7), np.nan)
         self._n = 0  # samples ever written since the last clear
         self._lock = threading.Lock()
 
@@ -51,12 +54,16 @@ class History:
         tau = np.asarray(snap.tau, dtype=np.float64)
         tau_c = np.asarray(snap.tau_c, dtype=np.float64)
         tau_g = np.asarray(getattr(snap, "tau_g", None) if getattr(snap, "tau_g", None) is not None else np.zeros(6))
+        mode_state = (getattr(snap, "extras", None) or {}).get("mode") or {}
+        tau_learn = mode_state.get("tau_learn")
         row = (
             t,
             float(snap.H),
             float(np.linalg.norm(tau[:3])),
             float(np.linalg.norm(tau_c[:3])),
             float(np.linalg.norm(tau_g[:3])),
+            float(np.linalg.norm(tau_learn[:3])) if tau_learn is not None else 0.0,
+            float(mode_state.get("stiffness_N_per_m") or 0.0),
         )
         if not all(np.isfinite(row)):
             return False
@@ -72,7 +79,7 @@ class History:
             return True
 
     def window(self) -> tuple[NDArray[np.float64], ...]:
-        """(t, H, f, f_c, f_g), each (N,), oldest first, covering the last ``window_s`` seconds."""
+        """(t, H, f, f_c, f_g, f_learn, k_learn), each (N,), oldest first, covering the last ``window_s`` seconds."""
         with self._lock:
             cap = len(self._buf)
             if self._n <= cap:
@@ -85,7 +92,7 @@ class History:
         return tuple(np.ascontiguousarray(rows[:, k]) for k in range(rows.shape[1]))
 
     def resampled(self, n: int = 300) -> tuple[NDArray[np.float64], ...]:
-        """(age, H, f, f_c, f_g) on the fixed grid ``age = linspace(-window_s, 0, n)`` (s relative to
+        """(age, H, f, f_c, f_g, f_learn, k_learn) on the fixed grid ``age = linspace(-window_s, 0, n)`` (s relative to
         the newest sample), linearly interpolated; before the first sample the first value is
         held, with no sample at all everything is 0. A fixed x grid keeps a scrolling plot's
         x range constant."""

@@ -73,11 +73,18 @@ def mode_names() -> tuple[str, ...]:
 
 
 def add_cue_widgets(
-    gui: viser.GuiApi, h: dict[str, Any], plots_title: str, x: np.ndarray, x_label: str = "t − now (s)"
+    gui: viser.GuiApi,
+    h: dict[str, Any],
+    plots_title: str,
+    x: np.ndarray,
+    x_label: str = "t − now (s)",
+    *,
+    learned: bool = False,
 ) -> None:
     """The four bracelet meters (``h["vib"]``, ``h["vib_label"]``) and the plots of H and of |f|,
     |f_c|, |f_g| (``h["plot_H"]``, ``h["plot_f"]``, x data ``x`` at first), in the folder being added
-    to: the live page's cues and the replay page's."""
+    to: the live page's cues and the replay page's; with ``learned``, mode learned's plot of
+    |τ_learn| and the stiffness acting (``h["plot_learn"]``)."""
     with gui.add_folder("Vibration", order=1):
         h["vib_label"], h["vib"] = [], []
         for i in range(4):
@@ -109,6 +116,19 @@ def add_cue_widgets(
             legend=viser.uplot.Legend(show=True),
             aspect=2.2,
         )
+        if learned:
+            h["plot_learn"] = gui.add_uplot(
+                (x, z, z),
+                (
+                    viser.uplot.Series(label=x_label),
+                    viser.uplot.Series(label="|τ_learn| (N)", stroke="#aa3cdc", width=2),
+                    viser.uplot.Series(label="K_p (100 N/m)", stroke="#e62828", width=2),
+                ),
+                title="Mode learned: cue and stiffness",
+                scales=PLOT_SCALES,
+                legend=viser.uplot.Legend(show=True),
+                aspect=2.2,
+            )
 
 
 def vib_html(i: int, x: float) -> str:
@@ -233,7 +253,7 @@ class Panel:
         h["cues_panel"] = cues
         with cues.add_tab("Cues", icon=viser.Icon.ACTIVITY):
             window_s = self.history_of(tab.session).window_s
-            add_cue_widgets(gui, h, "Plots (last 10 s)", np.linspace(-window_s, 0.0, 2))
+            add_cue_widgets(gui, h, "Plots (last 10 s)", np.linspace(-window_s, 0.0, 2), learned=True)
         with cues.add_tab("Camera", icon=viser.Icon.CAMERA):
             add_camera_widgets(gui, h)
         if self.training is not None:
@@ -424,6 +444,8 @@ class Panel:
                 handle.disabled = not you
             if tab.gizmo is not None:
                 tab.gizmo.opacity = 1.0 if you else 0.45
+        if old.get("mode") != snap.mode:
+            h["plot_learn"].visible = snap.mode == "learned"
         if old.get("estop") != flags["estop"]:
             h["estop"].label = "RELEASE E-STOP" if snap.estop else "EMERGENCY STOP"
         if old.get("clutch") != flags["clutch"] and h["clutch"].value != snap.clutch:
@@ -445,9 +467,10 @@ class Panel:
                 h["session"].value = tab.session.id
             flags["sessions"] = ids
             flags["session_shown"] = tab.session.id
-        age, H, f, f_c, f_g = self.history_of(tab.session).resampled()
+        age, H, f, f_c, f_g, f_learn, k_learn = self.history_of(tab.session).resampled()
         h["plot_H"].data = (age, H)
         h["plot_f"].data = (age, f, f_c, f_g)
+        h["plot_learn"].data = (age, f_learn, k_learn / 100.0)
         refresh_demonstrations(tab, snap)
         if self.training is not None:
             refresh_training(tab, self.training)

@@ -18,13 +18,14 @@ def test_window_keeps_last_seconds_in_order() -> None:
     h = History(window_s=1.0, capacity=64)
     for k in range(200):  # wraps the ring several times
         h.push(snap(0.01 * k, H=k, f=-2.0, f_c=3.0))
-    t, H, f, f_c, f_g = h.window()
+    t, H, f, f_c, f_g, f_learn, k_learn = h.window()
     assert np.all(np.diff(t) > 0)
     assert t[-1] == pytest.approx(1.99) and t[0] >= 0.99 - 1e-12
     assert H[-1] == 199
     np.testing.assert_allclose(f, 2.0)  # norm of the force part only
     np.testing.assert_allclose(f_c, 3.0)
     np.testing.assert_allclose(f_g, 0.0)  # no tau_g in these snapshots
+    assert not f_learn.any() and not k_learn.any()  # not mode learned
 
 
 def test_guidance_force_norm_recorded() -> None:
@@ -52,11 +53,19 @@ def test_non_finite_sample_dropped() -> None:
 
 def test_resampled_on_a_fixed_grid_of_ages() -> None:
     h = History(window_s=2.0)
-    age, H, f, f_c, _f_g = h.resampled(n=5)
+    age, H, f, f_c, *_ = h.resampled(n=5)
     np.testing.assert_allclose(age, [-2.0, -1.5, -1.0, -0.5, 0.0])
     assert not H.any() and not f.any() and not f_c.any()
     for k in range(11):  # t = 10.0 .. 11.0, H = t
         h.push(snap(10.0 + 0.1 * k, H=10.0 + 0.1 * k))
-    age, H, _, _, _ = h.resampled(n=5)
+    age, H, *_ = h.resampled(n=5)
     np.testing.assert_allclose(age, [-2.0, -1.5, -1.0, -0.5, 0.0])
     np.testing.assert_allclose(H, [10.0, 10.0, 10.0, 10.5, 11.0])  # first value held before t = 10
+
+
+def test_mode_learned_cue_and_stiffness_recorded() -> None:
+    h = History(window_s=1.0, capacity=16)
+    s = snap(0.1)
+    s.extras = {"mode": {"tau_learn": [3.0, 0.0, 4.0, 1.0, 0.0, 0.0], "stiffness_N_per_m": 420.0}}
+    h.push(s)
+    assert h.window()[5].tolist() == [5.0] and h.window()[6].tolist() == [420.0]
