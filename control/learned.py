@@ -19,7 +19,7 @@ rotation vector of :func:`pose_features`).
 - **Damping** (eq. 14): printed as ``2 (M^-½ K M^-½)^½``, which has units of 1/s; the critically
   damped damping is ``B = 2 M^½ (M^-½ K M^-½)^½ M^½`` (= ``2 √(m K)`` for ``M = m I``).
 - **Passivity of the varying stiffness**: K(t) changes along the path, and a stiffer spring at the
-  same stretch stores more energy: ``½ eᵀ ΔK e`` from nowhere. :func:`stiffness_tank` lets a change
+  same stretch stores more energy: ``½ eᵀ ΔK e`` from nowhere. ``control.tank.stiffness_tank`` lets a change
   spend only what an energy tank holds, the tank filled by the damper's dissipation with the lower
   bound of ``control/pspm.py`` (``∫ ėᵀBė dt ≥ ‖Δe‖²_B / Δt``); a softening refills it.
 - **Information gain** (eq. 15-16): the joint Gaussian of ``[s; x(t)]`` over a dataset per t
@@ -41,6 +41,7 @@ import numpy.typing as npt
 from control.errors import ParameterError
 from control.params import PageWidget, tunable
 from control.rotations import exp_so3, log_so3
+from control.tank import stiffness_tank
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -60,7 +61,6 @@ __all__ = [
     "pose_features",
     "resample",
     "stiffness",
-    "stiffness_tank",
     "cue_step",
     "AggregatePolicy",
     "AggregationParams",
@@ -215,41 +215,6 @@ def pose_features(p: npt.ArrayLike, R: npt.ArrayLike, R_rest: npt.ArrayLike) -> 
     R = np.asarray(R, dtype=float)
     phi = log_so3(R @ np.asarray(R_rest, dtype=float).T)
     return np.concatenate([np.asarray(p, dtype=float), phi])
-
-
-def stiffness_tank(
-    K_prev: npt.ArrayLike,
-    K_des: npt.ArrayLike,
-    e: npt.ArrayLike,
-    e_prev: npt.ArrayLike,
-    B: npt.ArrayLike,
-    dt: float,
-    E_prev: float,
-    E_max: float,
-) -> tuple[FloatArray, float]:
-    """One update of a time-varying stiffness through an energy tank: ``(K_k, E_k)``.
-
-    The spring ``½ eᵀ K e`` gains ``ΔP = ½ eᵀ (K_des − K_prev) e`` if the stiffness jumps to
-    ``K_des`` at the stretch ``e``. The tank first takes in the damper's dissipation since the last
-    update, bounded from below by ``‖e − e_prev‖²_B / dt`` (``control/pspm.py``); a jump that stores
-    energy spends from it, and when the tank cannot pay the whole jump the stiffness moves only
-    part of the way, ``K_prev + s (K_des − K_prev)`` with ``s = E / ΔP``; a jump that releases
-    energy refills it (up to ``E_max``). So the spring never holds more than the tank paid for.
-    """
-    K_prev = np.asarray(K_prev, dtype=float)
-    dK = np.asarray(K_des, dtype=float) - K_prev
-    e = np.asarray(e, dtype=float)
-    de = e - np.asarray(e_prev, dtype=float)
-    if not (dt > 0.0 and E_max >= 0.0 and E_prev >= 0.0):
-        raise ParameterError(f"dt > 0, E_max ≥ 0 and E ≥ 0 needed, got {dt!r}, {E_max!r}, {E_prev!r}")
-    avail = E_prev + float(de @ np.asarray(B, dtype=float) @ de) / dt
-    dP = 0.5 * float(e @ dK @ e)
-    if dP <= avail:
-        s = 1.0
-    else:  # dP > avail ≥ 0
-        s = avail / dP
-    K = K_prev + s * dK
-    return K, float(min(E_max, max(0.0, avail - s * dP)))
 
 
 @dataclass(frozen=True)
@@ -435,7 +400,7 @@ def cue_step(
     ``K_i``, ``B_i`` (6 × 6, ``blockdiag(K_p, K_φ)``, ``blockdiag(B_p, B_φ)``) scaled by ``fade``:
     the stiffness moves toward ``fade · K_i`` through the energy tank (:func:`stiffness_tank`), the
     damping is ``fade · B_i``; returns ``(τ, K, e, E)``. The tick calls the compiled
-    ``control.kernels.learned_cue``; this is its reference."""
+    ``control.kernels.tank_cue`` (with ``R_d = exp(x_d[3:]) R_rest``); this is its reference."""
     e = tracking_error(x_d, p_m, R_m, R_rest)
     B = fade * np.asarray(B_i, dtype=float)
     K, E_new = stiffness_tank(K_prev, fade * np.asarray(K_i, dtype=float), e, e_prev, B, dt, E, E_max)

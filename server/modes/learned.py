@@ -23,7 +23,7 @@ target object, by the impedance of eq. 11 (``control.learned``)::
   hold) and out once the gripper holds the object (the execution is over: carrying it to the bin
   is plain teleop with its constraint cues) or while the master is decoupled.
 - **Passivity**: the stiffness changes along the path and with the fade; each change goes
-  through the energy tank of ``control.learned.stiffness_tank`` (filled by the damper's
+  through the energy tank of ``control.tank.stiffness_tank`` (filled by the damper's
   dissipation, full at :data:`TANK_J` whenever the cue engages from off: on entering the mode, after
   a clutch or a hold), so that a changing stiffness injects no more than the tank holds, at most
   ``TANK_J`` per engagement beyond what the damper dissipated. Far from the mean the stiffness can
@@ -116,6 +116,7 @@ class Table:
     table: learned.LearnedTable
     K6: np.ndarray  # (T, 6, 6) blockdiag(K_p, K_φ)
     B6: np.ndarray  # (T, 6, 6) blockdiag(B_p, B_φ)
+    R_d: np.ndarray  # (T, 3, 3) the mean orientation exp(φ) R_REST
 
 
 def table_job(
@@ -133,7 +134,8 @@ def table_job(
     B6 = np.zeros((T, 6, 6))
     K6[:, :3, :3], K6[:, 3:, 3:] = tab.K_p, tab.K_phi
     B6[:, :3, :3], B6[:, 3:, 3:] = tab.B_p, tab.B_phi
-    return Table(key=key, table=tab, K6=K6, B6=B6)
+    R_d = np.stack([exp_so3(phi) @ R_REST for phi in tab.mean[:, 3:]])
+    return Table(key=key, table=tab, K6=K6, B6=B6, R_d=R_d)
 
 
 @dataclass(frozen=True)
@@ -301,7 +303,7 @@ class LearnedMode(TeleopMode):
         if tab is None or d is None:
             return None
         t = tab.table
-        R = [exp_so3(phi) @ R_REST for phi in t.mean[:, 3:]]
+        R = tab.R_d
         return {
             "type": "learned_path",
             "mean": t.mean[:, :3].tolist(),
@@ -405,9 +407,9 @@ class LearnedMode(TeleopMode):
             else:
                 i = learned.phase_index(self._elapsed, t.duration_s, T)
             self._step = i
-            tau_learn, K, self._e_prev, self._E = kernels().learned_cue(
-                t.mean[i], t.v_d[i], tab.K6[i], tab.B6[i], self._fade, self._K, self._e_prev, self._E, TANK_J,
-                inp.p_m, inp.R_m, inp.v_m, R_REST, inp.dt,
+            tau_learn, K, self._e_prev, self._E = kernels().tank_cue(
+                t.mean[i, :3], tab.R_d[i], t.v_d[i], tab.K6[i], tab.B6[i], self._fade, self._K, self._e_prev, self._E, TANK_J,
+                inp.p_m, inp.R_m, inp.v_m, inp.dt,
             )  # fmt: skip
             self._K = K
             tau = tau + tau_learn

@@ -307,7 +307,7 @@ def test_geom_quat_kernel_matches_the_batched_product() -> None:
 
 
 @pytest.mark.parametrize("fade", [0.0, 0.3, 1.0])
-def test_learned_cue_kernel_matches_the_reference(fade: float) -> None:
+def test_tank_cue_kernel_matches_the_reference(fade: float) -> None:
     from control.learned import cue_step
 
     rng = np.random.default_rng(7)
@@ -324,7 +324,8 @@ def test_learned_cue_kernel_matches_the_reference(fade: float) -> None:
             rng.normal(size=6), R_rest, 1e-3,
         )  # fmt: skip
         ref = cue_step(*args)
-        got = kernels.learned_cue(*args)
+        x_d = args[0]
+        got = kernels.tank_cue(x_d[:3], exp_so3(x_d[3:]) @ R_rest, *args[1:12], args[13])
         for a, b in zip(got, ref, strict=True):
             np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-12)
         assert 0.0 <= got[3] <= 0.5

@@ -11,6 +11,7 @@ import pytest
 from control import learned as L
 from control.errors import ParameterError
 from control.rotations import exp_so3
+from control.tank import stiffness_tank
 
 RNG = np.random.default_rng(3)
 
@@ -173,7 +174,7 @@ def _pumped(tank: bool) -> tuple[float, float, float]:
     for _ in range(30_000):
         k_des = 900.0 if abs(v) < 0.3 * np.sqrt(900.0 / m) * 0.05 else 100.0
         if tank:
-            K, E = L.stiffness_tank(np.array([[k]]), np.array([[k_des]]), [x], [e_prev], np.array([[b]]), dt, E, 1.0)
+            K, E = stiffness_tank(np.array([[k]]), np.array([[k_des]]), [x], [e_prev], np.array([[b]]), dt, E, 1.0)
             k = float(K[0, 0])
         else:
             k = k_des
@@ -196,15 +197,15 @@ def test_the_tank_by_hand() -> None:
     K0, K1 = np.diag([100.0, 100.0, 100.0]), np.diag([500.0, 100.0, 100.0])
     e = np.array([0.01, 0.0, 0.0])
     # the jump stores ½ · 400 · 0.01² = 0.02 J; the tank holds 0.005 J and the damper adds nothing
-    K, E = L.stiffness_tank(K0, K1, e, e, np.eye(3), 1e-3, 0.005, 1.0)
+    K, E = stiffness_tank(K0, K1, e, e, np.eye(3), 1e-3, 0.005, 1.0)
     np.testing.assert_allclose(K, K0 + 0.25 * (K1 - K0))
     assert E == 0.0
     # the damper dissipated ≥ ‖Δe‖²_B/dt = 1 · 0.001² / 1e-3 = 0.001 J; with 0.03 J the whole jump is paid
-    K, E = L.stiffness_tank(K0, K1, e, e - [0.001, 0, 0], np.eye(3), 1e-3, 0.03, 1.0)
+    K, E = stiffness_tank(K0, K1, e, e - [0.001, 0, 0], np.eye(3), 1e-3, 0.03, 1.0)
     np.testing.assert_allclose(K, K1)
     assert E == pytest.approx(0.03 + 0.001 - 0.02)
     # softening gives the energy back to the tank (capped at E_max)
-    K, E = L.stiffness_tank(K1, K0, e, e, np.eye(3), 1e-3, 0.0, 0.015)
+    K, E = stiffness_tank(K1, K0, e, e, np.eye(3), 1e-3, 0.0, 0.015)
     np.testing.assert_allclose(K, K0)
     assert E == pytest.approx(0.015)
 
