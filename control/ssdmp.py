@@ -171,8 +171,8 @@ def fit_nu(params: DMPParams, s: npt.ArrayLike, nu: npt.ArrayLike) -> FloatArray
 
 def _lstsq(A: FloatArray, b: FloatArray) -> FloatArray:
     lam = RIDGE * max(1.0, float(np.trace(A.T @ A)) / A.shape[1])
-    out: FloatArray = np.linalg.solve(A.T @ A + lam * np.eye(A.shape[1]), A.T @ b)
-    return out
+    out = np.linalg.solve(A.T @ A + lam * np.eye(A.shape[1]), A.T @ b)
+    return np.asarray(out, dtype=np.float64)
 
 
 def _continuous(Q: FloatArray) -> FloatArray:

@@ -74,7 +74,8 @@ def test_the_projector_frame_gives_eq_24_where_n_and_b_are_eigenvectors() -> Non
     np.testing.assert_allclose(K_p, K_f, rtol=1e-9, atol=1e-9)
     # a correlated Σ across the path: eq. 24 ignores Σ_yz, the projector does not
     S2 = Sigma.copy()
-    S2[:] += 1.5e-5 * (np.einsum("ti,tj->tij", R[:, :, 1], R[:, :, 2]) + np.einsum("ti,tj->tij", R[:, :, 2], R[:, :, 1]))
+    nb = np.einsum("ti,tj->tij", R[:, :, 1], R[:, :, 2])
+    S2[:] += 1.5e-5 * (nb + np.swapaxes(nb, 1, 2))
     Rp2, var2 = C.projector_frames(R, S2)
     A = np.einsum("tji,tjk,tkl->til", Rp2, S2, Rp2)
     np.testing.assert_allclose(A[:, 1, 2], 0.0, atol=1e-15)
