@@ -77,6 +77,7 @@ __all__ = [
     "path_stiffness",
     "path_variances",
     "projector_frames",
+    "reframe",
     "rho",
     "speed_step",
     "tabulate",
@@ -195,12 +196,6 @@ class CoachingParams:
                 raise ParameterError(f"{name} must be a finite number ≥ 0, got {v!r}")
         if not (self.eps > 0.0 and self.k_o > 0.0 and self.gamma3 > 0.0 and self.d > 0.0):
             raise ParameterError("k_o, eps, gamma3 and d must be > 0")
-        if self.k_init >= self.k_o / self.eps:
-            raise ParameterError(
-                f"k_init ({self.k_init:g} N/m) must be below k_o/ε ({self.k_o / self.eps:g} N/m), the largest stiffness"
-            )
-        if self.k_q_init >= self.k_q_max:
-            raise ParameterError(f"k_q_init ({self.k_q_init:g}) must be below k_q_max ({self.k_q_max:g})")
         if not (0.0 <= self.rho_min <= 1.0):
             raise ParameterError(f"rho_min must be in [0, 1], got {self.rho_min!r}")
         if not (0.0 < self.zeta_min <= self.zeta_max <= 1.0):
@@ -212,8 +207,9 @@ class CoachingParams:
 
     @property
     def s0(self) -> float:
-        """The initial variance across the path, m² (``k_o/(s₀ + ε) = k_init``)."""
-        return self.k_o / self.k_init - self.eps
+        """The initial variance across the path, m² (``k_o/(s₀ + ε) = k_init``; 0 when ``k_init``
+        is at or above the largest stiffness ``k_o/ε``, which a path taught once then starts at)."""
+        return max(0.0, self.k_o / self.k_init - self.eps)
 
     @property
     def k_q_o(self) -> float:
@@ -221,7 +217,8 @@ class CoachingParams:
 
     @property
     def s0_q(self) -> float:
-        return self.k_q_o / self.k_q_init - EPS_Q_RAD2
+        """The initial orientation variance, rad² (0 when ``k_q_init ≥ k_q_max``)."""
+        return max(0.0, self.k_q_o / self.k_q_init - EPS_Q_RAD2)
 
 
 def initial_covariance(T: int, s0: float) -> FloatArray:
@@ -380,7 +377,7 @@ def update_orientation(
 @dataclass(frozen=True, eq=False)
 class CoachingTable:
     """One cycle's reference over the nominal time ``t`` (T,) (``control.ssdmp`` rollout at ν ≡ 1):
-    ``p``, ``dp`` (T, 3) (per nominal second), ``q`` (T, 4), ``R_ref`` (T, 3, 3) its rotations,
+    ``p``, ``dp``, ``ddp`` (T, 3) (per nominal second), ``q`` (T, 4), ``R_ref`` (T, 3, 3) its rotations,
     ``omega`` (T, 3); the path frames ``frame`` (T, 3, 3); the variances across the path ``var``
     (T, 2) m²; ``var_q`` (T,) rad² (the mean eigenvalue of Σ_q); ``nu_l`` (T,) the learned speed
     scale; the covariances ``Sigma_p``, ``Sigma_q`` (T, 3, 3) and the DMP it rolls out."""
@@ -390,6 +387,7 @@ class CoachingTable:
     s: FloatArray
     p: FloatArray
     dp: FloatArray
+    ddp: FloatArray
     q: FloatArray
     R_ref: FloatArray
     omega: FloatArray
@@ -441,6 +439,7 @@ def tabulate(
         s=roll.s,
         p=roll.p,
         dp=roll.dp,
+        ddp=roll.ddp,
         q=roll.q,
         R_ref=quat_to_matrix_batch(roll.q),
         omega=roll.omega,
@@ -451,6 +450,12 @@ def tabulate(
         Sigma_p=Sp,
         Sigma_q=Sq,
     )
+
+
+def reframe(tab: CoachingTable, frame: FrameKind) -> CoachingTable:
+    """The same table with the path frames and variances of another :data:`FrameKind`."""
+    roll = DMPRollout(t=tab.t, s=tab.s, p=tab.p, dp=tab.dp, ddp=tab.ddp, q=tab.q, omega=tab.omega)
+    return tabulate(tab.dmp, roll, tab.Sigma_p, tab.Sigma_q, frame)
 
 
 @dataclass(frozen=True, eq=False)

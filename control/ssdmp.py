@@ -30,7 +30,7 @@ duration ``τ`` s, ``M`` radial basis functions ``Ψ_i(s) = exp(−h_i (s − c_
   ``τ``, ``p_0``, ``g_p`` are the demonstrations' means (the orientations the first one's). ``ν(s)``
   starts at 1 (``v_j = 0``) and is learned from samples (:func:`fit_nu`, eq. 28's regression).
 
-Pure numpy: arrays in, arrays out. ``control.kernels.dmp_rollout`` is :func:`rollout`'s compiled twin.
+Pure numpy: arrays in, arrays out. ``control.dmp_kernel.dmp_rollout`` is :func:`rollout`'s compiled twin.
 """
 
 from __future__ import annotations
@@ -269,7 +269,7 @@ class DMPRollout:
 def rollout(dmp: SSDMP, T: int, n_sub: int = 4) -> DMPRollout:
     """Integrate eq. 2-6 at ``ν ≡ 1`` from rest at ``(p0, q0)`` over ``[0, τ]``, ``n_sub``
     semi-implicit Euler steps per sample (``z`` then ``p``; ``η`` then ``q ← exp(ω dt/2) ∗ q``,
-    eq. 16), the phase exact. The reference of ``control.kernels.dmp_rollout`` (plain floats)."""
+    eq. 16), the phase exact. The reference of ``control.dmp_kernel.dmp_rollout`` (plain floats)."""
     if not (isinstance(T, int) and T >= 2 and n_sub >= 1):
         raise ParameterError(f"T must be ≥ 2 and n_sub ≥ 1, got {T!r}, {n_sub!r}")
     prm = dmp.params
@@ -321,15 +321,15 @@ def rollout(dmp: SSDMP, T: int, n_sub: int = 4) -> DMPRollout:
 
 
 def rollout_compiled(dmp: SSDMP, T: int, n_sub: int = 4) -> DMPRollout:
-    """:func:`rollout` by its compiled twin ``control.kernels.dmp_rollout`` (slow work: T = 2,000
-    samples in about a millisecond instead of seconds)."""
-    from control.lazy import kernels
+    """:func:`rollout` by its compiled twin ``control.dmp_kernel.dmp_rollout`` (slow work: T = 2,000
+    samples in a few milliseconds instead of seconds)."""
+    from control.dmp_kernel import dmp_rollout
 
     if not (isinstance(T, int) and T >= 2 and n_sub >= 1):
         raise ParameterError(f"T must be ≥ 2 and n_sub ≥ 1, got {T!r}, {n_sub!r}")
     prm = dmp.params
     c, h = basis(prm.n_basis, prm.alpha_s)
-    p, dp, ddp, q, w = kernels().dmp_rollout(
+    p, dp, ddp, q, w = dmp_rollout(
         dmp.p0, dmp.g_p, dmp.q0, dmp.g_o, dmp.w_p, dmp.w_o, c, h,
         float(dmp.tau), prm.alpha_z, prm.beta_z, prm.alpha_s, T, n_sub,
     )  # fmt: skip

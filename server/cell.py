@@ -224,6 +224,7 @@ class Cell:
         self._scan_wanted = bool(spec.scan)
         self.demonstrations: DemonstrationSet | None = None  # for modes with needs_demonstrations
         self._substates: dict[str, str] = {}  # mode -> its sub-state (mode_substate), kept across resets
+        self._kept: dict[str, Any] = {}  # mode -> what its last instance kept (Mode.kept), for the next
         self.selected_object: str | None = None
         self._mode_name = spec.mode
         self._controlled = False
@@ -308,11 +309,17 @@ class Cell:
 
     # ------------------------------------------------------------------ state
     def _new_mode(self, name: str) -> None:
+        old = getattr(self, "_mode", None)
+        if old is not None:
+            self._kept[old.name] = old.kept()
         self._mode_name = name
         self._mode = MODES[name](self.scene)
         self._mode.tune(self.tuning)
         if self._mode.needs_demonstrations:
             self._mode.set_demonstrations(self.demonstrations)
+        kept = self._kept.get(name)
+        if kept is not None:
+            self._mode.restore(kept)
         sub = self._substates.get(name)
         if sub is not None:
             self._mode.set_substate(sub)

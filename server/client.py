@@ -99,7 +99,8 @@ class ConsoleConnection:
         grasps: the newest ``grasps`` message (grasp candidates), or None.
         plan: the newest ``plan`` message (mode integral's trajectory), or None; ``plans`` keeps
             the last 1,000 (clear it to collect new ones); learned_path: the newest
-            ``learned_path`` message (mode learned's fitted distribution), or None.
+            ``learned_path`` message (mode learned's fitted distribution), or None; coaching_path:
+            the newest ``coaching_path`` (mode coaching's learned path), or None.
     """
 
     def __init__(self, ws: ClientConnection, *, timeout: float = 10.0) -> None:
@@ -112,6 +113,7 @@ class ConsoleConnection:
         self.plan: dict[str, Any] | None = None  # the newest ``plan`` message (mode integral)
         self.plans: deque[dict[str, Any]] = deque(maxlen=1000)  # recent ones, oldest first
         self.learned_path: dict[str, Any] | None = None  # the newest ``learned_path`` (mode learned)
+        self.coaching_path: dict[str, Any] | None = None  # the newest ``coaching_path`` (mode coaching)
         self._pending: deque[dict[str, Any]] = deque(maxlen=10_000)
         hello = self._read(timeout)
         if hello.get("type") == "error":
@@ -158,6 +160,8 @@ class ConsoleConnection:
             self.plans.append(msg)
         elif msg.get("type") == "learned_path":
             self.learned_path = msg
+        elif msg.get("type") == "coaching_path":
+            self.coaching_path = msg
         return msg
 
     def recv(self, timeout: float | None = None) -> dict[str, Any]:

@@ -13,6 +13,11 @@ operator selected (a ``select_object`` command before it), else the object neare
 horizontally, as the cell picks it. It is the object's true pose (the simulation's); the camera
 arm's estimate is in the record too (the ``job`` blobs), not used here.
 
+Mode ``coaching`` (seed 004) reads its taught paths the same way (tag :data:`TAUGHT_TAG`) with
+``until="end"``: the stretch runs from the first motion to the last (the handle's last sample
+more than 2 mm from where it came to rest), whatever the gripper did, since a transport path is
+taught holding the object.
+
 A demonstration shorter than :data:`MIN_DURATION_S` or with a gripper path shorter than
 :data:`MIN_PATH_M` is refused with why (:class:`DemonstrationRejected`).
 """
@@ -23,6 +28,7 @@ import hashlib
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -42,6 +48,10 @@ MIN_PATH_M = 0.05
 CLOSE_WIDTH_M = 0.05  # a width command at or below this closes the gripper on an object
 #: the handle's rest orientation: the gripper pointing down (π about y), the cell's home pose
 R_REST = quat_to_matrix((0.0, 0.0, 1.0, 0.0))
+
+
+StretchEnd = Literal["close", "end"]
+"""Where a demonstration's stretch ends: at the gripper's first closing (seed 003) or at the last motion (seed 004)."""
 
 
 class DemonstrationRejected(BadMessage):
@@ -86,7 +96,9 @@ def _selected(rec: Record, before: int) -> str | None:
     return chosen
 
 
-def demonstration_of(rec: Record, T: int = 200, R_rest: npt.ArrayLike = R_REST) -> Demonstration:
+def demonstration_of(
+    rec: Record, T: int = 200, R_rest: npt.ArrayLike = R_REST, until: StretchEnd = "close"
+) -> Demonstration:
     """The demonstration a trial's record holds (module docstring); raises :class:`DemonstrationRejected`."""
     tid = str(rec.meta.get("id"))
     segs = [s for s in rec.segments if len(s.ticks)]
@@ -104,15 +116,21 @@ def demonstration_of(rec: Record, T: int = 200, R_rest: npt.ArrayLike = R_REST) 
     if not moved.any():
         raise DemonstrationRejected(f"trial {tid}: the gripper never moved")
     i0 = int(np.argmax(moved))
-    close = _closing_tick(rec, int(seg.ticks[i0]))
-    i1 = len(seg.ticks) - 1 if close is None else int(np.searchsorted(seg.ticks, close, side="right")) - 1
+    if until == "end":
+        handle = _cols(seg, "master")[:, :3]
+        away = np.flatnonzero(np.linalg.norm(handle - handle[-1], axis=1) > MOTION_M)
+        i1 = len(seg.ticks) - 1 if not len(away) else min(len(seg.ticks) - 1, int(away[-1]) + 1)
+    else:
+        close = _closing_tick(rec, int(seg.ticks[i0]))
+        i1 = len(seg.ticks) - 1 if close is None else int(np.searchsorted(seg.ticks, close, side="right")) - 1
     i1 = max(i0, min(i1, len(seg.ticks) - 1))
     duration = float(seg.t[i1] - seg.t[i0])
     path = float(np.linalg.norm(np.diff(slave[i0 : i1 + 1, :3], axis=0), axis=1).sum())
     if duration < MIN_DURATION_S or path < MIN_PATH_M:
+        to = "the last motion" if until == "end" else "the gripper's closing"
         raise DemonstrationRejected(
             f"trial {tid}: a demonstration needs at least {MIN_DURATION_S:g} s and {MIN_PATH_M * 100:g} cm of "
-            f"gripper path from the first motion to the gripper's closing; this one has {duration:.2f} s "
+            f"gripper path from the first motion to {to}; this one has {duration:.2f} s "
             f"and {path * 100:.1f} cm"
         )
     objects = [c[len("obj_") : -len("_p_x")] for c in seg.columns if c.startswith("obj_") and c.endswith("_p_x")]
@@ -163,39 +181,48 @@ class DemonstrationSet:
 
 
 TAG = "demonstration"
+TAUGHT_TAG = "taught_path"  # mode coaching's taught paths (seed 004 §2)
+Cache = dict[tuple[str, int, str], Demonstration | str]
 
 
 def load(
-    store: Store, scene: str, T: int, cache: dict[tuple[str, int], Demonstration | str], executions_of: str = ""
+    store: Store,
+    scene: str,
+    T: int,
+    cache: Cache,
+    executions_of: str = "",
+    *,
+    tag: str = TAG,
+    until: StretchEnd = "close",
 ) -> tuple[list[Demonstration], dict[str, str]]:
-    """The usable demonstrations of ``scene`` in ``store`` (trials tagged :data:`TAG`, finished,
+    """The usable demonstrations of ``scene`` in ``store`` (trials tagged ``tag``, finished,
     recorded with the assistance switched off, or aggregated executions: trials that started in
     mode ``executions_of``, whose cue was on) and, by trial id, why each other tagged one was
-    refused. ``cache`` keeps what a finished record gave (a demonstration or the reason), by id
-    and ``T``; a record that cannot be read yet (still being written) is tried again next time."""
+    refused. ``cache`` keeps what a finished record gave (a demonstration or the reason), by id,
+    ``T`` and ``until``; a record that cannot be read yet (still being written) is tried again next time."""
     usable: list[Demonstration] = []
     refused: dict[str, str] = {}
-    for tid in store.trial_ids(TrialQuery(tag=(TAG,))):
+    for tid in store.trial_ids(TrialQuery(tag=(tag,))):
         row = store.get_trial(tid)
         if row.get("scene") != scene:
             continue
         if row.get("status") == "recording":
             refused[tid] = "still recording"
             continue
-        got = cache.get((tid, T))
+        got = cache.get((tid, T, until))
         if got is None:
             execution = bool(executions_of) and row.get("mode") == executions_of
             if not execution and any(bool(v) for v in (row.get("assistance") or {}).values()):
                 got = "recorded with the assistance on (a demonstration needs it all off: τ = 0)"
             else:
                 try:
-                    got = demonstration_of(read_record(Path(row["record_path"])), T)
+                    got = demonstration_of(read_record(Path(row["record_path"])), T, until=until)
                 except DemonstrationRejected as exc:
                     got = exc.message
                 except (OSError, RecordError) as exc:
                     refused[tid] = f"its record cannot be read ({exc})"
                     continue
-            cache[(tid, T)] = got
+            cache[(tid, T, until)] = got
         if isinstance(got, str):
             refused[tid] = got
         else:
@@ -206,6 +233,9 @@ def load(
 __all__ = [
     "CLOSE_WIDTH_M",
     "TAG",
+    "TAUGHT_TAG",
+    "Cache",
+    "StretchEnd",
     "load",
     "DemonstrationSet",
     "MIN_DURATION_S",

@@ -26,7 +26,8 @@ import signal
 import threading
 from multiprocessing.context import BaseContext
 
-PRELOAD = ["server.cell_host", "control.kernels"]  # the kernels: compiled/loaded once, shared by every cell
+#: the kernels: compiled/loaded once, shared by every cell
+PRELOAD = ["server.cell_host", "control.kernels", "control.dmp_kernel"]
 REALTIME_PRIORITY = 5
 REALTIME_NICE = -10
 _PR_SET_PDEATHSIG = 1

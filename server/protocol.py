@@ -50,7 +50,8 @@ ERROR_CODES: dict[str, str] = {
     "unknown_session": "no session with this id",
     "unknown_scene": "no scene with this name",
     "unknown_mode": "no mode with this name",
-    "mode_unavailable": "a mode that cannot be entered now (mode learned with no usable demonstrations): "
+    "mode_unavailable": "a mode that cannot be entered now (mode learned with no usable demonstrations, "
+    "mode coaching with no taught path): "
     "the mode is not entered",
     "unknown_object": "no object with this name in the session's cell",
     "estop_engaged": "a motion command while the emergency stop is engaged",
@@ -303,7 +304,8 @@ class PlanReset(ClientModel):
 
 class ModeSubstate(ClientModel):
     """A sub-state of the active mode (mode learned: ``execute``, the learned cue on, or
-    ``demonstrate``, the master fully compliant, τ = 0; ``GET /modes`` lists each mode's)."""
+    ``demonstrate``, the master fully compliant, τ = 0; mode coaching: ``cooperate``,
+    ``teach_speed``, ``teach_path`` or ``coach``; ``GET /modes`` lists each mode's)."""
 
     type: Literal["mode_substate"] = "mode_substate"
     substate: str = Field(min_length=1, max_length=32, description="one of the active mode's sub-states")
@@ -839,6 +841,27 @@ class LearnedPath(ServerModel):
     n_demos: int
 
 
+class CoachingPath(ServerModel):
+    """Mode coaching: the cycle's learned path (seed 004 eq. 19-28), sent when it changes (a fit, a
+    learned cycle, a re-taught path, a tuning)."""
+
+    model_config = ConfigDict(extra="allow")
+    type: Literal["coaching_path"] = "coaching_path"
+    key: str = Field(description="changes with every new path version or tuning")
+    points: list[list[float]] = Field(description="the path p_l (n, 3), m, W, over the nominal time")
+    k_perp_N_per_m: list[list[float]] = Field(
+        description="the stiffness across the path (n, 2) at ρ = 1 (eq. 24): k_o/(Σ_ii + ε), N/m"
+    )
+    nu: list[float] = Field(description="the learned speed scale ν_l (n,) (eq. 10, 28): below 1 faster than taught")
+    zone: list[bool] = Field(description="(n,) where the cycle that made this path coached (ζ > ζ_min)")
+    k_max_N_per_m: float = Field(description="k_o/ε: the largest stiffness across the path, N/m")
+    duration_s: float = Field(description="the path's nominal duration τ (at ν = 1), s")
+    path_version: int = Field(description="0 for the taught path, +1 per learned cycle or re-teaching")
+    dataset_version: str
+    n_paths: int
+    cycles: int
+
+
 class TrialSummary(ServerModel):
     """Sent once when a trial ends (trial_stop, completion or timeout)."""
 
@@ -898,7 +921,7 @@ class Hello(ServerModel):
 
 
 ServerMessage = Annotated[
-    Hello | State | Grasps | Plan | LearnedPath | TrialSummary | Error | Pong | Ack,
+    Hello | State | Grasps | Plan | LearnedPath | CoachingPath | TrialSummary | Error | Pong | Ack,
     Field(discriminator="type"),
 ]
 SERVER_MESSAGES: tuple[type[ServerModel], ...] = (
@@ -907,6 +930,7 @@ SERVER_MESSAGES: tuple[type[ServerModel], ...] = (
     Grasps,
     Plan,
     LearnedPath,
+    CoachingPath,
     TrialSummary,
     Error,
     Pong,

@@ -42,7 +42,6 @@ from pathlib import Path
 from typing import Any, Literal
 
 import scenes
-from control.learned import LearnedParams
 from records.errors import RecordError, UnknownExercise
 from records.store import Store, TrialQuery, open_store
 from server import demonstrations as demos_mod
@@ -159,10 +158,10 @@ class Session:
         self.crash_text: str | None = None
         #: the demonstrations the cell was last given, and what each tagged record gave (by id and T)
         self._demos: demos_mod.DemonstrationSet | None = None
-        self._demo_cache: dict[tuple[str, int], demos_mod.Demonstration | str] = {}
+        self._demo_cache: demos_mod.Cache = {}
         #: executions aggregated since the cell's dataset was loaded: reload at the next reset
         self._aggregated: set[str] = set()
-        self._demo_count: tuple[float, int] | None = None
+        self._demo_count: dict[str, tuple[float, int]] = {}
         if MODES[mode].needs_demonstrations:
             self._demos = self._demonstrations(mode)
         self._cell: CellProcess = self._spawn(scan=bool(scan))
@@ -202,18 +201,28 @@ class Session:
         return cell
 
     def _demonstrations(self, mode: str) -> demos_mod.DemonstrationSet:
-        """The store's usable demonstrations for ``mode`` (``server.demonstrations.load``), or
-        :class:`ModeUnavailable` saying how many tagged trials there are and why each was refused."""
-        T = LearnedParams().T  # the steps the demonstrations are resampled to (not live-tunable)
-        usable, refused = demos_mod.load(self.store, self.scene.name, T, self._demo_cache, executions_of=mode)
+        """The store's usable demonstrations for ``mode`` (``server.demonstrations.load``, with the
+        mode's tag, T and stretch end), or :class:`ModeUnavailable` saying how many tagged trials
+        there are and why each was refused."""
+        m = MODES[mode]
+        usable, refused = demos_mod.load(
+            self.store,
+            self.scene.name,
+            m.demonstration_T,
+            self._demo_cache,
+            executions_of=mode,
+            tag=m.demonstration_tag,
+            until=m.demonstration_until,
+        )
         if usable:
             return demos_mod.DemonstrationSet.of(usable)
         why = "; ".join(f"{tid}: {reason}" for tid, reason in list(refused.items())[:5])
         more = f" (and {len(refused) - 5} more)" if len(refused) > 5 else ""
+        end = "the last motion" if m.demonstration_until == "end" else "the gripper's closing"
         raise ModeUnavailable(
-            f"mode {mode!r} needs demonstrations: trials of scene {self.scene.name!r} tagged "
-            f"{demos_mod.TAG!r}, recorded with the assistance switched off (tune assist_constraints, "
-            f"assist_guidance and assist_mode_cue false), from the first motion to the gripper's closing; "
+            f"mode {mode!r} needs {m.demonstration_noun}: trials of scene {self.scene.name!r} tagged "
+            f"{m.demonstration_tag!r}, recorded with the assistance switched off (tune assist_constraints, "
+            f"assist_guidance and assist_mode_cue false), from the first motion to {end}; "
             + (f"{len(refused)} tagged trial(s) refused: {why}{more}" if refused else "there are none")
         )
 
@@ -235,17 +244,17 @@ class Session:
         elif kind == "crashed":
             self._on_crash(str(payload))
 
-    def demonstration_count(self) -> int:
-        """The trials of this scene tagged ``demonstration`` in the store (cached for a second)."""
+    def demonstration_count(self, tag: str = demos_mod.TAG) -> int:
+        """The trials of this scene tagged ``tag`` in the store (cached for a second)."""
         now = time.monotonic()
-        cached = self._demo_count
+        cached = self._demo_count.get(tag)
         if cached is not None and now - cached[0] < 1.0:
             return cached[1]
         try:
-            n = self.store.count_trials(TrialQuery(tag=(demos_mod.TAG,)), scene=self.scene.name)
+            n = self.store.count_trials(TrialQuery(tag=(tag,)), scene=self.scene.name)
         except sqlite3.Error:
             n = cached[1] if cached is not None else 0
-        self._demo_count = (now, n)
+        self._demo_count[tag] = (now, n)
         return n
 
     def _aggregate(self, summary: dict[str, Any]) -> None:

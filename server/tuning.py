@@ -28,7 +28,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from control import assistance, constraints, feedback, guidance, learned, plan_cost, shared_fixed, trajectory
+from control import assistance, coaching, constraints, feedback, guidance, learned, plan_cost, shared_fixed, trajectory
 from control.errors import ParameterError
 from control.params import Tunable, TuneValue, tunable_fields
 from server.errors import BadMessage, OutOfRange, ServerFault
@@ -55,6 +55,7 @@ SOURCES: tuple[type, ...] = (
     learned.LearnedParams,  # seed 003 eq. 8-14 (mode learned)
     learned.AggregationParams,  # seed 003 eq. 15-16, Algorithm 1
     LearnedModeParams,
+    coaching.CoachingParams,  # seed 004 eq. 19-30 (mode coaching)
     assistance.AssistanceParams,  # the assistance switch (every mode; applied by the cell)
 )
 #: The parameter dataclasses the cell itself reads for every mode (not a mode's ``tuned_params``).

@@ -34,8 +34,9 @@ class SessionView(Protocol):
     ``handle(client_id, msg)`` applies a ``server.protocol`` message or raises a ``ConsoleError``;
     ``snapshot()`` is the latest immutable snapshot and never blocks. ``id``: the session's id;
     ``owner``: the trainee operator id whose session it is, or None (the instructor's);
-    ``demonstration_count()``: the trials of the session's scene tagged ``demonstration`` in the
-    store (mode learned's dataset; cached for a second, so a panel may ask every refresh).
+    ``demonstration_count(tag)``: the trials of the session's scene tagged ``tag`` (default
+    ``demonstration``: mode learned's dataset; ``taught_path``: mode coaching's) in the store
+    (cached for a second, so a panel may ask every refresh).
     """
 
     @property
@@ -61,7 +62,7 @@ class SessionView(Protocol):
 
     def snapshot(self) -> Snapshot: ...
 
-    def demonstration_count(self) -> int: ...
+    def demonstration_count(self, tag: str = ...) -> int: ...
 
 
 class SessionDirectory(Protocol):

@@ -7,13 +7,16 @@ protocol checks ``mode`` messages against it). Later modes register here.
 from __future__ import annotations
 
 from server.modes.base import Mode, ModeOutput, TickInput
+from server.modes.coaching import CoachingMode
 from server.modes.fixed import FixedMode
 from server.modes.guided import GuidedMode
 from server.modes.integral import IntegralMode
 from server.modes.learned import LearnedMode
 from server.modes.teleop import TeleopMode
 
-MODES: dict[str, type[Mode]] = {m.name: m for m in (TeleopMode, FixedMode, GuidedMode, IntegralMode, LearnedMode)}
+MODES: dict[str, type[Mode]] = {
+    m.name: m for m in (TeleopMode, FixedMode, GuidedMode, IntegralMode, LearnedMode, CoachingMode)
+}
 MODE_NAMES: tuple[str, ...] = tuple(MODES)
 
 __all__ = [
@@ -27,4 +30,5 @@ __all__ = [
     "GuidedMode",
     "IntegralMode",
     "LearnedMode",
+    "CoachingMode",
 ]

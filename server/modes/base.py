@@ -41,7 +41,7 @@ from control import params as tunables
 from scenes import Scene
 
 if TYPE_CHECKING:
-    from server.demonstrations import DemonstrationSet
+    from server.demonstrations import DemonstrationSet, StretchEnd
     from server.jobs import Job
 
 TargetSource = Literal["none", "perception", "camera", "truth"]
@@ -112,6 +112,12 @@ class Mode(ABC):
     selects_object: ClassVar[bool] = False  # select the object nearest the gripper when none is
     has_plan: ClassVar[bool] = False  # plan_reset / plan_key / plan_message are meaningful
     needs_demonstrations: ClassVar[bool] = False  # set_demonstrations is called before reset
+    #: which recorded trials are its demonstrations (a tag), the steps they are resampled to and
+    #: where each one's stretch ends (``server.demonstrations.load``), and what they are called
+    demonstration_tag: ClassVar[str] = "demonstration"
+    demonstration_T: ClassVar[int] = 200
+    demonstration_until: ClassVar[StretchEnd] = "close"
+    demonstration_noun: ClassVar[str] = "demonstrations"
     #: the sub-states ``mode_substate`` may select, the first the one a mode starts in (none: refused)
     substates: ClassVar[tuple[str, ...]] = ()
     drawings: ClassVar[frozenset[Drawing]] = frozenset()
@@ -148,6 +154,14 @@ class Mode(ABC):
 
     def set_substate(self, substate: str) -> None:  # noqa: B027 - optional hook
         """Enter one of :attr:`substates` (validated by the session)."""
+
+    def kept(self) -> Any:
+        """What the next instance of this mode in the same cell takes over (:meth:`restore`) after a
+        ``reset`` or a switch away and back (default: nothing): e.g. mode coaching's learned path."""
+        return None
+
+    def restore(self, kept: Any) -> None:  # noqa: B027 - optional hook
+        """Take over what an earlier instance :meth:`kept` (after :meth:`set_demonstrations`)."""
 
     def trial_info(self) -> dict[str, Any]:
         """What the mode adds to a trial's summary as ``mode_info`` when the trial ends (default:

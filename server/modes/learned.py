@@ -175,6 +175,7 @@ class LearnedMode(TeleopMode):
     target_source = "truth"
     selects_object = True
     needs_demonstrations = True
+    demonstration_T = learned.LearnedParams().T  # the demonstrations are resampled to it (not live-tunable)
     has_plan = True  # the fitted distribution is sent as a ``learned_path``; plan_reset restarts the execution
     substates = ("execute", "demonstrate")
     tuned_params = {
@@ -408,8 +409,8 @@ class LearnedMode(TeleopMode):
                 i = learned.phase_index(self._elapsed, t.duration_s, T)
             self._step = i
             tau_learn, K, self._e_prev, self._E = kernels().tank_cue(
-                t.mean[i, :3], tab.R_d[i], t.v_d[i], tab.K6[i], tab.B6[i], self._fade, self._K, self._e_prev, self._E, TANK_J,
-                inp.p_m, inp.R_m, inp.v_m, inp.dt,
+                t.mean[i, :3], tab.R_d[i], t.v_d[i], tab.K6[i], tab.B6[i], self._fade, self._K, self._e_prev,
+                self._E, TANK_J, inp.p_m, inp.R_m, inp.v_m, inp.dt,
             )  # fmt: skip
             self._K = K
             tau = tau + tau_learn

@@ -154,8 +154,7 @@ def test_a_varying_stiffness_through_the_tank_injects_no_energy() -> None:
 
 
 def test_params_are_checked() -> None:
-    with pytest.raises(ParameterError, match="k_init"):
-        C.CoachingParams(k_init=5000.0)
+    assert C.CoachingParams(k_init=5000.0).s0 == 0.0  # above k_o/ε: Σ_1 = 0, the largest stiffness
     with pytest.raises(ParameterError, match="zeta"):
         C.CoachingParams(zeta_min=0.9, zeta_max=0.5)
     prm = C.CoachingParams()

@@ -16,7 +16,7 @@ from typing import Any, get_args
 import pytest
 
 import scenes
-from control import constraints, guidance, learned, params
+from control import coaching, constraints, guidance, learned, params
 from server import tuning
 from server.errors import BadMessage, OutOfRange
 from server.modes import MODES
@@ -137,7 +137,9 @@ def test_literal_choices_are_the_tunables_choices() -> None:
         "learned_aggregate",
         "learned_phase",
         "learned_context",
+        "coaching_frame",
     }
+    assert tuning.TUNABLES["coaching_frame"].choices == get_args(coaching.FrameKind)
 
 
 def test_defaults_are_the_dataclass_defaults() -> None:
@@ -148,7 +150,13 @@ def test_defaults_are_the_dataclass_defaults() -> None:
 
 # Endpoints of a declared range that the dataclass refuses with the other tunables at their
 # defaults, and the cross-constraint that refuses them.
-_CROSS = {("d0_m", "hi"): "dmax_m", ("dmax_m", "lo"): "dmax_m", ("theta_max_rad", "lo"): "theta_max_rad"}
+_CROSS = {
+    ("d0_m", "hi"): "dmax_m",
+    ("dmax_m", "lo"): "dmax_m",
+    ("theta_max_rad", "lo"): "theta_max_rad",
+    ("coaching_zeta_min", "hi"): "zeta_min ≤ zeta_max",  # ζ_min = 1 above the default ζ_max = 0.8
+    ("coaching_zeta_max", "lo"): "zeta_min ≤ zeta_max",
+}
 
 
 @pytest.mark.parametrize("end", ["lo", "hi"])

@@ -18,7 +18,7 @@ from webui.tuning_folder import build_tuning_folder
 DEG = 180.0 / math.pi
 
 # (name, label, page min, page max, step, page units per SI unit): the page before this change,
-# plus mode learned's.
+# plus modes learned's and coaching's.
 SLIDERS = [
     ("rho_p_N", "ρ_p peak force (N)", 0.0, 20.0, 0.1, 1.0),
     ("rho_theta_Nm", "ρ_θ peak torque (N·m)", 0.0, 2.0, 0.01, 1.0),
@@ -39,6 +39,18 @@ SLIDERS = [
     ("learned_alpha_phi_per_rad2", "Learned α_φ (1/rad²)", 1.0, 2000.0, 1.0, 1.0),
     ("learned_h_m2", "Learned h (cm²)", 1.0, 1000.0, 1.0, 1e4),
     ("learned_I0", "Learned I_0 (nats)", 0.0, 1000.0, 1.0, 1.0),
+    # mode coaching (seed 004)
+    ("coaching_k_x_N_per_m", "Coaching k_x (N/m)", 0.0, 2000.0, 10.0, 1.0),
+    ("coaching_k_o_Nm", "Coaching k_o (mN·m)", 0.1, 10.0, 0.1, 1e3),
+    ("coaching_eps_m2", "Coaching ε (mm²)", 0.01, 10.0, 0.01, 1e6),
+    ("coaching_rho_min", "Coaching ρ_min", 0.0, 1.0, 0.01, 1.0),
+    ("coaching_v0_m_per_s", "Coaching v₀ (cm/s)", 0.0, 50.0, 0.5, 100.0),
+    ("coaching_zeta", "Coaching ζ", 0.0, 1.0, 0.05, 1.0),
+    ("coaching_zeta_min", "Coaching ζ_min", 0.01, 1.0, 0.05, 1.0),
+    ("coaching_zeta_max", "Coaching ζ_max", 0.01, 1.0, 0.05, 1.0),
+    ("coaching_d_m", "Coaching d (cm)", 0.1, 10.0, 0.1, 100.0),
+    ("coaching_nu_min", "Coaching ν_min", 0.01, 1.0, 0.05, 1.0),
+    ("coaching_nu_max", "Coaching ν_max", 1.0, 100.0, 0.5, 1.0),
 ]
 DROPDOWNS = [
     ("guidance_variant", "Guidance eq. 13-14", ("paper", "continuous")),
@@ -47,6 +59,7 @@ DROPDOWNS = [
     ("learned_aggregate", "Learned aggregation", ("threshold", "always")),
     ("learned_phase", "Learned phase", ("time", "projection")),
     ("learned_context", "Learned context", ("true", "perceived")),
+    ("coaching_frame", "Coaching frame", ("frenet", "projector")),
 ]
 CHECKBOXES = [
     ("guidance_fade", "Fade near a candidate (eq. 18)"),
