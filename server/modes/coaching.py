@@ -19,7 +19,10 @@ while the speed is taught) and ``D = 2 √m K^½`` (eq. 18, on the velocity rela
   ``dt/ν`` and looks the reference up; ``ln ν`` follows the tangential error (eq. 27) around the
   learned ``ν_l(s)``, within ``[ν_min, ν_max]``. The cycle ends at ``s ≤ s_min`` (the table's end):
   its samples of the handle's pose, ν and ζ are learned into the next cycle's table (eq. 19-22, 28,
-  ``control.coaching.learn_cycle``) as slow work, and the path's version goes up.
+  ``control.coaching.learn_cycle``) as slow work, and the path's version goes up. The handle's
+  position is sampled without its error along the path (``p_m + e_xp t``): the seed iterates eq. 27
+  until it converges, which leaves no such error; integrated once a tick, ν lags, and eq. 19 would
+  learn the lag as a shift of the path along itself.
 - **Sub-states** (``mode_substate``): ``cooperate`` (the default: eq. 24, ζ fixed at
   ``coaching_zeta``); ``teach_speed`` (eq. 29: stiff across the path; the cycle learns ν only);
   ``teach_path`` (τ = 0, the handle's path is recorded from its first motion and becomes the new
@@ -451,7 +454,10 @@ class CoachingMode(TeleopMode):
             t, P, Q, N, Z = self._samples
             if len(t) < MAX_SAMPLES:
                 t.append(self._tp)
-                P.append(inp.p_m)
+                # the handle's pose without its error along the path: eq. 27 iterated to convergence,
+                # as the seed does, leaves none; integrated once a tick it lags, and eq. 19 would learn
+                # that lag as a shift of the path along itself
+                P.append(inp.p_m + e_xp * R_p[:, 0])
                 Q.append(matrix_to_quat(inp.R_m))
                 N.append(nu)
                 Z.append(zeta)

@@ -201,3 +201,38 @@ def test_a_trial_that_enters_mode_learned_reexecutes_bit_for_bit(scene: scenes.S
     rep = reexecute(path, scene)
     assert rep.identical, rep.first_divergence
     assert rep.ticks == rec.rows == 600 and rep.max_abs_diff == 0.0
+
+
+def test_a_trial_in_mode_coaching_with_a_learned_cycle_reexecutes_bit_for_bit(
+    scene: scenes.Scene, tmp_path: Path
+) -> None:
+    """The taught path, the first table and each cycle's learned table (slow work) are recorded
+    inputs; the learned path the cell kept from before the trial is in its start state."""
+    from server.cell import SetDemonstrations
+    from server.demonstrations import Demonstration, DemonstrationSet
+
+    c = LocalCell(scene, tmp_path)
+    p0 = np.array(c.step("c", 5).master.position)
+    u = np.linspace(0.0, 1.0, 200)[:, None]
+    path = p0 + u * [0.15, 0.05, -0.05] + np.sin(np.pi * u) * [0.0, 0.04, 0.0]
+    X = np.hstack([path, np.zeros((200, 3))])
+    c.handle(
+        "c", SetDemonstrations(DemonstrationSet.of([Demonstration("t1", "wooden_cube", np.zeros(3), X, 1.0, 0.2)]))
+    )
+    c.handle("c", P.Mode(type="mode", mode="coaching"))
+    c.step("c", 60)
+    c.handle("c", P.TrialStart(type="trial_start", task="cube"))
+    for k in range(80):  # along the path in 1.2 s, then held: a cycle ends mid-trial
+        i = min(199, int(k / 60 * 199))
+        c.handle("c", P.HandPose(type="hand_pose", position=(path[i] + [0, 0, 0.01]).tolist(), wxyz=DOWN))
+        c.step("c", 20)
+    c.handle("c", P.TrialStop(type="trial_stop"))
+    c.step("c", 1)
+    assert c.mode._path.path_version == 1
+    rec_path = Path(c.cell.trial_summaries[-1]["record"])
+    rec = read_record(rec_path)
+    assert [seg.mode for seg in rec.segments] == ["coaching"]
+    assert np.nanmax(np.abs(rec.segments[0].column("mode_tau_coach_1"))) > 0.1
+    rep = reexecute(rec_path, scene)
+    assert rep.identical, rep.first_divergence
+    assert rep.ticks == rec.rows
