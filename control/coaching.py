@@ -32,7 +32,8 @@ the path frame ``R_p = [t n b]`` (columns); ``ζ`` the learning factor.
   coaching).
 - **Speed** (eq. 27-28): ``ν̇ = λ ν e_xp``, ``e_xp = tᵀ(p_l − p_m)`` (the printed ``[1 0 0] R_p e_p``
   takes ``R_p``'s first row; with columns it is ``tᵀ``), integrated each tick as ``ln ν`` within
-  ``[ln ν_min, ln ν_max]`` instead of "iterated until it converges"; the cycle's ν samples are
+  ``[ln ν_min, ln ν_max]`` instead of "iterated until it converges", with a derivative term that
+  damps it (:func:`speed_step`: the integrator alone oscillates); the cycle's ν samples are
   learned into ``ν_{l+1} = ν_l + ζ (ν − ν_l)`` (eq. 28).
 - **ζ from the error** (eq. 30): ``ζ_min`` below ``d``, ``ζ_max`` above ``d ζ_max/ζ_min``,
   ``ζ_min ‖e‖/d`` between (continuous at both ends).
@@ -158,8 +159,12 @@ class CoachingParams:
         page=PageWidget("Coaching d (cm)", lo=0.1, hi=10.0, step=0.1, scale=100.0),
     )  # fmt: skip
     lam: float = tunable(
-        100.0, name="coaching_lambda_per_m_s", lo=0.0, hi=1e4, unit="1/(m·s)",
+        2000.0, name="coaching_lambda_per_m_s", lo=0.0, hi=1e5, unit="1/(m·s)",
         doc="λ of eq. 27: how fast ν follows the tangential error",
+    )  # fmt: skip
+    T_d: float = tunable(
+        0.1, name="coaching_T_d_s", lo=0.0, hi=2.0, unit="s",
+        doc="the derivative time that damps eq. 27 (d ln ν/dt = λ (e_xp + T_d ė_xp)); 0: as printed",
     )  # fmt: skip
     nu_min: float = tunable(
         0.2, name="coaching_nu_min", lo=0.01, hi=1.0, unit="",
@@ -324,10 +329,18 @@ def tangential_error(t: npt.ArrayLike, p_l: npt.ArrayLike, p_m: npt.ArrayLike) -
     return float(ta @ (pl - pm))
 
 
-def speed_step(ln_nu: float, e_xp: float, lam: float, dt: float, nu_min: float, nu_max: float) -> float:
-    """Eq. 27 integrated as ``ln ν``: ``d ln ν/dt = λ e_xp`` (``ν̇ = λ ν e_xp``), one explicit step
-    of ``dt`` clipped to ``[ln ν_min, ln ν_max]``."""
-    return min(math.log(nu_max), max(math.log(nu_min), ln_nu + lam * e_xp * dt))
+def speed_step(
+    ln_nu: float, e_xp: float, lam: float, dt: float, nu_min: float, nu_max: float, T_d: float = 0.0, de_xp: float = 0.0
+) -> float:
+    """Eq. 27 integrated as ``ln ν``: ``d ln ν/dt = λ (e_xp + T_d ė_xp)`` (``ν̇ = λ ν e_xp`` for
+    ``T_d = 0``), one explicit step of ``dt`` clipped to ``[ln ν_min, ln ν_max]``.
+
+    Eq. 27 alone integrates the tangential error, and the phase it drives integrates ν back into
+    that error: near a steady speed ``v`` the two make an undamped oscillator (``ω² = λ v``; the
+    seed iterates eq. 27 "until it converges", which hides it). ``T_d`` adds the error's rate
+    ``ė_xp = tᵀ(ṗ_l − ṗ_m)``, damping it critically at ``T_d = 2/√(λ v)`` (0.14 s for λ = 2,000
+    at 0.1 m/s)."""
+    return min(math.log(nu_max), max(math.log(nu_min), ln_nu + lam * (e_xp + T_d * de_xp) * dt))
 
 
 def update_nu(nu_l: npt.ArrayLike, nu: npt.ArrayLike, zeta: npt.ArrayLike) -> FloatArray:

@@ -10,7 +10,9 @@ hand-master spring), and one arrows node with the force parts of the constraint 
 (orange), of the guidance tau_g (green) and of the total feedback tau (blue), drawn from S and
 from M at ``FORCE_SCALE_M_PER_N``; the merged point cloud and the grasp candidates as gripper
 outlines (the guiding one red); mode integral's plan; mode learned's predicted mean path and its
-±2σ tube coloured by stiffness (blue soft, red at K_p0), and its cue τ_learn (purple arrow). Only
+±2σ tube coloured by stiffness (blue soft, red at K_p0), and its cue τ_learn (purple arrow); mode
+coaching's path, coached segment and reference ghost (``webui.coaching_view``) and its cue τ_coach
+(purple). Only
 what changed is re-sent
 (``POSE_EPS``). Conventions (viser's and ours): world frame W, +z up, metres; quaternions
 (w, x, y, z); every pose set on a node is the world pose of that node (nodes hang under the root).
@@ -189,6 +191,10 @@ class CellView:
         # Mode learned (seed 003): the predicted mean, coloured by stiffness, and its ±2σ tube as rings.
         self.learned_mean = hidden_lines(scene, "/learned/mean", LEARNED_STIFF_RGB, 5.0)
         self.learned_tube = hidden_lines(scene, "/learned/tube", LEARNED_STIFF_RGB, 1.5)
+        # Mode coaching (seed 004): the learned path, the coached segment, the reference's ghost.
+        from .coaching_view import CoachingView
+
+        self.coaching = CoachingView(scene)
         self._plan_key: str | None = None
         self._learned_key: str | None = None
         self._plan_drawn_at = 0.0
@@ -219,6 +225,7 @@ class CellView:
         self._guide = -2
         self._plan_key = "\0"
         self._learned_key = "\0"
+        self.coaching.invalidate()
         self._plan_drawn_at = 0.0
         self._arrows_visible = not self._arrows_visible
         self._arrow_colors = np.zeros((0, 3), np.uint8)
@@ -335,6 +342,7 @@ class CellView:
         self._update_perception(snap)
         self._update_plan(snap)
         self._update_learned(snap)
+        self.coaching.update(snap)
         pos = np.asarray(snap.geom_xpos)[self._dyn]
         wxyz = np.asarray(snap.geom_wxyz)[self._dyn]
         moved = np.flatnonzero(
@@ -367,9 +375,10 @@ class CellView:
         cues = [(snap.tau_c, TAU_C_RGB), (snap.tau, TAU_RGB)]
         if self.show_guidance:
             cues.insert(1, (snap.tau_g, TAU_G_RGB))
-        tau_learn = (snap.extras.get("mode") or {}).get("tau_learn")
-        if tau_learn is not None:
-            cues.insert(1, (tau_learn, TAU_LEARN_RGB))
+        ms = snap.extras.get("mode") or {}
+        for key in ("tau_learn", "tau_coach"):  # the learned modes' own cue (purple)
+            if ms.get(key) is not None:
+                cues.insert(1, (ms[key], TAU_LEARN_RGB))
         for wrench, rgb in cues:
             f = np.asarray(wrench[:3], dtype=np.float64)
             if np.linalg.norm(f) > FORCE_MIN_N:

@@ -24,7 +24,7 @@ from .tab import Tab
 if TYPE_CHECKING:
     from server.snapshot import Snapshot
 
-__all__ = ["ASSIST", "add_demonstration_widgets", "demonstration_html", "refresh_demonstrations", "toggle"]
+__all__ = ["ASSIST", "TOGGLES", "add_demonstration_widgets", "demonstration_html", "refresh_demonstrations", "toggle"]
 
 ASSIST = ("assist_constraints", "assist_guidance", "assist_mode_cue")
 START_LABEL = "Record a demonstration"
@@ -41,37 +41,49 @@ def add_demonstration_widgets(gui: viser.GuiApi, h: dict[str, Any]) -> None:
     h["demo_info"] = gui.add_html(demonstration_html(0, None, recording=False))
 
 
-def toggle(tab: Tab, task: str, operator: str | None) -> None:
-    """Start a demonstration (assistance off, a tagged trial) or stop the one running."""
+#: the recording toggles: button key -> (trial tag, label to start, label to stop)
+TOGGLES = {
+    "demo": ("demonstration", START_LABEL, STOP_LABEL),
+    "taught": ("taught_path", "Record a taught path", "Stop the taught path"),
+}
+
+
+def toggle(tab: Tab, task: str, operator: str | None, button: str = "demo") -> None:
+    """Start a recording (assistance off, a trial tagged as :data:`TOGGLES` says for ``button``)
+    or stop the one running (whichever button started it)."""
     if tab.demo_saved is None:
+        tag, _, stop = TOGGLES[button]
         saved = {k: tab.session.tuning[k] for k in ASSIST}
         if not send(tab.session, tab, protocol.Tune, params=dict.fromkeys(ASSIST, False)):
             return
-        if not send(tab.session, tab, protocol.TrialStart, task=task, operator=operator, tags=("demonstration",)):
+        if not send(tab.session, tab, protocol.TrialStart, task=task, operator=operator, tags=(tag,)):
             send(tab.session, tab, protocol.Tune, params=saved, quiet=True)
             return
         tab.demo_saved = saved
-        tab.h["demo"].label = STOP_LABEL
+        tab.demo_button = button
+        tab.h[button].label = stop
     else:
         send(tab.session, tab, protocol.TrialStop)
         end(tab)
 
 
 def end(tab: Tab) -> None:
-    """The demonstration is over: the assistance as it was before it."""
+    """The recording is over: the assistance as it was before it."""
     saved, tab.demo_saved = tab.demo_saved, None
     if saved is not None:
         send(tab.session, tab, protocol.Tune, params=saved, quiet=True)
-    tab.h["demo"].label = START_LABEL
+    if tab.demo_button in tab.h:
+        tab.h[tab.demo_button].label = TOGGLES[tab.demo_button][1]
 
 
 def refresh_demonstrations(tab: Tab, snap: Snapshot) -> None:
     """The count and the learned mode's line; a demonstration whose trial has ended is closed."""
-    recording = tab.demo_saved is not None
-    if recording and not snap.trial.active and tab.demo_started_seen:
+    any_recording = tab.demo_saved is not None  # a demonstration or a taught path
+    if any_recording and not snap.trial.active and tab.demo_started_seen:
         end(tab)
-        recording = False
-    tab.demo_started_seen = recording and snap.trial.active
+        any_recording = False
+    tab.demo_started_seen = any_recording and snap.trial.active
+    recording = any_recording and tab.demo_button == "demo"
     ms = (snap.extras.get("mode") or {}) if snap.mode == "learned" else None
     text = demonstration_html(tab.session.demonstration_count(), ms, recording=recording)
     if text != tab.demo_info_shown:

@@ -9,7 +9,10 @@ N and N·m), it keeps the last ``window_s`` seconds of
 - ``f_g``: |tau_g[:3]|, the norm of the grasp-guidance force (N; 0 without ``tau_g``);
 - ``f_learn``: |tau_learn[:3]|, mode learned's cue force (N; 0 in other modes), from
   ``extras["mode"]``;
-- ``k_learn``: the position stiffness acting in mode learned (N/m; 0 in other modes).
+- ``k_learn``: the position stiffness acting in mode learned (N/m; 0 in other modes);
+- ``k_perp_y``, ``k_perp_z``, ``k_par``: mode coaching's stiffnesses across and along the path,
+  in the path frame (eq. 24; N/m; 0 in other modes), ``nu`` its speed scale and ``zeta`` its
+  learning factor (eq. 27, 30; 0 in other modes).
 
 A snapshot whose time is not newer than the last one is ignored; one older than the last by more
 than ``reset_tol_s`` (the scene was reset, time restarted) clears the buffer first.
@@ -25,18 +28,20 @@ from numpy.typing import NDArray
 
 from server.errors import ConfigError
 
-__all__ = ["History"]
+__all__ = ["COLUMNS", "History"]
+
+COLUMNS = ("t", "H", "f", "f_c", "f_g", "f_learn", "k_learn", "k_perp_y", "k_perp_z", "k_par", "nu", "zeta")
 
 
 class History:
-    """Fixed-capacity ring buffer of (t, H, f, f_c, f_g, f_learn, k_learn); thread-safe."""
+    """Fixed-capacity ring buffer of :data:`COLUMNS`; thread-safe."""
 
     def __init__(self, *, window_s: float = 10.0, capacity: int = 2048, reset_tol_s: float = 1e-9):
         if not (window_s > 0.0 and capacity >= 2):
             raise ConfigError(f"window_s must be > 0 and capacity >= 2, got {window_s}, {capacity}")
         self.window_s = float(window_s)
         self._reset_tol_s = reset_tol_s
-        self._buf = np.full((capacity, 7), np.nan)
+        self._buf = np.full((capacity, len(COLUMNS)), np.nan)
         self._n = 0  # samples ever written since the last clear
         self._lock = threading.Lock()
 
@@ -56,6 +61,7 @@ class History:
         tau_g = np.asarray(getattr(snap, "tau_g", None) if getattr(snap, "tau_g", None) is not None else np.zeros(6))
         mode_state = (getattr(snap, "extras", None) or {}).get("mode") or {}
         tau_learn = mode_state.get("tau_learn")
+        k_perp = mode_state.get("k_perp") or (0.0, 0.0)
         row = (
             t,
             float(snap.H),
@@ -64,6 +70,11 @@ class History:
             float(np.linalg.norm(tau_g[:3])),
             float(np.linalg.norm(tau_learn[:3])) if tau_learn is not None else 0.0,
             float(mode_state.get("stiffness_N_per_m") or 0.0),
+            float(k_perp[0]),
+            float(k_perp[1]),
+            float(mode_state.get("k_x") or 0.0),
+            float(mode_state.get("nu") or 0.0),
+            float(mode_state.get("zeta") or 0.0),
         )
         if not all(np.isfinite(row)):
             return False
@@ -79,7 +90,7 @@ class History:
             return True
 
     def window(self) -> tuple[NDArray[np.float64], ...]:
-        """(t, H, f, f_c, f_g, f_learn, k_learn), each (N,), oldest first, covering the last ``window_s`` seconds."""
+        """:data:`COLUMNS`, each (N,), oldest first, covering the last ``window_s`` seconds."""
         with self._lock:
             cap = len(self._buf)
             if self._n <= cap:
@@ -92,8 +103,8 @@ class History:
         return tuple(np.ascontiguousarray(rows[:, k]) for k in range(rows.shape[1]))
 
     def resampled(self, n: int = 300) -> tuple[NDArray[np.float64], ...]:
-        """(age, H, f, f_c, f_g, f_learn, k_learn) on the fixed grid ``age = linspace(-window_s, 0, n)`` (s relative to
-        the newest sample), linearly interpolated; before the first sample the first value is
+        """:data:`COLUMNS` with ``age`` for ``t``, on the fixed grid ``age = linspace(-window_s, 0, n)``
+        (s relative to the newest sample), linearly interpolated; before the first sample the first value is
         held, with no sample at all everything is 0. A fixed x grid keeps a scrolling plot's
         x range constant."""
         age = np.linspace(-self.window_s, 0.0, n)

@@ -30,6 +30,7 @@ from server import protocol
 
 from .camera_view import add_camera_widgets
 from .cell_view import CellView
+from .coaching import add_coaching_widgets, refresh_coaching, send_substate
 from .commands import send
 from .demonstrations import add_demonstration_widgets, refresh_demonstrations
 from .demonstrations import toggle as toggle_demonstration
@@ -84,7 +85,8 @@ def add_cue_widgets(
     """The four bracelet meters (``h["vib"]``, ``h["vib_label"]``) and the plots of H and of |f|,
     |f_c|, |f_g| (``h["plot_H"]``, ``h["plot_f"]``, x data ``x`` at first), in the folder being added
     to: the live page's cues and the replay page's; with ``learned``, mode learned's plot of
-    |τ_learn| and the stiffness acting (``h["plot_learn"]``)."""
+    |τ_learn| and the stiffness acting (``h["plot_learn"]``) and mode coaching's of the path-frame
+    stiffnesses and of ν and ζ (``h["plot_coach_k"]``, ``h["plot_coach_nu"]``)."""
     with gui.add_folder("Vibration", order=1):
         h["vib_label"], h["vib"] = [], []
         for i in range(4):
@@ -125,6 +127,31 @@ def add_cue_widgets(
                     viser.uplot.Series(label="K_p (100 N/m)", stroke="#e62828", width=2),
                 ),
                 title="Mode learned: cue and stiffness",
+                scales=PLOT_SCALES,
+                legend=viser.uplot.Legend(show=True),
+                aspect=2.2,
+            )
+            h["plot_coach_k"] = gui.add_uplot(
+                (x, z, z, z),
+                (
+                    viser.uplot.Series(label=x_label),
+                    viser.uplot.Series(label="k_⊥n (100 N/m)", stroke="#e62828", width=2),
+                    viser.uplot.Series(label="k_⊥b (100 N/m)", stroke="#28a0e6", width=2),
+                    viser.uplot.Series(label="k_∥ (100 N/m)", stroke="#8c8c8c", width=2),
+                ),
+                title="Mode coaching: stiffness in the path frame (eq. 24)",
+                scales=PLOT_SCALES,
+                legend=viser.uplot.Legend(show=True),
+                aspect=2.2,
+            )
+            h["plot_coach_nu"] = gui.add_uplot(
+                (x, z, z),
+                (
+                    viser.uplot.Series(label=x_label),
+                    viser.uplot.Series(label="ν speed scale", stroke="#1e8cff", width=2),
+                    viser.uplot.Series(label="ζ learning factor", stroke="#ff8c00", width=2),
+                ),
+                title="Mode coaching: ν (eq. 27) and ζ (eq. 30)",
                 scales=PLOT_SCALES,
                 legend=viser.uplot.Legend(show=True),
                 aspect=2.2,
@@ -233,6 +260,9 @@ class Panel:
         with gui.add_folder("Demonstrations (learned)", order=4.2, expand_by_default=False):
             add_demonstration_widgets(gui, h)
 
+        with gui.add_folder("Coaching (seed 004)", order=4.3, expand_by_default=False):
+            add_coaching_widgets(gui, h)
+
         with gui.add_folder("View", order=4.5, expand_by_default=False):
             h["fast_render"] = gui.add_checkbox(
                 "Fast rendering",
@@ -339,6 +369,19 @@ class Panel:
                 op = tab.operator["id"] if tab.operator is not None else None
                 toggle_demonstration(tab, str(h["task"].value), op)
 
+        @h["taught"].on_click
+        def _(event: Any) -> None:
+            with tab.lock:
+                op = tab.operator["id"] if tab.operator is not None else None
+                toggle_demonstration(tab, str(h["task"].value), op, button="taught")
+
+        @h["coach_substate"].on_update
+        def _(event: Any) -> None:
+            if event.client is None:
+                return
+            with tab.lock:
+                send_substate(tab, str(h["coach_substate"].value))
+
         @h["scan"].on_click
         def _(event: Any) -> None:
             self._send(tab, protocol.Scan)
@@ -435,6 +478,7 @@ class Panel:
             h["trial_start"].disabled = not you
             h["trial_stop"].disabled = not you
             h["demo"].disabled = not you
+            h["taught"].disabled = not you
             if "exercise_start" in h:
                 h["exercise_start"].disabled = not you
             h["scan"].disabled = not you
@@ -446,6 +490,8 @@ class Panel:
                 tab.gizmo.opacity = 1.0 if you else 0.45
         if old.get("mode") != snap.mode:
             h["plot_learn"].visible = snap.mode == "learned"
+            h["plot_coach_k"].visible = snap.mode == "coaching"
+            h["plot_coach_nu"].visible = snap.mode == "coaching"
         if old.get("estop") != flags["estop"]:
             h["estop"].label = "RELEASE E-STOP" if snap.estop else "EMERGENCY STOP"
         if old.get("clutch") != flags["clutch"] and h["clutch"].value != snap.clutch:
@@ -467,11 +513,16 @@ class Panel:
                 h["session"].value = tab.session.id
             flags["sessions"] = ids
             flags["session_shown"] = tab.session.id
-        age, H, f, f_c, f_g, f_learn, k_learn = self.history_of(tab.session).resampled()
+        age, H, f, f_c, f_g, f_learn, k_learn, k_py, k_pz, k_par, nu, zeta = self.history_of(tab.session).resampled()
         h["plot_H"].data = (age, H)
         h["plot_f"].data = (age, f, f_c, f_g)
-        h["plot_learn"].data = (age, f_learn, k_learn / 100.0)
+        if snap.mode == "learned":
+            h["plot_learn"].data = (age, f_learn, k_learn / 100.0)
+        elif snap.mode == "coaching":
+            h["plot_coach_k"].data = (age, k_py / 100.0, k_pz / 100.0, k_par / 100.0)
+            h["plot_coach_nu"].data = (age, nu, zeta)
         refresh_demonstrations(tab, snap)
+        refresh_coaching(tab, snap)
         if self.training is not None:
             refresh_training(tab, self.training)
         # Last: a badge that arrives says that the whole refresh before it did.

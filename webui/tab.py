@@ -55,6 +55,8 @@ class Tab:
     demo_saved: dict[str, Any] | None = None  # recording a demonstration: the assistance to put back
     demo_started_seen: bool = False  # its trial has been seen active
     demo_info_shown: str = ""
+    demo_button: str = "demo"  # the toggle that started the recording ("demo", "taught")
+    coaching_info_shown: str = ""
 
     def in_control(self, snap: Snapshot) -> bool:
         """Whether this tab holds control, from the snapshot and the local take/release."""

@@ -29,7 +29,7 @@ while the speed is taught) and ``D = 2 √m K^½`` (eq. 18, on the velocity rela
   path when the sub-state is left; too short a path is refused with why in ``teach_error``);
   ``coach`` (ζ from eq. 30 for the whole cycle). A cooperating cycle turns into ``coach`` by itself
   when the operator slows the reference below ``v₀`` where the learned speed is above it (by
-:data:`COACH_SLOWER` at least); it stays so
+:data:`COACH_SLOWER` at least, for :data:`COACH_HOLD_S`); it stays so
   until the cycle ends. While coaching, at ``ζ = ζ_max`` the reference follows the handle (§4.2):
   the stiffness is taken to zero, and back through the tank.
 - **Passivity**: every change of K (along the path, with ρ, on fading, on following) goes through
@@ -76,6 +76,7 @@ START_M = 0.03  # a cycle starts with the handle this near the path's start
 #: speed (ν ≥ 1.5 ν_l) where that speed is above v₀: the lag of an operator who keeps pace while the
 #: path accelerates through v₀ (ν a few % above ν_l) must not start coaching
 COACH_SLOWER = 1.5
+COACH_HOLD_S = 0.25  # ... for this long (the handle's lag as a cycle starts is shorter)
 MAX_SAMPLES = 600_000  # a cycle's or a taught path's samples kept (10 min at 1 kHz)
 PATH_POINTS = 400  # points of the path sent to the page
 _MASTER = MasterParams()
@@ -253,6 +254,7 @@ class CoachingMode(TeleopMode):
         self._tp = 0.0  # nominal time, s
         self._u = 0.0  # ln ν − ln ν_l(s)
         self._coaching = False
+        self._slow_s = 0.0  # how long the operator has held the reference below v₀
         self._fade = 0.0
         self._K = np.zeros((6, 6))
         self._e_prev = np.zeros(6)
@@ -413,13 +415,9 @@ class CoachingMode(TeleopMode):
             k_q = prm.k_speed_q
             zeta = 1.0
         else:
-            if (
-                running
-                and self.substate == "cooperate"
-                and not self._coaching
-                and speed_nominal / nu_l >= prm.v0 > v
-                and nu >= COACH_SLOWER * nu_l
-            ):
+            slowed = running and speed_nominal / nu_l >= prm.v0 > v and nu >= COACH_SLOWER * nu_l
+            self._slow_s = self._slow_s + inp.dt if slowed else 0.0
+            if self.substate == "cooperate" and not self._coaching and self._slow_s >= COACH_HOLD_S:
                 self._coaching = True  # the operator slowed below v₀: coach for the rest of the cycle
             kp = prm.k_o * rho / (tab.var[i] + prm.eps)
             k = np.array([prm.k_x, kp[0], kp[1]])
@@ -449,7 +447,9 @@ class CoachingMode(TeleopMode):
         )  # fmt: skip
         if running and not inp.decoupled:
             e_xp = float(R_p[:, 0] @ e_p)  # eq. 27, against the stored path
-            self._u = C.speed_step(ln_nu, e_xp, prm.lam, inp.dt, prm.nu_min, prm.nu_max) - math.log(nu_l)
+            de_xp = float(R_p[:, 0] @ (dp / nu - inp.v_m[:3]))
+            ln_new = C.speed_step(ln_nu, e_xp, prm.lam, inp.dt, prm.nu_min, prm.nu_max, prm.T_d, de_xp)
+            self._u = ln_new - math.log(nu_l)
             self._tp += inp.dt / nu
             t, P, Q, N, Z = self._samples
             if len(t) < MAX_SAMPLES:

@@ -183,3 +183,27 @@ def test_a_cycle_changes_the_path_only_where_it_was_coached() -> None:
     assert np.abs(d[outside]).max() < 3e-3
     # more variance along the change (less stiff where coached), less across it (eq. 20's 1 − ζ)
     assert (new.var[inside].max(axis=1) > 5 * tab.var[inside].max(axis=1)).all()
+
+
+def _phase_loop(T_d: float, lam: float = 2000.0, v: float = 0.1, seconds: float = 3.0) -> np.ndarray:
+    """A straight path run at ``v`` nominal (m/s) and a handle that moves at 1.5 v: ν over time."""
+    dt, t_ref, ln_nu, x_h = 1e-3, 0.0, 0.0, 0.0
+    out = []
+    for _ in range(int(seconds / dt)):
+        nu = math.exp(ln_nu)
+        e = v * t_ref - x_h  # tᵀ(p_l − p_m) on a line
+        de = v / nu - 1.5 * v
+        ln_nu = C.speed_step(ln_nu, e, lam, dt, 0.2, 5.0, T_d, de)
+        t_ref += dt / math.exp(ln_nu)
+        x_h += 1.5 * v * dt
+        out.append(math.exp(ln_nu))
+    return np.array(out)
+
+
+def test_eq_27_alone_oscillates_and_its_damped_form_settles_at_the_operators_speed() -> None:
+    raw = _phase_loop(0.0)
+    damped = _phase_loop(2.0 / math.sqrt(2000.0 * 0.1))
+    late = slice(2000, None)
+    assert raw[late].max() - raw[late].min() > 0.2  # still swinging after 2 s
+    np.testing.assert_allclose(damped[late], 1.0 / 1.5, rtol=0.01)  # ν = v/v_h: the operator's speed
+    assert damped.min() > 0.6  # no undershoot past the bound (critically damped)

@@ -18,7 +18,7 @@ def test_window_keeps_last_seconds_in_order() -> None:
     h = History(window_s=1.0, capacity=64)
     for k in range(200):  # wraps the ring several times
         h.push(snap(0.01 * k, H=k, f=-2.0, f_c=3.0))
-    t, H, f, f_c, f_g, f_learn, k_learn = h.window()
+    t, H, f, f_c, f_g, f_learn, k_learn, *_coaching = h.window()
     assert np.all(np.diff(t) > 0)
     assert t[-1] == pytest.approx(1.99) and t[0] >= 0.99 - 1e-12
     assert H[-1] == 199
@@ -69,3 +69,17 @@ def test_mode_learned_cue_and_stiffness_recorded() -> None:
     s.extras = {"mode": {"tau_learn": [3.0, 0.0, 4.0, 1.0, 0.0, 0.0], "stiffness_N_per_m": 420.0}}
     h.push(s)
     assert h.window()[5].tolist() == [5.0] and h.window()[6].tolist() == [420.0]
+
+
+def test_mode_coaching_stiffnesses_speed_and_learning_factor_recorded() -> None:
+    from webui.history import COLUMNS
+
+    h = History(window_s=1.0, capacity=16)
+    s = snap(0.1)
+    s.extras = {"mode": {"k_perp": [120.0, 80.0], "k_x": 50.0, "nu": 1.5, "zeta": 0.6}}
+    h.push(s)
+    w = dict(zip(COLUMNS, h.window(), strict=True))
+    assert [float(w[k][0]) for k in ("k_perp_y", "k_perp_z", "k_par", "nu", "zeta")] == [120.0, 80.0, 50.0, 1.5, 0.6]
+    s2 = snap(0.2)  # another mode: zeros
+    h.push(s2)
+    assert float(dict(zip(COLUMNS, h.window(), strict=True))["nu"][1]) == 0.0
