@@ -66,7 +66,10 @@ def _fast_run(manager: SessionManager, mode: str, seconds: float, r: int) -> tup
     s = manager.create(clock="fast", mode=mode)
     cid = s.connect()
     s.handle(cid, P.TakeControl(type="take_control"))
-    s.handle(cid, P.HandPose(type="hand_pose", position=hand_near(s, r) if NEAR else hand_at(r), wxyz=DOWN))
+    hand = hand_near(s, r) if NEAR else hand_at(r)
+    if mode == "coaching":  # held at home, the start of the looped taught path: a cycle always runs
+        hand = list(s.snapshot().hand.position)
+    s.handle(cid, P.HandPose(type="hand_pose", position=hand, wxyz=DOWN))
     time.sleep(0.5)  # warm up
     t0, n0 = time.perf_counter(), s.snapshot().tick
     time.sleep(seconds)
@@ -103,10 +106,34 @@ def record_demonstrations(manager: SessionManager, n: int = 4) -> None:
     manager.delete(s.id)
 
 
+def record_taught_path(manager: SessionManager) -> None:
+    """A taught path for mode ``coaching`` (lockstep, assistance off, tagged ``taught_path``): a
+    loop from home out 15 cm and back in 2 s, so that with the hand held at home a cycle is
+    always running (it ends where the next one starts)."""
+    s = manager.create(clock="lockstep")
+    cid = s.connect()
+    s.handle(cid, P.TakeControl(type="take_control"))
+    off = {"assist_constraints": False, "assist_guidance": False, "assist_mode_cue": False}
+    s.handle(cid, P.Tune(type="tune", params=off))
+    start = s.step(cid, 20).hand.position
+    s.handle(cid, P.TrialStart(type="trial_start", task="cube", tags=("taught_path",)))
+    for i in range(1, 201):
+        u = math.pi * i / 200
+        p = [start[0] + 0.15 * math.sin(u), start[1] + 0.08 * math.sin(2 * u), start[2] - 0.05 * math.sin(u)]
+        s.handle(cid, P.HandPose(type="hand_pose", position=p, wxyz=DOWN))
+        s.step(cid, 10)
+    s.step(cid, 300)
+    s.handle(cid, P.TrialStop(type="trial_stop"))
+    s.step(cid, 20)
+    manager.delete(s.id)
+
+
 def bench_fast(manager: SessionManager, modes: list[str], runs: int = 5, seconds: float = 2.0) -> dict[str, float]:
     """Ticks/s per mode, the modes interleaved run by run so that load changes hit them alike."""
     if "learned" in modes:
         record_demonstrations(manager)
+    if "coaching" in modes:
+        record_taught_path(manager)
     rates: dict[str, list[float]] = {m: [] for m in modes}
     p50s: dict[str, list[float]] = {m: [] for m in modes}
     for m in modes:  # the first scan of a guided/fixed session is not part of the figure
@@ -295,7 +322,7 @@ def _run(args: argparse.Namespace, which: set[str]) -> None:
                         if m != "teleop":
                             print(
                                 f"fast [{m}] / [teleop]: {r / base:.2f} "
-                                "(targets: guided ≥ 0.80, integral ≥ 0.5, learned ≥ 1/1.2 = 0.83)"
+                                "(targets: guided ≥ 0.80, integral ≥ 0.5, learned and coaching ≥ 1/1.2 = 0.83)"
                             )
             if "rtt" in which:
                 bench_rtt(url)

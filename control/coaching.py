@@ -54,12 +54,14 @@ from control.errors import ParameterError
 from control.params import PageWidget, tunable
 from control.quatspline import quat_exp, quat_log
 from control.rotations import (
+    log_so3,
     quat_conjugate_batch,
     quat_multiply_batch,
     quat_normalize_batch,
     quat_to_matrix_batch,
 )
 from control.ssdmp import SSDMP, DMPParams, DMPRollout, fit, fit_nu, nu_of, rbf_design, rollout_compiled
+from control.tank import stiffness_tank
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -69,6 +71,10 @@ __all__ = [
     "CoachingTable",
     "FrameKind",
     "Cycle",
+    "PACKED",
+    "REPORTED",
+    "cycle_tick",
+    "pack",
     "first_table",
     "across_stiffness",
     "frenet_frames",
@@ -575,3 +581,109 @@ def first_table(
         initial_covariance(T, params.s0_q),
         params.frame,
     )
+
+
+# ---------------------------------------------------------------- one tick of a cycle
+#: the packed parameters of :func:`cycle_tick` (``pack``), in this order
+PACKED = (
+    "nu_min", "nu_max", "v0", "rho_min", "gamma3", "k_x", "k_o", "eps", "k_q_o", "eps_q", "k_speed_x",
+    "k_speed_perp", "k_speed_q", "zeta", "zeta_min", "zeta_max", "d", "lam", "T_d", "mass", "inertia",
+)  # fmt: skip
+#: what :func:`cycle_tick` reports besides the cue, in this order
+REPORTED = (
+    "nu", "v", "rho", "k_x", "k_perp_y", "k_perp_z", "k_q", "zeta", "e_xp", "nu_l", "i", "speed_nominal",
+    "p_l_x", "p_l_y", "p_l_z", "p_sample_x", "p_sample_y", "p_sample_z",
+)  # fmt: skip
+
+
+def pack(prm: CoachingParams, mass: float, inertia: float) -> FloatArray:
+    """:data:`PACKED` of ``prm`` and the handle's ``mass`` (kg) and rotational ``inertia`` (kg·m²)."""
+    vals = {
+        **{f: float(getattr(prm, f)) for f in PACKED if hasattr(prm, f)},
+        "k_q_o": prm.k_q_o,
+        "eps_q": EPS_Q_RAD2,
+        "mass": float(mass),
+        "inertia": float(inertia),
+    }
+    return np.array([vals[f] for f in PACKED])
+
+
+def cycle_tick(
+    tab: CoachingTable,
+    tp: float,
+    u: float,
+    P: npt.ArrayLike,
+    speed_gains: bool,
+    coaching: bool,
+    advance: bool,
+    fade: float,
+    K_prev: npt.ArrayLike,
+    e_prev: npt.ArrayLike,
+    E: float,
+    E_max: float,
+    p_m: npt.ArrayLike,
+    R_m: npt.ArrayLike,
+    v_m: npt.ArrayLike,
+    dt: float,
+) -> tuple[FloatArray, FloatArray, FloatArray, float, float, float, FloatArray]:
+    """One tick of a cycle at the nominal time ``tp`` with the speed correction ``u = ln ν − ln ν_l``:
+    the reference (linear between the table's samples, the frame and gains at the nearer one), ν
+    and ρ (eq. 26), the gains (eq. 24 or, with ``speed_gains``, eq. 29; zero while ``coaching`` at
+    ``ζ = ζ_max``: the reference follows the handle), the cue through the tank (``τ = K e + fade ·
+    D (ẋ_l − ẋ_m)``), and, with ``advance``, eq. 27's step and the phase's. Returns ``(τ, K, e, E,
+    u, tp, reported)`` (:data:`REPORTED`; ``p_sample`` is the handle's position without its error
+    along the path, ``p_m + e_xp t``). The tick calls ``control.coaching_kernel.cycle_tick``;
+    this is its reference (``P`` is :func:`pack`'s)."""
+    Pa = dict(zip(PACKED, np.asarray(P, dtype=float).tolist(), strict=True))
+    T = len(tab.t)
+    x = min(tp / tab.duration, 1.0) * (T - 1)
+    i0 = min(int(x), T - 2)
+    a = x - i0
+    i = i0 + (1 if a >= 0.5 else 0)
+    p_l = tab.p[i0] + a * (tab.p[i0 + 1] - tab.p[i0])
+    dp = tab.dp[i0] + a * (tab.dp[i0 + 1] - tab.dp[i0])
+    nu_l = float(tab.nu_l[i0] + a * (tab.nu_l[i0 + 1] - tab.nu_l[i0]))
+    nu_l = min(Pa["nu_max"], max(Pa["nu_min"], nu_l))
+    ln_nu = min(math.log(Pa["nu_max"]), max(math.log(Pa["nu_min"]), math.log(nu_l) + u))
+    nu = math.exp(ln_nu)
+    R_p = tab.frame[i]
+    sn = float(np.linalg.norm(dp))
+    v = sn / nu
+    r = float(rho(v, Pa["v0"], Pa["rho_min"], Pa["gamma3"]))
+    e_p = p_l - np.asarray(p_m, dtype=float)
+    if speed_gains:
+        k = np.array([Pa["k_speed_x"], Pa["k_speed_perp"], Pa["k_speed_perp"]])
+        k_q = Pa["k_speed_q"]
+        zeta = 1.0
+    else:
+        kp = Pa["k_o"] * r / (tab.var[i] + Pa["eps"])
+        k = np.array([Pa["k_x"], kp[0], kp[1]])
+        k_q = Pa["k_q_o"] * r / (float(tab.var_q[i]) + Pa["eps_q"])
+        zeta = Pa["zeta"]
+        if coaching:
+            zeta = float(zeta_of_error(float(np.linalg.norm(e_p)), Pa["zeta_min"], Pa["zeta_max"], Pa["d"]))
+            if zeta >= Pa["zeta_max"] - 1e-12:
+                k = np.zeros(3)
+                k_q = 0.0
+    K6 = np.zeros((6, 6))
+    B6 = np.zeros((6, 6))
+    K6[:3, :3] = path_stiffness(R_p, k)
+    B6[:3, :3] = path_damping(R_p, k, Pa["mass"])
+    K6[3:, 3:] = k_q * np.eye(3)
+    B6[3:, 3:] = 2.0 * math.sqrt(Pa["inertia"] * k_q) * np.eye(3)
+    v_d = np.concatenate([dp, tab.omega[i]]) / nu
+    e = np.concatenate([e_p, log_so3(tab.R_ref[i] @ np.asarray(R_m, dtype=float).T)])
+    B = fade * B6
+    K, E_new = stiffness_tank(K_prev, fade * K6, e, e_prev, B, dt, E, E_max)
+    tau = K @ e + B @ (v_d - np.asarray(v_m, dtype=float))
+    t_ = R_p[:, 0]
+    e_xp = float(t_ @ e_p)
+    u_new, tp_new = u, tp
+    if advance:
+        de_xp = float(t_ @ (dp / nu - np.asarray(v_m, dtype=float)[:3]))
+        ln_new = speed_step(ln_nu, e_xp, Pa["lam"], dt, Pa["nu_min"], Pa["nu_max"], Pa["T_d"], de_xp)
+        u_new = ln_new - math.log(nu_l)
+        tp_new = tp + dt / nu
+    p_sample = np.asarray(p_m, dtype=float) + e_xp * t_  # the handle without its error along the path
+    rep = np.array([nu, v, r, k[0], k[1], k[2], k_q, zeta, e_xp, nu_l, float(i), sn, *p_l, *p_sample])
+    return tau, K, e, E_new, u_new, tp_new, rep

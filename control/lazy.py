@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from types import ModuleType
 
-__all__ = ["kernels"]
+__all__ = ["coaching_kernel", "kernels"]
 
 _module: ModuleType | None = None
 
@@ -24,3 +24,16 @@ def kernels() -> ModuleType:
 
         _module = module
     return _module
+
+
+_coaching: ModuleType | None = None
+
+
+def coaching_kernel() -> ModuleType:
+    """The module :mod:`control.coaching_kernel` (mode coaching's tick), imported on first use."""
+    global _coaching
+    if _coaching is None:
+        from control import coaching_kernel as module
+
+        _coaching = module
+    return _coaching

@@ -27,7 +27,7 @@ import threading
 from multiprocessing.context import BaseContext
 
 #: the kernels: compiled/loaded once, shared by every cell
-PRELOAD = ["server.cell_host", "control.kernels", "control.dmp_kernel"]
+PRELOAD = ["server.cell_host", "control.kernels", "control.dmp_kernel", "control.coaching_kernel"]
 REALTIME_PRIORITY = 5
 REALTIME_NICE = -10
 _PR_SET_PDEATHSIG = 1

@@ -56,7 +56,7 @@ from typing import Any
 import numpy as np
 
 from control import coaching as C
-from control.lazy import kernels
+from control.lazy import coaching_kernel
 from control.master import MasterParams
 from control.rotations import exp_so3, matrix_to_quat
 from control.ssdmp import DMPParams
@@ -81,7 +81,7 @@ MAX_SAMPLES = 600_000  # a cycle's or a taught path's samples kept (10 min at 1 
 PATH_POINTS = 400  # points of the path sent to the page
 _MASTER = MasterParams()
 _DMP = DMPParams()
-_I3 = np.eye(3)
+_ALPHA_S = _DMP.alpha_s
 
 
 # ---------------------------------------------------------------- slow work
@@ -106,11 +106,25 @@ def fit_job(token: int, dataset_version: str, paths: list[Path3], params: C.Coac
     return PathTable(token, dataset_version, 0, tab, np.zeros(TABLE_T, dtype=bool))
 
 
+@dataclass(frozen=True, eq=False)
+class Samples:
+    """A cycle's samples as the tick keeps them (orientations as matrices: turned into
+    quaternions in the slow work, off the tick)."""
+
+    t: np.ndarray
+    p_m: np.ndarray
+    R_m: np.ndarray
+    nu: np.ndarray
+    zeta: np.ndarray
+
+
 def learn_job(
-    token: int, dataset_version: str, path_version: int, tab: C.CoachingTable, cyc: C.Cycle, learn_path: bool,
+    token: int, dataset_version: str, path_version: int, tab: C.CoachingTable, samples: Samples, learn_path: bool,
     params: C.CoachingParams,
 ) -> PathTable:  # fmt: skip
     """Slow work: Algorithm 1, lines 11-13 (``control.coaching.learn_cycle``)."""
+    q = np.stack([matrix_to_quat(R) for R in samples.R_m])
+    cyc = C.Cycle(t=samples.t, p_m=samples.p_m, q_m=q, nu=samples.nu, zeta=samples.zeta)
     new = C.learn_cycle(tab, cyc, learn_path=learn_path, frame=params.frame)
     zone = np.interp(tab.t, cyc.t, cyc.zeta) > params.zeta_min + 1e-9 if learn_path else np.zeros(len(tab.t), bool)
     return PathTable(token, dataset_version, path_version + 1, new, zone)
@@ -176,6 +190,8 @@ class CoachingMode(TeleopMode):
     def __init__(self, scene: Scene, **kw: Any) -> None:
         super().__init__(scene, **kw)
         self.coaching_params = C.CoachingParams()
+        self._packed_for: C.CoachingParams | None = None
+        self._packed_arr = np.zeros(len(C.PACKED))
         self.substate = "cooperate"
         self.demos: DemonstrationSet | None = None
         self._path: PathTable | None = None
@@ -211,6 +227,13 @@ class CoachingMode(TeleopMode):
             self._finish_teaching()
         self.substate = substate
         self._restart_due = True
+
+    def _packed(self) -> np.ndarray:
+        prm = self.coaching_params
+        if self._packed_for is not prm:
+            self._packed_arr = C.pack(prm, _MASTER.mass_kg, _MASTER.inertia_kgm2[0])
+            self._packed_for = prm
+        return self._packed_arr
 
     def tune(self, tuning: Mapping[str, Any]) -> None:
         """Apply the tuning; a new frame kind re-frames the path (what was learned is kept); new
@@ -259,6 +282,7 @@ class CoachingMode(TeleopMode):
         self._K = np.zeros((6, 6))
         self._e_prev = np.zeros(6)
         self._E = TANK_J
+        #: the cycle's samples: nominal time, handle position and orientation (matrices), ν, ζ
         self._samples: tuple[list[float], list[np.ndarray], list[np.ndarray], list[float], list[float]] = (
             [], [], [], [], [],
         )  # fmt: skip
@@ -312,10 +336,10 @@ class CoachingMode(TeleopMode):
 
     def _end_cycle(self) -> None:
         path = self._path
-        t, P, Q, nu, zeta = self._samples
+        t, P, R, nu, zeta = self._samples
         self._cycles += 1
         if path is not None and len(t) >= 5:
-            cyc = C.Cycle(t=np.array(t), p_m=np.array(P), q_m=np.array(Q), nu=np.array(nu), zeta=np.array(zeta))
+            cyc = Samples(t=np.array(t), p_m=np.array(P), R_m=np.array(R), nu=np.array(nu), zeta=np.array(zeta))
             self._tokens += 1
             self._pending_token = self._tokens
             learn_path = self.substate != "teach_speed"
@@ -390,99 +414,66 @@ class CoachingMode(TeleopMode):
                 dH_dq=ev.dH_dq, extras=base,
             )  # fmt: skip
         tab, prm = path.table, self.coaching_params
-        T = len(tab.t)
         if self._state == "waiting" and not inp.decoupled and float(np.linalg.norm(inp.p_m - tab.p[0])) < START_M:
             self._state = "running"
         running = self._state == "running"
-        # the reference at the nominal time t'
-        x = min(self._tp / tab.duration, 1.0) * (T - 1)
-        i0 = min(int(x), T - 2)
-        a = x - i0
-        i = i0 + (1 if a >= 0.5 else 0)
-        p_l = tab.p[i0] + a * (tab.p[i0 + 1] - tab.p[i0])
-        dp = tab.dp[i0] + a * (tab.dp[i0 + 1] - tab.dp[i0])
-        nu_l = float(tab.nu_l[i0] + a * (tab.nu_l[i0 + 1] - tab.nu_l[i0]))
-        nu_l = min(prm.nu_max, max(prm.nu_min, nu_l))
-        ln_nu = min(math.log(prm.nu_max), max(math.log(prm.nu_min), math.log(nu_l) + self._u))
-        nu = math.exp(ln_nu)
-        R_p = tab.frame[i]
-        speed_nominal = float(np.linalg.norm(dp))
-        v = speed_nominal / nu
-        rho = float(C.rho(v, prm.v0, prm.rho_min, prm.gamma3))
-        e_p = p_l - inp.p_m
-        if self.substate == "teach_speed":
-            k = np.array([prm.k_speed_x, prm.k_speed_perp, prm.k_speed_perp])
-            k_q = prm.k_speed_q
-            zeta = 1.0
-        else:
-            slowed = running and speed_nominal / nu_l >= prm.v0 > v and nu >= COACH_SLOWER * nu_l
-            self._slow_s = self._slow_s + inp.dt if slowed else 0.0
-            if self.substate == "cooperate" and not self._coaching and self._slow_s >= COACH_HOLD_S:
-                self._coaching = True  # the operator slowed below v₀: coach for the rest of the cycle
-            kp = prm.k_o * rho / (tab.var[i] + prm.eps)
-            k = np.array([prm.k_x, kp[0], kp[1]])
-            k_q = prm.k_q_o * rho / (float(tab.var_q[i]) + C.EPS_Q_RAD2)
-            coaching = self._coaching or self.substate == "coach"
-            zeta = prm.zeta
-            if coaching:
-                zeta = float(C.zeta_of_error(float(np.linalg.norm(e_p)), prm.zeta_min, prm.zeta_max, prm.d))
-            if coaching and zeta >= prm.zeta_max - 1e-12:
-                k = np.zeros(3)  # the reference follows the handle (§4.2)
-                k_q = 0.0
-        K6 = np.zeros((6, 6))
-        B6 = np.zeros((6, 6))
-        K6[:3, :3] = (R_p * k) @ R_p.T
-        B6[:3, :3] = (R_p * (2.0 * np.sqrt(_MASTER.mass_kg * k))) @ R_p.T
-        K6[3:, 3:] = k_q * _I3
-        B6[3:, 3:] = 2.0 * math.sqrt(_MASTER.inertia_kgm2[0] * k_q) * _I3
-        want = 1.0 if running and not inp.decoupled else 0.0
+        advance = running and not inp.decoupled
+        want = 1.0 if advance else 0.0
         step = inp.dt / FADE_S
         if want > 0.0 and self._fade == 0.0:
             self._E = TANK_J
         self._fade = min(want, self._fade + step) if want > self._fade else max(want, self._fade - step)
-        v_d = np.concatenate([dp, tab.omega[i]]) / nu
-        tau_coach, self._K, self._e_prev, self._E = kernels().tank_cue(
-            p_l, tab.R_ref[i], v_d, K6, B6, self._fade, self._K, self._e_prev, self._E, TANK_J,
-            inp.p_m, inp.R_m, inp.v_m, inp.dt,
+        speed_gains = self.substate == "teach_speed"
+        coaching = not speed_gains and (self._coaching or self.substate == "coach")
+        tau_coach, self._K, self._e_prev, self._E, self._u, tp, rep = coaching_kernel().cycle_tick(
+            tab.p, tab.dp, tab.nu_l, tab.frame, tab.var, tab.var_q, tab.R_ref, tab.omega, tab.duration,
+            self._tp, self._u, self._packed(), speed_gains, coaching, advance, self._fade, self._K,
+            self._e_prev, self._E, TANK_J, inp.p_m, inp.R_m, inp.v_m, inp.dt,
         )  # fmt: skip
-        if running and not inp.decoupled:
-            e_xp = float(R_p[:, 0] @ e_p)  # eq. 27, against the stored path
-            de_xp = float(R_p[:, 0] @ (dp / nu - inp.v_m[:3]))
-            ln_new = C.speed_step(ln_nu, e_xp, prm.lam, inp.dt, prm.nu_min, prm.nu_max, prm.T_d, de_xp)
-            self._u = ln_new - math.log(nu_l)
-            self._tp += inp.dt / nu
-            t, P, Q, N, Z = self._samples
+        vals = rep.tolist()
+        nu, v, rho, k_x, k_py, k_pz, k_q, zeta, e_xp, nu_l, i_f, speed_nominal = vals[:12]
+        i = int(i_f)
+        R_p = tab.frame[i]
+        if not speed_gains:  # coach once the operator has held the reference below v₀ (module docstring)
+            slowed = running and speed_nominal / nu_l >= prm.v0 > v and nu >= COACH_SLOWER * nu_l
+            self._slow_s = self._slow_s + inp.dt if slowed else 0.0
+            if self.substate == "cooperate" and not self._coaching and self._slow_s >= COACH_HOLD_S:
+                self._coaching = True  # for the rest of the cycle, from the next tick
+        if advance:
+            self._tp = tp
+            t, P, R, N, Z = self._samples
             if len(t) < MAX_SAMPLES:
-                t.append(self._tp)
-                # the handle's pose without its error along the path: eq. 27 iterated to convergence,
-                # as the seed does, leaves none; integrated once a tick it lags, and eq. 19 would learn
-                # that lag as a shift of the path along itself
-                P.append(inp.p_m + e_xp * R_p[:, 0])
-                Q.append(matrix_to_quat(inp.R_m))
+                t.append(tp)
+                # the handle's position without its error along the path (``p_sample``): eq. 27
+                # iterated to convergence, as the seed does, leaves none; integrated once a tick
+                # it lags, and eq. 19 would learn that lag as a shift of the path along itself
+                P.append(vals[15:18])
+                R.append(inp.R_m)  # new arrays every tick: kept by reference (quaternions in slow work)
                 N.append(nu)
                 Z.append(zeta)
-        s = float(np.exp(-_DMP.alpha_s * min(self._tp, tab.duration) / tab.dmp.tau))
-        base.update(
-            substate="coach" if (self._coaching or self.substate == "coach") else self.substate,
-            cycle_state=self._state,
-            s=s,
-            nu=nu,
-            zeta=zeta,
-            v=v,
-            rho=rho,
-            k_x=float(k[0]),
-            k_perp=[float(k[1]), float(k[2])],
-            k_q=float(k_q),
-            p_ref=p_l.tolist(),
-            wxyz_ref=matrix_to_quat(tab.R_ref[i]).tolist(),
-            frame=R_p.T.reshape(-1).tolist(),
-            tau_coach=tau_coach.tolist(),
-            tank_J=self._E,
-            fade=self._fade,
-        )
-        if running and self._tp >= tab.duration:
+        duration = tab.duration
+        extras = {
+            **base,
+            "substate": "coach" if coaching else self.substate,
+            "cycle_state": self._state,
+            "s": math.exp(-_ALPHA_S * min(self._tp, duration) / tab.dmp.tau),
+            "nu": nu,
+            "zeta": zeta,
+            "v": v,
+            "rho": rho,
+            "k_x": k_x,
+            "k_perp": [k_py, k_pz],
+            "k_q": k_q,
+            "p_ref": vals[12:15],
+            "wxyz_ref": tab.q[i].tolist(),
+            "frame": R_p.T.reshape(-1).tolist(),
+            "tau_coach": tau_coach.tolist(),
+            "tank_J": self._E,
+            "fade": self._fade,
+        }
+        if running and self._tp >= duration:
             self._end_cycle()
         return ModeOutput(
             v_s=v_s, tau=tau + tau_coach, tau_c=tau_c, H=float(ev.H), H_terms=dict(ev.H_terms), vibration=vib,
-            dH_dq=ev.dH_dq, extras=base,
+            dH_dq=ev.dH_dq, extras=extras,
         )  # fmt: skip

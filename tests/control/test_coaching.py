@@ -207,3 +207,36 @@ def test_eq_27_alone_oscillates_and_its_damped_form_settles_at_the_operators_spe
     assert raw[late].max() - raw[late].min() > 0.2  # still swinging after 2 s
     np.testing.assert_allclose(damped[late], 1.0 / 1.5, rtol=0.01)  # ν = v/v_h: the operator's speed
     assert damped.min() > 0.6  # no undershoot past the bound (critically damped)
+
+
+@pytest.mark.parametrize(
+    ("speed_gains", "coaching", "advance"),
+    [(False, False, True), (True, False, True), (False, True, False), (False, True, True)],
+)
+def test_the_compiled_cycle_tick_matches_the_reference(speed_gains: bool, coaching: bool, advance: bool) -> None:
+    from control.coaching_kernel import cycle_tick as compiled
+
+    t = np.linspace(0.0, 2.0, 201)
+    u_ = t / 2.0
+    mj = 10 * u_**3 - 15 * u_**4 + 6 * u_**5
+    P = np.stack([0.4 * mj, 0.05 * np.sin(np.pi * mj), 0.02 * mj], 1) + np.array([0.3, 0.0, 0.3])
+    Q = quat_exp(np.stack([0.0 * mj, 0.2 * mj, 0.1 * mj], 1))
+    prm = C.CoachingParams()
+    tab = C.first_table([(t, P, Q)], prm, T=300)
+    packed = C.pack(prm, 0.5, 0.005)
+    rng = np.random.default_rng(3)
+    for k in range(60):
+        tp = float(rng.uniform(0.0, 2.2)) if k else 0.0  # also past the end and at the start
+        A = rng.normal(size=(6, 6))
+        args = (
+            tp, float(rng.normal(scale=0.5)), packed, speed_gains, coaching, advance, float(rng.uniform(0, 1)),
+            (k % 3 != 0) * (A @ A.T * 30.0), rng.normal(scale=0.01, size=6), float(rng.uniform(0, 0.5)), 0.5,
+            tab.p[min(len(tab.p) - 1, int(tp / 2.2 * 300))] + rng.normal(scale=0.03 if k % 2 else 1e-9, size=3),
+            exp_so3(rng.normal(scale=0.3, size=3)) @ tab.R_ref[0], rng.normal(size=6), 1e-3,
+        )  # fmt: skip
+        ref = C.cycle_tick(tab, *args)
+        got = compiled(
+            tab.p, tab.dp, tab.nu_l, tab.frame, tab.var, tab.var_q, tab.R_ref, tab.omega, tab.duration, *args
+        )
+        for a, b in zip(got, ref, strict=True):
+            np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-10)
