@@ -60,7 +60,7 @@ from control.rotations import (
     quat_normalize_batch,
     quat_to_matrix_batch,
 )
-from control.ssdmp import SSDMP, DMPParams, DMPRollout, fit, fit_nu, nu_of, rbf_design, rollout_compiled
+from control.ssdmp import SSDMP, DMPParams, DMPRollout, fit, fit_nu, nu_of, rbf_design, ridge_lstsq, rollout_compiled
 from control.tank import stiffness_tank
 
 FloatArray = npt.NDArray[np.float64]
@@ -283,7 +283,7 @@ def path_variances(R: npt.ArrayLike, Sigma: npt.ArrayLike) -> FloatArray:
     """Eq. 25 (columns corrected): the variances across the path ``(Σ_path,yy, Σ_path,zz)`` (T, 2)
     of ``Σ_path = R_pᵀ Σ R_p``."""
     Ra, S = np.asarray(R, dtype=float), np.asarray(Sigma, dtype=float)
-    Sp = np.einsum("tji,tjk,tkl->til", Ra, S, Ra)
+    Sp = np.swapaxes(Ra, 1, 2) @ S @ Ra
     return np.stack([Sp[:, 1, 1], Sp[:, 2, 2]], axis=1)
 
 
@@ -427,8 +427,7 @@ def _smooth_cov(params: DMPParams, s: FloatArray, Sigma: FloatArray) -> FloatArr
     (the forcing terms' basis), then made positive semi-definite (eigenvalues clipped at 0)."""
     A = rbf_design(params.n_basis, params.alpha_s, s)
     flat = Sigma.reshape(len(s), 9)
-    coef = np.linalg.lstsq(A, flat, rcond=None)[0]
-    sm = (A @ coef).reshape(-1, 3, 3)
+    sm = (A @ ridge_lstsq(A, flat)).reshape(-1, 3, 3)
     sm = 0.5 * (sm + np.swapaxes(sm, 1, 2))
     lam, V = np.linalg.eigh(sm)
     out: FloatArray = np.einsum("tij,tj,tkj->tik", V, np.maximum(lam, 0.0), V)

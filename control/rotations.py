@@ -47,6 +47,7 @@ __all__ = [
     "log_flat",
     "log_so3",
     "log_so3_batch",
+    "matrix_to_quat_batch",
     "matrix_to_quat",
     "mul_abt_flat",
     "mul_flat",
@@ -402,6 +403,29 @@ def quat_from_rotvec_batch(theta: FloatArray) -> FloatArray:
     out[..., 0] = np.cos(half)
     out[..., 1:] = k[..., None] * theta
     return out
+
+
+def matrix_to_quat_batch(R: FloatArray) -> FloatArray:
+    """Unit quaternions (..., 4) ``(w, x, y, z)`` with ``w ≥ 0`` of rotation matrices (..., 3, 3):
+    :func:`matrix_to_quat` of each, by the same branch (Shepperd's: the largest of the trace and
+    the diagonal), all four candidates computed and the branch's one picked."""
+    Ra = np.asarray(R, dtype=np.float64)
+    m00, m01, m02 = Ra[..., 0, 0], Ra[..., 0, 1], Ra[..., 0, 2]
+    m10, m11, m12 = Ra[..., 1, 0], Ra[..., 1, 1], Ra[..., 1, 2]
+    m20, m21, m22 = Ra[..., 2, 0], Ra[..., 2, 1], Ra[..., 2, 2]
+    tr = m00 + m11 + m22
+    cand = np.stack(
+        [
+            np.stack([1.0 + tr, m21 - m12, m02 - m20, m10 - m01], -1),
+            np.stack([m21 - m12, 1.0 + m00 - m11 - m22, m01 + m10, m02 + m20], -1),
+            np.stack([m02 - m20, m01 + m10, 1.0 - m00 + m11 - m22, m12 + m21], -1),
+            np.stack([m10 - m01, m02 + m20, m12 + m21, 1.0 - m00 - m11 + m22], -1),
+        ],
+        -2,
+    )  # (..., 4 branches, 4)
+    k = np.argmax(np.stack([tr, m00, m11, m22], -1), axis=-1)
+    q = np.take_along_axis(cand, k[..., None, None], axis=-2)[..., 0, :]
+    return quat_normalize_batch(q, w_nonnegative=True)
 
 
 def log_so3_batch(R: FloatArray) -> FloatArray:

@@ -59,6 +59,7 @@ __all__ = [
     "nu_of",
     "phase",
     "rbf_design",
+    "ridge_lstsq",
     "rollout",
     "rollout_compiled",
     "angular_velocity",
@@ -166,10 +167,13 @@ def fit_nu(params: DMPParams, s: npt.ArrayLike, nu: npt.ArrayLike) -> FloatArray
     if sa.shape != na.shape or sa.ndim != 1 or sa.size < 2:
         raise ParameterError(f"s and nu must be (n,) with n ≥ 2, got {sa.shape} and {na.shape}")
     c, h = basis(params.n_basis_nu, params.alpha_s)
-    return _lstsq(_rbf(sa, c, h), (na - 1.0)[:, None])[:, 0]
+    return ridge_lstsq(_rbf(sa, c, h), (na - 1.0)[:, None])[:, 0]
 
 
-def _lstsq(A: FloatArray, b: FloatArray) -> FloatArray:
+def ridge_lstsq(A: FloatArray, b: FloatArray) -> FloatArray:
+    """Least squares ``min ‖A x − b‖²`` (A (n, m), b (n, k)) by the normal equations with a ridge of
+    :data:`RIDGE` relative to the design's scale (the basis functions overlap; a tiny ridge keeps
+    an unvisited one at 0)."""
     lam = RIDGE * max(1.0, float(np.trace(A.T @ A)) / A.shape[1])
     out = np.linalg.solve(A.T @ A + lam * np.eye(A.shape[1]), A.T @ b)
     return np.asarray(out, dtype=np.float64)
@@ -178,10 +182,10 @@ def _lstsq(A: FloatArray, b: FloatArray) -> FloatArray:
 def _continuous(Q: FloatArray) -> FloatArray:
     """Quaternions (n, 4) with signs flipped so that neighbours have a non-negative dot product."""
     out = quat_normalize_batch(np.asarray(Q, dtype=float))
-    for k in range(1, len(out)):
-        if out[k] @ out[k - 1] < 0.0:
-            out[k] = -out[k]
-    return out
+    flips = np.einsum("ti,ti->t", out[1:], out[:-1]) < 0.0
+    sign = np.concatenate([[1.0], np.cumprod(np.where(flips, -1.0, 1.0))])
+    result: FloatArray = out * sign[:, None]
+    return result
 
 
 def angular_velocity(t: FloatArray, Q: FloatArray) -> FloatArray:
@@ -246,8 +250,8 @@ def fit(demos: Sequence[tuple[npt.ArrayLike, npt.ArrayLike, npt.ArrayLike]], par
         g_p=np.mean(goals, axis=0),
         q0=q0.copy(),
         g_o=g_o.copy(),
-        w_p=_lstsq(A, np.concatenate(fp)),
-        w_o=_lstsq(A, np.concatenate(fo)),
+        w_p=ridge_lstsq(A, np.concatenate(fp)),
+        w_o=ridge_lstsq(A, np.concatenate(fo)),
         v=np.zeros(params.n_basis_nu),
     )
 

@@ -58,7 +58,7 @@ import numpy as np
 from control import coaching as C
 from control.lazy import coaching_kernel
 from control.master import MasterParams
-from control.rotations import exp_so3, matrix_to_quat
+from control.rotations import exp_so3, matrix_to_quat, matrix_to_quat_batch
 from control.ssdmp import DMPParams
 from scenes import Scene
 from server.demonstrations import MIN_DURATION_S, MIN_PATH_M, R_REST, TAUGHT_TAG, DemonstrationSet
@@ -123,7 +123,7 @@ def learn_job(
     params: C.CoachingParams,
 ) -> PathTable:  # fmt: skip
     """Slow work: Algorithm 1, lines 11-13 (``control.coaching.learn_cycle``)."""
-    q = np.stack([matrix_to_quat(R) for R in samples.R_m])
+    q = matrix_to_quat_batch(samples.R_m)
     cyc = C.Cycle(t=samples.t, p_m=samples.p_m, q_m=q, nu=samples.nu, zeta=samples.zeta)
     new = C.learn_cycle(tab, cyc, learn_path=learn_path, frame=params.frame)
     zone = np.interp(tab.t, cyc.t, cyc.zeta) > params.zeta_min + 1e-9 if learn_path else np.zeros(len(tab.t), bool)
@@ -157,7 +157,7 @@ def taught_path(t: list[float], P: list[np.ndarray], R: list[np.ndarray]) -> Pat
             f"a taught path needs at least {MIN_DURATION_S:g} s and {MIN_PATH_M * 100:g} cm from the first "
             f"motion to the last; this one has {dur:.2f} s and {path * 100:.1f} cm"
         )
-    Q = np.stack([matrix_to_quat(Rk) for Rk in R[:end]])
+    Q = matrix_to_quat_batch(np.asarray(R[:end]))
     for k in range(1, len(Q)):
         if Q[k] @ Q[k - 1] < 0.0:
             Q[k] = -Q[k]

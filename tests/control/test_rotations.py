@@ -140,3 +140,15 @@ def test_non_finite_and_shapes() -> None:
         rot.exp_so3(np.zeros(4))
     with pytest.raises(ShapeError, match=r"\(3, 3\)"):
         rot.log_so3(np.eye(4))
+
+
+def test_matrix_to_quat_batch_is_matrix_to_quat_of_each() -> None:
+    from control.rotations import exp_so3, matrix_to_quat, matrix_to_quat_batch
+
+    rng = np.random.default_rng(11)
+    Rs = [exp_so3(rng.normal(size=3) * 2.0) for _ in range(300)]
+    Rs += [exp_so3([math.pi - 1e-9, 0.0, 0.0]), exp_so3([0.0, 0.0, math.pi - 1e-7]), np.eye(3), exp_so3([1e-12, 0, 0])]
+    want = np.array([matrix_to_quat(R) for R in Rs])
+    got = matrix_to_quat_batch(np.array(Rs))
+    np.testing.assert_allclose(got, want, atol=1e-12)
+    assert matrix_to_quat_batch(np.array(Rs).reshape(-1, 2, 3, 3)).shape == (len(Rs) // 2, 2, 4)
