@@ -44,7 +44,7 @@ Pure numpy: arrays in, arrays out.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Literal
 
 import numpy as np
@@ -67,6 +67,7 @@ FloatArray = npt.NDArray[np.float64]
 
 __all__ = [
     "EPS_Q_RAD2",
+    "TANGENT_EPS",
     "CoachingParams",
     "CoachingTable",
     "FrameKind",
@@ -97,6 +98,7 @@ __all__ = [
 
 FrameKind = Literal["frenet", "projector"]
 EPS_Q_RAD2 = 0.002  # ε of the orientation gains, rad²: k_q,max · ε_q is their k_o
+TANGENT_EPS = 1e-3  # m/s (nominal): below it eq. 27 takes the path frame's t as the direction of motion
 _UP = np.array([0.0, 0.0, 1.0])
 
 
@@ -440,8 +442,10 @@ def tabulate(
     Sigma_p: npt.ArrayLike,
     Sigma_q: npt.ArrayLike,
     frame: FrameKind = "frenet",
+    nu_bounds: tuple[float, float] = (0.2, 5.0),
 ) -> CoachingTable:
-    """A cycle's table from a rollout (T samples) and the covariances at its samples (T, 3, 3)."""
+    """A cycle's table from a rollout (T samples) and the covariances at its samples (T, 3, 3);
+    the learned ν(s) held within ``nu_bounds`` (its RBF fit may ring past them where ν changed fast)."""
     Sp, Sq = np.asarray(Sigma_p, dtype=float), np.asarray(Sigma_q, dtype=float)
     T = len(roll.t)
     if Sp.shape != (T, 3, 3) or Sq.shape != (T, 3, 3):
@@ -464,7 +468,7 @@ def tabulate(
         frame=R,
         var=np.maximum(var, 0.0),
         var_q=np.trace(Sq, axis1=1, axis2=2) / 3.0,
-        nu_l=nu_of(dmp, roll.s),
+        nu_l=np.clip(nu_of(dmp, roll.s), *nu_bounds),
         Sigma_p=Sp,
         Sigma_q=Sq,
     )
@@ -473,7 +477,7 @@ def tabulate(
 def reframe(tab: CoachingTable, frame: FrameKind) -> CoachingTable:
     """The same table with the path frames and variances of another :data:`FrameKind`."""
     roll = DMPRollout(t=tab.t, s=tab.s, p=tab.p, dp=tab.dp, ddp=tab.ddp, q=tab.q, omega=tab.omega)
-    return tabulate(tab.dmp, roll, tab.Sigma_p, tab.Sigma_q, frame)
+    return replace(tabulate(tab.dmp, roll, tab.Sigma_p, tab.Sigma_q, frame), nu_l=tab.nu_l)
 
 
 @dataclass(frozen=True, eq=False)
@@ -490,7 +494,8 @@ class Cycle:
 
 def _on_grid(tab: CoachingTable, cyc: Cycle) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
     """The cycle's samples interpolated at the table's nominal times; outside the stretch the cycle
-    covered, ``ζ = 0`` (that part of the path is not changed)."""
+    covered, ``ζ = 0`` (that part of the path is not changed); the stretch includes the table's first
+    sample when the cycle's first sample is within one step of it."""
     t = np.asarray(cyc.t, dtype=float)
     order = np.argsort(t, kind="stable")
     t = t[order]
@@ -504,7 +509,10 @@ def _on_grid(tab: CoachingTable, cyc: Cycle) -> tuple[FloatArray, FloatArray, Fl
             return np.interp(tab.t, t, x)
         return np.stack([np.interp(tab.t, t, x[:, j]) for j in range(x.shape[1])], axis=1)
 
-    covered = (tab.t >= t[0]) & (tab.t <= t[-1])
+    # a cycle starts at t' = 0 and its first sample is one tick in: the samples cover the table from
+    # its start (the first sample's values held before it; a ζ = 0 there would be a step in the path)
+    step = float(tab.t[1] - tab.t[0]) if len(tab.t) > 1 else 0.0
+    covered = (tab.t >= min(t[0], step)) & (tab.t <= t[-1]) | (tab.t <= t[0]) & (t[0] <= step)
     zeta = np.where(covered, on(cyc.zeta), 0.0)
     q = on(_signed_like(cyc.q_m, tab.q, tab.t, t, sel))
     return on(cyc.p_m), quat_normalize_batch(q), on(cyc.nu), zeta, covered.astype(float)
@@ -528,6 +536,7 @@ def learn_cycle(
     learn_path: bool = True,
     T: int | None = None,
     frame: FrameKind = "frenet",
+    nu_bounds: tuple[float, float] = (0.2, 5.0),
     rollout_fn: object = None,
 ) -> CoachingTable:
     """Algorithm 1, lines 11-13: the next cycle's table from this one and what the cycle measured.
@@ -545,6 +554,7 @@ def learn_cycle(
     else:
         p_new, Sp, q_new, Sq = tab.p, tab.Sigma_p, tab.q, tab.Sigma_q
         nu_new = np.where(covered > 0, nu, tab.nu_l)
+    nu_new = np.clip(nu_new, *nu_bounds)
     prm = tab.dmp.params
     dmp = fit([(tab.t, p_new, q_new)], prm)
     dmp = dmp.with_nu(fit_nu(prm, tab.s, nu_new))
@@ -555,7 +565,7 @@ def learn_cycle(
     if n != len(tab.t):
         Sp_s = _resample_cov(tab.t, Sp_s, roll.t)
         Sq_s = _resample_cov(tab.t, Sq_s, roll.t)
-    return tabulate(dmp, roll, Sp_s, Sq_s, frame)
+    return tabulate(dmp, roll, Sp_s, Sq_s, frame, nu_bounds)
 
 
 def _resample_cov(t: FloatArray, S: FloatArray, t_new: FloatArray) -> FloatArray:
@@ -631,7 +641,7 @@ def cycle_tick(
     ``ζ = ζ_max``: the reference follows the handle), the cue through the tank (``τ = K e + fade ·
     D (ẋ_l − ẋ_m)``), and, with ``advance``, eq. 27's step and the phase's. Returns ``(τ, K, e, E,
     u, tp, reported)`` (:data:`REPORTED`; ``p_sample`` is the handle's position without its error
-    along the path, ``p_m + e_xp t``). The tick calls ``control.coaching_kernel.cycle_tick``;
+    along the path, ``p_m + e_xp t``, what the cycle learns from). The tick calls ``control.coaching_kernel.cycle_tick``;
     this is its reference (``P`` is :func:`pack`'s)."""
     Pa = dict(zip(PACKED, np.asarray(P, dtype=float).tolist(), strict=True))
     T = len(tab.t)
@@ -675,7 +685,9 @@ def cycle_tick(
     B = fade * B6
     K, E_new = stiffness_tank(K_prev, fade * K6, e, e_prev, B, dt, E, E_max)
     tau = K @ e + B @ (v_d - np.asarray(v_m, dtype=float))
-    t_ = R_p[:, 0]
+    # eq. 27 along the direction of motion (the frame's t where the path barely moves: the frame is
+    # held where ‖ṗ × p̈‖ is small, e.g. while the path accelerates out of its start)
+    t_ = dp / sn if sn > TANGENT_EPS else R_p[:, 0]
     e_xp = float(t_ @ e_p)
     u_new, tp_new = u, tp
     if advance:

@@ -15,7 +15,7 @@ import numpy as np
 from numba import njit
 from numba import types as nb
 
-from control.coaching import PACKED, REPORTED
+from control.coaching import PACKED, REPORTED, TANGENT_EPS
 from control.kernels import tank_cue
 
 __all__ = ["cycle_tick"]
@@ -109,13 +109,16 @@ def cycle_tick(  # type: ignore[no-untyped-def]
         v_d[j] = dpl[j] / nu
         v_d[3 + j] = omega[i, j] / nu
     tau, K, e, E_new = tank_cue(p_l, R_ref[i], v_d, K6, B6, fade, K_prev, e_prev, E, E_max, p_m, R_m, v_m, dt)
-    e_xp = frame[i, 0, 0] * e_p[0] + frame[i, 1, 0] * e_p[1] + frame[i, 2, 0] * e_p[2]
+    tx = np.empty(3)
+    for j in range(3):
+        tx[j] = dpl[j] / sn if sn > TANGENT_EPS else frame[i, j, 0]
+    e_xp = tx[0] * e_p[0] + tx[1] * e_p[1] + tx[2] * e_p[2]
     u_new = u
     tp_new = tp
     if advance:
         de_xp = 0.0
         for j in range(3):
-            de_xp += frame[i, j, 0] * (dpl[j] / nu - v_m[j])
+            de_xp += tx[j] * (dpl[j] / nu - v_m[j])
         ln_new = ln_nu + P[_LAM] * (e_xp + P[_TD] * de_xp) * dt
         ln_new = min(math.log(P[_NU_MAX]), max(math.log(P[_NU_MIN]), ln_new))
         u_new = ln_new - math.log(nu_l)
@@ -125,5 +128,5 @@ def cycle_tick(  # type: ignore[no-untyped-def]
     rep[6], rep[7], rep[8], rep[9], rep[10], rep[11] = k_q, zeta, e_xp, nu_l, float(i), sn
     rep[12], rep[13], rep[14] = p_l[0], p_l[1], p_l[2]
     for j in range(3):
-        rep[15 + j] = p_m[j] + e_xp * frame[i, j, 0]
+        rep[15 + j] = p_m[j] + e_xp * tx[j]
     return tau, K, e, E_new, u_new, tp_new, rep

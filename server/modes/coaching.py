@@ -14,15 +14,17 @@ while the speed is taught) and ``D = 2 √m K^½`` (eq. 18, on the velocity rela
   motion to the last (``server.demonstrations``, ``until="end"``); entering the mode with none gives
   ``mode_unavailable``. The SS-DMP is fitted from them by regression, ``Σ_1 = s₀ I`` (Algorithm 1,
   lines 1-2), and rolled out over :data:`TABLE_T` samples of nominal time as slow work.
-- **A cycle** (Algorithm 1, lines 5-11) starts when the handle is within :data:`START_M` of the
-  path's start (the cue fades in over :data:`FADE_S`). Each tick advances the nominal time by
+- **A cycle** (Algorithm 1, lines 5-11) starts when the handle rests (below
+  :data:`START_SPEED_M_S`) within :data:`START_M` of the path's start (the cue fades in over
+  :data:`FADE_S`). Each tick advances the nominal time by
   ``dt/ν`` and looks the reference up; ``ln ν`` follows the tangential error (eq. 27) around the
   learned ``ν_l(s)``, within ``[ν_min, ν_max]``. The cycle ends at ``s ≤ s_min`` (the table's end):
   its samples of the handle's pose, ν and ζ are learned into the next cycle's table (eq. 19-22, 28,
   ``control.coaching.learn_cycle``) as slow work, and the path's version goes up. The handle's
   position is sampled without its error along the path (``p_m + e_xp t``): the seed iterates eq. 27
   until it converges, which leaves no such error; integrated once a tick, ν lags, and eq. 19 would
-  learn the lag as a shift of the path along itself.
+  learn the lag as a shift of the path along itself. (Projecting each sample onto the nearest point
+  of the path instead was tried: it re-times the path, and the refitted DMP's speed then jumps.)
 - **Sub-states** (``mode_substate``): ``cooperate`` (the default: eq. 24, ζ fixed at
   ``coaching_zeta``); ``teach_speed`` (eq. 29: stiff across the path; the cycle learns ν only);
   ``teach_path`` (τ = 0, the handle's path is recorded from its first motion and becomes the new
@@ -41,7 +43,8 @@ while the speed is taught) and ``D = 2 √m K^½`` (eq. 18, on the velocity rela
 ``extras`` (``state.mode_state``): ``substate`` (``coach`` once a cycle coaches), ``cycle_state``
 (``waiting``/``running``), ``s``, ``nu``, ``zeta``, ``k_x``, ``k_perp`` (2,), ``k_q``, ``v``,
 ``cycle``, ``path_version``, ``dataset_version``, ``n_paths``, ``p_ref``, ``wxyz_ref``, ``frame``
-(9, column-major ``[t n b]``), ``tau_coach`` (6,), ``tank_J``, ``fade``, ``teach_error``.
+(9, column-major ``[t n b]``), ``p_sample`` (3,: the handle's position without its error along the
+path, what the cycle learns from), ``tau_coach`` (6,), ``tank_J``, ``fade``, ``teach_error``.
 Recorded per tick: ``tau_coach``, ``s``, ``nu``, ``zeta``, ``k_perp``, ``k_x``, ``p_ref``.
 """
 
@@ -72,6 +75,7 @@ TAUGHT_T = 400  # samples a taught path is resampled to
 FADE_S = 0.5
 TANK_J = 0.5
 START_M = 0.03  # a cycle starts with the handle this near the path's start
+START_SPEED_M_S = 0.02  # ... and this slow (a handle passing through the start does not start one)
 #: a cycle coaches once the operator has slowed the reference below v₀ by this factor on the learned
 #: speed (ν ≥ 1.5 ν_l) where that speed is above v₀: the lag of an operator who keeps pace while the
 #: path accelerates through v₀ (ν a few % above ν_l) must not start coaching
@@ -125,7 +129,7 @@ def learn_job(
     """Slow work: Algorithm 1, lines 11-13 (``control.coaching.learn_cycle``)."""
     q = matrix_to_quat_batch(samples.R_m)
     cyc = C.Cycle(t=samples.t, p_m=samples.p_m, q_m=q, nu=samples.nu, zeta=samples.zeta)
-    new = C.learn_cycle(tab, cyc, learn_path=learn_path, frame=params.frame)
+    new = C.learn_cycle(tab, cyc, learn_path=learn_path, frame=params.frame, nu_bounds=(params.nu_min, params.nu_max))
     zone = np.interp(tab.t, cyc.t, cyc.zeta) > params.zeta_min + 1e-9 if learn_path else np.zeros(len(tab.t), bool)
     return PathTable(token, dataset_version, path_version + 1, new, zone)
 
@@ -414,7 +418,12 @@ class CoachingMode(TeleopMode):
                 dH_dq=ev.dH_dq, extras=base,
             )  # fmt: skip
         tab, prm = path.table, self.coaching_params
-        if self._state == "waiting" and not inp.decoupled and float(np.linalg.norm(inp.p_m - tab.p[0])) < START_M:
+        if (
+            self._state == "waiting"
+            and not inp.decoupled
+            and float(np.linalg.norm(inp.p_m - tab.p[0])) < START_M
+            and float(np.linalg.norm(inp.v_m[:3])) < START_SPEED_M_S
+        ):
             self._state = "running"
         running = self._state == "running"
         advance = running and not inp.decoupled
@@ -465,6 +474,7 @@ class CoachingMode(TeleopMode):
             "k_perp": [k_py, k_pz],
             "k_q": k_q,
             "p_ref": vals[12:15],
+            "p_sample": vals[15:18],
             "wxyz_ref": tab.q[i].tolist(),
             "frame": R_p.T.reshape(-1).tolist(),
             "tau_coach": tau_coach.tolist(),
