@@ -641,8 +641,8 @@ def cycle_tick(
     ``ζ = ζ_max``: the reference follows the handle), the cue through the tank (``τ = K e + fade ·
     D (ẋ_l − ẋ_m)``), and, with ``advance``, eq. 27's step and the phase's. Returns ``(τ, K, e, E,
     u, tp, reported)`` (:data:`REPORTED`; ``p_sample`` is the handle's position without its error
-    along the path, ``p_m + e_xp t``, what the cycle learns from). The tick calls ``control.coaching_kernel.cycle_tick``;
-    this is its reference (``P`` is :func:`pack`'s)."""
+    along the path, ``p_m + e_xp t``, what the cycle learns from). The tick calls
+    ``control.coaching_kernel.cycle_tick``; this is its reference (``P`` is :func:`pack`'s)."""
     Pa = dict(zip(PACKED, np.asarray(P, dtype=float).tolist(), strict=True))
     T = len(tab.t)
     x = min(tp / tab.duration, 1.0) * (T - 1)
