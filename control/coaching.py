@@ -67,6 +67,7 @@ FloatArray = npt.NDArray[np.float64]
 
 __all__ = [
     "EPS_Q_RAD2",
+    "SAMPLE_V_M_S",
     "TANGENT_EPS",
     "CoachingParams",
     "CoachingTable",
@@ -98,6 +99,7 @@ __all__ = [
 
 FrameKind = Literal["frenet", "projector"]
 EPS_Q_RAD2 = 0.002  # ε of the orientation gains, rad²: k_q,max · ε_q is their k_o
+SAMPLE_V_M_S = 0.05  # nominal path speed above which a sample drops all its error along the path
 TANGENT_EPS = 1e-3  # m/s (nominal): below it eq. 27 takes the path frame's t as the direction of motion
 _UP = np.array([0.0, 0.0, 1.0])
 
@@ -641,7 +643,8 @@ def cycle_tick(
     ``ζ = ζ_max``: the reference follows the handle), the cue through the tank (``τ = K e + fade ·
     D (ẋ_l − ẋ_m)``), and, with ``advance``, eq. 27's step and the phase's. Returns ``(τ, K, e, E,
     u, tp, reported)`` (:data:`REPORTED`; ``p_sample`` is the handle's position without its error
-    along the path, ``p_m + e_xp t``, what the cycle learns from). The tick calls
+    along the path, ``p_m + w e_xp t``, what the cycle learns from, with ``w`` from 0 where the path
+    stands to 1 at :data:`SAMPLE_V_M_S`). The tick calls
     ``control.coaching_kernel.cycle_tick``; this is its reference (``P`` is :func:`pack`'s)."""
     Pa = dict(zip(PACKED, np.asarray(P, dtype=float).tolist(), strict=True))
     T = len(tab.t)
@@ -695,6 +698,9 @@ def cycle_tick(
         ln_new = speed_step(ln_nu, e_xp, Pa["lam"], dt, Pa["nu_min"], Pa["nu_max"], Pa["T_d"], de_xp)
         u_new = ln_new - math.log(nu_l)
         tp_new = tp + dt / nu
-    p_sample = np.asarray(p_m, dtype=float) + e_xp * t_  # the handle without its error along the path
+    # the handle without its error along the path, where the path moves; at its ends, where the
+    # reference stands (nominal speed below SAMPLE_V_M_S), that error is the path ending elsewhere
+    w = min(1.0, sn / SAMPLE_V_M_S)
+    p_sample = np.asarray(p_m, dtype=float) + w * e_xp * t_
     rep = np.array([nu, v, r, k[0], k[1], k[2], k_q, zeta, e_xp, nu_l, float(i), sn, *p_l, *p_sample])
     return tau, K, e, E_new, u_new, tp_new, rep

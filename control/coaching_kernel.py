@@ -15,7 +15,7 @@ import numpy as np
 from numba import njit
 from numba import types as nb
 
-from control.coaching import PACKED, REPORTED, TANGENT_EPS
+from control.coaching import PACKED, REPORTED, SAMPLE_V_M_S, TANGENT_EPS
 from control.kernels import tank_cue
 
 __all__ = ["cycle_tick"]
@@ -127,6 +127,7 @@ def cycle_tick(  # type: ignore[no-untyped-def]
     rep[0], rep[1], rep[2], rep[3], rep[4], rep[5] = nu, v, r, k[0], k[1], k[2]
     rep[6], rep[7], rep[8], rep[9], rep[10], rep[11] = k_q, zeta, e_xp, nu_l, float(i), sn
     rep[12], rep[13], rep[14] = p_l[0], p_l[1], p_l[2]
+    w = min(1.0, sn / SAMPLE_V_M_S)
     for j in range(3):
-        rep[15 + j] = p_m[j] + e_xp * tx[j]
+        rep[15 + j] = p_m[j] + w * e_xp * tx[j]
     return tau, K, e, E_new, u_new, tp_new, rep

@@ -85,7 +85,9 @@ def coaching_html(count: int, ms: dict[str, Any] | None) -> str:
                 f"k∥ {float(ms['k_x']):.0f}, k⊥ {float(kp[0]):.0f}/{float(kp[1]):.0f} N/m"
             )
         if state == "waiting":
-            lines.append("bring the handle to the path's start (the ghost) to begin a cycle")
+            lines.append("bring the handle to the path's start (the ghost) and hold it still")
+        elif state == "armed":
+            lines.append("move along the path to begin the cycle")
         if ms.get("teach_error"):
             lines.append(f'<span style="color:#d33">taught path refused: {html.escape(str(ms["teach_error"]))}</span>')
     return '<div style="font-size:0.85em;line-height:1.4">' + "<br>".join(lines) + "</div>"

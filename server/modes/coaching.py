@@ -14,9 +14,10 @@ while the speed is taught) and ``D = 2 √m K^½`` (eq. 18, on the velocity rela
   motion to the last (``server.demonstrations``, ``until="end"``); entering the mode with none gives
   ``mode_unavailable``. The SS-DMP is fitted from them by regression, ``Σ_1 = s₀ I`` (Algorithm 1,
   lines 1-2), and rolled out over :data:`TABLE_T` samples of nominal time as slow work.
-- **A cycle** (Algorithm 1, lines 5-11) starts when the handle rests (below
-  :data:`START_SPEED_M_S`) within :data:`START_M` of the path's start (the cue fades in over
-  :data:`FADE_S`). Each tick advances the nominal time by
+- **A cycle** (Algorithm 1, lines 5-11) is armed when the handle rests (below
+  :data:`START_SPEED_M_S`) within :data:`START_M` of the path's start and starts when it then
+  moves (2 mm, the trials' first motion): an operator who leaves the handle at the start does not
+  run, and teach, a cycle. The cue fades in over :data:`FADE_S`. Each tick advances the nominal time by
   ``dt/ν`` and looks the reference up; ``ln ν`` follows the tangential error (eq. 27) around the
   learned ``ν_l(s)``, within ``[ν_min, ν_max]``. The cycle ends at ``s ≤ s_min`` (the table's end):
   its samples of the handle's pose, ν and ζ are learned into the next cycle's table (eq. 19-22, 28,
@@ -41,9 +42,10 @@ while the speed is taught) and ``D = 2 √m K^½`` (eq. 18, on the velocity rela
   (:meth:`Mode.kept`); a new cell starts again from the taught paths in the store.
 
 ``extras`` (``state.mode_state``): ``substate`` (``coach`` once a cycle coaches), ``cycle_state``
-(``waiting``/``running``), ``s``, ``nu``, ``zeta``, ``k_x``, ``k_perp`` (2,), ``k_q``, ``v``,
-``cycle``, ``path_version``, ``dataset_version``, ``n_paths``, ``p_ref``, ``wxyz_ref``, ``frame``
-(9, column-major ``[t n b]``), ``p_sample`` (3,: the handle's position without its error along the
+(``waiting`` for the handle at the path's start, ``armed`` there at rest, ``running``,
+``teaching``), ``s``, ``nu``, ``zeta``, ``k_x``, ``k_perp`` (2,), ``k_q``, ``v``, ``rho``, ``cycle``,
+``path_version``, ``dataset_version``, ``n_paths``, ``p_ref``, ``wxyz_ref``, ``frame`` (9,
+column-major ``[t n b]``), ``p_sample`` (3,: the handle's position without its error along the
 path, what the cycle learns from), ``tau_coach`` (6,), ``tank_J``, ``fade``, ``teach_error``.
 Recorded per tick: ``tau_coach``, ``s``, ``nu``, ``zeta``, ``k_perp``, ``k_x``, ``p_ref``.
 """
@@ -278,6 +280,7 @@ class CoachingMode(TeleopMode):
     # ------------------------------------------------------------------ state
     def _cycle_reset(self) -> None:
         self._state = "waiting"
+        self._armed_at = np.zeros(3)
         self._tp = 0.0  # nominal time, s
         self._u = 0.0  # ln ν − ln ν_l(s)
         self._coaching = False
@@ -424,6 +427,9 @@ class CoachingMode(TeleopMode):
             and float(np.linalg.norm(inp.p_m - tab.p[0])) < START_M
             and float(np.linalg.norm(inp.v_m[:3])) < START_SPEED_M_S
         ):
+            self._state = "armed"  # at rest at the start: the cycle begins when the handle moves
+            self._armed_at = inp.p_m.copy()
+        elif self._state == "armed" and float(np.linalg.norm(inp.p_m - self._armed_at)) > MOTION_M:
             self._state = "running"
         running = self._state == "running"
         advance = running and not inp.decoupled

@@ -163,3 +163,15 @@ def test_entering_coaching_without_a_taught_path_is_refused(scene: scenes.Scene,
             sess.handle(cid, P.ModeSubstate(type="mode_substate", substate="teach_path"))
     finally:
         sess.close()
+
+
+def test_a_handle_left_at_the_start_does_not_run_a_cycle(scene: scenes.Scene, tmp_path: Path) -> None:
+    c, path, wxyz = _cell(scene, tmp_path)
+    hand = c.snapshot().hand
+    for _ in range(50):  # 5 s, the hand held at home (the path's start)
+        c.handle("c", P.HandPose(type="hand_pose", position=list(hand.position), wxyz=list(hand.wxyz)))
+        ms = c.step("c", 100).state_message()["mode_state"]
+    assert ms["cycle_state"] == "armed" and ms["cycle"] == 0 and ms["path_version"] == 0
+    assert max(abs(v) for v in ms["tau_coach"]) < 1e-9  # no cue until the cycle begins
+    rows = _drive(c, path[:100], wxyz, 0.5)
+    assert rows[-1]["mode_state"]["cycle_state"] == "running"

@@ -130,3 +130,58 @@ def test_integral_page_draws_the_plan(manager: Any, browser: Any, tmp_path: Path
         page.close()
         ui.stop()
         manager.delete(session.id)
+
+
+def _record_taught_path(manager: Any) -> None:
+    """A taught path for mode coaching in the manager's store: a lockstep session, the cues off, a
+    trial tagged ``taught_path`` with the hand along a curve over 2 s."""
+    s = manager.create(scene="romans_cell", clock="lockstep")
+    cid = s.connect()
+    s.handle(cid, P.TakeControl(type="take_control"))
+    off = {"assist_constraints": False, "assist_guidance": False, "assist_mode_cue": False}
+    s.handle(cid, P.Tune(type="tune", params=off))
+    snap = s.step(cid, 20)
+    p0, wxyz = np.array(snap.hand.position), tuple(snap.hand.wxyz)
+    s.handle(cid, P.TrialStart(type="trial_start", task="cube", tags=("taught_path",)))
+    for k in range(1, 201):
+        u = k / 200
+        p = p0 + [0.22 * u, 0.10 * np.sin(np.pi * u), -0.08 * u]
+        s.handle(cid, P.HandPose(type="hand_pose", position=tuple(p), wxyz=wxyz))
+        s.step(cid, 10)
+    s.step(cid, 400)
+    s.handle(cid, P.TrialStop(type="trial_stop"))
+    s.step(cid, 50)
+    manager.delete(s.id)
+
+
+def test_coaching_page_draws_the_path_and_the_reference(manager: Any, browser: Any, tmp_path: Path) -> None:
+    """Mode coaching on the page: the taught path coloured by stiffness with its compliance tube,
+    the reference's ghost and path frame, the Coaching folder's line and the mode's plots."""
+    _record_taught_path(manager)
+    session = manager.create(scene="romans_cell", clock="realtime", mode="coaching")
+    ui = ConsoleUI(session, port=free_port(), rendering="fast")
+    ui.start()
+    page = open_page(browser, ui.url)
+    try:
+        page.wait_for_selector(".sim-time", timeout=PAGE_READY_MS)
+        assert wait_until(lambda: (session.snapshot().plan or {}).get("type") == "coaching_path", PAGE_WAIT_S)
+        view = lambda: ui._shared.coaching if ui._shared is not None else None  # noqa: E731
+        assert wait_until(lambda: view() is not None and view().path.visible and view().ghost.visible, PAGE_WAIT_S)
+        take_control_as_tab(ui, session)
+        assert wait_until(lambda: status(page, "control") == "you", PAGE_WAIT_S)
+        page.get_by_text("Coaching (seed 004)").first.click()
+        assert wait_until(lambda: "1 taught path in this scene" in page.inner_text("body"), PAGE_WAIT_S)
+        assert wait_until(
+            lambda: "cycle" in page.inner_text("body") and "path v0" in page.inner_text("body"), PAGE_WAIT_S
+        )
+        assert "Mode coaching: ν (eq. 27) and ζ (eq. 30)" in page.inner_text("body")
+        move_hand(session, tuple(np.array(session.snapshot().hand.position) + [0.05, 0.02, -0.02]))
+        close_notifications(page)
+        settle(page, 2.0)
+        shot = os.environ.get("CONSOLE_SCREENSHOT_COACHING") or str(tmp_path / "coaching.png")
+        page.screenshot(path=shot)
+        assert Path(shot).stat().st_size > 20_000
+    finally:
+        page.close()
+        ui.stop()
+        manager.delete(session.id)
