@@ -67,8 +67,8 @@ def _fast_run(manager: SessionManager, mode: str, seconds: float, r: int) -> tup
     cid = s.connect()
     s.handle(cid, P.TakeControl(type="take_control"))
     hand = hand_near(s, r) if NEAR else hand_at(r)
-    if mode == "coaching":  # held at home, the start of the looped taught path: a cycle always runs
-        hand = list(s.snapshot().hand.position)
+    if mode == "coaching":  # 5 mm from home, the looped taught path's start: a cycle runs (slowly)
+        hand = [v + d for v, d in zip(s.snapshot().hand.position, (0.005, 0.0, 0.0), strict=True)]
     s.handle(cid, P.HandPose(type="hand_pose", position=hand, wxyz=DOWN))
     time.sleep(0.5)  # warm up
     t0, n0 = time.perf_counter(), s.snapshot().tick
