@@ -399,7 +399,8 @@ def update_orientation(
 # ---------------------------------------------------------------- a cycle's table (slow work)
 @dataclass(frozen=True, eq=False)
 class CoachingTable:
-    """One cycle's reference over the nominal time ``t`` (T,) (``control.ssdmp`` rollout at ν ≡ 1):
+    """One cycle's reference over the nominal time ``t`` (T,) (``control.ssdmp`` rollout at ν ≡ 1),
+    with the path frames of ``frame_kind``:
     ``p``, ``dp``, ``ddp`` (T, 3) (per nominal second), ``q`` (T, 4), ``R_ref`` (T, 3, 3) its rotations,
     ``omega`` (T, 3); the path frames ``frame`` (T, 3, 3); the variances across the path ``var``
     (T, 2) m²; ``var_q`` (T,) rad² (the mean eigenvalue of Σ_q); ``nu_l`` (T,) the learned speed
@@ -420,6 +421,7 @@ class CoachingTable:
     nu_l: FloatArray
     Sigma_p: FloatArray
     Sigma_q: FloatArray
+    frame_kind: FrameKind = "frenet"
 
     @property
     def duration(self) -> float:
@@ -473,6 +475,7 @@ def tabulate(
         nu_l=np.clip(nu_of(dmp, roll.s), *nu_bounds),
         Sigma_p=Sp,
         Sigma_q=Sq,
+        frame_kind=frame,
     )
 
 
@@ -492,12 +495,13 @@ class Cycle:
     q_m: FloatArray
     nu: FloatArray
     zeta: FloatArray
+    complete: bool = True  # the cycle ran from t' = 0 to τ (else it is learned up to its last sample)
 
 
 def _on_grid(tab: CoachingTable, cyc: Cycle) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
-    """The cycle's samples interpolated at the table's nominal times; outside the stretch the cycle
-    covered, ``ζ = 0`` (that part of the path is not changed); the stretch includes the table's first
-    sample when the cycle's first sample is within one step of it."""
+    """The cycle's samples interpolated at the table's nominal times. A cycle starts at t' = 0 and a
+    complete one runs to τ, so the first and last samples' values are held to the table's ends; past
+    the last sample of an incomplete cycle ``ζ = 0`` (that part of the path is not changed)."""
     t = np.asarray(cyc.t, dtype=float)
     order = np.argsort(t, kind="stable")
     t = t[order]
@@ -511,10 +515,10 @@ def _on_grid(tab: CoachingTable, cyc: Cycle) -> tuple[FloatArray, FloatArray, Fl
             return np.interp(tab.t, t, x)
         return np.stack([np.interp(tab.t, t, x[:, j]) for j in range(x.shape[1])], axis=1)
 
-    # a cycle starts at t' = 0 and its first sample is one tick in: the samples cover the table from
-    # its start (the first sample's values held before it; a ζ = 0 there would be a step in the path)
-    step = float(tab.t[1] - tab.t[0]) if len(tab.t) > 1 else 0.0
-    covered = (tab.t >= min(t[0], step)) & (tab.t <= t[-1]) | (tab.t <= t[0]) & (t[0] <= step)
+    # a cycle starts at t' = 0 and a complete one ends at τ: its samples cover the table from its
+    # start to its end (the first and last samples' values held to them; a ζ = 0 beyond them would
+    # be a step in the learned path, which the refitted DMP overshoots)
+    covered = np.ones(len(tab.t), bool) if cyc.complete else tab.t <= t[-1]
     zeta = np.where(covered, on(cyc.zeta), 0.0)
     q = on(_signed_like(cyc.q_m, tab.q, tab.t, t, sel))
     return on(cyc.p_m), quat_normalize_batch(q), on(cyc.nu), zeta, covered.astype(float)

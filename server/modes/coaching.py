@@ -67,7 +67,7 @@ from control.rotations import exp_so3, matrix_to_quat, matrix_to_quat_batch
 from control.ssdmp import DMPParams
 from scenes import Scene
 from server.demonstrations import MIN_DURATION_S, MIN_PATH_M, R_REST, TAUGHT_TAG, DemonstrationSet
-from server.jobs import Job
+from server.jobs import Job, JobFailed
 from server.metrics import MOTION_M
 from server.modes.base import ModeOutput, TickInput
 from server.modes.teleop import TeleopMode
@@ -329,9 +329,15 @@ class CoachingMode(TeleopMode):
         return self._pending
 
     def apply_job(self, result: Any) -> None:
-        if not isinstance(result, PathTable) or result.token != self._pending_token:
-            if not isinstance(result, PathTable):
-                self._pending = None  # a failure: not asked again
+        """Take the table of the pending job (a stale one is dropped; a failure of the pending
+        kind is not asked again). A cycle running on the old table restarts (its samples belong to
+        that table, and the reference would jump under the stiffness the tank has paid for); a
+        table made for another frame kind than the one tuned now is re-framed."""
+        if not isinstance(result, PathTable):
+            if isinstance(result, JobFailed) and self._pending is not None and result.kind == self._pending.kind:
+                self._pending = None
+            return
+        if result.token != self._pending_token:
             return
         self._pending = None
         if self.demos is None or result.dataset_version != self.demos.version:
@@ -339,13 +345,19 @@ class CoachingMode(TeleopMode):
         path_version = result.path_version
         if self._path is not None and result.path_version == 0:  # a re-taught path
             path_version = self._path.path_version + 1
-        self._path = PathTable(result.token, result.dataset_version, path_version, result.table, result.zone)
+        table = result.table
+        if table.frame_kind != self.coaching_params.frame:
+            table = C.reframe(table, self.coaching_params.frame)
+        self._path = PathTable(result.token, result.dataset_version, path_version, table, result.zone)
+        if self._state != "waiting":
+            self._cycle_reset()
 
     def _end_cycle(self) -> None:
         path = self._path
         t, P, R, nu, zeta = self._samples
         self._cycles += 1
-        if path is not None and len(t) >= 5:
+        refitting = self._pending is not None and self._pending.kind == "coaching_fit"
+        if path is not None and len(t) >= 5 and not refitting:  # a path being replaced learns nothing
             cyc = Samples(t=np.array(t), p_m=np.array(P), R_m=np.array(R), nu=np.array(nu), zeta=np.array(zeta))
             self._tokens += 1
             self._pending_token = self._tokens
@@ -455,10 +467,9 @@ class CoachingMode(TeleopMode):
             if self.substate == "cooperate" and not self._coaching and self._slow_s >= COACH_HOLD_S:
                 self._coaching = True  # for the rest of the cycle, from the next tick
         if advance:
-            self._tp = tp
             t, P, R, N, Z = self._samples
             if len(t) < MAX_SAMPLES:
-                t.append(tp)
+                t.append(self._tp)  # the phase these values were computed at
                 # the handle's position without its error along the path (``p_sample``): eq. 27
                 # iterated to convergence, as the seed does, leaves none; integrated once a tick
                 # it lags, and eq. 19 would learn that lag as a shift of the path along itself
@@ -466,6 +477,7 @@ class CoachingMode(TeleopMode):
                 R.append(inp.R_m)  # new arrays every tick: kept by reference (quaternions in slow work)
                 N.append(nu)
                 Z.append(zeta)
+            self._tp = tp
         duration = tab.duration
         extras = {
             **base,

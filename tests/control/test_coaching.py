@@ -240,3 +240,21 @@ def test_the_compiled_cycle_tick_matches_the_reference(speed_gains: bool, coachi
         )
         for a, b in zip(got, ref, strict=True):
             np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-10)
+
+
+@pytest.mark.parametrize("first_steps", [0.5, 2.0, 5.0])
+def test_a_cycle_whose_first_sample_comes_late_moves_the_whole_path_evenly(first_steps: float) -> None:
+    """A cycle starts at t' = 0: its first sample's values hold back to it (a ζ = 0 before it
+    was a step the refitted DMP had to jump, bending the path the wrong way at its start)."""
+    t = np.linspace(0.0, 1.0, 101)
+    u = t.copy()
+    mj = 10 * u**3 - 15 * u**4 + 6 * u**5
+    P = np.stack([0.3 * mj, 0.05 * np.sin(np.pi * mj), 0.0 * mj], 1) + np.array([0.3, 0.0, 0.3])
+    Q = np.tile([0.0, 0.0, 1.0, 0.0], (len(t), 1))
+    tab = C.first_table([(t, P, Q)], C.CoachingParams(), T=400)
+    step = tab.t[1] - tab.t[0]
+    ts = np.linspace(first_steps * step, tab.duration, 800)
+    p_m = np.stack([np.interp(ts, tab.t, tab.p[:, j]) for j in range(3)], 1) + [0.0, 0.0, 0.01]
+    cyc = C.Cycle(t=ts, p_m=p_m, q_m=np.tile(tab.q[0], (len(ts), 1)), nu=np.ones(len(ts)), zeta=np.full(len(ts), 0.4))
+    new = C.learn_cycle(tab, cyc)
+    np.testing.assert_allclose(new.p[:, 2] - tab.p[:, 2], 0.004, atol=3e-4)

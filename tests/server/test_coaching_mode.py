@@ -175,3 +175,23 @@ def test_a_handle_left_at_the_start_does_not_run_a_cycle(scene: scenes.Scene, tm
     assert max(abs(v) for v in ms["tau_coach"]) < 1e-9  # no cue until the cycle begins
     rows = _drive(c, path[:100], wxyz, 0.5)
     assert rows[-1]["mode_state"]["cycle_state"] == "running"
+
+
+def test_a_table_arriving_mid_cycle_restarts_it_and_stale_failures_are_ignored(
+    scene: scenes.Scene, tmp_path: Path
+) -> None:
+    from server.jobs import Job, JobFailed
+    from server.modes.coaching import PathTable, learn_job
+
+    c, path, wxyz = _cell(scene, tmp_path)
+    _drive(c, path[:120], wxyz, 0.6)
+    mode = c.mode
+    assert mode._state == "running"
+    old = mode._path
+    mode._pending = Job("coaching_learn", learn_job)  # a learning job pending
+    mode.apply_job(JobFailed("coaching_fit", "boom"))  # a superseded kind's failure: still pending
+    assert mode._pending is not None
+    mode._pending_token = 99
+    new = PathTable(99, old.dataset_version, 0, old.table, old.zone)
+    mode.apply_job(new)  # the pending job's table mid-cycle: the cycle restarts on it
+    assert mode._pending is None and mode._state == "waiting" and mode._path.path_version == old.path_version + 1
