@@ -498,7 +498,9 @@ class Cycle:
     complete: bool = True  # the cycle ran from t' = 0 to τ (else it is learned up to its last sample)
 
 
-def _on_grid(tab: CoachingTable, cyc: Cycle) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+def _on_grid(
+    tab: CoachingTable, cyc: Cycle
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, npt.NDArray[np.bool_]]:
     """The cycle's samples interpolated at the table's nominal times. A cycle starts at t' = 0 and a
     complete one runs to τ, so the first and last samples' values are held to the table's ends; past
     the last sample of an incomplete cycle ``ζ = 0`` (that part of the path is not changed)."""
@@ -521,7 +523,7 @@ def _on_grid(tab: CoachingTable, cyc: Cycle) -> tuple[FloatArray, FloatArray, Fl
     covered = np.ones(len(tab.t), bool) if cyc.complete else tab.t <= t[-1]
     zeta = np.where(covered, on(cyc.zeta), 0.0)
     q = on(_signed_like(cyc.q_m, tab.q, tab.t, t, sel))
-    return on(cyc.p_m), quat_normalize_batch(q), on(cyc.nu), zeta, covered.astype(float)
+    return on(cyc.p_m), quat_normalize_batch(q), on(cyc.nu), zeta, covered
 
 
 def _signed_like(
@@ -540,10 +542,8 @@ def learn_cycle(
     cyc: Cycle,
     *,
     learn_path: bool = True,
-    T: int | None = None,
     frame: FrameKind = "frenet",
     nu_bounds: tuple[float, float] = (0.2, 5.0),
-    rollout_fn: object = None,
 ) -> CoachingTable:
     """Algorithm 1, lines 11-13: the next cycle's table from this one and what the cycle measured.
 
@@ -556,27 +556,16 @@ def learn_cycle(
     if learn_path:
         p_new, Sp = update_path(tab.p, tab.Sigma_p, p_m, zeta)
         q_new, Sq = update_orientation(tab.q, tab.Sigma_q, q_m, zeta)
-        nu_new = update_nu(tab.nu_l, np.where(covered > 0, nu, tab.nu_l), zeta)
+        nu_new = update_nu(tab.nu_l, np.where(covered, nu, tab.nu_l), zeta)
     else:
         p_new, Sp, q_new, Sq = tab.p, tab.Sigma_p, tab.q, tab.Sigma_q
-        nu_new = np.where(covered > 0, nu, tab.nu_l)
+        nu_new = np.where(covered, nu, tab.nu_l)
     nu_new = np.clip(nu_new, *nu_bounds)
     prm = tab.dmp.params
     dmp = fit([(tab.t, p_new, q_new)], prm)
     dmp = dmp.with_nu(fit_nu(prm, tab.s, nu_new))
-    n = len(tab.t) if T is None else T
-    roll = rollout_compiled(dmp, n) if rollout_fn is None else rollout_fn(dmp, n)  # type: ignore[operator]
-    Sp_s = _smooth_cov(prm, tab.s, Sp)
-    Sq_s = _smooth_cov(prm, tab.s, Sq)
-    if n != len(tab.t):
-        Sp_s = _resample_cov(tab.t, Sp_s, roll.t)
-        Sq_s = _resample_cov(tab.t, Sq_s, roll.t)
-    return tabulate(dmp, roll, Sp_s, Sq_s, frame, nu_bounds)
-
-
-def _resample_cov(t: FloatArray, S: FloatArray, t_new: FloatArray) -> FloatArray:
-    flat = S.reshape(len(t), 9)
-    return np.stack([np.interp(t_new, t, flat[:, j]) for j in range(9)], axis=1).reshape(-1, 3, 3)
+    roll = rollout_compiled(dmp, len(tab.t))
+    return tabulate(dmp, roll, _smooth_cov(prm, tab.s, Sp), _smooth_cov(prm, tab.s, Sq), frame, nu_bounds)
 
 
 def first_table(
@@ -584,11 +573,10 @@ def first_table(
     params: CoachingParams,
     T: int = 2000,
     dmp_params: DMPParams = DMPParams(),
-    rollout_fn: object = None,
 ) -> CoachingTable:
     """Algorithm 1, lines 1-2: the SS-DMP of the taught path(s) ``(t, P, Q)`` and ``Σ_1 = s₀ I``."""
     dmp = fit(demos, dmp_params)
-    roll = rollout_compiled(dmp, T) if rollout_fn is None else rollout_fn(dmp, T)  # type: ignore[operator]
+    roll = rollout_compiled(dmp, T)
     return tabulate(
         dmp,
         roll,
