@@ -92,69 +92,39 @@ def add_cue_widgets(
         for i in range(4):
             h["vib_label"].append(gui.add_html(vib_html(i, 0.0)))
             h["vib"].append(gui.add_progress_bar(0.0, color="teal"))
-    z = np.zeros(len(x))
-    with gui.add_folder(plots_title, order=2):
-        h["plot_H"] = gui.add_uplot(
-            (x, z),
+
+    def plot(title: str, series: tuple[tuple[str, str], ...]) -> Any:
+        """A scrolling plot over ``x`` of ``series`` (label, colour), all 0 at first."""
+        z = np.zeros(len(x))
+        return gui.add_uplot(
+            (x, *(z for _ in series)),
             (
                 viser.uplot.Series(label=x_label),
-                viser.uplot.Series(label="H", stroke="#c0392b", width=2),
+                *(viser.uplot.Series(label=label, stroke=stroke, width=2) for label, stroke in series),
             ),
-            title="Constraint cost H",
+            title=title,
             scales=PLOT_SCALES,
             legend=viser.uplot.Legend(show=True),
             aspect=2.2,
         )
-        h["plot_f"] = gui.add_uplot(
-            (x, z, z, z),
-            (
-                viser.uplot.Series(label=x_label),
-                viser.uplot.Series(label="|f| total (N)", stroke="#1e8cff", width=2),
-                viser.uplot.Series(label="|f_c| cue (N)", stroke="#ff8c00", width=2),
-                viser.uplot.Series(label="|f_g| guidance (N)", stroke="#28c85a", width=2),
-            ),
-            title="Feedback force |τ| (force part)",
-            scales=PLOT_SCALES,
-            legend=viser.uplot.Legend(show=True),
-            aspect=2.2,
+
+    with gui.add_folder(plots_title, order=2):
+        h["plot_H"] = plot("Constraint cost H", (("H", "#c0392b"),))
+        h["plot_f"] = plot(
+            "Feedback force |τ| (force part)",
+            (("|f| total (N)", "#1e8cff"), ("|f_c| cue (N)", "#ff8c00"), ("|f_g| guidance (N)", "#28c85a")),
         )
         if learned:
-            h["plot_learn"] = gui.add_uplot(
-                (x, z, z),
-                (
-                    viser.uplot.Series(label=x_label),
-                    viser.uplot.Series(label="|τ_learn| (N)", stroke="#aa3cdc", width=2),
-                    viser.uplot.Series(label="K_p (100 N/m)", stroke="#e62828", width=2),
-                ),
-                title="Mode learned: cue and stiffness",
-                scales=PLOT_SCALES,
-                legend=viser.uplot.Legend(show=True),
-                aspect=2.2,
+            h["plot_learn"] = plot(
+                "Mode learned: cue and stiffness", (("|τ_learn| (N)", "#aa3cdc"), ("K_p (100 N/m)", "#e62828"))
             )
-            h["plot_coach_k"] = gui.add_uplot(
-                (x, z, z, z),
-                (
-                    viser.uplot.Series(label=x_label),
-                    viser.uplot.Series(label="k_⊥n (100 N/m)", stroke="#e62828", width=2),
-                    viser.uplot.Series(label="k_⊥b (100 N/m)", stroke="#28a0e6", width=2),
-                    viser.uplot.Series(label="k_∥ (100 N/m)", stroke="#8c8c8c", width=2),
-                ),
-                title="Mode coaching: stiffness in the path frame (eq. 24)",
-                scales=PLOT_SCALES,
-                legend=viser.uplot.Legend(show=True),
-                aspect=2.2,
+            h["plot_coach_k"] = plot(
+                "Mode coaching: stiffness in the path frame (eq. 24)",
+                (("k_⊥n (100 N/m)", "#e62828"), ("k_⊥b (100 N/m)", "#28a0e6"), ("k_∥ (100 N/m)", "#8c8c8c")),
             )
-            h["plot_coach_nu"] = gui.add_uplot(
-                (x, z, z),
-                (
-                    viser.uplot.Series(label=x_label),
-                    viser.uplot.Series(label="ν speed scale", stroke="#1e8cff", width=2),
-                    viser.uplot.Series(label="ζ learning factor", stroke="#ff8c00", width=2),
-                ),
-                title="Mode coaching: ν (eq. 27) and ζ (eq. 30)",
-                scales=PLOT_SCALES,
-                legend=viser.uplot.Legend(show=True),
-                aspect=2.2,
+            h["plot_coach_nu"] = plot(
+                "Mode coaching: ν (eq. 27) and ζ (eq. 30)",
+                (("ν speed scale", "#1e8cff"), ("ζ learning factor", "#ff8c00")),
             )
 
 
