@@ -221,8 +221,8 @@ def pose_features(p: npt.ArrayLike, R: npt.ArrayLike, R_rest: npt.ArrayLike) -> 
 class LearnedParams:
     """The learned cue's gains (the issue's starting values): ``K_p0`` N/m (above the 300 N/m hand
     spring, so the handle's offset shows), ``alpha_p`` m⁻², ``K_phi0`` N·m/rad, ``alpha_phi`` rad⁻²,
-    the kernel bandwidth ``h`` m², the ``ridge`` of eq. 9 and ``T`` time steps (not live-tunable:
-    the demonstrations are resampled to it when the mode is entered)."""
+    the kernel bandwidth ``h`` m², the ``ridge`` of eq. 9 and ``T`` time steps (the session
+    resamples the demonstrations to it when the mode is entered and when it is tuned)."""
 
     K_p0: float = tunable(
         500.0,
@@ -270,7 +270,15 @@ class LearnedParams:
         page=PageWidget("Learned h (cm²)", lo=1.0, hi=1000.0, step=1.0, scale=1e4),
     )
     ridge: float = tunable(1e-6, name="learned_ridge", lo=0.0, hi=10.0, unit="", doc="ridge λ of the LWR (eq. 9)")
-    T: int = 200
+    T: int = tunable(
+        200,
+        name="learned_T",
+        lo=20,
+        hi=2000,
+        unit="steps",
+        doc="time steps the demonstrations are resampled to (§IV); a change reloads them",
+        page=PageWidget("Learned T (steps)", step=10.0),
+    )
 
     def __post_init__(self) -> None:
         for name in ("K_p0", "K_phi0"):

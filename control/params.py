@@ -9,9 +9,9 @@ The declaration holds the wire name (with its unit), the accepted range (SI, num
 unit, a one-line doc and, optionally, how the console page shows it (:class:`PageWidget`). The
 field's annotation gives the kind: ``bool``; a ``Literal`` of strings, a *choice* whose values
 are the Literal's (so the type checker and the accepted values cannot drift apart); or
-``float``, a *number*. The dataclass's ``__post_init__`` stays the check of its invariants
-(ranges, ``d0 < dmax``...); the server validates a tuning by building the dataclass
-(``server.tuning``).
+``float`` or ``int``, a *number* (an ``int`` field accepts whole values only). The dataclass's
+``__post_init__`` stays the check of its invariants (ranges, ``d0 < dmax``...); the server
+validates a tuning by building the dataclass (``server.tuning``).
 
 - :func:`tunable_fields` resolves a class's declarations into :class:`Tunable` records;
 - :func:`apply` returns a copy of a parameter object with the values a tuning (name → value)
@@ -102,6 +102,7 @@ class Tunable:
     page: PageWidget | None
     owner: type  # the parameter dataclass
     field: str  # the field of ``owner`` it sets
+    integer: bool = False  # a number whose field is an ``int``: only whole values are accepted
 
     @property
     def target(self) -> str:
@@ -193,7 +194,9 @@ def _resolve(owner: type) -> tuple[Tunable, ...]:
                 raise DeclarationError(f"{where}: a number needs finite lo <= hi, got [{spec.lo}, {spec.hi}]")
             if isinstance(default, bool) or not isinstance(default, (int, float)):
                 raise DeclarationError(f"{where}: default must be a number, got {default!r}")
-            default = float(default)
+            if hints[f.name] is int and not isinstance(default, int):
+                raise DeclarationError(f"{where}: an int field needs an int default, got {default!r}")
+            default = int(default) if hints[f.name] is int else float(default)
             if not spec.lo <= default <= spec.hi:
                 raise DeclarationError(f"{where}: default {default} outside [{spec.lo}, {spec.hi}]")
         else:
@@ -216,6 +219,7 @@ def _resolve(owner: type) -> tuple[Tunable, ...]:
                 page=spec.page,
                 owner=owner,
                 field=f.name,
+                integer=hints[f.name] is int,
             )
         )
     return tuple(out)
@@ -233,7 +237,7 @@ def apply(obj: T, tuning: Mapping[str, Any]) -> T:
         if t.name in tuning:
             value = tuning[t.name]
             if t.kind == "number":
-                value = float(value)
+                value = int(value) if t.integer else float(value)
             if value != getattr(obj, t.field):
                 changes[t.field] = value
     if not changes:

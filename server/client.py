@@ -259,8 +259,16 @@ class ConsoleConnection:
     def release_control(self, timeout: float | None = None) -> None:
         self._request({"type": "release_control"}, "ack", timeout)
 
-    def mode(self, name: str, timeout: float | None = None) -> None:
-        self._request({"type": "mode", "mode": name}, "ack", timeout)
+    def mode(
+        self, name: str, timeout: float | None = None, *, dataset: str | None = None, dataset_version: int | None = None
+    ) -> None:
+        """Switch mode; modes learned and coaching on a store dataset's trials when ``dataset`` is given."""
+        msg: dict[str, Any] = {"type": "mode", "mode": name}
+        if dataset is not None:
+            msg["dataset"] = dataset
+        if dataset_version is not None:
+            msg["dataset_version"] = dataset_version
+        self._request(msg, "ack", timeout)
 
     def estop(self, engaged: bool = True, timeout: float | None = None) -> None:
         self._request({"type": "estop", "engaged": bool(engaged)}, "ack", timeout)

@@ -25,10 +25,10 @@ A demonstration shorter than :data:`MIN_DURATION_S` or with a gripper path short
 from __future__ import annotations
 
 import hashlib
-from collections.abc import Iterable
+from collections.abc import Collection, Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -152,21 +152,24 @@ def demonstration_of(
 class DemonstrationSet:
     """The dataset D a mode ``learned`` execution runs on: ``S`` (N, 3) contexts, ``X`` (N, T, 6)
     the resampled pose features, ``durations_s`` (N,), the trials' ids and a ``version``: the first
-    12 hex digits of the SHA-1 of the sorted ids, so that the same demonstrations give the same
-    version in every session and a change of the set a new one."""
+    12 hex digits of the SHA-1 of the sorted ids and T, so that the same demonstrations give the
+    same version in every session and a change of the set (or of T) a new one. ``dataset`` names the store's
+    dataset it was drawn from (``{"name", "version"}``, the dataset's own numbered version), None
+    for every tagged trial of the scene."""
 
     S: FloatArray
     X: FloatArray
     durations_s: FloatArray
     trial_ids: tuple[str, ...]
     version: str
+    dataset: dict[str, Any] | None = None
 
     @property
     def n(self) -> int:
         return len(self.trial_ids)
 
     @classmethod
-    def of(cls, demos: Iterable[Demonstration]) -> DemonstrationSet:
+    def of(cls, demos: Iterable[Demonstration], dataset: dict[str, Any] | None = None) -> DemonstrationSet:
         ds = sorted(demos, key=lambda d: d.trial_id)
         if not ds:
             raise DemonstrationRejected("no demonstrations")
@@ -176,7 +179,8 @@ class DemonstrationSet:
             X=np.stack([d.X for d in ds]),
             durations_s=np.array([d.duration_s for d in ds]),
             trial_ids=ids,
-            version=hashlib.sha1("\n".join(ids).encode()).hexdigest()[:12],
+            version=hashlib.sha1("\n".join((*ids, f"T={ds[0].X.shape[0]}")).encode()).hexdigest()[:12],
+            dataset=None if dataset is None else dict(dataset),
         )
 
 
@@ -194,8 +198,10 @@ def load(
     *,
     tag: str = TAG,
     until: StretchEnd = "close",
+    among: Collection[str] | None = None,
 ) -> tuple[list[Demonstration], dict[str, str]]:
-    """The usable demonstrations of ``scene`` in ``store`` (trials tagged ``tag``, finished,
+    """The usable demonstrations of ``scene`` in ``store`` (trials tagged ``tag`` and, when
+    ``among`` is given, among those ids (a dataset's trials), finished,
     recorded with the assistance switched off, or aggregated executions: trials that started in
     mode ``executions_of``, whose cue was on) and, by trial id, why each other tagged one was
     refused. ``cache`` keeps what a finished record gave (a demonstration or the reason), by id,
@@ -203,6 +209,8 @@ def load(
     usable: list[Demonstration] = []
     refused: dict[str, str] = {}
     for tid in store.trial_ids(TrialQuery(tag=(tag,))):
+        if among is not None and tid not in among:
+            continue
         row = store.get_trial(tid)
         if row.get("scene") != scene:
             continue

@@ -54,6 +54,8 @@ ERROR_CODES: dict[str, str] = {
     "mode coaching with no taught path): "
     "the mode is not entered",
     "unknown_object": "no object with this name in the session's cell",
+    "unknown_exercise": "trial_start with an exercise neither built in nor stored (GET /exercises)",
+    "unknown_dataset": "mode with a dataset (or version) the store does not hold (GET /datasets)",
     "estop_engaged": "a motion command while the emergency stop is engaged",
     "rate_limited": "more than the allowed messages per second: the excess was dropped",
     "frame_too_large": "a websocket frame above the size limit: it was dropped",
@@ -76,6 +78,8 @@ ErrorCode = Literal[
     "unknown_mode",
     "mode_unavailable",
     "unknown_object",
+    "unknown_exercise",
+    "unknown_dataset",
     "estop_engaged",
     "rate_limited",
     "frame_too_large",
@@ -246,6 +250,21 @@ class Mode(ClientModel):
     mode: Annotated[str, AfterValidator(_known_mode)] = Field(
         description="mode name, one of server.modes.MODE_NAMES (teleop, fixed, guided, ...)",
     )
+    dataset: Annotated[str, Field(min_length=1, max_length=200)] | None = Field(
+        default=None,
+        description="modes learned and coaching: the store's dataset (POST /datasets) whose trials with the "
+        "mode's tag are its demonstrations or taught paths; default: every such trial of the scene. "
+        "Kept for the mode until the next mode command",
+    )
+    dataset_version: int | None = Field(
+        default=None, ge=1, description="the dataset's version (default: its latest); only with dataset"
+    )
+
+    @model_validator(mode="after")
+    def _version_needs_dataset(self) -> Mode:
+        if self.dataset_version is not None and self.dataset is None:
+            raise ValueError("dataset_version needs dataset")
+        return self
 
 
 class EStop(ClientModel):

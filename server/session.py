@@ -37,12 +37,12 @@ import threading
 import time
 import uuid
 import weakref
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any, Literal
 
 import scenes
-from records.errors import RecordError, UnknownExercise
+from records.errors import RecordError, UnknownDataset, UnknownExercise
 from records.store import Store, TrialQuery, open_store
 from server import demonstrations as demos_mod
 from server import protocol as P
@@ -162,6 +162,8 @@ class Session:
         #: executions aggregated since the cell's dataset was loaded: reload at the next reset
         self._aggregated: set[str] = set()
         self._demo_count: dict[str, tuple[float, int]] = {}
+        #: the store dataset (name, version or None for its latest) each mode was last entered with
+        self._datasets: dict[str, tuple[str, int | None]] = {}
         if MODES[mode].needs_demonstrations:
             self._demos = self._demonstrations(mode)
         self._cell: CellProcess = self._spawn(scan=bool(scan))
@@ -200,27 +202,41 @@ class Session:
             cell.send(("cmd", SetDemonstrations(self._demos)))
         return cell
 
-    def _demonstrations(self, mode: str) -> demos_mod.DemonstrationSet:
+    def _demonstrations(
+        self, mode: str, dataset: tuple[str, int | None] | None = None, tuning: Mapping[str, Any] | None = None
+    ) -> demos_mod.DemonstrationSet:
         """The store's usable demonstrations for ``mode`` (``server.demonstrations.load``, with the
-        mode's tag, T and stretch end), or :class:`ModeUnavailable` saying how many tagged trials
-        there are and why each was refused."""
+        mode's tag, T and stretch end; with ``dataset`` (name, version or None for the latest) only
+        the store dataset's trials), or :class:`ModeUnavailable` saying how many tagged trials
+        there are and why each was refused (``unknown_dataset`` for a dataset the store lacks)."""
         m = MODES[mode]
+        among: set[str] | None = None
+        source: dict[str, Any] | None = None
+        if dataset is not None:
+            try:
+                ds = self.store.dataset(*dataset)
+            except UnknownDataset as exc:
+                raise BadMessage(f"{exc.message} (GET /datasets lists them)", code="unknown_dataset") from None
+            among = set(ds["trials"])
+            source = {"name": ds["name"], "version": int(ds["version"])}
         usable, refused = demos_mod.load(
             self.store,
             self.scene.name,
-            m.demonstration_T,
+            m.demonstration_steps(self.tuning if tuning is None else tuning),
             self._demo_cache,
             executions_of=mode,
             tag=m.demonstration_tag,
             until=m.demonstration_until,
+            among=among,
         )
         if usable:
-            return demos_mod.DemonstrationSet.of(usable)
+            return demos_mod.DemonstrationSet.of(usable, dataset=source)
         why = "; ".join(f"{tid}: {reason}" for tid, reason in list(refused.items())[:5])
         more = f" (and {len(refused) - 5} more)" if len(refused) > 5 else ""
         end = "the last motion" if m.demonstration_until == "end" else "the gripper's closing"
+        of = "" if source is None else f" among the trials of dataset {source['name']!r} (version {source['version']})"
         raise ModeUnavailable(
-            f"mode {mode!r} needs {m.demonstration_noun}: trials of scene {self.scene.name!r} tagged "
+            f"mode {mode!r} needs {m.demonstration_noun}: trials of scene {self.scene.name!r}{of} tagged "
             f"{m.demonstration_tag!r}, recorded with the assistance switched off (tune assist_constraints, "
             f"assist_guidance and assist_mode_cue false), from the first motion to {end}; "
             + (f"{len(refused)} tagged trial(s) refused: {why}{more}" if refused else "there are none")
@@ -533,12 +549,17 @@ class Session:
         if isinstance(msg, P.Mode) and msg.mode not in MODES:
             raise UnknownMode(f"unknown mode {msg.mode!r}; modes: {', '.join(MODES)}")
         demos = None
+        dataset = None
+        if isinstance(msg, P.Mode) and msg.dataset is not None:
+            if not MODES[msg.mode].needs_demonstrations:
+                raise BadMessage(f"mode {msg.mode!r} runs on no dataset (leave dataset out)")
+            dataset = (msg.dataset, msg.dataset_version)
         if isinstance(msg, P.Mode) and MODES[msg.mode].needs_demonstrations:
-            demos = self._demonstrations(msg.mode)  # each entry reloads: new demonstrations count
+            demos = self._demonstrations(msg.mode, dataset)  # each entry reloads: new demonstrations count
         elif isinstance(msg, P.Reset) and self._aggregated and MODES[self._mode_name].needs_demonstrations:
             try:  # the next execution runs on the dataset with the aggregated ones
-                demos = self._demonstrations(self._mode_name)
-            except ModeUnavailable:
+                demos = self._demonstrations(self._mode_name, self._datasets.get(self._mode_name))
+            except (ModeUnavailable, BadMessage):  # (the dataset deleted meanwhile: the old set stays)
                 demos = None
         if isinstance(msg, P.Gripper) and self._estop:
             raise EStopEngaged("gripper command rejected: the emergency stop is engaged")
@@ -568,6 +589,10 @@ class Session:
             # against the tuning as it will be once the queued tunes are applied
             tuning = tuning_mod.validate(self.tuning, dict(msg.params))
             cmd = SetTuning(dict(tuning))
+            m = MODES[self._mode_name]
+            if m.needs_demonstrations and m.demonstration_steps(tuning) != m.demonstration_steps(self.tuning):
+                # resampled to the new T (refused whole, as an entry into the mode, if none is usable)
+                demos = self._demonstrations(self._mode_name, self._datasets.get(self._mode_name), tuning)
         if crashed:  # a reset after a crash: a fresh cell, then the reset itself
             self._restart()
         if demos is not None:
@@ -580,6 +605,10 @@ class Session:
         self.present = present
         if isinstance(msg, P.Mode):
             self._mode_name = msg.mode
+            if dataset is None:
+                self._datasets.pop(msg.mode, None)
+            else:
+                self._datasets[msg.mode] = dataset
         if isinstance(msg, P.Scan):
             self._scan_wanted = True
         if isinstance(msg, P.Reset) and msg.seed is not None:
@@ -606,7 +635,11 @@ class Session:
         # (not on top of the session's: a previous exercise's switches must not carry over)
         tuning = tuning_mod.validate(tuning_mod.defaults(), dict(ex.tuning))
         cmds: list[Any] = []
-        demos = self._demonstrations(ex.mode) if MODES[ex.mode].needs_demonstrations else None
+        demos = (
+            self._demonstrations(ex.mode, self._datasets.get(ex.mode), tuning)
+            if MODES[ex.mode].needs_demonstrations
+            else None
+        )
         if demos is not None:
             cmds.append(SetDemonstrations(demos))
         if ex.seed is not None:  # its layout, fresh (objects a previous trial moved are put back)

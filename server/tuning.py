@@ -109,6 +109,10 @@ def _check_one(name: str, value: Any) -> TuneValue:
         raise BadMessage(f"{name} must be finite")
     if not t.lo <= v <= t.hi:
         raise OutOfRange(f"{name} = {v:g} {t.unit} outside [{t.lo:g}, {t.hi:g}]")
+    if t.integer:
+        if not v.is_integer():
+            raise OutOfRange(f"{name} must be a whole number ({t.unit}), got {v:g}")
+        return int(v)
     return v
 
 
@@ -137,6 +141,8 @@ def _wire(t: Tunable) -> dict[str, Any]:
     out: dict[str, Any] = {"name": t.name, "kind": t.kind, "default": t.default, "unit": t.unit}
     if t.kind == "number":
         out.update(min=t.lo, max=t.hi)
+        if t.integer:
+            out["integer"] = True
     if t.kind == "choice":
         out["choices"] = list(t.choices)
     out["doc"] = t.doc

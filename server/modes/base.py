@@ -116,6 +116,7 @@ class Mode(ABC):
     #: where each one's stretch ends (``server.demonstrations.load``), and what they are called
     demonstration_tag: ClassVar[str] = "demonstration"
     demonstration_T: ClassVar[int] = 200
+    demonstration_T_tunable: ClassVar[str | None] = None  # the tunable that sets T instead, if any
     demonstration_until: ClassVar[StretchEnd] = "close"
     demonstration_noun: ClassVar[str] = "demonstrations"
     #: the sub-states ``mode_substate`` may select, the first the one a mode starts in (none: refused)
@@ -144,6 +145,13 @@ class Mode(ABC):
 
     def apply_job(self, result: Any) -> None:  # noqa: B027 - optional hook
         """Take a slow-work result on the tick (a ``server.jobs.JobFailed`` if the job raised)."""
+
+    @classmethod
+    def demonstration_steps(cls, tuning: Mapping[str, Any]) -> int:
+        """The steps its demonstrations are resampled to under ``tuning``: ``demonstration_T``, or
+        the value of its ``demonstration_T_tunable``."""
+        name = cls.demonstration_T_tunable
+        return int(tuning.get(name, cls.demonstration_T)) if name else cls.demonstration_T
 
     def set_demonstrations(self, demos: DemonstrationSet | None) -> None:  # noqa: B027 - optional hook
         """Take the dataset the mode runs on (modes with ``needs_demonstrations``)."""

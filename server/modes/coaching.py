@@ -44,7 +44,7 @@ while the speed is taught) and ``D = 2 √m K^½`` (eq. 18, on the velocity rela
 ``extras`` (``state.mode_state``): ``substate`` (``coach`` once a cycle coaches), ``cycle_state``
 (``waiting`` for the handle at the path's start, ``armed`` there at rest, ``running``,
 ``teaching``), ``s``, ``nu``, ``zeta``, ``k_x``, ``k_perp`` (2,), ``k_q``, ``v``, ``rho``, ``cycle``,
-``path_version``, ``dataset_version``, ``n_paths``, ``p_ref``, ``wxyz_ref``, ``frame`` (9,
+``path_version``, ``dataset_version``, ``dataset``, ``n_paths``, ``p_ref``, ``wxyz_ref``, ``frame`` (9,
 column-major ``[t n b]``), ``p_sample`` (3,: the handle's position without its error along the
 path, what the cycle learns from), ``tau_coach`` (6,), ``tank_J``, ``fade``, ``teach_error``.
 Recorded per tick: ``tau_coach``, ``s``, ``nu``, ``zeta``, ``k_perp``, ``k_x``, ``p_ref``.
@@ -272,6 +272,7 @@ class CoachingMode(TeleopMode):
             return {}
         return {
             "dataset_version": self.demos.version,
+            "dataset": self.demos.dataset,
             "n_paths": self.demos.n,
             "path_version": None if self._path is None else self._path.path_version,
             "cycles": self._cycles,
@@ -414,6 +415,7 @@ class CoachingMode(TeleopMode):
         base: dict[str, Any] = {
             "path_version": None if self._path is None else self._path.path_version,
             "dataset_version": None if self.demos is None else self.demos.version,
+            "dataset": None if self.demos is None else self.demos.dataset,
             "n_paths": 0 if self.demos is None else self.demos.n,
             "cycle": self._cycles,
             "teach_error": self._teach_error,

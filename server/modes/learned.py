@@ -45,7 +45,8 @@ target object, by the impedance of eq. 11 (``control.learned``)::
 
 ``extras`` (``state.mode_state``): ``substate``, ``phase`` (0..1), ``step``, ``fade``, ``tank_J``,
 ``stiffness_N_per_m`` (the mean eigenvalue of the position stiffness now acting), ``tau_learn``
-(6,), ``n_demos``, ``dataset_version``, ``executing``, ``information_gain`` and ``aggregate`` of the
+(6,), ``n_demos``, ``dataset_version``, ``dataset`` (the store dataset, ``{name, version}``, or None
+for every tagged trial), ``executing``, ``information_gain`` and ``aggregate`` of the
 execution (None until computed); recorded per tick: ``tau_learn``, ``phase``,
 ``fade``, ``tank_J``.
 
@@ -175,7 +176,8 @@ class LearnedMode(TeleopMode):
     target_source = "truth"
     selects_object = True
     needs_demonstrations = True
-    demonstration_T = learned.LearnedParams().T  # the demonstrations are resampled to it (not live-tunable)
+    demonstration_T = learned.LearnedParams().T  # the demonstrations are resampled to it
+    demonstration_T_tunable = "learned_T"
     has_plan = True  # the fitted distribution is sent as a ``learned_path``; plan_reset restarts the execution
     substates = ("execute", "demonstrate")
     tuned_params = {
@@ -339,6 +341,7 @@ class LearnedMode(TeleopMode):
             return {}
         return {
             "dataset_version": self.demos.version,
+            "dataset": self.demos.dataset,
             "n_demos": self.demos.n,
             "I0": self.aggregation.I0,
             "policy": self.aggregation.policy,
@@ -394,6 +397,7 @@ class LearnedMode(TeleopMode):
             "fade": self._fade,
             "n_demos": 0 if self.demos is None else self.demos.n,
             "dataset_version": None if self.demos is None else self.demos.version,
+            "dataset": None if self.demos is None else self.demos.dataset,
             "executing": self._t_motion is not None and not self._done,
             **self._gain_info,
         }

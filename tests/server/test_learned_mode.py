@@ -16,7 +16,7 @@ from records.store import Store
 from server import protocol as P
 from server.cell import SetDemonstrations
 from server.demonstrations import R_REST, Demonstration, DemonstrationSet
-from server.errors import ModeUnavailable
+from server.errors import ConsoleError, ModeUnavailable, OutOfRange
 from server.modes.learned import FADE_S, TANK_J
 from server.session import Session
 from tests.server.cellrig import LocalCell
@@ -245,3 +245,89 @@ def test_the_perceived_context_is_the_camera_arms_estimate(scene: scenes.Scene, 
     if est is not None:  # the tracker has it: the context is its estimate, on the 5 mm grid
         np.testing.assert_allclose(fitted_at, np.round(np.asarray(est) / 0.005) * 0.005, atol=1e-9)
     assert np.linalg.norm(fitted_at - true) < 0.05
+
+
+_OFF = {"assist_constraints": False, "assist_guidance": False, "assist_mode_cue": False}
+
+
+def _demonstrate(sess: Session, cid: str, goal: np.ndarray, operator: str) -> str:
+    """One demonstration by ``operator`` from the home pose to ``goal`` (1.2 s), the gripper closed; its id."""
+    sess.handle(cid, P.Reset(type="reset", seed=0))
+    n = len(sess.trial_summaries)
+    sess.handle(cid, P.TrialStart(type="trial_start", task="cube", tags=("demonstration",), operator=operator))
+    hand = sess.step(cid, 30).state_message()["hand"]
+    start = np.array(hand["position"])
+    for k in range(1, 121):
+        sess.handle(cid, P.HandPose(type="hand_pose", position=(start + (goal - start) * k / 120).tolist(),
+                                    wxyz=hand["wxyz"]))  # fmt: skip
+        sess.step(cid, 10)
+    sess.handle(cid, P.Gripper(type="gripper", command="close"))
+    sess.step(cid, 100)
+    sess.handle(cid, P.TrialStop(type="trial_stop"))
+    for _ in range(100):
+        if len(sess.trial_summaries) > n:
+            break
+        sess.step(cid, 10)
+    return str(sess.trial_summaries[-1]["id"])
+
+
+def test_a_store_dataset_and_a_live_T_choose_the_demonstrations_and_the_state_names_them(
+    scene: scenes.Scene, tmp_path: Path
+) -> None:
+    store = Store(tmp_path)
+    sess = Session(scene, clock="lockstep", store=store)
+    try:
+        cid = sess.connect()
+        sess.handle(cid, P.TakeControl(type="take_control"))
+        sess.handle(cid, P.Tune(type="tune", params=_OFF))
+        cube = np.array(sess.step(cid, 5).state_message()["objects"]["wooden_cube"]["position"])
+        ana = _demonstrate(sess, cid, cube + [0.0, -0.02, 0.12], "ana")
+        _demonstrate(sess, cid, cube + [0.0, 0.02, 0.12], "ben")
+        store.define_dataset("by-ana", {"operator": "ana"})
+        # bad input first: an unknown dataset (or version), a dataset for a mode that has none,
+        # a version without a dataset: refused, the mode not entered
+        for bad, code in (
+            ({"mode": "learned", "dataset": "nope"}, "unknown_dataset"),
+            ({"mode": "learned", "dataset": "by-ana", "dataset_version": 2}, "unknown_dataset"),
+            ({"mode": "teleop", "dataset": "by-ana"}, "bad_message"),
+        ):
+            with pytest.raises(ConsoleError) as err:
+                sess.handle(cid, P.Mode(type="mode", **bad))  # type: ignore[arg-type]
+            assert err.value.code == code, bad
+        with pytest.raises(ValueError, match="dataset_version needs dataset"):
+            P.Mode(type="mode", mode="learned", dataset_version=1)
+        assert sess.step(cid, 5).mode == "teleop"
+        # every tagged demonstration of the scene by default; the dataset's alone when chosen
+        sess.handle(cid, P.Mode(type="mode", mode="learned"))
+        ms = sess.step(cid, 5).state_message()["mode_state"]
+        assert ms["n_demos"] == 2 and ms["dataset"] is None
+        sess.handle(cid, P.Mode(type="mode", mode="learned", dataset="by-ana"))
+        ms = sess.step(cid, 5).state_message()["mode_state"]
+        assert ms["n_demos"] == 1 and ms["dataset"] == {"name": "by-ana", "version": 1}
+        assert sess._demos is not None and sess._demos.trial_ids == (ana,)
+        # a dataset whose trials hold no demonstration: mode_unavailable, naming the dataset
+        store.define_dataset("by-carl", {"operator": "carl"})
+        with pytest.raises(ModeUnavailable, match=r"the trials of dataset 'by-carl' \(version 1\)"):
+            sess.handle(cid, P.Mode(type="mode", mode="learned", dataset="by-carl"))
+        assert sess.step(cid, 5).state_message()["mode_state"]["dataset"] == {"name": "by-ana", "version": 1}
+        # an execution's summary names the dataset it ran on
+        sess.handle(cid, P.TrialStart(type="trial_start", task="cube"))
+        sess.step(cid, 50)
+        sess.handle(cid, P.TrialStop(type="trial_stop"))
+        for _ in range(100):
+            if sess.trial_summaries[-1].get("mode_info"):
+                break
+            sess.step(cid, 10)
+        assert sess.trial_summaries[-1]["mode_info"]["dataset"] == {"name": "by-ana", "version": 1}
+        # T is live: the dataset's demonstrations resampled to 50 steps, a new version, a new fit
+        v = sess.step(cid, 5).state_message()["mode_state"]["dataset_version"]
+        with pytest.raises(OutOfRange, match="whole number"):
+            sess.handle(cid, P.Tune(type="tune", params={"learned_T": 50.5}))
+        assert sess._demos.X.shape[1] == 200 and sess.tuning["learned_T"] == 200
+        sess.handle(cid, P.Tune(type="tune", params={"learned_T": 50}))
+        ms = sess.step(cid, 120).state_message()["mode_state"]
+        assert ms["dataset_version"] != v and ms["n_demos"] == 1
+        assert sess._demos.X.shape[1] == 50 and sess._demos.trial_ids == (ana,)
+        assert sess._plan is not None and len(sess._plan["mean"]) == 50
+    finally:
+        sess.close()

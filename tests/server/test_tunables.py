@@ -201,6 +201,17 @@ def test_validate_returns_floats_and_keeps_the_rest() -> None:
     }
 
 
+def test_an_integer_tunable_takes_whole_values_only() -> None:
+    d = tuning.defaults()
+    assert d["learned_T"] == 200 and isinstance(d["learned_T"], int)
+    new = tuning.validate(d, {"learned_T": 50.0})
+    assert new["learned_T"] == 50 and isinstance(new["learned_T"], int)
+    with pytest.raises(OutOfRange, match="whole number"):
+        tuning.validate(d, {"learned_T": 50.5})
+    assert tuning.TUNABLES["learned_T"].integer and not tuning.TUNABLES["learned_h_m2"].integer
+    assert {r["name"]: r for r in tuning.table()}["learned_T"]["integer"] is True
+
+
 def test_table_is_the_wire_format() -> None:
     rows = tuning.table()
     assert [r["name"] for r in rows] == list(tuning.TUNABLES)
@@ -208,6 +219,7 @@ def test_table_is_the_wire_format() -> None:
         t = tuning.TUNABLES[r["name"]]
         keys = {"name", "kind", "default", "unit", "doc", "sets", "modes"}
         keys |= {"min", "max"} if t.kind == "number" else {"choices"} if t.kind == "choice" else set()
+        keys |= {"integer"} if t.integer else set()
         assert set(r) == keys, r["name"]
         assert r["kind"] in ("number", "bool", "choice")
         assert r["sets"] == t.target and r["modes"] == list(tuning.MODES_READING[t.name])

@@ -38,6 +38,7 @@ SLIDERS = [
     ("learned_K_phi0_Nm_per_rad", "Learned K_φ0 (N·m/rad)", 0.0, 20.0, 0.1, 1.0),
     ("learned_alpha_phi_per_rad2", "Learned α_φ (1/rad²)", 1.0, 2000.0, 1.0, 1.0),
     ("learned_h_m2", "Learned h (cm²)", 1.0, 1000.0, 1.0, 1e4),
+    ("learned_T", "Learned T (steps)", 20.0, 2000.0, 10.0, 1.0),
     ("learned_I0", "Learned I_0 (nats)", 0.0, 1000.0, 1.0, 1.0),
     # mode coaching (seed 004)
     ("coaching_k_x_N_per_m", "Coaching k_x (N/m)", 0.0, 2000.0, 10.0, 1.0),
