@@ -151,12 +151,15 @@ def grasp_candidates(
     scene: Scene,
     params: GraspParams | None = None,
     rng: np.random.Generator | int | None = None,
+    *,
+    bin_centre_m: npt.ArrayLike | None = None,
 ) -> GraspSet:
     """Seed 001 §3.1 grasp candidates: :func:`~perception.segmentation.workspace_crop`,
     :func:`~perception.grasp_detection.detect_grasps` with
     :meth:`~perception.grasp_params.HandGeometry.from_scene`, then :func:`filter_grasps`.
-    ``points``, ``normals`` (N, 3) in W."""
+    ``points``, ``normals`` (N, 3) in W; ``bin_centre_m`` the bin region's centre where a reset
+    moved it (default: its place in the scene)."""
     P, Nm = check_cloud(points, normals)
-    mask = workspace_crop(P, scene)
+    mask = workspace_crop(P, scene, bin_centre_m=bin_centre_m)
     raw = detect_grasps(P[mask], Nm[mask], HandGeometry.from_scene(scene), params, rng)
     return filter_grasps(raw, scene, params)

@@ -106,7 +106,8 @@ def cache_key(scene: Scene, data: mujoco.MjData, params: ScanParams) -> str:
     Hashes :data:`FORMAT_VERSION`, the source of the scan's modules (:data:`SOURCE_MODULES`), the
     mujoco and open3d versions, the MJCF text of the cell and arm files, the compiled model's
     geometry and kinematics arrays, ``data.qpos`` (rounded to 1e-9; the gripper arm's joints
-    excluded, the scan sets them) and the parameters.
+    excluded, the scan sets them), the mocap bodies' poses (the bin and the box fixture) and the
+    parameters.
     """
     h = hashlib.sha256()
     h.update(f"scan-v{FORMAT_VERSION}|{mujoco.__version__}|{o3d.__version__}|{scene.name}".encode())
@@ -122,6 +123,9 @@ def cache_key(scene: Scene, data: mujoco.MjData, params: ScanParams) -> str:
     qpos = np.array(data.qpos, dtype=float)
     qpos[scene.gripper_arm.qpos_adr] = 0.0
     h.update(np.round(qpos, 9).tobytes())
+    # the mocap bodies (the bin, which a reset may move; the box fixture)
+    h.update(np.round(np.asarray(data.mocap_pos, dtype=float), 9).tobytes())
+    h.update(np.round(np.asarray(data.mocap_quat, dtype=float), 9).tobytes())
     h.update(json.dumps(dataclasses.asdict(params), sort_keys=True, default=repr).encode())
     return h.hexdigest()[:32]
 

@@ -70,13 +70,19 @@ def check_cloud(points: npt.ArrayLike, normals: npt.ArrayLike) -> tuple[FloatArr
 
 
 def workspace_crop(
-    points: npt.ArrayLike, scene: Scene, *, height_m: float = 0.30, margin_m: float = 0.02
+    points: npt.ArrayLike,
+    scene: Scene,
+    *,
+    height_m: float = 0.30,
+    margin_m: float = 0.02,
+    bin_centre_m: npt.ArrayLike | None = None,
 ) -> npt.NDArray[np.bool_]:
     """(N,) mask of the points of ``points`` (N, 3) in the scene's workspace.
 
     Above the table top (within ``height_m``, from 2 cm below it) and inside its footprint, and
-    outside the bin (its region site expanded by ``margin_m``): the fixed furniture of the cell,
-    not the objects.
+    outside the bin (its region site expanded by ``margin_m``; centred at ``bin_centre_m`` when a
+    reset moved the bin, else where the scene puts it): the fixed furniture of the cell, not the
+    objects.
     """
     P = np.asarray(points, dtype=np.float64)
     mj = scene.mj_model
@@ -91,7 +97,11 @@ def workspace_crop(
     s = scene.bin_site_id
     b = int(mj.site_bodyid[s])
     R_b = quat_to_matrix(np.array(mj.body_quat[b], dtype=float))
-    centre = R_b @ np.array(mj.site_pos[s], dtype=float) + np.array(mj.body_pos[b], dtype=float)
+    centre = (
+        R_b @ np.array(mj.site_pos[s], dtype=float) + np.array(mj.body_pos[b], dtype=float)
+        if bin_centre_m is None
+        else np.asarray(bin_centre_m, dtype=float)
+    )
     half_b = np.abs(R_b @ quat_to_matrix(np.array(mj.site_quat[s], dtype=float))) @ np.array(
         mj.site_size[s], dtype=float
     )

@@ -158,7 +158,9 @@ def default_master_params(p_s: np.ndarray, R_s: np.ndarray) -> master.MasterPara
     )
 
 
-def scene_regions(scene: scenes.Scene) -> dict[str, dict[str, list[float]]]:
+def scene_regions(
+    scene: scenes.Scene, bin_offset_m: tuple[float, float] = (0.0, 0.0)
+) -> dict[str, dict[str, list[float]]]:
     """The wire ``regions`` of a scene (``hello`` and the session summary, ``docs/protocol.md``): boxes in W, m.
 
     ``bin``: the scene's bin region (its site ``SceneSpec.bin_site``, what counts as in the bin);
@@ -169,9 +171,10 @@ def scene_regions(scene: scenes.Scene) -> dict[str, dict[str, list[float]]]:
     s = scene.bin_site_id
     R = np.asarray(data.site_xmat[s], dtype=float).reshape(3, 3)
     bin_half = np.abs(R) @ np.asarray(scene.mj_model.site_size[s], dtype=float)
+    centre = np.asarray(data.site_xpos[s], dtype=float) + (*bin_offset_m, 0.0)
     mp = default_master_params(np.zeros(3), np.eye(3))
     return {
-        "bin": {"center_m": [float(x) for x in data.site_xpos[s]], "half_m": [float(x) for x in bin_half]},
+        "bin": {"center_m": [float(x) for x in centre], "half_m": [float(x) for x in bin_half]},
         "workspace": {
             "center_m": [float(x) for x in mp.workspace_center_m],
             "half_m": [float(x) for x in mp.workspace_half_extents_m],
@@ -327,12 +330,15 @@ class Cell:
         if self._mode.selects_object and self.selected_object is None:
             self.selected_object = self._nearest_object()
 
-    def _reset_state(self, seed: int, fixture: str | None = None) -> None:
-        """Scene reset: home pose, objects laid by ``seed`` (and a ``fixture``, ``server.sim.FIXTURES``);
-        the mode, tuning and e-stop are kept."""
-        self.sim.reset(seed, self.present, fixture)
+    def _reset_state(
+        self, seed: int, fixture: str | None = None, bin_offset_m: tuple[float, float] = (0.0, 0.0)
+    ) -> None:
+        """Scene reset: home pose, objects laid by ``seed`` (and a ``fixture``, ``server.sim.FIXTURES``;
+        the bin moved by ``bin_offset_m``); the mode, tuning and e-stop are kept."""
+        self.sim.reset(seed, self.present, fixture, bin_offset_m)
         self.seed = seed
         self.fixture = fixture
+        self.bin_offset_m = (float(bin_offset_m[0]), float(bin_offset_m[1]))
         self._holding = False  # the gripper holds an object (updated every PERCEPTION_CHECK_TICKS)
         self.perception.clear()
         self.camera_arm.reset(self.sim.data)
@@ -442,7 +448,8 @@ class Cell:
                 self._finish_trial("reset")
             if msg.objects is not None:
                 self.present = tuple(o.name for o in self.scene.objects if o.name in msg.objects)
-            self._reset_state(self.seed if msg.seed is None else msg.seed, msg.fixture)
+            offset = (0.0, 0.0) if msg.bin_offset_m is None else msg.bin_offset_m
+            self._reset_state(self.seed if msg.seed is None else msg.seed, msg.fixture, offset)
         elif isinstance(msg, P.SelectObject):
             if msg.object in self.present:
                 self.selected_object = msg.object
@@ -583,6 +590,7 @@ class Cell:
             "assistance": self._assistance_json(),
             "exercise": exercise,
             "fixture": self.fixture,
+            "bin_offset_m": list(self.bin_offset_m),
             "time_limit_s": time_limit_s,
         }
         meta = trial_meta(self, trial_id, task, path, extra)
@@ -734,7 +742,7 @@ class Cell:
                 out.extras,
                 self.selected_object,
             ),
-            (self.meter.health(), self._recording_status, self._trial_summary),
+            (self.meter.health(), self._recording_status, self._trial_summary, self.bin_offset_m),
         )
         self._packs += 1
         return pk

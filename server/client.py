@@ -279,12 +279,16 @@ class ConsoleConnection:
         objects: Sequence[str] | None = None,
         timeout: float | None = None,
         fixture: str | None = None,
+        bin_offset_m: Sequence[float] | None = None,
     ) -> None:
         """Reset the cell; ``objects``: the objects on the table (the others leave the cell);
-        ``fixture``: ``"box"`` stands the wooden cube on a 16 cm box."""
+        ``fixture``: ``"box"`` stands the wooden cube on a 16 cm box; ``bin_offset_m`` (dx, dy)
+        moves the bin from its place."""
         msg: dict[str, Any] = {"type": "reset"}
         if fixture is not None:
             msg["fixture"] = fixture
+        if bin_offset_m is not None:
+            msg["bin_offset_m"] = [float(v) for v in bin_offset_m]
         if seed is not None:
             msg["seed"] = int(seed)
         if objects is not None:

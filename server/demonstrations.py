@@ -28,17 +28,17 @@ import hashlib
 from collections.abc import Collection, Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal, Protocol
 
 import numpy as np
 import numpy.typing as npt
 
 from control.learned import pose_features, resample
 from control.rotations import quat_to_matrix
-from records.errors import RecordError
+from records.errors import RecordError, UnknownDataset
 from records.reader import Record, Segment, read_record
 from records.store import Store, TrialQuery
-from server.errors import BadMessage
+from server.errors import BadMessage, ModeUnavailable
 from server.metrics import MOTION_M, MOTION_RAD
 
 FloatArray = npt.NDArray[np.float64]
@@ -238,7 +238,63 @@ def load(
     return usable, refused
 
 
+class DemonstrationMode(Protocol):
+    """What :func:`for_mode` reads of a mode class (``server.modes.base.Mode``)."""
+
+    name: ClassVar[str]
+    demonstration_tag: ClassVar[str]
+    demonstration_until: ClassVar[StretchEnd]
+    demonstration_noun: ClassVar[str]
+
+
+def for_mode(
+    store: Store,
+    scene: str,
+    mode: type[DemonstrationMode],
+    T: int,
+    cache: Cache,
+    dataset: tuple[str, int | None] | None = None,
+) -> DemonstrationSet:
+    """The usable demonstrations of ``mode`` (its tag and stretch end, resampled to ``T``; with
+    ``dataset`` (name, version or None for its latest) only the store dataset's trials), or
+    :class:`~server.errors.ModeUnavailable` saying how many tagged trials there are and why each
+    was refused; a dataset the store lacks is ``unknown_dataset``."""
+    among: set[str] | None = None
+    source: dict[str, Any] | None = None
+    if dataset is not None:
+        try:
+            ds = store.dataset(*dataset)
+        except UnknownDataset as exc:
+            raise BadMessage(f"{exc.message} (GET /datasets lists them)", code="unknown_dataset") from None
+        among = set(ds["trials"])
+        source = {"name": ds["name"], "version": int(ds["version"])}
+    usable, refused = load(
+        store,
+        scene,
+        T,
+        cache,
+        executions_of=mode.name,
+        tag=mode.demonstration_tag,
+        until=mode.demonstration_until,
+        among=among,
+    )
+    if usable:
+        return DemonstrationSet.of(usable, dataset=source)
+    why = "; ".join(f"{tid}: {reason}" for tid, reason in list(refused.items())[:5])
+    more = f" (and {len(refused) - 5} more)" if len(refused) > 5 else ""
+    end = "the last motion" if mode.demonstration_until == "end" else "the gripper's closing"
+    of = "" if source is None else f" among the trials of dataset {source['name']!r} (version {source['version']})"
+    raise ModeUnavailable(
+        f"mode {mode.name!r} needs {mode.demonstration_noun}: trials of scene {scene!r}{of} tagged "
+        f"{mode.demonstration_tag!r}, recorded with the assistance switched off (tune assist_constraints, "
+        f"assist_guidance and assist_mode_cue false), from the first motion to {end}; "
+        + (f"{len(refused)} tagged trial(s) refused: {why}{more}" if refused else "there are none")
+    )
+
+
 __all__ = [
+    "DemonstrationMode",
+    "for_mode",
     "CLOSE_WIDTH_M",
     "TAG",
     "TAUGHT_TAG",

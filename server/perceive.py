@@ -194,8 +194,16 @@ def moved_objects(
     return frozenset(moved | set(held))
 
 
-def scan_job(scene_name: str, qpos: FloatArray, present: tuple[str, ...], *, progress: Any) -> dict[str, Any]:
-    """Scan the layout ``qpos`` and detect grasps (the perception job); the fields of a ready state.
+def scan_job(
+    scene_name: str,
+    qpos: FloatArray,
+    present: tuple[str, ...],
+    mocap: tuple[FloatArray, FloatArray] | None = None,
+    *,
+    progress: Any,
+) -> dict[str, Any]:
+    """Scan the layout ``qpos`` (and the mocap bodies' poses ``mocap``: the bin where a reset put
+    it, the box fixture) and detect grasps (the perception job); the fields of a ready state.
 
     ``progress((status, fraction, message))`` reports the stages.
     """
@@ -206,6 +214,8 @@ def scan_job(scene_name: str, qpos: FloatArray, present: tuple[str, ...], *, pro
     scene = job_scene(scene_name)
     data = mujoco.MjData(scene.mj_model)
     data.qpos[:] = qpos
+    if mocap is not None:
+        data.mocap_pos[:], data.mocap_quat[:] = mocap
     mujoco.mj_forward(scene.mj_model, data)
     t0 = time.perf_counter()
     progress(("scanning", 0.0, "scanning the cell"))
@@ -218,7 +228,7 @@ def scan_job(scene_name: str, qpos: FloatArray, present: tuple[str, ...], *, pro
     points = np.asarray(res.points, dtype=float)[keep]
     normals = np.asarray(res.normals, dtype=float)[keep]
     progress(("detecting", 0.85, f"{len(points)} points; detecting grasps"))
-    gs = _grasps_cached(scene, res.cache_key, points, normals, G)
+    gs = _grasps_cached(scene, res.cache_key, points, normals, G, data.site_xpos[scene.bin_site_id])
     centres, labels, cluster_names = estimate_objects(points, scene, data, present)
     grasp_object = _label_grasps(gs.positions, gs.rotations, points, labels, cluster_names)
     rng = np.random.default_rng(0)
@@ -279,7 +289,10 @@ class PerceptionRunner:
         gen = self._generation
         self.jobs.forget("scan")
         self._publish(gen, status="scanning", progress=0.0, message="scanning the cell")
-        job = Job("scan", scan_job, (self.scene.name, np.array(data.qpos, dtype=float), tuple(present)), progress=True)
+        mocap = (np.array(data.mocap_pos, dtype=float), np.array(data.mocap_quat, dtype=float))
+        job = Job(
+            "scan", scan_job, (self.scene.name, np.array(data.qpos, dtype=float), tuple(present), mocap), progress=True
+        )
         # appliers as partials, not lambdas: a job in flight is part of a trial's start state
         # (server.reexecute pickles it)
         self.jobs.submit(job, functools.partial(self._on_result, gen), functools.partial(self._on_progress, gen))
@@ -353,7 +366,9 @@ class PerceptionRunner:
             logger.info("perception ready in %.1f s: %s", res["report"]["total_s"], self.state.message)
 
 
-def _grasps_cached(scene: Scene, scan_key: str, points: FloatArray, normals: FloatArray, G: Any) -> Any:
+def _grasps_cached(
+    scene: Scene, scan_key: str, points: FloatArray, normals: FloatArray, G: Any, bin_centre_m: FloatArray
+) -> Any:
     params = grasp_params()
     key = hashlib.sha1(f"{scan_key}:{GRASP_CACHE_VERSION}:{len(points)}:{params!r}".encode()).hexdigest()[:20]
     path = cache_dir() / "grasps" / f"{key}.npz"
@@ -363,7 +378,7 @@ def _grasps_cached(scene: Scene, scan_key: str, points: FloatArray, normals: Flo
             return _Loaded(z["positions"], z["rotations"], z["scores"], z["widths_m"])
         except Exception:  # a corrupt cache file: recompute
             logger.warning("ignoring unreadable grasp cache %s", path)
-    gs = G.grasp_candidates(points, normals, scene, params)
+    gs = G.grasp_candidates(points, normals, scene, params, bin_centre_m=bin_centre_m)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(".tmp.npz")

@@ -275,6 +275,10 @@ class EStop(ClientModel):
 
 
 ObjectName = Annotated[str, Field(min_length=1, max_length=NAME_MAX_LEN)]
+#: how far ``reset {bin_offset_m}`` may move the bin on the table from its place in the scene, m per axis
+BIN_OFFSET_MAX_M = 0.15
+_BinShift = Annotated[float, Field(ge=-BIN_OFFSET_MAX_M, le=BIN_OFFSET_MAX_M)]
+BinOffset = Annotated[tuple[_BinShift, _BinShift], BeforeValidator(_as_tuple)]
 ObjectList = Annotated[tuple[ObjectName, ...], BeforeValidator(_as_tuple), Field(min_length=1, max_length=16)]
 
 
@@ -291,6 +295,12 @@ class Reset(ClientModel):
         default=None,
         description='"box": a 12 x 12 x 16 cm box on the table under the wooden cube, the cube on it '
         "(seed 003's test condition); default: no fixture (a later reset without it removes it)",
+    )
+    bin_offset_m: BinOffset | None = Field(
+        default=None,
+        description="[dx, dy] m: the bin moved on the table from its place in the scene, each within "
+        f"±{BIN_OFFSET_MAX_M:g} m (seed 004 §4.3's moved goal); refused if it would stand on an object; "
+        "default: its place (a later reset without it puts it back)",
     )
 
 
@@ -793,6 +803,9 @@ class State(ServerModel):
     )
     guide_index: int | None = Field(description="index in grasps.candidates of the guiding (closest) candidate")
     selected_object: str | None = Field(description="mode fixed: the object the approach axis points at")
+    bin_offset_m: tuple[float, float] = Field(
+        default=(0.0, 0.0), description="[dx, dy] m: the bin's offset from its place in the scene (reset bin_offset_m)"
+    )
     perception: WirePerception
     camera: dict[str, Any] | None = Field(
         description="camera arm (seed 000 §III-E): target object, both in the image margin, visible at the last refresh"

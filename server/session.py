@@ -42,10 +42,11 @@ from pathlib import Path
 from typing import Any, Literal
 
 import scenes
-from records.errors import RecordError, UnknownDataset, UnknownExercise
+from records.errors import RecordError, UnknownExercise
 from records.store import Store, TrialQuery, open_store
 from server import demonstrations as demos_mod
 from server import protocol as P
+from server import sim as sim_mod
 from server import tuning as tuning_mod
 from server.cell import (
     CellSpec,
@@ -66,6 +67,7 @@ from server.errors import (
     EStopEngaged,
     ModeUnavailable,
     NotController,
+    OutOfRange,
     SessionClosing,
     UnknownMode,
     UnknownObject,
@@ -133,6 +135,7 @@ class Session:
         self._recording_id: str | None = None  # the trial the cell is recording
         self._live_trial: dict[str, Any] | None = None  # its id, exercise and operator (the summary's "trial")
         self.regions = scene_regions(scene)  # bin and master workspace, for clients (hello, summary)
+        self.bin_offset_m: tuple[float, float] = (0.0, 0.0)  # the bin's, as the last reset put it
         self._ctl_lock = threading.RLock()  # guards clients, control and the forwarded state
         self._clients: set[str] = set()
         self._client_ids = itertools.count(1)
@@ -205,42 +208,11 @@ class Session:
     def _demonstrations(
         self, mode: str, dataset: tuple[str, int | None] | None = None, tuning: Mapping[str, Any] | None = None
     ) -> demos_mod.DemonstrationSet:
-        """The store's usable demonstrations for ``mode`` (``server.demonstrations.load``, with the
-        mode's tag, T and stretch end; with ``dataset`` (name, version or None for the latest) only
-        the store dataset's trials), or :class:`ModeUnavailable` saying how many tagged trials
-        there are and why each was refused (``unknown_dataset`` for a dataset the store lacks)."""
+        """The store's usable demonstrations for ``mode`` under ``tuning`` (default: the session's),
+        of ``dataset`` if given (``server.demonstrations.for_mode``)."""
         m = MODES[mode]
-        among: set[str] | None = None
-        source: dict[str, Any] | None = None
-        if dataset is not None:
-            try:
-                ds = self.store.dataset(*dataset)
-            except UnknownDataset as exc:
-                raise BadMessage(f"{exc.message} (GET /datasets lists them)", code="unknown_dataset") from None
-            among = set(ds["trials"])
-            source = {"name": ds["name"], "version": int(ds["version"])}
-        usable, refused = demos_mod.load(
-            self.store,
-            self.scene.name,
-            m.demonstration_steps(self.tuning if tuning is None else tuning),
-            self._demo_cache,
-            executions_of=mode,
-            tag=m.demonstration_tag,
-            until=m.demonstration_until,
-            among=among,
-        )
-        if usable:
-            return demos_mod.DemonstrationSet.of(usable, dataset=source)
-        why = "; ".join(f"{tid}: {reason}" for tid, reason in list(refused.items())[:5])
-        more = f" (and {len(refused) - 5} more)" if len(refused) > 5 else ""
-        end = "the last motion" if m.demonstration_until == "end" else "the gripper's closing"
-        of = "" if source is None else f" among the trials of dataset {source['name']!r} (version {source['version']})"
-        raise ModeUnavailable(
-            f"mode {mode!r} needs {m.demonstration_noun}: trials of scene {self.scene.name!r}{of} tagged "
-            f"{m.demonstration_tag!r}, recorded with the assistance switched off (tune assist_constraints, "
-            f"assist_guidance and assist_mode_cue false), from the first motion to {end}; "
-            + (f"{len(refused)} tagged trial(s) refused: {why}{more}" if refused else "there are none")
-        )
+        T = m.demonstration_steps(self.tuning if tuning is None else tuning)
+        return demos_mod.for_mode(self.store, self.scene.name, m, T, self._demo_cache, dataset)
 
     def _on_event(self, kind: str, payload: Any) -> None:
         """Cell events, on the cell's reader thread."""
@@ -575,6 +547,15 @@ class Session:
             present = self._check_objects(msg.objects)
         if isinstance(msg, P.Reset) and msg.fixture is not None and "wooden_cube" not in present:
             raise BadMessage(f"fixture {msg.fixture!r} stands under the wooden_cube: reset with it in objects")
+        bin_offset = self.bin_offset_m
+        if isinstance(msg, P.Reset):
+            bin_offset = (0.0, 0.0) if msg.bin_offset_m is None else msg.bin_offset_m
+            if any(bin_offset):  # checked against the layout the reset will lay
+                data = self.scene.make_data()
+                sim_mod.lay_out(self.scene, data, self.seed if msg.seed is None else int(msg.seed))
+                why = sim_mod.bin_offset_problem(self.scene, data, bin_offset, present)
+                if why is not None:
+                    raise OutOfRange(why)
         if isinstance(msg, P.SelectObject) and msg.object not in self.present:
             raise UnknownObject(f"unknown object {msg.object!r}; objects on the table: {', '.join(self.present)}")
         if isinstance(msg, P.ModeSubstate) and msg.substate not in MODES[self._mode_name].substates:
@@ -613,6 +594,9 @@ class Session:
             self._scan_wanted = True
         if isinstance(msg, P.Reset) and msg.seed is not None:
             self.seed = int(msg.seed)
+        if bin_offset != self.bin_offset_m:
+            self.bin_offset_m = bin_offset
+            self.regions = scene_regions(self.scene, bin_offset)
 
     def _start_exercise(self, msg: P.TrialStart, crashed: bool) -> None:
         """``trial_start {exercise}``: the exercise's seed (a reset), mode and tuning (the defaults,
@@ -661,6 +645,9 @@ class Session:
             self._demos = demos
         if ex.seed is not None:
             self.seed = int(ex.seed)
+            if any(self.bin_offset_m):  # the exercise's reset puts the bin back
+                self.bin_offset_m = (0.0, 0.0)
+                self.regions = scene_regions(self.scene)
 
     # ------------------------------------------------------------------ stepping
     def step(self, client_id: str | None, n: int) -> Snapshot:

@@ -22,6 +22,49 @@ PARK_XY = (-2.4, 2.4)  # m, on the floor, far from both arms and the scanned reg
 PARK_Z = -0.7495  # the floor plane is at z = -0.75; object origins are on their bottom faces
 #: fixtures a reset may place (``reset {fixture}``): name -> (mocap body, height m, the object it lifts)
 FIXTURES = {"box": ("box_fixture", 0.16, "wooden_cube")}
+BIN_CLEARANCE_M = 0.02  # a moved bin keeps this far from every object's footprint on the table
+
+
+def lay_out(scene: Scene, data: mujoco.MjData, seed: int) -> None:
+    """The home keyframe in ``data``, the objects laid by ``seed`` (0: the authored layout)."""
+    mujoco.mj_resetDataKeyframe(scene.mj_model, data, scene.home_key_id)
+    if seed:
+        scenes.relayout(scene, data, seed)
+
+
+def bin_offset_problem(
+    scene: Scene, data: mujoco.MjData, offset_m: tuple[float, float], present: tuple[str, ...]
+) -> str | None:
+    """Why the bin cannot stand ``offset_m`` (dx, dy) from its place in the scene with the layout
+    in ``data`` (its footprint would leave the table top, or come within
+    :data:`BIN_CLEARANCE_M` of a present object's footprint circle), or None if it can."""
+    m = scene.mj_model
+    dx, dy = float(offset_m[0]), float(offset_m[1])
+    home = np.asarray(m.body_pos[scene.bin_body_id], dtype=float)
+    lo, hi = np.full(2, np.inf), np.full(2, -np.inf)
+    for g in range(m.ngeom):
+        if int(m.geom_bodyid[g]) == scene.bin_body_id:
+            c, half = np.asarray(m.geom_pos[g][:2]) + home[:2] + (dx, dy), np.asarray(m.geom_size[g][:2])
+            lo, hi = np.minimum(lo, c - half), np.maximum(hi, c + half)
+    t = scene.table_geom_id
+    t_c, t_half = np.asarray(m.geom_pos[t][:2], dtype=float), np.asarray(m.geom_size[t][:2], dtype=float)
+    if np.any(lo < t_c - t_half - 1e-9) or np.any(hi > t_c + t_half + 1e-9):
+        return (
+            f"bin_offset_m [{dx:g}, {dy:g}] puts the bin (x {lo[0]:.3f}..{hi[0]:.3f}, y {lo[1]:.3f}..{hi[1]:.3f} m) "
+            f"off the table top (x {t_c[0] - t_half[0]:.3f}..{t_c[0] + t_half[0]:.3f}, "
+            f"y {t_c[1] - t_half[1]:.3f}..{t_c[1] + t_half[1]:.3f} m)"
+        )
+    for o in scene.objects:
+        if o.name not in present:
+            continue
+        p = np.asarray(data.qpos[o.qpos_adr : o.qpos_adr + 2], dtype=float)
+        gap = np.linalg.norm(np.maximum(0.0, np.maximum(lo - p, p - hi)))  # from the footprint box
+        if gap < o.footprint_radius_m + BIN_CLEARANCE_M:
+            return (
+                f"bin_offset_m [{dx:g}, {dy:g}] stands the bin on or within {BIN_CLEARANCE_M * 100:g} cm of "
+                f"{o.name} at ({p[0]:.3f}, {p[1]:.3f}) m; move the bin elsewhere or reset with another seed or objects"
+            )
+    return None
 
 
 class Simulation:
@@ -50,17 +93,28 @@ class Simulation:
         self.reset(seed, objects)
 
     # -- state changes -------------------------------------------------------------------
-    def reset(self, seed: int = 0, objects: tuple[str, ...] | None = None, fixture: str | None = None) -> None:
+    def reset(
+        self,
+        seed: int = 0,
+        objects: tuple[str, ...] | None = None,
+        fixture: str | None = None,
+        bin_offset_m: tuple[float, float] = (0.0, 0.0),
+    ) -> None:
         """Home keyframe; seed 0 keeps the authored object layout, any other seed re-lays it.
 
         ``objects``: the names of the objects on the table (default: all); the others are parked
         on the floor outside the cell (``PARK_XY``), where nothing reaches or scans them.
         ``fixture`` (:data:`FIXTURES`): ``"box"`` stands the 16 cm box on the table under the
         wooden cube and the cube on it (seed 003 §VI's test condition); None parks it under the floor.
+        ``bin_offset_m`` (dx, dy): the bin (a mocap body) stands that far from its place in the
+        scene (seed 004 §4.3's moved goal; checked by :func:`bin_offset_problem` before).
         """
-        mujoco.mj_resetDataKeyframe(self.model, self.data, self.scene.home_key_id)
-        if seed:
-            scenes.relayout(self.scene, self.data, seed)
+        lay_out(self.scene, self.data, seed)
+        bin_mocap = int(self.model.body_mocapid[self.scene.bin_body_id])
+        if bin_mocap >= 0:
+            self.data.mocap_pos[bin_mocap] = self.model.body_pos[self.scene.bin_body_id] + (*bin_offset_m, 0.0)
+        elif any(bin_offset_m):
+            raise ValueError(f"scene {self.scene.name!r}: its bin is not a mocap body, it cannot be moved")
         if fixture is not None:
             body, height, lifted = FIXTURES[fixture]
             o = self.scene.object(lifted)

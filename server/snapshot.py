@@ -142,6 +142,7 @@ class Snapshot:
     qpos: FloatArray | None = field(default=None, repr=False)  # the whole MuJoCo qpos (camera image)
     plan: dict[str, Any] | None = field(default=None, repr=False)  # mode integral's plan message
     recording: RecordingStatus = field(default_factory=RecordingStatus)
+    bin_offset_m: tuple[float, float] = (0.0, 0.0)  # the bin's offset from its place (reset {bin_offset_m})
 
     def state_message(self, client_id: str | None = None) -> dict[str, Any]:
         """The wire ``state`` message (docs/protocol.md); ``controller`` is from ``client_id``'s view."""
@@ -173,6 +174,7 @@ class Snapshot:
             "tau_g": self.tau_g.tolist(),
             "guide_index": self.guide_index,
             "selected_object": self.selected_object,
+            "bin_offset_m": list(self.bin_offset_m),
             "camera": self.extras.get("camera"),
             "mode_state": self.extras.get("mode") or {},
             "perception": self.perception.wire_status()

@@ -114,7 +114,7 @@ class Packer:
         self._slow_seq = 0
         self._slow_objs: tuple[Any, ...] = ()
 
-    def set_meta(self, fast: tuple[Any, ...], slow: tuple[Health, RecordingStatus, Any]) -> None:
+    def set_meta(self, fast: tuple[Any, ...], slow: tuple[Health, RecordingStatus, Any, tuple[float, float]]) -> None:
         """This publish's small parts; the slow one is pickled again only if one of its objects is new."""
         self._fast = pickle.dumps(fast, protocol=pickle.HIGHEST_PROTOCOL)
         ids = tuple(id(o) for o in slow)
@@ -155,7 +155,7 @@ class Unpacker:
         if slow_seq != self._slow_seq:
             self._slow = pickle.loads(data[o_slow : o_slow + n_slow])
             self._slow_seq = slow_seq
-        layout, health, recording, trial_summary = self._slow
+        layout, health, recording, trial_summary, bin_offset_m = self._slow
         (mode, clock, H_terms, task, grasped, in_bin, camera, mode_extras, selected_object) = pickle.loads(
             data[o_fast : o_fast + n_fast]
         )
@@ -219,6 +219,7 @@ class Unpacker:
             "selected_object": selected_object,
             "perception": None,
             "recording": recording,
+            "bin_offset_m": bin_offset_m,
         }
         fields.update(overrides)
         return Snapshot(**fields)

@@ -50,7 +50,7 @@
     <geom name="table_leg4" class="static" type="box" size="0.025 0.025 0.355" pos="0.98 -0.78 -0.395" rgba="0.3 0.3 0.32 1"/>
 
     <!-- the bin on arm 1's right-hand side: inner 0.26 x 0.26 m, walls 0.12 m high -->
-    <body name="bin" pos="0.40 -0.58 0">
+    <body name="bin" mocap="true" pos="0.40 -0.58 0">
       <geom name="bin_floor" class="static" type="box" size="0.14 0.14 0.005" pos="0 0 0.005" rgba="0.2 0.35 0.55 1"/>
       <geom name="bin_wall_px" class="static" type="box" size="0.005 0.14 0.06" pos="0.135 0 0.06" rgba="0.2 0.35 0.55 1"/>
       <geom name="bin_wall_nx" class="static" type="box" size="0.005 0.14 0.06" pos="-0.135 0 0.06" rgba="0.2 0.35 0.55 1"/>

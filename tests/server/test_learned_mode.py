@@ -184,11 +184,12 @@ def test_the_box_fixture_stands_the_cube_16_cm_up_until_a_plain_reset(scene: sce
     snap = c.step("c", 500)  # it settles on the box and stays
     cube = snap.objects["wooden_cube"].position
     assert cube[2] - z0 == pytest.approx(0.16, abs=0.003)
-    box = c.sim.data.mocap_pos[0]
+    at = int(scene.mj_model.body("box_fixture").mocapid[0])
+    box = c.sim.data.mocap_pos[at]
     assert np.linalg.norm(np.asarray(cube[:2]) - box[:2]) < 0.01  # on top, centred
     c.handle("c", P.Reset(type="reset"))
     snap = c.step("c", 200)
-    assert snap.objects["wooden_cube"].position[2] == pytest.approx(z0, abs=0.003) and c.sim.data.mocap_pos[0][2] < -2
+    assert snap.objects["wooden_cube"].position[2] == pytest.approx(z0, abs=0.003) and c.sim.data.mocap_pos[at][2] < -2
 
 
 def test_the_demonstrate_substate_makes_the_master_fully_compliant(scene: scenes.Scene, tmp_path: Path) -> None:
