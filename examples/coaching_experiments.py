@@ -23,8 +23,9 @@ finds); every operator is virtual and acts through the API only (``hand_pose``, 
    cooperative cycles with ζ = 0.4 (initial gains 100 N/m and 0.8 N·m/rad, the paper's 80 scaled
    as above; v₀ = 0.1 m/s): a compliant operator (each 10 ms the hand yields 30 % of the
    handle's displacement from it) who wants each cycle 7 % faster and wobbles across the path
-   less each cycle. Then the drop pose moves 10 cm along y (the operator's new goal; the cell's
-   bin stays where it is: ``docs/coaching.md``) and ζ = 0.9: six more cycles to the new pose.
+   less each cycle. Then the bin moves 10 cm along y (``reset {bin_offset_m: [0, 0.1]}``, the
+   large L-shape taken off the table to make room), the drop pose with it, and ζ = 0.9: six more
+   cycles to the new pose.
 
 Writes ``docs/coaching_fig4.png``, ``docs/coaching_fig6.png``, ``docs/coaching_fig7.png``,
 ``docs/coaching_fig11.png`` and prints the tables ``docs/coaching.md`` puts beside the paper's.
@@ -54,6 +55,9 @@ ON = {k: True for k in OFF}
 STEP = 10  # ticks per hand update (10 ms)
 COMPLIANCE = 0.3  # a compliant hand yields this fraction of the handle's displacement each 10 ms
 LN_S_MIN = np.log(100.0)  # the phase runs from 1 to s_min = 0.01 (α_s = ln 100)
+BIN_MOVE = (0.0, 0.10)  # §4.3: the bin moved 10 cm along y (reset {bin_offset_m}), toward the objects:
+#: the large L-shape, 14 cm from the moved bin, leaves the cell (the reset refuses a bin that close)
+BIN_OBJECTS = ("cardboard_container", "wooden_cube", "l_shape_small")
 
 
 def curve(p0: np.ndarray, p1: np.ndarray, bulge: np.ndarray, n: int) -> np.ndarray:
@@ -195,8 +199,10 @@ def exp_43(conn: ConsoleConnection, home: np.ndarray, wxyz: list[float], bin_c: 
     goal_path = path
     u = np.linspace(0.0, 1.0, len(path))
     for c in range(14):
-        if c == 8:  # the drop pose moves 10 cm along y; the operator teaches it with ζ = 0.9
-            goal_path = curve(home, drop + np.array([0.0, 0.10, 0.0]), bulge, len(path))
+        if c == 8:  # the bin moves 10 cm along y, the drop pose with it; the operator teaches it with ζ = 0.9
+            conn.reset(seed=0, objects=BIN_OBJECTS, bin_offset_m=BIN_MOVE)
+            conn.step(200)
+            goal_path = curve(home, drop + np.array([*BIN_MOVE, 0.0]), bulge, len(path))
             conn.tune({"coaching_zeta": 0.9})
         seconds = 4.0 * 0.93 ** min(c, 8)  # a little faster each cycle
         wobble = 0.004 * (0.7 ** (c % 8)) * rng.standard_normal(3)
@@ -351,7 +357,10 @@ def report(out: dict[str, Any]) -> None:
     # ---------------------------------------------------------------- §4.3
     e = out["43"]
     fig, ax = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
-    print("§4.3: cycle, duration (s), peak reference speed (m/s), the softer k_⊥ at 10 / 50 / 90 % of the path (N/m)")
+    print(
+        "§4.3: cycle, duration (s), peak reference speed (m/s), the softer k_⊥ at 10 / 50 / 90 % of the path (N/m); "
+        "after the cycle: the learned path's k_⊥ at ρ = 1 at 90 % (N/m, eq. 24: Σ alone) and its end's y (m)"
+    )
     for c, cyc in enumerate(e["cycles"]):
         rows = cyc["rows"]
         if not rows:
@@ -364,7 +373,16 @@ def report(out: dict[str, Any]) -> None:
             ax[0].plot(x, kp, label=f"cycle {c + 1}")
             ax[1].plot(x, vv, label=f"cycle {c + 1}")
         at = [float(np.interp(q, x, kp)) for q in (0.1, 0.5, 0.9)]
-        print(f"  {c + 1:2d}  {len(rows) * STEP / 1000.0:5.2f}  {vv.max():.3f}  " + " / ".join(f"{k:6.0f}" for k in at))
+        learned = cyc["path"]
+        tail = ""
+        if learned is not None:
+            k_sigma = np.min(np.asarray(learned["k_perp_N_per_m"]), axis=1)
+            tail = f"  {k_sigma[int(0.9 * (len(k_sigma) - 1))]:6.0f}  {learned['points'][-1][1]:.3f}"
+        print(
+            f"  {c + 1:2d}  {len(rows) * STEP / 1000.0:5.2f}  {vv.max():.3f}  "
+            + " / ".join(f"{k:6.0f}" for k in at)
+            + tail
+        )
     ax[0].set_ylabel("k_⊥ (N/m), the softer")
     ax[1].set_ylabel("v (m/s)")
     ax[1].set_xlabel("t'/τ (the path's nominal time)")
