@@ -387,7 +387,7 @@ def report(out: dict[str, Any]) -> None:
     ax[1].set_ylabel("v (m/s)")
     ax[1].set_xlabel("t'/τ (the path's nominal time)")
     ax[0].legend(fontsize=7, ncol=4)
-    ax[0].set_title("§4.3 / Fig. 11-12: gains and speed over cycles (the drop pose moves after cycle 8)")
+    ax[0].set_title("§4.3 / Fig. 11-12: gains and speed over cycles (the bin moves 10 cm after cycle 8)")
     fig.tight_layout()
     fig.savefig(docs / "coaching_fig11.png", dpi=110)
 

@@ -36,7 +36,7 @@ from .demonstrations import add_demonstration_widgets, refresh_demonstrations
 from .demonstrations import toggle as toggle_demonstration
 from .hand import follow_hand
 from .heartbeat import HEARTBEAT_STYLE_HTML, heartbeat_html
-from .history import History
+from .history import History, cycle_grid
 from .rendering import Rendering, apply_rendering
 from .session_view import SessionView
 from .status import status_html
@@ -93,13 +93,14 @@ def add_cue_widgets(
             h["vib_label"].append(gui.add_html(vib_html(i, 0.0)))
             h["vib"].append(gui.add_progress_bar(0.0, color="teal"))
 
-    def plot(title: str, series: tuple[tuple[str, str], ...]) -> Any:
-        """A scrolling plot over ``x`` of ``series`` (label, colour), all 0 at first."""
-        z = np.zeros(len(x))
+    def plot(title: str, series: tuple[tuple[str, str], ...], over: Any = None, over_label: str = "") -> Any:
+        """A plot over ``x`` (or ``over``, labelled ``over_label``) of ``series`` (label, colour), all 0 at first."""
+        xs = x if over is None else over
+        z = np.zeros(len(xs))
         return gui.add_uplot(
-            (x, *(z for _ in series)),
+            (xs, *(z for _ in series)),
             (
-                viser.uplot.Series(label=x_label),
+                viser.uplot.Series(label=x_label if over is None else over_label),
                 *(viser.uplot.Series(label=label, stroke=stroke, width=2) for label, stroke in series),
             ),
             title=title,
@@ -119,12 +120,16 @@ def add_cue_widgets(
                 "Mode learned: cue and stiffness", (("|τ_learn| (N)", "#aa3cdc"), ("K_p (100 N/m)", "#e62828"))
             )
             h["plot_coach_k"] = plot(
-                "Mode coaching: stiffness in the path frame (eq. 24)",
+                "Coaching over the cycle: stiffness, path frame (eq. 24)",
                 (("k_⊥n (100 N/m)", "#e62828"), ("k_⊥b (100 N/m)", "#28a0e6"), ("k_∥ (100 N/m)", "#8c8c8c")),
+                cycle_grid(),
+                "t'/τ",
             )
             h["plot_coach_nu"] = plot(
-                "Mode coaching: ν (eq. 27) and ζ (eq. 30)",
+                "Coaching over the cycle: ν (eq. 27), ζ (eq. 30)",
                 (("ν speed scale", "#1e8cff"), ("ζ learning factor", "#ff8c00")),
+                cycle_grid(),
+                "t'/τ",
             )
 
 
@@ -488,9 +493,10 @@ class Panel:
         h["plot_f"].data = (age, f, f_c, f_g)
         if snap.mode == "learned":
             h["plot_learn"].data = (age, f_learn, k_learn / 100.0)
-        elif snap.mode == "coaching":
-            h["plot_coach_k"].data = (age, k_py / 100.0, k_pz / 100.0, k_par / 100.0)
-            h["plot_coach_nu"].data = (age, nu, zeta)
+        elif snap.mode == "coaching":  # over the cycle's phase: this cycle so far, the last one beyond
+            x, c_py, c_pz, c_par, c_nu, c_zeta = self.history_of(tab.session).cycle.curves()
+            h["plot_coach_k"].data = (x, c_py / 100.0, c_pz / 100.0, c_par / 100.0)
+            h["plot_coach_nu"].data = (x, c_nu, c_zeta)
         refresh_demonstrations(tab, snap)
         refresh_coaching(tab, snap)
         if self.training is not None:

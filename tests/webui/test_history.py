@@ -83,3 +83,43 @@ def test_mode_coaching_stiffnesses_speed_and_learning_factor_recorded() -> None:
     s2 = snap(0.2)  # another mode: zeros
     h.push(s2)
     assert float(dict(zip(COLUMNS, h.window(), strict=True))["nu"][1]) == 0.0
+
+
+def _cycle_state(s: float, k: float, state: str = "running", cycle: int = 0) -> dict[str, object]:
+    return {"s": s, "k_perp": [k, k / 2], "k_x": 50.0, "nu": 1.0, "zeta": 0.4, "cycle_state": state,
+            "cycle": cycle, "path_version": cycle}  # fmt: skip
+
+
+def test_coaching_curves_are_over_the_cycle_this_one_then_the_last() -> None:
+    from webui.history import CycleHistory, cycle_grid
+
+    c = CycleHistory(n=11)
+    x, k_py, *_ = c.curves()
+    np.testing.assert_array_equal(x, cycle_grid(11))
+    assert not k_py.any()  # before any cycle: zeros
+    s_of = lambda x: 0.01**x  # noqa: E731 (the phase at nominal time x = t'/τ: s_min = 0.01)
+    for xi in np.linspace(0.0, 1.0, 41):  # a whole cycle at k = 100
+        c.push(_cycle_state(s_of(xi), 100.0))
+    c.push(_cycle_state(0.01, 100.0, state="waiting", cycle=1))  # it ended: the cycle count went up
+    _, k_py, k_pz, k_par, nu, zeta = c.curves()
+    assert (k_py == 100.0).all() and (k_pz == 50.0).all() and (k_par == 50.0).all()
+    c.push(_cycle_state(1.0, 0.0, state="armed", cycle=1))
+    for xi in np.linspace(0.0, 0.5, 21):  # half of the next at k = 300, skipping no bin
+        c.push(_cycle_state(s_of(xi), 300.0, cycle=1))
+    _, k_py, *_ = c.curves()
+    assert (k_py[:6] == 300.0).all() and (k_py[6:] == 100.0).all()
+    c.push(_cycle_state(s_of(0.9), 500.0, cycle=1))  # a jump: the skipped bins take its value
+    _, k_py, *_ = c.curves()
+    assert (k_py[6:10] == 500.0).all() and k_py[10] == 100.0
+    c.push({"s": 0.5, "tau_learn": [0.0] * 6})  # not mode coaching's state: ignored
+    assert (c.curves()[1][6:10] == 500.0).all()
+
+
+def test_history_feeds_the_cycle_curves_in_mode_coaching_only() -> None:
+    h = History(window_s=1.0, capacity=16)
+    s = snap(0.1)
+    s.mode, s.extras = "coaching", {"mode": _cycle_state(1.0, 200.0)}
+    h.push(s)
+    assert h.cycle.curves()[1][0] == 200.0
+    h.clear()
+    assert not h.cycle.curves()[1].any()

@@ -174,7 +174,7 @@ def test_coaching_page_draws_the_path_and_the_reference(manager: Any, browser: A
         assert wait_until(
             lambda: "cycle" in page.inner_text("body") and "path v0" in page.inner_text("body"), PAGE_WAIT_S
         )
-        assert "Mode coaching: ν (eq. 27) and ζ (eq. 30)" in page.inner_text("body")
+        assert "Coaching over the cycle: ν (eq. 27), ζ (eq. 30)" in page.inner_text("body")
         move_hand(session, tuple(np.array(session.snapshot().hand.position) + [0.05, 0.02, -0.02]))
         close_notifications(page)
         settle(page, 2.0)
