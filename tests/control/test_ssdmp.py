@@ -111,3 +111,22 @@ def test_bad_demonstrations_are_refused() -> None:
         D.fit([(t[::-1], P, Q)])
     with pytest.raises(ParameterError):
         D.fit([(t[:3], P[:3], Q[:3])])
+
+
+def test_at_nu_one_the_dmp_agrees_with_movement_primitives() -> None:
+    """A second check (the issue's): dfki-ric's ``movement_primitives`` CartesianDMP, fitted to the
+    same demonstration with as many basis functions, reproduces it as ours does at ν ≡ 1 (its
+    explicit Euler steps of 10 ms leave it within 3 mm of the demonstration, ours within 0.2 mm)."""
+    mp_dmp = pytest.importorskip("movement_primitives.dmp")
+    t, P, Q = _demo(201)
+    ours = D.rollout(D.fit([(t, P, Q)]), len(t), n_sub=4)
+    theirs = mp_dmp.CartesianDMP(execution_time=float(t[-1]), dt=float(t[1] - t[0]), n_weights_per_dim=40)
+    theirs.imitate(t, np.hstack([P, Q]))  # positions and quaternions (w, x, y, z), as ours
+    theirs.configure(start_y=np.hstack([P[0], Q[0]]), goal_y=np.hstack([P[-1], Q[-1]]))
+    _, Y = theirs.open_loop()
+    assert Y.shape == (len(t), 7)
+    assert np.abs(Y[:, :3] - P).max() < 3e-3 and np.abs(ours.p - P).max() < 2e-4  # each reproduces the demo
+    assert np.abs(ours.p - Y[:, :3]).max() < 3e-3  # m: and they agree
+    angle = 2.0 * np.arccos(np.clip(np.abs(np.sum(ours.q * Y[:, 3:], axis=1)), 0.0, 1.0))
+    assert angle.max() < 2e-3  # rad
+    np.testing.assert_allclose(ours.p[-1], Y[-1, :3], atol=1e-3)  # both reach the goal
