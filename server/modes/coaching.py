@@ -197,6 +197,8 @@ class CoachingMode(TeleopMode):
         super().__init__(scene, **kw)
         self.coaching_params = C.CoachingParams()
         self._packed_for: C.CoachingParams | None = None
+        self._frames_for: C.CoachingTable | None = None
+        self._frame_rows_arr = np.zeros((0, 9))
         self._packed_arr = np.zeros(len(C.PACKED))
         self.substate = "cooperate"
         self.demos: DemonstrationSet | None = None
@@ -233,6 +235,13 @@ class CoachingMode(TeleopMode):
             self._finish_teaching()
         self.substate = substate
         self._restart_due = True
+
+    def _frame_rows(self, tab: C.CoachingTable) -> np.ndarray:
+        """``tab.frame`` as (T, 9) rows, each frame column-major (``[t n b]``: the state's ``frame``)."""
+        if self._frames_for is not tab:
+            self._frame_rows_arr = np.ascontiguousarray(tab.frame.transpose(0, 2, 1)).reshape(len(tab.frame), 9)
+            self._frames_for = tab
+        return self._frame_rows_arr
 
     def _packed(self) -> np.ndarray:
         prm = self.coaching_params
@@ -496,7 +505,7 @@ class CoachingMode(TeleopMode):
             "p_ref": vals[12:15],
             "p_sample": vals[15:18],
             "wxyz_ref": tab.q[i].tolist(),
-            "frame": R_p.T.reshape(-1).tolist(),
+            "frame": self._frame_rows(tab)[i].tolist(),
             "tau_coach": tau_coach.tolist(),
             "tank_J": self._E,
             "fade": self._fade,
