@@ -44,11 +44,14 @@ from server.protocol import (
     PROTOCOL_VERSION,
     CreateSessionRequest,
     GetState,
+    Mode,
     Ping,
+    Reset,
     Step,
     Subscribe,
     TakeControl,
     TrialStart,
+    Tune,
     decode_json,
     message_type_of,
     parse_create_request,
@@ -59,6 +62,10 @@ from server.tuning import table as tuning_table
 
 logger = logging.getLogger(__name__)
 
+#: messages whose handling may read trial records from disk (a mode's demonstrations: entering it,
+#: a reset after an aggregation, a new T; an exercise's trial): handled on a worker thread, so
+#: that the event loop goes on serving every other connection meanwhile
+SLOW_HANDLED = (Mode, Reset, Tune, TrialStart)
 MAX_FRAME_BYTES = 64 * 1024
 MAX_MESSAGES_PER_S = 1000.0
 CLOSE_UNAUTHORIZED = 4401
@@ -413,7 +420,10 @@ class _Connection:
                 msg = self._own_trial(msg)
             if isinstance(msg, TakeControl) and msg.override:
                 self.principal.require_instructor("take_control with override (taking over a trainee)")
-            session.handle(self.client_id, msg)
+            if isinstance(msg, SLOW_HANDLED):
+                await run_in_threadpool(session.handle, self.client_id, msg)
+            else:
+                session.handle(self.client_id, msg)
             if isinstance(msg, Ping):
                 await self.send({"type": "pong"})
             elif msg.type in ACKED_TYPES:

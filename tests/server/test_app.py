@@ -580,3 +580,35 @@ def test_numpy_values_in_a_trial_summary_are_sent(client: TestClient, manager: F
         ws.send_json({"type": "get_state"})
         assert ws.receive_json() == {"type": "trial", "summary": {"t": 1.5, "n": 2}}
         assert ws.receive_json()["of"] == "get_state"
+
+
+def test_a_mode_entry_reading_records_does_not_stall_the_other_connections(
+    client: TestClient, manager: FakeManager
+) -> None:
+    """Entering a mode may read many trial records (its demonstrations): it is handled on a worker
+    thread, so another connection's ping is answered while it runs (on the event loop it would wait)."""
+    import threading
+
+    session = manager.create(clock="lockstep")
+    entered, gate = threading.Event(), threading.Event()
+    released: list[bool] = []
+    plain = session.handle
+
+    def slow_handle(client_id: str, msg: Any) -> None:
+        if isinstance(msg, P.Mode):
+            entered.set()
+            released.append(gate.wait(timeout=20.0))  # until the other connection was answered
+        plain(client_id, msg)
+
+    session.handle = slow_handle  # type: ignore[method-assign]
+    with client.websocket_connect("/ws/s1") as a, client.websocket_connect("/ws/s1") as b:
+        _hello(a), _hello(b)
+        a.send_json({"type": "take_control"})
+        assert a.receive_json()["type"] == "ack"
+        a.send_json({"type": "mode", "mode": "teleop"})
+        assert entered.wait(timeout=20.0)
+        b.send_json({"type": "ping"})
+        assert b.receive_json()["type"] == "pong"
+        gate.set()
+        assert a.receive_json() == {"type": "ack", "of": "mode"}
+    assert released == [True]
