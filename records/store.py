@@ -11,8 +11,9 @@ grasp set id, task, exercise, operator, start/end, end reason, status, summary m
 training metrics computed from the record once, record location and size), tags per trial,
 datasets (a named, versioned query over trials) and the trainers' exercises (a name and the
 exercise as JSON, which ``server.exercises`` reads; the store does not), the trainees' sign-in
-tokens (only a salted scrypt digest of each: ``records.tokens``) and the instructors' annotations
-of trials (a note at a time point). A trial id is a
+tokens (only a salted scrypt digest of each: ``records.tokens``), the instructors' annotations
+of trials (a note at a time point) and what a mode learned that outlives its cell (``mode_kept``:
+mode coaching's learned path by scene and dataset version, pickled by the session). A trial id is a
 key made of its start time and random bits: never a position, never reused after a restart.
 
 Trial ``status``: ``recording`` (in progress), ``complete`` (ended, record whole), ``interrupted``
@@ -180,7 +181,18 @@ CREATE TABLE annotations (
 CREATE INDEX annotations_trial ON annotations(trial_id, t);
 """
 
-MIGRATIONS: tuple[str, ...] = (_V1, _V2, _V3, _V4)
+_V5 = """
+CREATE TABLE mode_kept (
+    scene TEXT NOT NULL,
+    mode TEXT NOT NULL,
+    key TEXT NOT NULL,
+    blob BLOB NOT NULL,
+    updated REAL NOT NULL,
+    PRIMARY KEY (scene, mode, key)
+);
+"""
+
+MIGRATIONS: tuple[str, ...] = (_V1, _V2, _V3, _V4, _V5)
 """``MIGRATIONS[k]`` takes a database from version ``k`` to ``k + 1`` (version 0: empty)."""
 SCHEMA_VERSION = len(MIGRATIONS)
 
@@ -737,7 +749,21 @@ class Store:
             "schema_version": SCHEMA_VERSION,
         }
 
-    # ------------------------------------------------------------------ datasets
+    # ------------------------------------------------------------------ what modes keep
+    def put_kept(self, scene: str, mode: str, key: str, blob: bytes) -> None:
+        """Keep what mode ``mode`` learned in ``scene`` under ``key`` (e.g. mode coaching's learned
+        path under its dataset's version), replacing an older one."""
+        with self._tx() as c:
+            c.execute(
+                "INSERT OR REPLACE INTO mode_kept (scene, mode, key, blob, updated) VALUES (?, ?, ?, ?, ?)",
+                (scene, mode, key, sqlite3.Binary(blob), time.time()),
+            )
+
+    def kept(self, scene: str, mode: str, key: str) -> bytes | None:
+        """What :meth:`put_kept` kept for ``(scene, mode, key)``, or None."""
+        rows = self._query("SELECT blob FROM mode_kept WHERE scene = ? AND mode = ? AND key = ?", (scene, mode, key))
+        return bytes(rows[0]["blob"]) if rows else None
+
     # ------------------------------------------------------------------ exercises and metrics
     def exercises(self) -> list[dict[str, Any]]:
         """The stored exercises' specs (JSON), by name."""

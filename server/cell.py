@@ -33,6 +33,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import os
+import pickle
 from collections import deque
 from collections.abc import Set as AbstractSet
 from dataclasses import dataclass, field
@@ -98,6 +99,16 @@ class SetDemonstrations:
 
 
 @dataclass(frozen=True)
+class SetKept:
+    """What an earlier cell's mode ``mode`` kept (``Mode.kept``, pickled), from the store: taken
+    over when the mode is entered (``Mode.restore``; an instance that has learned further keeps
+    its own). Sent after the demonstrations it belongs to."""
+
+    mode: str
+    blob: bytes
+
+
+@dataclass(frozen=True)
 class StartExercise:
     """Start a trial of an exercise (``server.exercises``; the session has set its mode, tuning and
     seed by the commands before this one): ``start`` with its task, ended ``time_limit`` after
@@ -126,6 +137,7 @@ CellCommand = (
     | SetWatchdog
     | SetTuning
     | SetDemonstrations
+    | SetKept
     | StartExercise
 )
 
@@ -227,6 +239,8 @@ class Cell:
         self._scan_wanted = bool(spec.scan)
         self.demonstrations: DemonstrationSet | None = None  # for modes with needs_demonstrations
         self._substates: dict[str, str] = {}  # mode -> its sub-state (mode_substate), kept across resets
+        #: mode -> what an earlier cell's instance kept (SetKept, from the store), restored on entry
+        self._stored_kept: dict[str, Any] = {}
         self._kept: dict[str, Any] = {}  # mode -> what its last instance kept (Mode.kept), for the next
         self.selected_object: str | None = None
         self._mode_name = spec.mode
@@ -320,9 +334,9 @@ class Cell:
         self._mode.tune(self.tuning)
         if self._mode.needs_demonstrations:
             self._mode.set_demonstrations(self.demonstrations)
-        kept = self._kept.get(name)
-        if kept is not None:
-            self._mode.restore(kept)
+        for kept in (self._stored_kept.get(name), self._kept.get(name)):  # the newer stays (restore)
+            if kept is not None:
+                self._mode.restore(kept)
         sub = self._substates.get(name)
         if sub is not None:
             self._mode.set_substate(sub)
@@ -431,6 +445,15 @@ class Cell:
             self.demonstrations = msg.demos
             if self._mode.needs_demonstrations:
                 self._mode.set_demonstrations(msg.demos)
+        elif isinstance(msg, SetKept):
+            try:
+                kept = pickle.loads(msg.blob)
+            except Exception as exc:  # a store written by another version: learn afresh
+                logger.warning("cell %s: ignoring what mode %s kept in the store (%s)", self.id, msg.mode, exc)
+            else:
+                self._stored_kept[msg.mode] = kept
+                if msg.mode == self._mode_name:
+                    self._mode.restore(kept)
         elif isinstance(msg, P.Clutch):
             self._clutch = bool(msg.engaged)
         elif isinstance(msg, P.Gripper):
@@ -760,6 +783,9 @@ class Cell:
             msg["key"] = key
             self._plan_key, self._plan_msg = key, msg
             self.events.append(("plan", msg))
+            kept_key = self._mode.kept_key()
+            if kept_key is not None:  # what the mode learned outlives the cell (the session stores it)
+                self.events.append(("kept", (self._mode_name, kept_key, self._mode.kept())))
         return self._plan_msg
 
     def take_events(self) -> list[tuple[str, Any]]:

@@ -20,12 +20,19 @@ taught holding the object.
 
 A demonstration shorter than :data:`MIN_DURATION_S` or with a gripper path shorter than
 :data:`MIN_PATH_M` is refused with why (:class:`DemonstrationRejected`).
+
+What a mode learns on top of its demonstrations and that should outlive its cell (mode coaching's
+learned path) is kept in the store by :func:`keep` and read back by :func:`stored_kept`, under the
+key the mode derives from the demonstrations (``Mode.kept_key_of``).
 """
 
 from __future__ import annotations
 
 import hashlib
-from collections.abc import Collection, Iterable
+import logging
+import pickle
+import sqlite3
+from collections.abc import Collection, Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar, Literal, Protocol
@@ -42,6 +49,7 @@ from server.errors import BadMessage, ModeUnavailable
 from server.metrics import MOTION_M, MOTION_RAD
 
 FloatArray = npt.NDArray[np.float64]
+logger = logging.getLogger(__name__)
 
 MIN_DURATION_S = 0.5
 MIN_PATH_M = 0.05
@@ -292,8 +300,48 @@ def for_mode(
     )
 
 
+class KeepingMode(Protocol):
+    """What :func:`stored_kept` reads of a mode class (``server.modes.base.Mode``)."""
+
+    needs_demonstrations: ClassVar[bool]
+
+    @classmethod
+    def kept_key_of(cls, demos: DemonstrationSet) -> str | None: ...
+
+
+def stored_kept(
+    store: Store, scene: str, demos: DemonstrationSet, modes: Mapping[str, type[KeepingMode]]
+) -> list[tuple[str, bytes]]:
+    """``(mode, pickled)`` for each of ``modes`` whose instance on ``demos`` kept something in the
+    store (``Mode.kept_key_of``: mode coaching's learned path under its dataset's version)."""
+    out = []
+    for name, m in modes.items():
+        key = m.kept_key_of(demos) if m.needs_demonstrations else None
+        if key is None:
+            continue
+        try:
+            blob = store.kept(scene, name, key)
+        except sqlite3.Error as exc:
+            logger.error("cannot read what mode %s kept: %s", name, exc)
+            continue
+        if blob is not None:
+            out.append((name, blob))
+    return out
+
+
+def keep(store: Store, scene: str, mode: str, key: str, kept: Any) -> None:
+    """Store what a cell's mode kept (``Mode.kept``) under its ``Mode.kept_key``, pickled."""
+    try:
+        store.put_kept(scene, mode, key, pickle.dumps(kept, protocol=pickle.HIGHEST_PROTOCOL))
+    except (sqlite3.Error, pickle.PicklingError) as exc:
+        logger.error("cannot keep what mode %s learned: %s", mode, exc)
+
+
 __all__ = [
     "DemonstrationMode",
+    "KeepingMode",
+    "keep",
+    "stored_kept",
     "for_mode",
     "CLOSE_WIDTH_M",
     "TAG",

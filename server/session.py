@@ -52,6 +52,7 @@ from server.cell import (
     CellSpec,
     SetControlled,
     SetDemonstrations,
+    SetKept,
     SetTuning,
     SetWatchdog,
     StartExercise,
@@ -203,6 +204,8 @@ class Session:
             cell.send(("cmd", SetControlled(True)))
         if self._demos is not None:
             cell.send(("cmd", SetDemonstrations(self._demos)))
+            for cmd in self._kept_commands(self._demos):
+                cell.send(("cmd", cmd))
         return cell
 
     def _demonstrations(
@@ -213,6 +216,10 @@ class Session:
         m = MODES[mode]
         T = m.demonstration_steps(self.tuning if tuning is None else tuning)
         return demos_mod.for_mode(self.store, self.scene.name, m, T, self._demo_cache, dataset)
+
+    def _kept_commands(self, demos: demos_mod.DemonstrationSet) -> list[SetKept]:
+        """What the store kept of the modes running on ``demos``, for a cell to take over."""
+        return [SetKept(m, blob) for m, blob in demos_mod.stored_kept(self.store, self.scene.name, demos, MODES)]
 
     def _on_event(self, kind: str, payload: Any) -> None:
         """Cell events, on the cell's reader thread."""
@@ -227,6 +234,8 @@ class Session:
             self._trial_ended(payload)
             self._aggregate(payload)
             self._record_trial(payload)
+        elif kind == "kept":  # (on the cell's reader thread)
+            demos_mod.keep(self.store, self.scene.name, *payload)
         elif kind == "recording_failed":
             self._notify("recording_failed", payload)
         elif kind == "crashed":
@@ -578,6 +587,8 @@ class Session:
             self._restart()
         if demos is not None:
             self._send(("cmd", SetDemonstrations(demos)))
+            for kept in self._kept_commands(demos):
+                self._send(("cmd", kept))
             self._demos = demos
             self._aggregated -= set(demos.trial_ids)  # one still being written: again at the next reset
         self._send(("cmd", cmd))
@@ -626,6 +637,7 @@ class Session:
         )
         if demos is not None:
             cmds.append(SetDemonstrations(demos))
+            cmds += self._kept_commands(demos)
         if ex.seed is not None:  # its layout, fresh (objects a previous trial moved are put back)
             cmds.append(P.Reset(type="reset", seed=ex.seed))
         if ex.mode != self._mode_name:

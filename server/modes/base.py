@@ -171,6 +171,17 @@ class Mode(ABC):
     def restore(self, kept: Any) -> None:  # noqa: B027 - optional hook
         """Take over what an earlier instance :meth:`kept` (after :meth:`set_demonstrations`)."""
 
+    def kept_key(self) -> str | None:
+        """Under which key what :meth:`kept` holds now outlives the cell (the session stores it
+        whenever the mode's plan changes and gives it to the next cell that enters the mode with
+        the same key: :meth:`kept_key_of` its demonstrations), or None: nothing worth keeping (default)."""
+        return None
+
+    @classmethod
+    def kept_key_of(cls, demos: DemonstrationSet) -> str | None:
+        """The key a cell's instance running on ``demos`` keeps under (None: the mode keeps nothing)."""
+        return None
+
     def trial_info(self) -> dict[str, Any]:
         """What the mode adds to a trial's summary as ``mode_info`` when the trial ends (default:
         nothing): e.g. the dataset an execution of mode ``learned`` ran on."""

@@ -39,7 +39,9 @@ while the speed is taught) and ``D = 2 √m K^½`` (eq. 18, on the velocity rela
   the energy tank ``control.tank.stiffness_tank`` (``kernels.tank_cue``), full at :data:`TANK_J`
   when the cue engages.
 - The path, its covariances and ν survive a ``reset`` and a mode switch in the same cell
-  (:meth:`Mode.kept`); a new cell starts again from the taught paths in the store.
+  (:meth:`Mode.kept`), and, once a cycle has learned them, the cell itself: the session keeps
+  them in the store (``mode_kept``, under the dataset's version, :meth:`kept_key`) and a new cell
+  (a new session, a restart, a crash) on the same taught paths takes them over (``SetKept``).
 
 ``extras`` (``state.mode_state``): ``substate`` (``coach`` once a cycle coaches), ``cycle_state``
 (``waiting`` for the handle at the path's start, ``armed`` there at rest, ``running``,
@@ -75,6 +77,7 @@ from server.modes.teleop import TeleopMode
 TABLE_T = 2000  # samples of a cycle's table (nominal time)
 TAUGHT_T = 400  # samples a taught path is resampled to
 FADE_S = 0.5
+KEPT_FORMAT = 1  # of what :meth:`CoachingMode.kept` holds; a change makes the stored paths unused
 TANK_J = 0.5
 START_M = 0.03  # a cycle starts with the handle this near the path's start
 START_SPEED_M_S = 0.02  # ... and this slow (a handle passing through the start does not start one)
@@ -219,9 +222,30 @@ class CoachingMode(TeleopMode):
         return (self._path, self._cycles, self._tokens)
 
     def restore(self, kept: Any) -> None:
+        """Take a learned path of this dataset, unless this instance has learned further."""
         path, cycles, tokens = kept
-        if path is not None and self.demos is not None and path.dataset_version == self.demos.version:
-            self._path, self._cycles, self._tokens = path, cycles, tokens
+        if path is None or self.demos is None or path.dataset_version != self.demos.version:
+            return
+        if self._path is not None and self._path.path_version > path.path_version:
+            return
+        if path.table.frame_kind != self.coaching_params.frame:
+            path = PathTable(path.token, path.dataset_version, path.path_version,
+                             C.reframe(path.table, self.coaching_params.frame), path.zone)  # fmt: skip
+        self._path, self._cycles, self._tokens = path, cycles, max(tokens, self._tokens)
+        if self._state != "waiting":
+            self._cycle_reset()
+
+    def kept_key(self) -> str | None:
+        """A path some cycle has learned (version ≥ 1) outlives the cell, under its dataset's version
+        (a first fit of the taught paths is made again from them)."""
+        path = self._path
+        if path is None or path.path_version < 1 or self.demos is None:
+            return None
+        return self.kept_key_of(self.demos)
+
+    @classmethod
+    def kept_key_of(cls, demos: DemonstrationSet) -> str | None:
+        return f"{demos.version}:{KEPT_FORMAT}"
 
     def set_demonstrations(self, demos: DemonstrationSet | None) -> None:
         self.demos = demos
@@ -471,7 +495,6 @@ class CoachingMode(TeleopMode):
         vals = rep.tolist()
         nu, v, rho, k_x, k_py, k_pz, k_q, zeta, e_xp, nu_l, i_f, speed_nominal = vals[:12]
         i = int(i_f)
-        R_p = tab.frame[i]
         if not speed_gains:  # coach once the operator has held the reference below v₀ (module docstring)
             slowed = running and speed_nominal / nu_l >= prm.v0 > v and nu >= COACH_SLOWER * nu_l
             self._slow_s = self._slow_s + inp.dt if slowed else 0.0

@@ -3,8 +3,8 @@
 A script teaches a transport path (a trial tagged ``taught_path``, the assistance off), enters mode
 ``coaching`` and runs one cycle in which it slows down in the middle and takes the handle 6 cm up
 off the path before rejoining it: the cycle coaches, ζ rises to ζ_max and back, and the learned
-path changes in the coached segment only. Bad input first: ``coaching`` with no taught path is
-``mode_unavailable`` and the mode is not entered.
+path changes in the coached segment only; a new session resumes from the learned path. Bad input
+first: ``coaching`` with no taught path is ``mode_unavailable`` and the mode is not entered.
 """
 
 from __future__ import annotations
@@ -81,6 +81,18 @@ def test_coaching_changes_only_the_coached_segment(api_url: str) -> None:
         conn.step(50)
         after = conn.coaching_path
     client.delete_session(sid)
+    # the learned path outlives the session and its cell: a new session (a new cell process, the
+    # same store) enters coaching on it, not on a fresh fit of the taught path
+    sid2 = client.create_session(clock="lockstep", seed=0)
+    with client.connect(sid2) as conn:
+        conn.take_control()
+        conn.mode("coaching")
+        again = conn.step(100)["mode_state"]
+        resumed = conn.coaching_path
+    client.delete_session(sid2)
+    assert again["path_version"] == 1 and again["cycle"] == 1
+    assert resumed is not None and resumed["path_version"] == 1
+    np.testing.assert_allclose(resumed["points"], after["points"], atol=1e-12)
     subs = [r["mode_state"]["substate"] for r in rows]
     assert subs[0] == "cooperate" and "coach" in subs
     zetas = [r["mode_state"]["zeta"] for r in rows if r["mode_state"].get("zeta") is not None]

@@ -146,3 +146,15 @@ def test_the_console_refuses_a_newer_store_with_a_clear_error(
     conn.close()
     assert cli.main(["serve", "--headless", "--no-scan", "--data-dir", str(tmp_path)]) == 2
     assert "newer console" in capsys.readouterr().err
+
+
+def test_what_a_mode_keeps_survives_a_reopen_and_the_latest_wins(tmp_path: Path) -> None:
+    s = st.Store(tmp_path)
+    assert s.kept("romans_cell", "coaching", "v1") is None
+    s.put_kept("romans_cell", "coaching", "v1", b"first")
+    s.put_kept("romans_cell", "coaching", "v1", b"second")
+    s.put_kept("romans_cell", "coaching", "v2", b"other")
+    s.close()
+    s = st.Store(tmp_path)
+    assert s.kept("romans_cell", "coaching", "v1") == b"second" and s.kept("romans_cell", "coaching", "v2") == b"other"
+    assert s.kept("romans_cell", "learned", "v1") is None

@@ -195,3 +195,31 @@ def test_a_table_arriving_mid_cycle_restarts_it_and_stale_failures_are_ignored(
     new = PathTable(99, old.dataset_version, 0, old.table, old.zone)
     mode.apply_job(new)  # the pending job's table mid-cycle: the cycle restarts on it
     assert mode._pending is None and mode._state == "waiting" and mode._path.path_version == old.path_version + 1
+
+
+def test_a_stored_path_is_taken_over_unless_the_cell_has_learned_further(scene: scenes.Scene, tmp_path: Path) -> None:
+    import pickle
+
+    from server.cell import SetKept
+
+    c, path, wxyz = _cell(scene, tmp_path)
+    first = pickle.dumps(c.mode.kept())  # the taught path's fit: version 0, nothing worth keeping
+    assert c.mode.kept_key() is None
+    _drive(c, path, wxyz, DUR)
+    _drive(c, np.repeat(path[-1:], 10, 0), wxyz, 1.5)  # hold at the end: the cycle ends, is learned
+    assert c.mode._path.path_version == 1
+    key = c.mode.kept_key()
+    assert key is not None and key.startswith(c.mode.demos.version)
+    events = [e for e in c.cell.take_events() if e[0] == "kept"]
+    assert events and events[-1][1][:2] == ("coaching", key)  # for the session to store
+    learned = pickle.dumps(c.mode.kept())
+    c.handle("c", SetKept("coaching", first))  # older than what this cell learned: kept its own
+    c.handle("c", SetKept("coaching", b"not a pickle"))  # unreadable: ignored
+    assert c.step("c", 5).state_message()["mode_state"]["path_version"] == 1
+    # a fresh cell on the same taught path takes the stored one over
+    c2, _, _ = _cell(scene, tmp_path / "2")
+    assert c2.mode._path.path_version == 0
+    c2.handle("c", SetKept("coaching", learned))
+    ms = c2.step("c", 5).state_message()["mode_state"]
+    assert ms["path_version"] == 1 and ms["cycle"] == 1
+    np.testing.assert_array_equal(c2.mode._path.table.p, c.mode._path.table.p)
