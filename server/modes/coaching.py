@@ -218,12 +218,14 @@ class CoachingMode(TeleopMode):
 
     # ------------------------------------------------------------------ interface
     def kept(self) -> Any:
-        """The learned path survives a reset and a mode switch in this cell."""
-        return (self._path, self._cycles, self._tokens)
+        """The learned path survives a reset and a mode switch in this cell, with the learning of
+        a cycle that has ended but not been applied yet (its job is asked for again)."""
+        return (self._path, self._cycles, self._tokens, self._pending, self._pending_token)
 
     def restore(self, kept: Any) -> None:
-        """Take a learned path of this dataset, unless this instance has learned further."""
-        path, cycles, tokens = kept
+        """Take a learned path of this dataset (and a learning pending on it), unless this instance
+        has learned further."""
+        path, cycles, tokens, pending, pending_token = kept
         if path is None or self.demos is None or path.dataset_version != self.demos.version:
             return
         if self._path is not None and self._path.path_version > path.path_version:
@@ -232,6 +234,8 @@ class CoachingMode(TeleopMode):
             path = PathTable(path.token, path.dataset_version, path.path_version,
                              C.reframe(path.table, self.coaching_params.frame), path.zone)  # fmt: skip
         self._path, self._cycles, self._tokens = path, cycles, max(tokens, self._tokens)
+        if pending is not None and self._pending is None:
+            self._pending, self._pending_token = pending, pending_token
         if self._state != "waiting":
             self._cycle_reset()
 

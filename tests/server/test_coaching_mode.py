@@ -223,3 +223,17 @@ def test_a_stored_path_is_taken_over_unless_the_cell_has_learned_further(scene: 
     ms = c2.step("c", 5).state_message()["mode_state"]
     assert ms["path_version"] == 1 and ms["cycle"] == 1
     np.testing.assert_array_equal(c2.mode._path.table.p, c.mode._path.table.p)
+
+
+def test_a_cycle_ending_just_before_a_reset_is_still_learned(scene: scenes.Scene, tmp_path: Path) -> None:
+    c, path, wxyz = _cell(scene, tmp_path)
+    _drive(c, path, wxyz, DUR)
+    for _ in range(3000):  # hold at the end until the cycle ends (its learning asked for, not yet run)
+        c.handle("c", P.HandPose(type="hand_pose", position=path[-1].tolist(), wxyz=wxyz))
+        c.cell.tick()
+        if c.mode._cycles == 1:
+            break
+    assert c.mode._cycles == 1 and c.mode._pending is not None and c.mode._path.path_version == 0
+    c.handle("c", P.Reset(type="reset"))  # a new instance of the mode, before the slow work ran
+    ms = c.step("c", 200).state_message()["mode_state"]
+    assert ms["path_version"] == 1 and ms["cycle"] == 1
