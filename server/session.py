@@ -168,6 +168,7 @@ class Session:
         self._demo_count: dict[str, tuple[float, int]] = {}
         #: the store dataset (name, version or None for its latest) each mode was last entered with
         self._datasets: dict[str, tuple[str, int | None]] = {}
+        self._dataset_names: tuple[float, list[str]] = (-1e9, [])
         if MODES[mode].needs_demonstrations:
             self._demos = self._demonstrations(mode)
         self._cell: CellProcess = self._spawn(scan=bool(scan))
@@ -240,6 +241,16 @@ class Session:
             self._notify("recording_failed", payload)
         elif kind == "crashed":
             self._on_crash(str(payload))
+
+    def dataset_names(self) -> list[str]:
+        """The store's datasets by name (what ``mode {dataset}`` accepts), cached for a second."""
+        now = time.monotonic()
+        if now - self._dataset_names[0] >= 1.0:
+            try:
+                self._dataset_names = (now, [d["name"] for d in self.store.datasets()])
+            except sqlite3.Error:
+                pass
+        return list(self._dataset_names[1])
 
     def demonstration_count(self, tag: str = demos_mod.TAG) -> int:
         """The trials of this scene tagged ``tag`` in the store (cached for a second)."""

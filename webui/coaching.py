@@ -77,7 +77,9 @@ def coaching_html(count: int, ms: dict[str, Any] | None) -> str:
     if ms:
         sub = html.escape(str(ms.get("substate")))
         state = html.escape(str(ms.get("cycle_state")))
-        lines.append(f"{sub}, {state}: cycle {int(ms.get('cycle') or 0)}, path v{ms.get('path_version')}")
+        ds = ms.get("dataset")
+        of = f" (dataset {html.escape(str(ds.get('name')))} v{int(ds.get('version') or 0)})" if ds else ""
+        lines.append(f"{sub}, {state}: cycle {int(ms.get('cycle') or 0)}, path v{ms.get('path_version')}{of}")
         if ms.get("s") is not None:
             kp = ms.get("k_perp") or (0.0, 0.0)
             lines.append(

@@ -32,7 +32,7 @@ from .camera_view import add_camera_widgets
 from .cell_view import CellView
 from .coaching import add_coaching_widgets, refresh_coaching, send_substate
 from .commands import send
-from .demonstrations import add_demonstration_widgets, refresh_demonstrations
+from .demonstrations import add_demonstration_widgets, choose_dataset, mode_fields, refresh_demonstrations
 from .demonstrations import toggle as toggle_demonstration
 from .hand import follow_hand
 from .heartbeat import HEARTBEAT_STYLE_HTML, heartbeat_html
@@ -303,7 +303,13 @@ class Panel:
             if event.client is None:
                 return
             tab.mode_user_set_at = time.monotonic()
-            self._send(tab, protocol.Mode, mode=str(h["mode"].value))
+            self._send(tab, protocol.Mode, **mode_fields(tab, str(h["mode"].value)))
+
+        @h["dataset"].on_update
+        def _(event: Any) -> None:
+            if event.client is None:
+                return
+            choose_dataset(tab, str(h["dataset"].value))
 
         @h["estop"].on_click
         def _(event: Any) -> None:

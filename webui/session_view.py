@@ -36,7 +36,8 @@ class SessionView(Protocol):
     ``owner``: the trainee operator id whose session it is, or None (the instructor's);
     ``demonstration_count(tag)``: the trials of the session's scene tagged ``tag`` (default
     ``demonstration``: mode learned's dataset; ``taught_path``: mode coaching's) in the store
-    (cached for a second, so a panel may ask every refresh).
+    (cached for a second, so a panel may ask every refresh); ``dataset_names()``: the store's
+    datasets by name (what ``mode {dataset}`` accepts; cached likewise).
     """
 
     @property
@@ -63,6 +64,8 @@ class SessionView(Protocol):
     def snapshot(self) -> Snapshot: ...
 
     def demonstration_count(self, tag: str = ...) -> int: ...
+
+    def dataset_names(self) -> list[str]: ...
 
 
 class SessionDirectory(Protocol):

@@ -56,6 +56,8 @@ class Tab:
     demo_started_seen: bool = False  # its trial has been seen active
     demo_info_shown: str = ""
     demo_button: str = "demo"  # the toggle that started the recording ("demo", "taught")
+    dataset_choice: str | None = None  # the store dataset modes learned and coaching run on (None: all)
+    dataset_options_shown: tuple[str, ...] = ()
     coaching_info_shown: str = ""
 
     def in_control(self, snap: Snapshot) -> bool:

@@ -156,7 +156,8 @@ def _record_taught_path(manager: Any) -> None:
 
 def test_coaching_page_draws_the_path_and_the_reference(manager: Any, browser: Any, tmp_path: Path) -> None:
     """Mode coaching on the page: the taught path coloured by stiffness with its compliance tube,
-    the reference's ghost and path frame, the Coaching folder's line and the mode's plots."""
+    the reference's ghost and path frame, the Coaching folder's line and the mode's plots; a store
+    dataset picked in the Demonstrations folder's dropdown re-enters the mode on its trials."""
     _record_taught_path(manager)
     session = manager.create(scene="romans_cell", clock="realtime", mode="coaching")
     ui = ConsoleUI(session, port=free_port(), rendering="fast")
@@ -181,6 +182,19 @@ def test_coaching_page_draws_the_path_and_the_reference(manager: Any, browser: A
         shot = os.environ.get("CONSOLE_SCREENSHOT_COACHING") or str(tmp_path / "coaching.png")
         page.screenshot(path=shot)
         assert Path(shot).stat().st_size > 20_000
+        # the Dataset dropdown: a store dataset picked re-enters the mode on its trials
+        manager.store.define_dataset("paths", {"tag": "taught_path"})
+        page.get_by_text("Demonstrations (learned)").first.click()
+        dropdown = page.locator("input[value='every tagged trial']").first
+        assert wait_until(lambda: "paths" in session.dataset_names(), PAGE_WAIT_S)
+        dropdown.click()
+        page.get_by_role("option", name="paths").click()
+        picked = lambda: (session.snapshot().extras.get("mode") or {}).get("dataset")  # noqa: E731
+        assert wait_until(lambda: picked() == {"name": "paths", "version": 1}, PAGE_WAIT_S)
+        assert session.snapshot().mode == "coaching"
+        if os.environ.get("CONSOLE_SCREENSHOT_DATASET"):
+            settle(page, 1.0)
+            page.screenshot(path=os.environ["CONSOLE_SCREENSHOT_DATASET"])
     finally:
         page.close()
         ui.stop()
