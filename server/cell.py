@@ -98,6 +98,9 @@ class SetDemonstrations:
     demos: DemonstrationSet
 
 
+KEPT_BLOB = "kept"  # the record's blob of an applied SetKept (its pickled bytes)
+
+
 @dataclass(frozen=True)
 class SetKept:
     """What an earlier cell's mode ``mode`` kept (``Mode.kept``, pickled), from the store: taken
@@ -427,6 +430,8 @@ class Cell:
         rec = self.recording
         if rec is not None:
             rec.event(self.tick_count, "command", command_event(msg))
+            if isinstance(msg, SetKept):  # its bytes beside the event, for re-execution
+                rec.blob(self.tick_count, KEPT_BLOB, {"mode": msg.mode}, None, msg.blob)
         if isinstance(msg, P.HandPose):
             self.p_hand = np.array(msg.position, dtype=float)
             self.R_hand = quat_to_matrix(np.asarray(msg.wxyz, dtype=float) / np.linalg.norm(msg.wxyz))

@@ -49,7 +49,10 @@ _ZERO6.setflags(write=False)
 
 
 def command_event(msg: Any) -> dict[str, Any]:
-    """A command as a JSON-able dict (pydantic messages by their dump, the cell's own by their fields)."""
+    """A command as a JSON-able dict (pydantic messages by their dump, the cell's own by their fields;
+    a command carrying pickled bytes, ``SetKept``, by their length: the cell records them as a blob)."""
+    if isinstance(getattr(msg, "blob", None), bytes):
+        return {"type": type(msg).__name__, "mode": getattr(msg, "mode", None), "blob_bytes": len(msg.blob)}
     dump = getattr(msg, "model_dump", None)
     if dump is not None:
         return dict(dump(mode="json"))

@@ -316,6 +316,7 @@ def _command(d: dict[str, Any]) -> Any:
             durations_s=np.asarray(d["durations_s"], dtype=float),
             trial_ids=tuple(d["trial_ids"]),
             version=str(d["version"]),
+            dataset=d.get("dataset"),
         )
         return cell_mod.SetDemonstrations(demos)
     if t == "StartExercise":
@@ -380,11 +381,22 @@ def reexecute(path: Path, scene: scenes.Scene | None = None, *, work_dir: Path |
         if head["kind"] == "job":
             results[(int(head["tick"]), str(head["info"]["job"]))].append((pickle.loads(data), data))
             n_results += 1
+    from server.cell import KEPT_BLOB, SetKept
+
+    kept: dict[int, deque[tuple[str, bytes]]] = defaultdict(deque)  # SetKept's bytes, by tick
+    for head, data in blobs:
+        if head["kind"] == KEPT_BLOB:
+            kept[int(head["tick"])].append((str(head["info"]["mode"]), data))
     commands: dict[int, list[Any]] = defaultdict(list)
     n_commands = 0
     for tick, kind, data in original.events:
         if kind == "command":
-            commands[int(tick)].append(_command(data))
+            if data.get("type") == "SetKept":
+                if not kept[int(tick)]:
+                    raise ReexecutionFailed(f"the record's SetKept at tick {tick} has no bytes beside it")
+                commands[int(tick)].append(SetKept(*kept[int(tick)].popleft()))
+            else:
+                commands[int(tick)].append(_command(data))
             n_commands += 1
     scene = scene if scene is not None else scenes.load(str(meta["scene"]))
     own_dir = tempfile.TemporaryDirectory(prefix="reexecute-") if work_dir is None else None

@@ -236,3 +236,52 @@ def test_a_trial_in_mode_coaching_with_a_learned_cycle_reexecutes_bit_for_bit(
     rep = reexecute(rec_path, scene)
     assert rep.identical, rep.first_divergence
     assert rep.ticks == rec.rows
+
+
+def test_a_learned_path_from_the_store_taken_mid_trial_reexecutes_bit_for_bit(
+    scene: scenes.Scene, tmp_path: Path
+) -> None:
+    """``SetKept`` (what an earlier cell's mode coaching learned, from the store) applied during a
+    trial: its bytes are recorded beside the command, and the re-execution applies them again."""
+    import pickle
+
+    from records.reader import read_blobs
+    from server.cell import KEPT_BLOB, SetDemonstrations, SetKept
+    from server.demonstrations import Demonstration, DemonstrationSet
+
+    c1 = LocalCell(scene, tmp_path / "1")
+    p0 = np.array(c1.step("c", 5).master.position)
+    u = np.linspace(0.0, 1.0, 200)[:, None]
+    path = p0 + u * [0.15, 0.05, -0.05] + np.sin(np.pi * u) * [0.0, 0.04, 0.0]
+    demos = DemonstrationSet.of([Demonstration("t1", "wooden_cube", np.zeros(3), np.hstack([path, np.zeros((200, 3))]),
+                                               1.0, 0.2)])  # fmt: skip
+    c1.handle("c", SetDemonstrations(demos))
+    c1.handle("c", P.Mode(type="mode", mode="coaching"))
+    c1.step("c", 60)
+    for k in range(80):  # one learned cycle
+        i = min(199, int(k / 60 * 199))
+        c1.handle("c", P.HandPose(type="hand_pose", position=(path[i] + [0, 0, 0.01]).tolist(), wxyz=DOWN))
+        c1.step("c", 20)
+    assert c1.mode._path.path_version == 1
+    blob = pickle.dumps(c1.mode.kept())
+    c2 = LocalCell(scene, tmp_path / "2")
+    c2.step("c", 5)
+    c2.handle("c", P.TrialStart(type="trial_start", task="cube"))
+    c2.step("c", 50)
+    c2.handle("c", SetDemonstrations(demos))
+    c2.handle("c", SetKept("coaching", blob))
+    c2.handle("c", P.Mode(type="mode", mode="coaching"))
+    for k in range(30):
+        c2.handle("c", P.HandPose(type="hand_pose", position=(path[min(199, 3 * k)] + [0, 0, 0.01]).tolist(),
+                                  wxyz=DOWN))  # fmt: skip
+        ms = c2.step("c", 20).state_message()["mode_state"]
+    assert ms["path_version"] == 1
+    c2.handle("c", P.TrialStop(type="trial_stop"))
+    c2.step("c", 1)
+    rec_path = Path(c2.cell.trial_summaries[-1]["record"])
+    kept = [data for head, data in read_blobs(rec_path) if head["kind"] == KEPT_BLOB]
+    assert kept == [blob]
+    event = [d for _t, k, d in read_record(rec_path).events if k == "command" and d.get("type") == "SetKept"]
+    assert event == [{"type": "SetKept", "mode": "coaching", "blob_bytes": len(blob)}]
+    rep = reexecute(rec_path, scene)
+    assert rep.identical, rep.first_divergence
