@@ -8,6 +8,9 @@ An :class:`Exercise` names
   others at their defaults (``server.tuning``: the assistance switch ``assist_*``, guidance
   gains, the vibration mode …), each checked like a ``tune`` message;
 - ``seed``: the cell's layout seed, or None for the session's;
+- ``dataset``: for a mode that runs on recorded trials (learned, coaching), the store dataset
+  whose trials it learns from (``mode {dataset}``; its latest version when the exercise starts),
+  or None for every tagged trial of the scene (or the dataset the session last chose for the mode);
 - ``time_limit_s``: the trial ends ``time_limit`` when it runs this long;
 - the scoring profile (``server.scoring``): ``metrics`` (a :class:`~server.scoring.MetricSpec`
   per scored metric: weight, direction, safety), ``pass_level`` (overall score 0–100) and
@@ -30,7 +33,7 @@ from typing import Any, Literal, get_args
 
 from server import tuning as tuning_mod
 from server.errors import BadMessage, OutOfRange
-from server.modes import MODE_NAMES
+from server.modes import MODE_NAMES, MODES
 from server.scoring import MetricSpec
 
 Task = Literal["cube", "all"]
@@ -96,6 +99,7 @@ class Exercise:
     seed: int | None = None
     time_limit_s: float = 180.0
     metrics: tuple[MetricSpec, ...] = DEFAULT_PROFILE
+    dataset: str | None = None
     pass_level: float = 70.0
     proficiency_n: int = 3
     description: str = ""
@@ -109,6 +113,7 @@ class Exercise:
             "mode": self.mode,
             "tuning": dict(self.tuning),
             "seed": self.seed,
+            "dataset": self.dataset,
             "time_limit_s": self.time_limit_s,
             "metrics": [{"name": m.name, "weight": m.weight} for m in self.metrics],
             "pass_level": self.pass_level,
@@ -147,6 +152,7 @@ _FIELDS_ALL = (
     "mode",
     "tuning",
     "seed",
+    "dataset",
     "time_limit_s",
     "metrics",
     "pass_level",
@@ -201,6 +207,11 @@ def parse_exercise(obj: Any) -> Exercise:
     seed = obj.get("seed")
     if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**31):
         bad.append({"field": "seed", "message": f"null or an integer in [0, 2^31), got {seed!r}"})
+    dataset = obj.get("dataset")
+    if dataset is not None and not (isinstance(dataset, str) and 0 < len(dataset) <= 200 and dataset.isprintable()):
+        bad.append({"field": "dataset", "message": f"null or a dataset name (1-200 printable chars), got {dataset!r}"})
+    elif dataset is not None and isinstance(mode, str) and mode in MODE_NAMES and not MODES[mode].needs_demonstrations:
+        bad.append({"field": "dataset", "message": f"mode {mode!r} runs on no dataset (leave dataset out or null)"})
     time_limit = _number(obj, "time_limit_s", bad, 1.0, MAX_TIME_LIMIT_S) if "time_limit_s" in obj else 180.0
     pass_level = _number(obj, "pass_level", bad, 0.0, 100.0) if "pass_level" in obj else 70.0
     prof = obj.get("proficiency_n", 3)
@@ -217,6 +228,7 @@ def parse_exercise(obj: Any) -> Exercise:
         mode=mode,
         tuning=dict(tuning),
         seed=seed,
+        dataset=dataset,
         time_limit_s=time_limit,
         metrics=specs,
         pass_level=pass_level,

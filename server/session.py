@@ -641,11 +641,8 @@ class Session:
         # (not on top of the session's: a previous exercise's switches must not carry over)
         tuning = tuning_mod.validate(tuning_mod.defaults(), dict(ex.tuning))
         cmds: list[Any] = []
-        demos = (
-            self._demonstrations(ex.mode, self._datasets.get(ex.mode), tuning)
-            if MODES[ex.mode].needs_demonstrations
-            else None
-        )
+        dataset = (ex.dataset, None) if ex.dataset is not None else self._datasets.get(ex.mode)
+        demos = self._demonstrations(ex.mode, dataset, tuning) if MODES[ex.mode].needs_demonstrations else None
         if demos is not None:
             cmds.append(SetDemonstrations(demos))
             cmds += self._kept_commands(demos)
@@ -666,6 +663,8 @@ class Session:
         self._mode_name = ex.mode
         if demos is not None:
             self._demos = demos
+            if dataset is not None:
+                self._datasets[ex.mode] = dataset
         if ex.seed is not None:
             self.seed = int(ex.seed)
             if any(self.bin_offset_m):  # the exercise's reset puts the bin back

@@ -35,6 +35,12 @@ def test_a_custom_exercise_takes_its_defaults() -> None:
     ]
 
 
+def test_an_exercise_in_mode_learned_may_name_its_dataset() -> None:
+    e = ex.parse_exercise({"name": "expert-led", "task": "cube", "mode": "learned", "dataset": "experts"})
+    assert e.dataset == "experts" and ex.parse_exercise(e.to_json()).dataset == "experts"
+    assert ex.parse_exercise({"name": "x", "task": "cube", "mode": "learned"}).dataset is None
+
+
 def test_a_bad_exercise_lists_every_bad_field() -> None:
     with pytest.raises(ex.ExerciseInvalid) as info:
         ex.parse_exercise(
@@ -80,6 +86,9 @@ def test_a_bad_exercise_lists_every_bad_field() -> None:
         ({"name": "a", "task": "cube", "mode": "teleop", "metrics": [{"name": "drops", "weight": 0}]}, "metrics"),
         ({"name": "a", "task": "cube", "mode": "teleop", "tuning": []}, "tuning"),
         ({"name": "a", "task": "cube", "mode": "teleop", "metrics": [{"name": ["drops"]}]}, "metrics[0].name"),
+        ({"name": "a", "task": "cube", "mode": "teleop", "dataset": "experts"}, "dataset"),  # a mode without one
+        ({"name": "a", "task": "cube", "mode": "learned", "dataset": ""}, "dataset"),
+        ({"name": "a", "task": "cube", "mode": "learned", "dataset": 3}, "dataset"),
     ],
 )
 def test_more_bad_exercises(body: object, field: str) -> None:

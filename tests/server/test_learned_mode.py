@@ -330,5 +330,14 @@ def test_a_store_dataset_and_a_live_T_choose_the_demonstrations_and_the_state_na
         assert ms["dataset_version"] != v and ms["n_demos"] == 1
         assert sess._demos.X.shape[1] == 50 and sess._demos.trial_ids == (ana,)
         assert sess._plan is not None and len(sess._plan["mean"]) == 50
+        # an exercise may name its dataset: back to every demonstration, then the exercise's
+        sess.handle(cid, P.Mode(type="mode", mode="learned"))
+        assert sess.step(cid, 5).state_message()["mode_state"]["dataset"] is None
+        store.put_exercise(
+            "ana-led", {"name": "ana-led", "task": "cube", "mode": "learned", "dataset": "by-ana"}, create=True
+        )
+        sess.handle(cid, P.TrialStart(type="trial_start", exercise="ana-led"))
+        ms = sess.step(cid, 5).state_message()["mode_state"]
+        assert ms["dataset"] == {"name": "by-ana", "version": 1} and ms["n_demos"] == 1
     finally:
         sess.close()
