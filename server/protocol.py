@@ -263,7 +263,7 @@ class Mode(ClientModel):
     @model_validator(mode="after")
     def _version_needs_dataset(self) -> Mode:
         if self.dataset_version is not None and self.dataset is None:
-            raise ValueError("dataset_version needs dataset")
+            raise PydanticCustomError("bad_message", "dataset_version needs dataset")
         return self
 
 

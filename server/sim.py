@@ -16,6 +16,7 @@ from numpy.typing import NDArray
 import scenes
 from control.lazy import kernels
 from scenes import Scene
+from server.errors import ConfigError
 
 FloatArray = NDArray[np.float64]
 PARK_XY = (-2.4, 2.4)  # m, on the floor, far from both arms and the scanned region
@@ -114,7 +115,7 @@ class Simulation:
         if bin_mocap >= 0:
             self.data.mocap_pos[bin_mocap] = self.model.body_pos[self.scene.bin_body_id] + (*bin_offset_m, 0.0)
         elif any(bin_offset_m):
-            raise ValueError(f"scene {self.scene.name!r}: its bin is not a mocap body, it cannot be moved")
+            raise ConfigError(f"scene {self.scene.name!r}: its bin is not a mocap body, it cannot be moved")
         if fixture is not None:
             body, height, lifted = FIXTURES[fixture]
             o = self.scene.object(lifted)
