@@ -201,6 +201,7 @@ class CoachingMode(TeleopMode):
         self.coaching_params = C.CoachingParams()
         self._packed_for: C.CoachingParams | None = None
         self._frames_for: C.CoachingTable | None = None
+        self._params_crc: tuple[C.CoachingParams | None, str] = (None, "")
         self._frame_rows_arr = np.zeros((0, 9))
         self._packed_arr = np.zeros(len(C.PACKED))
         self.substate = "cooperate"
@@ -409,7 +410,10 @@ class CoachingMode(TeleopMode):
         p = self._path
         if p is None:
             return None
-        return f"coaching:{p.dataset_version}:{p.path_version}:{zlib.crc32(repr(self.coaching_params).encode()):08x}"
+        prm = self.coaching_params
+        if self._params_crc[0] is not prm:  # (asked at every publish: the repr only when the tuning changed)
+            self._params_crc = (prm, f"{zlib.crc32(repr(prm).encode()):08x}")
+        return f"coaching:{p.dataset_version}:{p.path_version}:{self._params_crc[1]}"
 
     def plan_message(self) -> dict[str, Any] | None:
         p, d = self._path, self.demos

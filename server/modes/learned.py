@@ -198,6 +198,7 @@ class LearnedMode(TeleopMode):
         self._executions = itertools.count(1)
         self.demos: DemonstrationSet | None = None
         self._table: Table | None = None
+        self._plan_key_of: tuple[Table | None, str] = (None, "")
         self._asked: tuple[Any, ...] | None = None
         self._start_execution(None)
 
@@ -297,8 +298,11 @@ class LearnedMode(TeleopMode):
         tab = self._table
         if tab is None:
             return None
-        version, params, cell = tab.key
-        return f"learned:{version}:{zlib.crc32(repr(params).encode()):08x}:{','.join(map(str, cell))}"
+        if self._plan_key_of[0] is not tab:  # (asked at every publish: made once per fit)
+            version, params, cell = tab.key
+            key = f"learned:{version}:{zlib.crc32(repr(params).encode()):08x}:{','.join(map(str, cell))}"
+            self._plan_key_of = (tab, key)
+        return self._plan_key_of[1]
 
     def plan_message(self) -> dict[str, Any] | None:
         """The fitted distribution as a ``learned_path`` message (``docs/protocol.md``)."""
