@@ -54,14 +54,13 @@ from control.errors import ParameterError
 from control.params import PageWidget, tunable
 from control.quatspline import quat_exp, quat_log
 from control.rotations import (
-    log_so3,
     quat_conjugate_batch,
     quat_multiply_batch,
     quat_normalize_batch,
     quat_to_matrix_batch,
 )
 from control.ssdmp import SSDMP, DMPParams, DMPRollout, fit, fit_nu, nu_of, rbf_design, ridge_lstsq, rollout_compiled
-from control.tank import stiffness_tank
+from control.tank import tank_cue
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -676,10 +675,7 @@ def cycle_tick(
     K6[3:, 3:] = k_q * np.eye(3)
     B6[3:, 3:] = 2.0 * math.sqrt(Pa["inertia"] * k_q) * np.eye(3)
     v_d = np.concatenate([dp, tab.omega[i]]) / nu
-    e = np.concatenate([e_p, log_so3(tab.R_ref[i] @ np.asarray(R_m, dtype=float).T)])
-    B = fade * B6
-    K, E_new = stiffness_tank(K_prev, fade * K6, e, e_prev, B, dt, E, E_max)
-    tau = K @ e + B @ (v_d - np.asarray(v_m, dtype=float))
+    tau, K, e, E_new = tank_cue(p_l, tab.R_ref[i], v_d, K6, B6, fade, K_prev, e_prev, E, E_max, p_m, R_m, v_m, dt)
     # eq. 27 along the direction of motion (the frame's t where the path barely moves: the frame is
     # held where ‖ṗ × p̈‖ is small, e.g. while the path accelerates out of its start)
     t_ = dp / sn if sn > TANGENT_EPS else R_p[:, 0]

@@ -23,9 +23,8 @@ LAPACK, the one the docstrings derive) stays beside it and is what the tests com
   ``TrialRecording.reference_row``);
 - :func:`pose_distance` — the distance and rotation angle between two poses (the trial's path
   and motion metrics, ``server.metrics.Trial``), against numpy and ``log_so3``;
-- :func:`tank_cue` — :func:`control.learned.cue_step` (the impedance cue of modes ``learned`` and
-  ``coaching`` through the energy tank: :func:`control.learned.tracking_error` and
-  :func:`control.tank.stiffness_tank`).
+- :func:`tank_cue` — :func:`control.tank.tank_cue` (the impedance cue of modes ``learned`` and
+  ``coaching`` through the energy tank, :func:`control.tank.stiffness_tank`).
 
 Why compiled: in the tick these are a handful of 6×6 operations each, and the cost of calling
 SciPy's LAPACK wrappers (argument checks, array creation, several calls per kernel) was about
@@ -716,7 +715,7 @@ def pose_distance(p, R, p_ref, R_ref):  # type: ignore[no-untyped-def]
     nogil=True,
 )
 def tank_cue(p_d, R_d, v_d, K_i, B_i, fade, K_prev, e_prev, E, E_max, p_m, R_m, v_m, dt):  # type: ignore[no-untyped-def]
-    """``(τ, K, e, E)`` of :func:`control.learned.cue_step` (modes ``learned`` and ``coaching``):
+    """``(τ, K, e, E)`` of :func:`control.tank.tank_cue` (modes ``learned`` and ``coaching``):
     the pose error ``e = (p_d − p_m, log(R_d R_mᵀ))`` (6,) to the reference ``(p_d, R_d)``, the
     stiffness ``fade · K_i`` (6, 6) through the energy tank (:func:`control.tank.stiffness_tank`)
     from ``K_prev``, and ``τ = K e + fade · B_i (v_d − v_m)``."""

@@ -41,7 +41,7 @@ import numpy.typing as npt
 from control.errors import ParameterError
 from control.params import PageWidget, tunable
 from control.rotations import exp_so3, log_so3
-from control.tank import stiffness_tank
+from control.tank import tank_cue
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -409,11 +409,9 @@ def cue_step(
     the stiffness moves toward ``fade · K_i`` through the energy tank (:func:`stiffness_tank`), the
     damping is ``fade · B_i``; returns ``(τ, K, e, E)``. The tick calls the compiled
     ``control.kernels.tank_cue`` (with ``R_d = exp(x_d[3:]) R_rest``); this is its reference."""
-    e = tracking_error(x_d, p_m, R_m, R_rest)
-    B = fade * np.asarray(B_i, dtype=float)
-    K, E_new = stiffness_tank(K_prev, fade * np.asarray(K_i, dtype=float), e, e_prev, B, dt, E, E_max)
-    tau = K @ e + B @ (np.asarray(v_d, dtype=float) - np.asarray(v_m, dtype=float))
-    return tau, K, e, E_new
+    x_d = np.asarray(x_d, dtype=float)
+    R_d = exp_so3(x_d[3:]) @ np.asarray(R_rest, dtype=float)
+    return tank_cue(x_d[:3], R_d, v_d, K_i, B_i, fade, K_prev, e_prev, E, E_max, p_m, R_m, v_m, dt)
 
 
 def project_phase(mean_p: npt.ArrayLike, p: npt.ArrayLike, i_prev: int, window: int) -> int:

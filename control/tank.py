@@ -15,10 +15,11 @@ import numpy as np
 import numpy.typing as npt
 
 from control.errors import ParameterError
+from control.rotations import log_so3
 
 FloatArray = npt.NDArray[np.float64]
 
-__all__ = ["stiffness_tank"]
+__all__ = ["stiffness_tank", "tank_cue"]
 
 
 def stiffness_tank(
@@ -54,3 +55,34 @@ def stiffness_tank(
         s = avail / dP
     K = K_prev + s * dK
     return K, float(min(E_max, max(0.0, avail - s * dP)))
+
+
+def tank_cue(
+    p_d: npt.ArrayLike,
+    R_d: npt.ArrayLike,
+    v_d: npt.ArrayLike,
+    K_i: npt.ArrayLike,
+    B_i: npt.ArrayLike,
+    fade: float,
+    K_prev: npt.ArrayLike,
+    e_prev: npt.ArrayLike,
+    E: float,
+    E_max: float,
+    p_m: npt.ArrayLike,
+    R_m: npt.ArrayLike,
+    v_m: npt.ArrayLike,
+    dt: float,
+) -> tuple[FloatArray, FloatArray, FloatArray, float]:
+    """An impedance cue toward the reference pose ``(p_d, R_d)`` (velocity ``v_d`` (6,)) through the
+    tank: the error ``e = (p_d − p_m, log(R_d R_mᵀ))`` (6,), the stiffness moving toward ``fade · K_i``
+    (6 × 6) by :func:`stiffness_tank`, the damping ``fade · B_i``; ``(τ, K, e, E)`` with
+    ``τ = K e + fade · B_i (v_d − v_m)``. The reference of the compiled ``control.kernels.tank_cue``
+    (modes learned and coaching)."""
+    e = np.concatenate(
+        [np.asarray(p_d, dtype=float) - np.asarray(p_m, dtype=float),
+         log_so3(np.asarray(R_d, dtype=float) @ np.asarray(R_m, dtype=float).T)]
+    )  # fmt: skip
+    B = fade * np.asarray(B_i, dtype=float)
+    K, E_new = stiffness_tank(K_prev, fade * np.asarray(K_i, dtype=float), e, e_prev, B, dt, E, E_max)
+    tau = K @ e + B @ (np.asarray(v_d, dtype=float) - np.asarray(v_m, dtype=float))
+    return tau, K, e, E_new
