@@ -48,8 +48,8 @@ class Recorder:
     """Writes one trial's record file; see the module docstring.
 
     ``meta`` is the trial's metadata (JSON-able, the META block). ``write`` replaces the file's
-    write for tests (an injected disk-full error). The writer thread keeps its creator's scheduling
-    class (``server.recording`` says why).
+    write for tests (an injected disk-full error). ``thread_setup`` is called first on the writer
+    thread (the cell sets its scheduling class there: ``server.recording`` says why).
 
     The tick's side is one append to a stream (``collections.deque``: appends and pops are atomic,
     no lock): a block of rows (:meth:`rows`, the cell's way: it builds a few ticks' rows at once),
@@ -64,8 +64,10 @@ class Recorder:
         dt: float,
         flush_s: float = FLUSH_S,
         write: Callable[[bytes], Any] | None = None,
+        thread_setup: Callable[[], Any] | None = None,
     ) -> None:
         self.path = Path(path)
+        self._thread_setup = thread_setup
         self.dt = float(dt)
         self.flush_s = float(flush_s)
         self.failed: str | None = None
@@ -150,6 +152,8 @@ class Recorder:
         return [pop() for _ in range(len(stream))]
 
     def _run(self) -> None:
+        if self._thread_setup is not None:
+            self._thread_setup()
         self._open()
         done = False
         while not done:

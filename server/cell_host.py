@@ -15,7 +15,10 @@ slow-work worker process, ``server.jobs``) from the fork server (``server.procs`
   scheduling class writes them (lockstep replies too, after the events they follow).
 
 The tick thread is the only busy thread of the cell process and the only one in the real-time
-class (``SCHED_RR`` where allowed); the sender thread drops it explicitly. The cell exits on its
+class at ``procs.REALTIME_PRIORITY`` (``SCHED_RR`` where allowed). In ``realtime`` the threads
+that take the GIL beside it (the event sender, the command reader, the job-result reader, a
+record writer) run one priority below (``procs.helper_thread_priority``, which says why); they
+only write bytes the tick pickled, or read bytes the tick unpickles. The cell exits on its
 command socket's EOF (the session or the whole console died) and with its parent (``PDEATHSIG``).
 
 Parent → cell messages: ``("cmd", command)`` (queued for the next tick), ``("step", n, token)``
@@ -43,6 +46,7 @@ import weakref
 from collections.abc import Callable, Iterator
 from multiprocessing import reduction
 from multiprocessing.connection import Connection
+from multiprocessing.reduction import ForkingPickler
 from typing import Any
 
 from server import procs
@@ -61,6 +65,7 @@ GIL_SWITCH_S = 2e-4  # the cell process's GIL switch interval (sys.setswitchinte
 PUBLISH_EVERY_S = 0.004  # fast: at most 250 snapshots/s of wall time
 START_TIMEOUT_S = 120.0
 STOP_TIMEOUT_S = 10.0
+_JOBS = "__jobs__"  # a sender-queue item: jobs for the worker (JobRunner.send_outgoing), not an event
 
 
 # ====================================================================== the cell's process
@@ -76,23 +81,40 @@ class _Host:
         self.clock = cell.clock
         self.running = False
         self.stopping: str | None = None
-        self._out: queue.SimpleQueue[tuple[str, Any] | None] = queue.SimpleQueue()
+        self._out: queue.SimpleQueue[tuple[str, Any] | None] = queue.SimpleQueue()  # (kind, its pickle) or jobs
         self._send_lock = threading.Lock()
         self._sender = threading.Thread(target=self._send_loop, name="cell-events", daemon=True)
+        # realtime and fast: the command socket is read by a thread of the normal class (a
+        # ``poll`` of it cost the tick 7-25 µs every tick); lockstep blocks on it on the tick thread
+        self._in: queue.SimpleQueue[bytes | None] | None = None if self.clock == "lockstep" else queue.SimpleQueue()
         self._resync = True
 
     # ---------------------------------------------------------------- events
     def _send_loop(self) -> None:
-        procs.drop_thread_priority()
+        procs.helper_thread_priority(self.clock == "realtime")
         while True:
             msg = self._out.get()
             if msg is None:
                 return
+            if msg[0] == _JOBS:
+                self.cell.jobs.send_outgoing(msg[1])
+                continue
             try:
                 with self._send_lock:
-                    self.conn.send(msg)
+                    self.conn.send_bytes(msg[1])
             except (OSError, ValueError):
                 return  # the session went away: the tick thread notices on its next read
+
+    def _receive_loop(self) -> None:
+        procs.helper_thread_priority(self.clock == "realtime")
+        inbox = self._in
+        assert inbox is not None
+        while True:
+            try:
+                inbox.put(self.conn.recv_bytes())  # unpickled on the tick (no GIL hold here)
+            except (EOFError, OSError):
+                inbox.put(None)  # the session went away
+                return
 
     def emit(self, kind: str, payload: Any) -> None:
         if self.clock == "lockstep":  # no deadline to keep: sent at once, in order (one thread hop less a step)
@@ -102,12 +124,21 @@ class _Host:
             except (OSError, ValueError):
                 pass  # the session went away: the next read ends the cell
             return
-        self._out.put((kind, payload))
+        # pickled here, on the tick thread: a normal-class thread holding the GIL through a long
+        # pickle (a plan, a trial) can be preempted by another process and stall the tick for ms
+        self._out.put((kind, bytes(ForkingPickler.dumps((kind, payload)))))
 
     def publish(self) -> None:
         self.buf.write_parts(self.cell.pack().parts())
         for kind, payload in self.cell.take_events():
             self.emit(kind, payload)
+        self.hand_off_jobs()
+
+    def hand_off_jobs(self) -> None:
+        """Realtime: the jobs the tick submitted go to the sender thread, which writes them after the tick."""
+        out = self.cell.jobs.take_outgoing()
+        if out:
+            self._out.put((_JOBS, out))
 
     # ---------------------------------------------------------------- commands
     def _handle(self, msg: tuple[Any, ...]) -> None:
@@ -139,18 +170,40 @@ class _Host:
         else:
             logger.error("cell %s: unknown host message %r", self.cell.id, kind)
 
-    def _drain(self, block_s: float = 0.0) -> None:
-        conn = self.conn
-        if not conn.poll(block_s):
-            return
-        while True:
-            self._handle(conn.recv())
-            if self.stopping is not None or not conn.poll():
+    def _drain(self, block_s: float | None = 0.0) -> None:
+        """Handle the commands that arrived (waiting up to ``block_s`` for the first; None: forever)."""
+        inbox = self._in
+        if inbox is None:  # lockstep: the socket itself
+            conn = self.conn
+            if not conn.poll(block_s):
                 return
+            while True:
+                self._handle(conn.recv())
+                if self.stopping is not None or not conn.poll():
+                    return
+        if inbox.empty():
+            if not block_s:
+                return
+            try:
+                data = inbox.get(timeout=block_s)
+            except queue.Empty:
+                return
+        else:
+            data = inbox.get_nowait()
+        while True:
+            if data is None:
+                raise EOFError("the session's socket closed")
+            self._handle(ForkingPickler.loads(data))
+            if self.stopping is not None or inbox.empty():
+                return
+            data = inbox.get_nowait()
 
     # ---------------------------------------------------------------- clocks
     def run(self) -> None:
         self._sender.start()
+        if self._in is not None:
+            threading.Thread(target=self._receive_loop, name="cell-commands", daemon=True).start()
+        self.cell.jobs.start_receiver()
         self.publish()
         policy = procs.raise_thread_priority() if self.clock == "realtime" else "normal"
         self.emit("ready", {"pid": os.getpid(), "policy": policy})
@@ -158,7 +211,7 @@ class _Host:
         try:
             if self.clock == "lockstep":
                 while self.stopping is None:
-                    self._drain(block_s=None)  # type: ignore[arg-type]
+                    self._drain(block_s=None)
             elif self.clock == "fast":
                 self._run_fast()
             else:
@@ -226,6 +279,7 @@ class _Host:
             if cell.tick_count % PUBLISH_EVERY_TICKS == 0:
                 self.publish()
                 meter.window(cell.sim.t)
+            self.hand_off_jobs()
             meter.record(perf() - start, late)
 
     def _crash(self) -> None:
@@ -252,7 +306,7 @@ def cell_main(conn: Connection, spec: CellSpec, job_conn: Connection | None, slo
     fd = reduction.recv_handle(conn)
     buf = SnapshotBuffer(fd, slot_bytes)
     try:
-        cell = Cell(job_scene(spec.scene), spec, JobRunner(job_conn))
+        cell = Cell(job_scene(spec.scene), spec, JobRunner(job_conn, deferred=spec.clock == "realtime"))
     except BaseException:
         conn.send(("crashed", traceback.format_exc()))
         raise

@@ -25,11 +25,13 @@ from __future__ import annotations
 
 import logging
 import pickle
+import queue
 import threading
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
+from multiprocessing.reduction import ForkingPickler
 from typing import Any
 
 import scenes
@@ -83,8 +85,17 @@ class _Pending:
 class JobRunner:
     """Runs jobs for one cell: synchronously (``conn is None``) or through a worker process."""
 
-    def __init__(self, conn: Connection | None = None) -> None:
+    def __init__(self, conn: Connection | None = None, *, deferred: bool = False) -> None:
         self._conn = conn
+        #: realtime: the tick only pickles a job (:meth:`submit`) and reads results off a queue
+        #: (:meth:`poll`); the cell's sender thread writes the bytes after the tick
+        #: (:meth:`take_outgoing`, :meth:`send_outgoing`) and a receiver thread reads the worker's
+        #: pipe (:meth:`start_receiver`). On this 2-core VM, a write that wakes the worker costs
+        #: the writer 80-250 µs and a ``poll`` of the pipe 7-25 µs a tick: both were on the tick.
+        self.deferred = deferred and conn is not None
+        self._outgoing: list[bytes] = []
+        self._send_failed = False
+        self._received: queue.SimpleQueue[bytes | None] | None = None
         self._pending: dict[str, _Pending] = {}
         self.submitted = 0
         self.skipped = 0
@@ -124,14 +135,56 @@ class JobRunner:
         if job.kind in self._pending or self.worker_lost:
             self.skipped += 1
             return False
-        try:
-            self._conn.send((job.kind, job.fn, job.args, job.progress))
-        except (OSError, ValueError):
-            self._lose_worker()
-            return False
+        msg = (job.kind, job.fn, job.args, job.progress)
+        if self.deferred:  # pickled here, on the tick (no long GIL hold on a thread the tick waits for)
+            self._outgoing.append(bytes(ForkingPickler.dumps(msg)))
+        else:
+            try:
+                self._conn.send(msg)
+            except (OSError, ValueError):
+                self._lose_worker()
+                return False
         self._pending[job.kind] = _Pending(on_result, on_progress)
         self.submitted += 1
         return True
+
+    def take_outgoing(self) -> list[bytes]:
+        """The pickled jobs submitted since the last call, for :meth:`send_outgoing` (deferred)."""
+        out, self._outgoing = self._outgoing, []
+        return out
+
+    def send_outgoing(self, msgs: list[bytes]) -> None:
+        """Write pickled jobs to the worker (the sender thread; a failure is handled on the next poll)."""
+        conn = self._conn
+        if conn is None:
+            return
+        for data in msgs:
+            try:
+                conn.send_bytes(data)
+            except (OSError, ValueError):
+                self._send_failed = True
+                return
+
+    def start_receiver(self) -> None:
+        """Deferred: read the worker's pipe on a helper thread (``server.procs``); :meth:`poll` takes what it read."""
+        if not self.deferred or self._received is not None:
+            return
+        self._received = received = queue.SimpleQueue()
+        conn = self._conn
+        assert conn is not None
+
+        def receive() -> None:
+            from server.procs import helper_thread_priority
+
+            helper_thread_priority(True)  # deferred: a realtime cell
+            while True:
+                try:
+                    received.put(conn.recv_bytes())
+                except (EOFError, OSError):
+                    received.put(None)  # the worker is gone
+                    return
+
+        threading.Thread(target=receive, name="jobs-in", daemon=True).start()
 
     def _lose_worker(self) -> None:
         if not self.worker_lost:
@@ -146,14 +199,27 @@ class JobRunner:
         conn = self._conn
         if conn is None or self.worker_lost:
             return
+        if self._send_failed:
+            self._lose_worker()
+            return
+        received = self._received
         while True:
-            try:
-                if not conn.poll():
+            if received is not None:
+                if received.empty():
                     return
-                kind, is_progress, payload = conn.recv()
-            except (EOFError, OSError):
-                self._lose_worker()
-                return
+                data = received.get_nowait()
+                if data is None:
+                    self._lose_worker()
+                    return
+                kind, is_progress, payload = ForkingPickler.loads(data)
+            else:
+                try:
+                    if not conn.poll():
+                        return
+                    kind, is_progress, payload = conn.recv()
+                except (EOFError, OSError):
+                    self._lose_worker()
+                    return
             p = self._pending.get(kind)
             if p is None:
                 continue

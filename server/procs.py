@@ -8,11 +8,17 @@
 - :func:`die_with_parent`: a child asks the kernel for SIGKILL when the process that forked it
   dies (``PR_SET_PDEATHSIG``); the fork server itself exits when the console dies, so kill -9 of
   the console leaves no cell or worker behind. Cells also exit on their command pipe's EOF.
-- :func:`raise_thread_priority` / :func:`drop_thread_priority`: the tick thread runs in the
-  real-time class (``SCHED_RR``); threads that do real work beside it drop it explicitly, since
-  Linux threads inherit the scheduling class of the thread that creates them. A trial record's
-  writer keeps it (``server.recording``): it holds the GIL in short bursts, and preempted in
-  the normal class while holding it, it stalled the tick.
+- :func:`raise_thread_priority` / :func:`helper_thread_priority` / :func:`drop_thread_priority`:
+  the tick thread runs in the real-time class (``SCHED_RR``, priority ``REALTIME_PRIORITY``).
+  The few threads of a realtime cell that take the GIL beside it (its event sender, its command
+  and job-result receivers, a trial record's writer) each set the real-time class one priority
+  below (``HELPER_PRIORITY``): they block on I/O and hold the GIL for microseconds at a time,
+  but in the normal class another process (the browser) could preempt one while it held the GIL,
+  and the tick then waited for it for milliseconds (priority inversion through the GIL:
+  ``bench/bench_loop.py --only realtime --realtime-modes integral --soak-s 30``, 120-209 ticks
+  late by more than 2 ms with the helpers in the normal class, 0 one below the tick). The tick
+  preempts them. Nothing inherits a class: each thread sets its own; the worker process and
+  every other thread stay in the normal class.
 """
 
 from __future__ import annotations
@@ -29,6 +35,7 @@ from multiprocessing.context import BaseContext
 #: the kernels: compiled/loaded once, shared by every cell
 PRELOAD = ["server.cell_host", "control.kernels", "control.dmp_kernel", "control.coaching_kernel"]
 REALTIME_PRIORITY = 5
+HELPER_PRIORITY = REALTIME_PRIORITY - 1  # a realtime cell's GIL-taking helper threads (module docstring)
 REALTIME_NICE = -10
 _PR_SET_PDEATHSIG = 1
 _ctx: BaseContext | None = None
@@ -105,6 +112,19 @@ def raise_thread_priority() -> str:
         return "nice"
     except (OSError, AttributeError):
         return "normal"
+
+
+def helper_thread_priority(realtime: bool) -> str:
+    """A helper thread of a cell (module docstring): ``SCHED_RR`` at ``HELPER_PRIORITY`` in a
+    realtime cell where allowed, else the normal class; returns which."""
+    if realtime:
+        try:
+            os.sched_setscheduler(threading.get_native_id(), os.SCHED_RR, os.sched_param(HELPER_PRIORITY))
+            return "SCHED_RR"
+        except (OSError, AttributeError):
+            pass
+    drop_thread_priority()
+    return "normal"
 
 
 def drop_thread_priority() -> None:

@@ -32,6 +32,7 @@ from control.rotations import matrix_to_quat
 from records import columns as rc
 from records.jsonable import to_json
 from records.recorder import Recorder
+from server import procs
 from server.errors import ServerFault
 
 if TYPE_CHECKING:
@@ -194,11 +195,15 @@ class TrialRecording:
         self.trial_id = trial_id
         self.path = path
         self.meta = meta
-        # the writer thread stays in the tick's scheduling class: it takes the GIL, and in the
-        # normal class it could be preempted while holding it, stalling the real-time tick
-        # (priority inversion; bench_loop --trial, 30 s soaks: lateness p99 0.87-2.26 ms dropped,
-        # 0.60-0.79 ms kept, 0.36-0.56 ms with no trial); it needs a few ms of CPU a second
-        self.recorder = Recorder(path, meta, dt=float(meta["dt"]))
+        # the writer thread runs in the real-time class one below the tick (a helper, server.procs):
+        # it takes the GIL, and in the normal class it could be preempted while holding it,
+        # stalling the real-time tick (priority inversion; bench_loop --trial, 30 s soaks: lateness
+        # p99 0.87-2.26 ms in the normal class, 0.60-0.79 ms in the tick's, 0.36-0.56 ms with no
+        # trial); it needs a few ms of CPU a second
+        realtime = cell.clock == "realtime"
+        self.recorder = Recorder(
+            path, meta, dt=float(meta["dt"]), thread_setup=lambda: procs.helper_thread_priority(realtime)
+        )
         if cell.clock != "realtime":  # fast, lockstep: a failure to create the file shows at once
             self.recorder.wait_opened()
         scene = cell.scene

@@ -15,6 +15,7 @@ import pytest
 
 import scenes
 from records.reader import read_blobs, read_record
+from server import procs
 from server import protocol as P
 from server.errors import CellCrashed
 from server.session import Session
@@ -234,25 +235,51 @@ def test_max_sessions_is_checked_atomically(tmp_path: Path) -> None:
         m.stop()
 
 
+def _thread_policies(pid: int) -> dict[int, tuple[str, int, int]]:
+    """Each thread of ``pid``: (name, policy: 0 normal, 2 SCHED_RR, real-time priority)."""
+    out = {}
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        with open(f"/proc/{pid}/task/{tid}/stat") as f:
+            fields = f.read().split(")")[-1].split()
+        with open(f"/proc/{pid}/task/{tid}/comm") as f:
+            name = f.read().strip()
+        out[int(tid)] = (name, int(fields[38]), int(fields[37]))
+    return out
+
+
 def test_only_the_tick_thread_is_real_time(scene: scenes.Scene, tmp_path: Path) -> None:
+    """The tick thread has the real-time class at REALTIME_PRIORITY; the cell's GIL-taking
+    helpers (sender, readers, a record writer) one below it (server.procs says why); the
+    worker process and its threads are in the normal class."""
     if os.geteuid() != 0:
         pytest.skip("SCHED_RR needs root (or CAP_SYS_NICE); the loop then runs at nice -10 or normal")
     s = Session(scene, clock="realtime", data_dir=tmp_path)
     try:
         s.start()
-        assert wait_until(lambda: s.snapshot().tick > 100)
-        policies = {}
-        for tid in os.listdir(f"/proc/{s.cell_pid}/task"):
-            with open(f"/proc/{s.cell_pid}/task/{tid}/stat") as f:
-                fields = f.read().split(")")[-1].split()
-            policies[int(tid)] = int(fields[38])  # policy: 0 normal, 2 SCHED_RR
-        assert policies[s.cell_pid] == 2  # the main thread of the cell process is the tick thread
-        assert all(p == 0 for tid, p in policies.items() if tid != s.cell_pid), policies
+        cid = s.connect()
+        s.handle(cid, P.TakeControl(type="take_control"))
+        s.handle(cid, P.TrialStart(type="trial_start", task="all"))  # a record writer too
+        assert wait_until(lambda: s.snapshot().tick > 100 and s.snapshot().trial is not None)
+        policies = _thread_policies(s.cell_pid)
+        assert policies[s.cell_pid][1:] == (2, procs.REALTIME_PRIORITY), policies  # the main thread ticks
+        helpers = {tid: v for tid, v in policies.items() if tid != s.cell_pid}
+        assert len(helpers) >= 4, policies  # sender, command reader, job-result reader, record writer
+        assert all(v[1:] == (2, procs.HELPER_PRIORITY) for v in helpers.values()), policies
+        assert procs.HELPER_PRIORITY < procs.REALTIME_PRIORITY
         worker = s.worker_pid
         assert worker is not None
-        for tid in os.listdir(f"/proc/{worker}/task"):
-            with open(f"/proc/{worker}/task/{tid}/stat") as f:
-                assert int(f.read().split(")")[-1].split()[38]) == 0
+        assert all(v[1] == 0 for v in _thread_policies(worker).values())
+    finally:
+        s.close()
+
+
+def test_a_fast_cells_threads_are_all_in_the_normal_class(scene: scenes.Scene, tmp_path: Path) -> None:
+    s = Session(scene, clock="fast", data_dir=tmp_path)
+    try:
+        s.start()
+        s.connect()
+        assert wait_until(lambda: s.snapshot().tick > 100)
+        assert all(v[1] == 0 for v in _thread_policies(s.cell_pid).values())
     finally:
         s.close()
 
