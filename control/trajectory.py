@@ -70,10 +70,11 @@ angular rows are angular velocities (``ṗ_i = M_QP(p_i) ω_i``; same informatio
 (:func:`advance_u`; the text gives no law). Eq. 10's assumption ``u̇ = 0`` during a correction is
 not enforced (the corrector is a continuous gradient flow).
 
-Tick kernels: the 1 ms tick uses float kernels of the same maths, each tested equal to its numpy
-reference: :func:`reference` (``γ(u)``, ``η(u)`` and their ``u``-derivatives from the four local
-control points) and :func:`tick_step` (eq. 6-7 then 3-5 on the free rows);
-:func:`control.plan_cost.tick_cost` is the cost's.
+Tick kernels: the 1 ms tick uses compiled kernels (:mod:`control.kernels`, numba) of the same
+maths, each tested equal to its scalar Python, which is tested equal to the numpy reference:
+:func:`reference` (``γ(u)``, ``η(u)`` and their ``u``-derivatives from the four local control
+points; ``_reference_py``) and :func:`tick_step` (eq. 6-7 then 3-5 on the free rows;
+``_tick_step_reference``); :func:`control.plan_cost.tick_cost` is the cost's.
 """
 
 from __future__ import annotations
@@ -87,6 +88,7 @@ import numpy.typing as npt
 
 from control.bspline import BSplineParams, de_boor_cox_derivatives, position
 from control.errors import ParameterError, ShapeError
+from control.lazy import kernels
 from control.params import check_count, check_positive, tunable
 from control.quatspline import QuatControlPoints, orientation
 from control.rotations import (
@@ -546,12 +548,44 @@ def tick_step(
     omega_A: npt.ArrayLike | None,
     dt: float,
 ) -> Trajectory:
-    """:func:`human_velocities` then :func:`merge_step` in one float kernel (the 1 ms tick's path).
+    """:func:`human_velocities` then :func:`merge_step` in one compiled kernel (the 1 ms tick's path).
 
     The same maths (eq. 6-7 with the derived ``Q_i``, then eq. 3-5) on the free rows ``i ≥ first``
-    only, without the small-array numpy overhead (tested equal to the two reference functions).
+    only: :func:`control.kernels.integral_tick_step`, tested equal to its scalar Python
+    (:func:`_tick_step_reference`), which is tested equal to the two reference functions.
     ``lam`` (3,) the human command; ``xdot_A``, ``omega_A`` (n, 3) the autonomous velocities or None.
     """
+    n = traj.spline.n_control_points
+    f = max(int(first), 1)
+    if f >= n:
+        return traj
+    zero = _ZEROS.get(n)
+    if zero is None:
+        zero = _ZEROS[n] = readonly(np.zeros((n, 3)))
+    vA = zero if xdot_A is None else np.asarray(xdot_A, dtype=np.float64)
+    wA = zero if omega_A is None else np.asarray(omega_A, dtype=np.float64)
+    X, P, integrals = kernels().integral_tick_step(
+        traj.X, traj.P, traj.integrals, params.gains, f, np.asarray(p_o, dtype=np.float64),
+        np.asarray(lam, dtype=np.float64), vA, wA, float(dt), params.min_distance_m, _COS_HALF_MAX,
+    )  # fmt: skip
+    return traj._replace(X=readonly(X), P=readonly(P), integrals=readonly(integrals))
+
+
+_ZEROS: dict[int, FloatArray] = {}  # (n, 3) zeros: "no autonomous velocity" for tick_step
+
+
+def _tick_step_reference(
+    params: IntegralParams,
+    traj: Trajectory,
+    first: int,
+    lam: tuple[float, float, float] | list[float],
+    p_o: npt.ArrayLike,
+    xdot_A: npt.ArrayLike | None,
+    omega_A: npt.ArrayLike | None,
+    dt: float,
+) -> Trajectory:
+    """:func:`tick_step` in scalar Python (the reference of its kernel; equal to
+    :func:`human_velocities` then :func:`merge_step`)."""
     n = traj.spline.n_control_points
     f = max(int(first), 1)
     if f >= n:
@@ -643,6 +677,8 @@ class ReferenceTable:
     spline: BSplineParams
     coef: tuple[tuple[tuple[float, float, float, float], ...], ...] = field(init=False, repr=False)
     starts: tuple[float, ...] = field(init=False, repr=False)
+    coef_array: FloatArray = field(init=False, repr=False)  # (m, 4, 4): ``coef`` for the kernel
+    starts_array: FloatArray = field(init=False, repr=False)  # (m,)
 
     def __post_init__(self) -> None:
         t = self.spline.knots
@@ -656,6 +692,8 @@ class ReferenceTable:
         )
         object.__setattr__(self, "coef", coef)
         object.__setattr__(self, "starts", tuple(float(x) for x in t[spans]))
+        object.__setattr__(self, "coef_array", readonly(np.ascontiguousarray(np.transpose(c, (1, 2, 0)))))
+        object.__setattr__(self, "starts_array", readonly(np.array(t[spans], dtype=np.float64)))
 
 
 class Reference(NamedTuple):
@@ -670,7 +708,20 @@ class Reference(NamedTuple):
 
 
 def reference(table: ReferenceTable, X: npt.ArrayLike, P: npt.ArrayLike, u: float) -> Reference:
-    """``γ(u)``, ``η(u)``, ``γ'(u)``, ``Ω(u)`` from the four local control points (float kernel, ~10 µs).
+    """``γ(u)``, ``η(u)``, ``γ'(u)``, ``Ω(u)`` from the four local control points: the compiled
+    :func:`control.kernels.integral_reference`, tested equal to :func:`_reference_py` (whose
+    docstring gives the maths)."""
+    sp = table.spline
+    p, wxyz, dp, om, f = kernels().integral_reference(
+        table.coef_array, table.starts_array, sp.knots, sp.n_spans,
+        np.asarray(X, dtype=np.float64), np.asarray(P, dtype=np.float64), float(u),
+    )  # fmt: skip
+    return Reference(p=p, wxyz=wxyz, dp_du=dp, omega_du=om, first_free=int(f))
+
+
+def _reference_py(table: ReferenceTable, X: npt.ArrayLike, P: npt.ArrayLike, u: float) -> Reference:
+    """``γ(u)``, ``η(u)``, ``γ'(u)``, ``Ω(u)`` from the four local control points (scalar Python,
+    the reference of :func:`reference`'s kernel).
 
     The same curve as :func:`control.bspline.position_derivatives` and
     :func:`control.quatspline.orientation_derivatives` (tested): on span ``k``,

@@ -24,7 +24,7 @@ from control import quatspline as qs
 from control import trajectory as tr
 from control.errors import ParameterError, ShapeError
 from control.ik import solve_ik_path
-from control.rotations import exp_so3, log_so3, matrix_to_quat, quat_to_matrix
+from control.rotations import exp_so3, log_so3, matrix_to_quat, quat_multiply, quat_to_matrix
 from tests.control.viper_model import Q_REST_DEG, build_viper
 
 MODEL, _FLANGE, TCP = build_viper()
@@ -558,3 +558,48 @@ def test_neighbouring_control_rotations_stay_below_150_degrees() -> None:
     assert 140.0 < angle <= 150.0 + 1e-6
     eta = qs.orientation(traj.spline, traj.P, np.linspace(0.9, 1.0, 50))
     assert np.all(np.isfinite(eta))
+
+
+def _hostile_trajectory(rng: np.random.Generator) -> tr.Trajectory:
+    traj = _plan_to(Q_REST + np.deg2rad(rng.uniform(-40.0, 40.0, 6)))
+    P = traj.P * rng.choice([-1.0, 1.0], size=(traj.P.shape[0], 1))  # hostile signs
+    P[5] = quat_multiply(np.array([0.0, 1.0, 0.0, 0.0]), P[4])  # 180° from its neighbour
+    P[6] = P[5] * 1.0000001  # not unit
+    return traj._replace(P=tr.readonly(P), integrals=tr.readonly(rng.normal(size=traj.integrals.shape)))
+
+
+def test_the_compiled_tick_step_equals_its_scalar_python_on_hostile_inputs() -> None:
+    rng = np.random.default_rng(11)
+    for k in range(40):
+        traj = _hostile_trajectory(rng)
+        n = traj.X.shape[0]
+        O = traj.X[int(rng.integers(1, n))].copy() if k % 4 == 0 else rng.normal(scale=0.5, size=3)  # d = 0
+        lam = [float(v) for v in rng.normal(scale=0.2, size=3)] if k % 5 else [0.0, 0.0, 0.0]
+        xA, wA = (None, None) if k % 3 == 0 else (rng.normal(size=(n, 3)) * 0.05, rng.normal(size=(n, 3)) * 3.0)
+        if k % 7 == 0:
+            wA = np.tile([math.pi * 1e3, 0.0, 0.0], (n, 1))  # half a turn in one ms
+        first = int(rng.integers(0, n + 1))
+        dt = float(rng.choice([1e-3, 0.3]))
+        got = tr.tick_step(PRM, traj, first, lam, O, xA, wA, dt)
+        ref = tr._tick_step_reference(PRM, traj, first, lam, O, xA, wA, dt)
+        for a, b in ((got.X, ref.X), (got.P, ref.P), (got.integrals, ref.integrals)):
+            np.testing.assert_allclose(a, b, rtol=1e-13, atol=1e-15)
+            assert not a.flags.writeable
+        if first >= n:
+            assert got is traj
+
+
+def test_the_compiled_reference_equals_its_scalar_python_on_hostile_inputs() -> None:
+    rng = np.random.default_rng(12)
+    for _ in range(10):
+        traj = _hostile_trajectory(rng)
+        table = tr.ReferenceTable(traj.spline)
+        knots = traj.spline.knots
+        us = [0.0, 1.0, -0.5, 1.5, *rng.uniform(0.0, 1.0, 10)]
+        us += [float(v) for t in knots[4:-4] for v in (t, np.nextafter(t, 0.0), np.nextafter(t, 1.0))]
+        for u in us:
+            got = tr.reference(table, traj.X, traj.P, float(u))
+            ref = tr._reference_py(table, traj.X, traj.P, float(u))
+            assert got.first_free == ref.first_free == tr.first_free(traj.spline, float(u))
+            for a, b in zip(got[:4], ref[:4], strict=True):
+                np.testing.assert_allclose(a, b, rtol=1e-13, atol=1e-15)
