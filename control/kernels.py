@@ -21,6 +21,8 @@ LAPACK, the one the docstrings derive) stays beside it and is what the tests com
   — whether the gripper arm touches the environment or a non-target object, every tick of a trial;
 - :func:`record_rows` — a flush of a trial record's rows (``server.recording``, against
   ``TrialRecording.reference_row``);
+- :func:`pose_rows` — a snapshot's slave, master and hand poses as rows (``server.cell``),
+  against :func:`control.rotations.matrix_to_quat`;
 - :func:`pose_distance` — the distance and rotation angle between two poses (the trial's path
   and motion metrics, ``server.metrics.Trial``), against numpy and ``log_so3``;
 - :func:`tank_cue` — :func:`control.tank.tank_cue` (the impedance cue of modes ``learned`` and
@@ -74,6 +76,7 @@ __all__ = [
     "master_step",
     "object_states",
     "pose_distance",
+    "pose_rows",
     "record_rows",
     "slave_qdot",
 ]
@@ -914,3 +917,20 @@ def integral_reference(coef, starts, knots, m, X, P, u):  # type: ignore[no-unty
     om = np.empty(3)
     om[0], om[1], om[2] = ox, oy, oz
     return p, q, dp, om, f
+
+
+# ---------------------------------------------------------------- a snapshot's poses (server.cell.Cell.pack)
+@njit(nb.void(_C2, _RO1, _RO2, _RO1, _RO2, _RO1, _RO2), cache=True, nogil=True)
+def pose_rows(out, p_a, R_a, p_b, R_b, p_c, R_c):  # type: ignore[no-untyped-def]
+    """``out`` (3, 7) ← the rows ``[p (3), wxyz (4)]`` of three poses (the quaternion of each
+    ``R`` by :func:`control.rotations.quat_flat`, compiled: ``w ≥ 0``); reference:
+    ``control.rotations.matrix_to_quat`` row by row."""
+    for k in range(3):
+        if k == 0:
+            p, R = p_a, R_a
+        elif k == 1:
+            p, R = p_b, R_b
+        else:
+            p, R = p_c, R_c
+        out[k, 0], out[k, 1], out[k, 2] = p[0], p[1], p[2]
+        out[k, 3], out[k, 4], out[k, 5], out[k, 6] = _quat9(_r9(R))

@@ -45,6 +45,7 @@ import numpy as np
 import scenes
 from control import assistance, dls, master
 from control import params as tunables
+from control.lazy import kernels
 from control.rotations import matrix_to_quat, quat_to_matrix
 from records.store import default_data_dir, new_trial_id
 from server import camera_arm as camera_arm_mod
@@ -256,6 +257,9 @@ class Cell:
         self.assistance = tunables.apply(assistance.AssistanceParams(), self.tuning)
         model = self.sim.model
         self._object_bodies = tuple((o.name, int(o.body_id)) for o in scene.objects)
+        self._object_body_ids = np.array([b for _, b in self._object_bodies], dtype=np.int64)
+        self._present_for: tuple[str, ...] | None = None
+        self._present_col = np.zeros(len(self._object_bodies))
         self._packer = Packer(Layout(int(model.ngeom), int(model.nq), tuple(o.name for o in scene.objects)))
         self._unpacker = Unpacker()
         self._packs = 0
@@ -710,10 +714,7 @@ class Cell:
         v["guide_index"][0] = -1 if out.guide_index is None else out.guide_index
         v["overruns"][0] = self.meter.overruns
         v["q"][:] = sim.q
-        for name, p, R in (("slave", p_s, R_s), ("master", ms.p, ms.R), ("hand", self.p_hand, self.R_hand)):
-            a = v[name]
-            a[:3] = p
-            a[3:] = matrix_to_quat(R)
+        kernels().pose_rows(pk.poses, p_s, R_s, ms.p, ms.R, self.p_hand, self.R_hand)
         v["tau_c"][:] = out.tau_c
         mp = self.master_params
         v["tau"][:] = master.saturate_wrench(out.tau, mp.max_force_N, mp.max_torque_Nm)
@@ -736,17 +737,14 @@ class Cell:
             task, grasped, in_bin = None, (), ()
         data = sim.data
         objs = pk.objects
-        present = self.present
-        for i, (name, body) in enumerate(self._object_bodies):
-            if name in present:
-                objs[i, 0] = 1.0
-                objs[i, 1:4] = data.xpos[body]
-                objs[i, 4:] = data.xquat[body]
-            else:
-                objs[i, 0] = 0.0
-        geom_xpos, geom_wxyz = sim.geom_poses()
-        pk.geom_xpos[:] = geom_xpos
-        pk.geom_wxyz[:] = geom_wxyz
+        if self._present_for is not self.present:  # [present, position, wxyz] rows, body by body
+            self._present_for = self.present
+            self._present_col = np.array([float(n in self.present) for n, _ in self._object_bodies])
+        objs[:, 0] = self._present_col
+        objs[:, 1:4] = data.xpos[self._object_body_ids]
+        objs[:, 4:] = data.xquat[self._object_body_ids]  # (an absent object's row: read as absent)
+        pk.geom_xpos[:] = data.geom_xpos
+        pk.geom_wxyz[:] = sim.geom_quats()
         v["qpos"][:] = data.qpos
         rec = self.recording
         if rec is not None and rec.failed is not None and self._failure_reported != rec.trial_id:

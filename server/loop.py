@@ -37,11 +37,32 @@ LATE_S = 0.002
 
 
 def _percentile(hist: np.ndarray, q: float) -> float:
-    n = int(hist.sum())
+    return _percentiles(hist, (q,))[0]
+
+
+def _percentiles(hist: np.ndarray, qs: tuple[float, ...]) -> list[float]:
+    """The ``qs`` percentiles (s) of a histogram of ``BIN_S`` bins: each bin's upper edge (one cumsum)."""
+    c = np.cumsum(hist)
+    n = int(c[-1])
     if n == 0:
-        return 0.0
-    k = int(np.searchsorted(np.cumsum(hist), q / 100.0 * n, side="left"))
-    return (k + 1) * BIN_S
+        return [0.0] * len(qs)
+    ks = np.searchsorted(c, [q / 100.0 * n for q in qs], side="left")
+    return [(int(k) + 1) * BIN_S for k in ks]
+
+
+def _recent_percentiles(d: np.ndarray, qs: tuple[float, float]) -> tuple[float, float]:
+    """``np.percentile(d, qs)`` (linear interpolation) by one partial sort of a copy: the tick
+    publishes this every 250 ticks, and a full sort of 4,096 values cost it 350 µs."""
+    n = len(d)
+    pos = [q / 100.0 * (n - 1) for q in qs]
+    idx = sorted({min(int(x) + j, n - 1) for x in pos for j in (0, 1)})
+    part = np.partition(d, idx)
+    out = []
+    for x in pos:
+        lo = int(x)
+        a, b = float(part[lo]), float(part[min(lo + 1, n - 1)])
+        out.append(a + (b - a) * (x - lo))
+    return out[0], out[1]
 
 
 class HealthMeter:
@@ -68,6 +89,7 @@ class HealthMeter:
         self._cached = Health()
         self._cached_at = 0
         self.minutes: list[dict[str, float]] = []  # per wall-clock minute of running (the last 120)
+        self._minutes_copy: list[dict[str, float]] | None = None
         self._min_wall: float | None = None
         self._min_sim = 0.0
         self._min_compute = self.compute_hist.copy()
@@ -119,6 +141,7 @@ class HealthMeter:
             }
         )
         del self.minutes[:-120]
+        self._minutes_copy = None
         self._min_wall, self._min_sim = now, sim_t
         self._min_compute, self._min_late = self.compute_hist.copy(), self.late_hist.copy()
         self._min_overruns = self.overruns
@@ -136,19 +159,23 @@ class HealthMeter:
     def run_stats(self) -> dict[str, Any]:
         """Whole-run figures (ms): compute and lateness p50/p99/max, late ticks, RTF, overruns, and
         ``minutes``: per minute of running, its ticks, RTF, compute and lateness p99, overruns."""
+        c50, c99 = _percentiles(self.compute_hist, (50.0, 99.0))
+        l50, l99 = _percentiles(self.late_hist, (50.0, 99.0))
+        if self._minutes_copy is None or len(self._minutes_copy) != len(self.minutes):
+            self._minutes_copy = [dict(m) for m in self.minutes]
         return {
             "ticks": float(self.compute_hist.sum()),
-            "compute_p50_ms": _percentile(self.compute_hist, 50) * 1e3,
-            "compute_p99_ms": _percentile(self.compute_hist, 99) * 1e3,
+            "compute_p50_ms": c50 * 1e3,
+            "compute_p99_ms": c99 * 1e3,
             "compute_max_ms": self.compute_max_s * 1e3,
-            "late_p50_ms": _percentile(self.late_hist, 50) * 1e3,
-            "late_p99_ms": _percentile(self.late_hist, 99) * 1e3,
+            "late_p50_ms": l50 * 1e3,
+            "late_p99_ms": l99 * 1e3,
             "late_max_ms": self.late_max_s * 1e3,
             "late_over_2ms": float(self.late_2ms),
             "rtf_run": self._run_sim / self._run_wall if self._run_wall > 0 else 0.0,
             "wall_s": self._run_wall,
             "overruns": float(self.overruns),
-            "minutes": [dict(m) for m in self.minutes],
+            "minutes": self._minutes_copy,  # (copied once per new minute; a reader must not change it)
         }
 
     def health(self) -> Health:
@@ -156,7 +183,7 @@ class HealthMeter:
             return self._cached
         if self.n - self._cached_at >= 250 or self._cached_at == 0:
             k = min(self.n, len(self.durations))
-            p50, p99 = np.percentile(self.durations[:k], [50, 99])
+            p50, p99 = _recent_percentiles(self.durations[:k], (50.0, 99.0))
             self._cached = Health(
                 rtf=self.rtf,
                 tick_p50_s=float(p50),

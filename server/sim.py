@@ -208,10 +208,14 @@ class Simulation:
         A geom's world orientation is its body's times its own in the body (``xquat ⊗ geom_quat``),
         the product MuJoCo forms for ``geom_xmat``; one batched product instead of G conversions.
         """
+        return self.data.geom_xpos.copy(), self.geom_quats()
+
+    def geom_quats(self) -> FloatArray:
+        """(G, 4) wxyz of every geom in W (:meth:`geom_poses`' orientations)."""
         # w ≥ 0, as mju_mat2Quat gives; compiled (control.kernels.geom_quats): the numpy version
         # (control.rotations.quat_multiply_batch) took about 15 times as long, 250 times a second
         q: FloatArray = kernels().geom_quats(self.data.xquat, self._geom_body, self._geom_quat_local)
-        return self.data.geom_xpos.copy(), q
+        return q
 
 
 def _as_slice(idx: np.ndarray) -> slice | np.ndarray:

@@ -107,6 +107,9 @@ class Packer:
         self.objects = self.num[at["objects"]].reshape(len(layout.objects), OBJECT_WIDTH)
         self.geom_xpos = self.num[at["geom_xpos"]].reshape(layout.n_geoms, 3)
         self.geom_wxyz = self.num[at["geom_wxyz"]].reshape(layout.n_geoms, 4)
+        # slave, master, hand: consecutive rows of 7 (one kernel call writes them)
+        assert at["master"].start == at["slave"].stop and at["hand"].start == at["master"].stop
+        self.poses = self.num[at["slave"].start : at["hand"].stop].reshape(3, 7)
         self._header = np.zeros(HEADER_WORDS, dtype=np.uint64)
         self._fast = b""
         self._slow = b""

@@ -329,3 +329,19 @@ def test_tank_cue_kernel_matches_the_reference(fade: float) -> None:
         for a, b in zip(got, ref, strict=True):
             np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-12)
         assert 0.0 <= got[3] <= 0.5
+
+
+def test_pose_rows_kernel_matches_matrix_to_quat() -> None:
+    from control.rotations import matrix_to_quat
+
+    rng = np.random.default_rng(9)
+    hostile = [np.eye(3), np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0]), np.diag([-1.0, -1.0, 1.0])]
+    Rs = hostile + [exp_so3(rng.normal(size=3) * s) for s in (0.1, 1.0, 3.0) for _ in range(20)]
+    Rs += [exp_so3(rng.normal(size=3) / np.linalg.norm(rng.normal(size=3)) * (math.pi - 1e-9))]  # near π
+    out = np.zeros(21).reshape(3, 7)
+    for i in range(0, len(Rs) - 2, 3):
+        ps = rng.normal(size=(3, 3))
+        kernels.pose_rows(out, ps[0], Rs[i], ps[1], Rs[i + 1], ps[2], Rs[i + 2])
+        for k in range(3):
+            np.testing.assert_array_equal(out[k, :3], ps[k])
+            np.testing.assert_allclose(out[k, 3:], matrix_to_quat(Rs[i + k]), rtol=0, atol=1e-15)

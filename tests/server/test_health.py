@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 import server.loop as loop
@@ -41,3 +42,13 @@ def test_a_pause_is_not_counted_against_the_rtf(monkeypatch: pytest.MonkeyPatch)
     clock[0] = 80.0
     m.window(20.0)
     assert m.run_stats()["rtf_run"] == pytest.approx(1.0)
+
+
+def test_the_recent_percentiles_equal_numpys() -> None:
+    from server.loop import _recent_percentiles
+
+    rng = np.random.default_rng(3)
+    for n in (1, 2, 3, 7, 100, 4096):
+        d = rng.uniform(1e-4, 2e-3, n)
+        d[rng.integers(0, n)] = 0.05  # one long tick
+        np.testing.assert_allclose(_recent_percentiles(d, (50.0, 99.0)), np.percentile(d, [50, 99]), rtol=0, atol=1e-15)
