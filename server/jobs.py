@@ -19,6 +19,15 @@ its result.
 
 The worker (:func:`worker_main`) runs each kind on its own thread, so a 4 s scan does not hold up
 the 100 Hz corrector; it exits when its pipe closes (its cell ended or died).
+
+What crosses the pipe again unchanged is not pickled again (realtime: the tick pickles each job,
+100 times a second for the corrector, whose inputs were 19 KB and 190 µs of pickling): an argument
+that *is* (by identity) the one at the same place of the previous job of its kind and is a frozen
+dataclass (parameters, kinematics) goes as :class:`_Same`; an argument that *is* the last result of
+its kind the cell received (a warm start) goes as :class:`_LastResult` with that result's number.
+The worker keeps the last arguments and the last ``KEPT_RESULTS`` results of each kind and puts
+them back. A result it no longer has fails the job (``JobFailed``), and the cell then sends the
+next job of that kind whole.
 """
 
 from __future__ import annotations
@@ -75,6 +84,30 @@ class Job:
     progress: bool = False
 
 
+KEPT_RESULTS = 4  # results of each kind the worker keeps for _LastResult
+_MEMO_MISS = "the worker no longer holds an input this job refers to"
+
+
+@dataclass(frozen=True)
+class _Same:
+    """In a job sent to the worker: the argument at index ``i`` of the previous job of its kind."""
+
+    i: int
+
+
+@dataclass(frozen=True)
+class _LastResult:
+    """In a job sent to the worker: the worker's result number ``seq`` of this job's kind."""
+
+    seq: int
+
+
+def _unchanging(a: Any) -> bool:
+    """A frozen dataclass instance (parameters, kinematics): the same object is the same value."""
+    params = getattr(type(a), "__dataclass_params__", None)
+    return params is not None and bool(params.frozen)
+
+
 @dataclass
 class _Pending:
     on_result: Callable[[Any], None]
@@ -96,6 +129,8 @@ class JobRunner:
         self._outgoing: list[bytes] = []
         self._send_failed = False
         self._received: queue.SimpleQueue[bytes | None] | None = None
+        self._sent: dict[str, tuple[Any, ...]] = {}  # the last args sent, by kind (module docstring)
+        self._last_result: dict[str, tuple[int, Any]] = {}  # (its number, the result), by kind
         self._pending: dict[str, _Pending] = {}
         self.submitted = 0
         self.skipped = 0
@@ -135,7 +170,8 @@ class JobRunner:
         if job.kind in self._pending or self.worker_lost:
             self.skipped += 1
             return False
-        msg = (job.kind, job.fn, job.args, job.progress)
+        msg = (job.kind, job.fn, self._compact(job.kind, job.args), job.progress)
+        self._sent[job.kind] = job.args
         if self.deferred:  # pickled here, on the tick (no long GIL hold on a thread the tick waits for)
             self._outgoing.append(bytes(ForkingPickler.dumps(msg)))
         else:
@@ -147,6 +183,20 @@ class JobRunner:
         self._pending[job.kind] = _Pending(on_result, on_progress)
         self.submitted += 1
         return True
+
+    def _compact(self, kind: str, args: tuple[Any, ...]) -> tuple[Any, ...]:
+        """``args`` with what the worker already holds replaced by references (module docstring)."""
+        prev = self._sent.get(kind, ())
+        last = self._last_result.get(kind)
+        out = []
+        for i, a in enumerate(args):
+            if last is not None and a is last[1]:
+                out.append(_LastResult(last[0]))
+            elif i < len(prev) and a is prev[i] and _unchanging(a):
+                out.append(_Same(i))
+            else:
+                out.append(a)
+        return tuple(out)
 
     def take_outgoing(self) -> list[bytes]:
         """The pickled jobs submitted since the last call, for :meth:`send_outgoing` (deferred)."""
@@ -211,12 +261,12 @@ class JobRunner:
                 if data is None:
                     self._lose_worker()
                     return
-                kind, is_progress, payload = ForkingPickler.loads(data)
+                kind, is_progress, payload, seq = ForkingPickler.loads(data)
             else:
                 try:
                     if not conn.poll():
                         return
-                    kind, is_progress, payload = conn.recv()
+                    kind, is_progress, payload, seq = conn.recv()
                 except (EOFError, OSError):
                     self._lose_worker()
                     return
@@ -230,6 +280,10 @@ class JobRunner:
             del self._pending[kind]
             self.applied += 1
             data, result = payload, pickle.loads(payload)  # a result comes pickled (worker_main)
+            self._last_result[kind] = (seq, result)
+            if isinstance(result, JobFailed) and result.message == _MEMO_MISS:
+                self._sent.pop(kind, None)  # the next job of this kind goes whole
+                self._last_result.pop(kind, None)
             if self.on_applied is not None:
                 self.on_applied(kind, result, data)
             p.on_result(result)
@@ -267,25 +321,50 @@ def worker_main(conn: Connection) -> None:
     send_lock = threading.Lock()
     pool = ThreadPoolExecutor(max_workers=4, thread_name_prefix="job")
     lanes: dict[str, threading.Lock] = {}
+    last_args: dict[str, tuple[Any, ...]] = {}  # by kind: the previous job's arguments (_Same)
+    kept: dict[str, dict[int, Any]] = {}  # by kind: the last KEPT_RESULTS results by number (_LastResult)
+    numbers: dict[str, int] = {}
 
-    def send(msg: tuple[str, bool, Any]) -> None:
+    def send(msg: tuple[str, bool, Any, int]) -> None:
         with send_lock:
             try:
                 conn.send(msg)
             except (OSError, ValueError):  # the cell went away
                 pass
 
-    def run(kind: str, fn: Callable[..., Any], args: tuple[Any, ...], progress: bool) -> None:
+    def resolve(kind: str, args: tuple[Any, ...]) -> tuple[Any, ...] | None:
+        prev, results = last_args.get(kind, ()), kept.get(kind, {})
+        out = []
+        for a in args:
+            if isinstance(a, _Same):
+                if a.i >= len(prev):
+                    return None
+                a = prev[a.i]
+            elif isinstance(a, _LastResult):
+                if a.seq not in results:
+                    return None
+                a = results[a.seq]
+            out.append(a)
+        return tuple(out)
+
+    def run(kind: str, fn: Callable[..., Any], args: tuple[Any, ...] | None, progress: bool) -> None:
         with lanes.setdefault(kind, threading.Lock()):
-            kwargs: dict[str, Any] = {"progress": lambda p: send((kind, True, p))} if progress else {}
-            try:
-                result: Any = fn(*args, **kwargs)
-            except Exception as e:  # reported to the cell as JobFailed
-                logger.exception("job %s failed", kind)
-                result = JobFailed(kind, f"{type(e).__name__}: {e}")
+            kwargs: dict[str, Any] = {"progress": lambda p: send((kind, True, p, 0))} if progress else {}
+            if args is None:
+                result: Any = JobFailed(kind, _MEMO_MISS)
+            else:
+                try:
+                    result = fn(*args, **kwargs)
+                except Exception as e:  # reported to the cell as JobFailed
+                    logger.exception("job %s failed", kind)
+                    result = JobFailed(kind, f"{type(e).__name__}: {e}")
+            seq = numbers[kind] = numbers.get(kind, 0) + 1
+            results = kept.setdefault(kind, {})
+            results[seq] = result
+            results.pop(seq - KEPT_RESULTS, None)
             # pickled here, in the worker: the cell records these bytes as they are (no second
             # pickling on the cell's side of the GIL)
-            send((kind, False, pickle.dumps(result, protocol=pickle.HIGHEST_PROTOCOL)))
+            send((kind, False, pickle.dumps(result, protocol=pickle.HIGHEST_PROTOCOL), seq))
 
     try:
         while True:
@@ -293,6 +372,9 @@ def worker_main(conn: Connection) -> None:
                 kind, fn, args, progress = conn.recv()
             except (EOFError, OSError):
                 return
-            pool.submit(run, kind, fn, args, progress)
+            resolved = resolve(kind, args)  # in order of arrival: jobs of a kind run one at a time
+            if resolved is not None:
+                last_args[kind] = resolved
+            pool.submit(run, kind, fn, resolved, progress)
     finally:
         pool.shutdown(wait=False, cancel_futures=True)

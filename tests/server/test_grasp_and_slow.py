@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass
 import time
 from pathlib import Path
 from typing import Any, ClassVar
@@ -15,7 +16,7 @@ from server import cell as cell_module
 from server import procs
 from server import protocol as P
 from server.cell import Cell, CellSpec
-from server.jobs import Job, JobRunner, worker_main
+from server.jobs import Job, JobFailed, JobRunner, worker_main
 from server.modes import TeleopMode, TickInput
 from server.session import Session
 from study.scripted import ScriptedOperator
@@ -161,3 +162,78 @@ def test_camera_step_pickles_compactly_and_round_trips(scene: scenes.Scene) -> N
             np.testing.assert_array_equal(back.estimates[n].p_w, e.p_w)
             np.testing.assert_array_equal(back.tracker_state.estimates[n].p_w, st.estimates[n].p_w)
     assert len(pickle.dumps(own)) < len(pickle.dumps(other))  # (the tracker's estimates once, not twice)
+
+
+@dataclass(frozen=True)
+class _Params:
+    gain: float
+    blob: tuple[float, ...] = tuple(range(2000))  # large: worth not pickling again
+
+
+def _accumulate_job(params: _Params, warm: tuple[int, float] | None, x: float) -> tuple[int, float]:
+    n, total = warm if warm is not None else (0, 0.0)
+    return n + 1, total + params.gain * x
+
+
+def _wait_for(runner: JobRunner, got: list[Any], n: int) -> None:
+    deadline = time.monotonic() + 30.0
+    while len(got) < n and time.monotonic() < deadline:
+        runner.poll()
+        time.sleep(0.002)
+    assert len(got) >= n
+
+
+@pytest.mark.parametrize("deferred", [False, True])
+def test_a_worker_job_refers_to_what_the_worker_holds_and_gets_the_same_results(deferred: bool) -> None:
+    """Unchanged frozen inputs and the last result (a warm start) go as references (server.jobs):
+    the jobs are smaller, the results those of a synchronous runner; a reference the worker cannot
+    resolve fails one job, and the next one goes whole."""
+    import pickle
+
+    ctx = procs.context()
+    a, b = ctx.Pipe(duplex=True)
+    worker = ctx.Process(target=worker_main, args=(b,), daemon=True)
+    worker.start()
+    b.close()
+    try:
+        runner = JobRunner(a, deferred=deferred)
+        runner.start_receiver()
+        sync = JobRunner()
+        params = _Params(2.0)
+        got: list[Any] = []
+        want: list[Any] = []
+        sizes = []
+        for i in range(6):
+            warm = got[-1] if got else None
+            if i == 3:
+                params = _Params(3.0)  # a new object: sent whole again
+            job = Job("acc", _accumulate_job, (params, warm, float(i)))
+            assert runner.submit(job, got.append)
+            sync.submit(Job("acc", _accumulate_job, (params, want[-1] if want else None, float(i))), want.append)
+            if deferred:
+                out = runner.take_outgoing()
+                sizes.append(len(out[0]))
+                runner.send_outgoing(out)
+            else:
+                sizes.append(len(pickle.dumps(runner._compact("acc", job.args))))
+            _wait_for(runner, got, i + 1)
+        assert got == want
+        assert got[-1] == (6, 2.0 * (0 + 1 + 2) + 3.0 * (3 + 4 + 5))
+        if deferred:
+            whole, refs = [sizes[0], sizes[3]], [sizes[1], sizes[2], sizes[4], sizes[5]]
+            assert max(refs) * 10 < min(whole), sizes  # the 2,000-number params went once each
+        # a warm start the worker no longer holds: one JobFailed, then whole again
+        runner._last_result["acc"] = (10_000, got[-1])
+        assert runner.submit(Job("acc", _accumulate_job, (params, got[-1], 1.0)), got.append)
+        if deferred:
+            runner.send_outgoing(runner.take_outgoing())
+        _wait_for(runner, got, 7)
+        assert isinstance(got[-1], JobFailed)
+        assert runner.submit(Job("acc", _accumulate_job, (params, got[-2], 1.0)), got.append)
+        if deferred:
+            runner.send_outgoing(runner.take_outgoing())
+        _wait_for(runner, got, 8)
+        assert got[-1] == (7, got[-3][1] + 3.0)
+    finally:
+        a.close()
+        worker.join(10.0)
