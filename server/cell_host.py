@@ -17,8 +17,9 @@ slow-work worker process, ``server.jobs``) from the fork server (``server.procs`
 The tick thread is the only busy thread of the cell process and the only one in the real-time
 class at ``procs.REALTIME_PRIORITY`` (``SCHED_RR`` where allowed). In ``realtime`` the threads
 that take the GIL beside it (the event sender, the command reader, the job-result reader, a
-record writer) run one priority below (``procs.helper_thread_priority``, which says why); they
-only write bytes the tick pickled, or read bytes the tick unpickles. The cell exits on its
+record writer) run one priority below (``procs.helper_thread_priority``, which says why): the
+sender pickles and writes events and jobs after the tick, the readers read bytes the tick
+unpickles. The cell exits on its
 command socket's EOF (the session or the whole console died) and with its parent (``PDEATHSIG``).
 
 Parent → cell messages: ``("cmd", command)`` (queued for the next tick), ``("step", n, token)``
@@ -37,6 +38,7 @@ import inspect
 import itertools
 import logging
 import os
+import pickle
 import queue
 import sys
 import threading
@@ -81,7 +83,7 @@ class _Host:
         self.clock = cell.clock
         self.running = False
         self.stopping: str | None = None
-        self._out: queue.SimpleQueue[tuple[str, Any] | None] = queue.SimpleQueue()  # (kind, its pickle) or jobs
+        self._out: queue.SimpleQueue[tuple[str, Any] | None] = queue.SimpleQueue()  # events, or jobs
         self._send_lock = threading.Lock()
         self._sender = threading.Thread(target=self._send_loop, name="cell-events", daemon=True)
         # realtime and fast: the command socket is read by a thread of the normal class (a
@@ -100,8 +102,9 @@ class _Host:
                 self.cell.jobs.send_outgoing(msg[1])
                 continue
             try:
+                data = pickle.dumps(msg, protocol=pickle.HIGHEST_PROTOCOL)
                 with self._send_lock:
-                    self.conn.send_bytes(msg[1])
+                    self.conn.send_bytes(data)
             except (OSError, ValueError):
                 return  # the session went away: the tick thread notices on its next read
 
@@ -124,9 +127,9 @@ class _Host:
             except (OSError, ValueError):
                 pass  # the session went away: the next read ends the cell
             return
-        # pickled here, on the tick thread: a normal-class thread holding the GIL through a long
-        # pickle (a plan, a trial) can be preempted by another process and stall the tick for ms
-        self._out.put((kind, bytes(ForkingPickler.dumps((kind, payload)))))
+        # pickled by the sender thread, after the tick (it runs one real-time priority below the
+        # tick: nothing else preempts it while it holds the GIL, server.procs)
+        self._out.put((kind, payload))
 
     def publish(self) -> None:
         self.buf.write_parts(self.cell.pack().parts())

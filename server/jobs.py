@@ -24,7 +24,9 @@ What crosses the pipe again unchanged is not pickled again (realtime: the tick p
 100 times a second for the corrector, whose inputs were 19 KB and 190 µs of pickling): an argument
 that *is* (by identity) the one at the same place of the previous job of its kind and is a frozen
 dataclass (parameters, kinematics) goes as :class:`_Same`; an argument that *is* the last result of
-its kind the cell received (a warm start) goes as :class:`_LastResult` with that result's number.
+its kind the cell received (a warm start), or one of that result's fields holding a tuple or a
+frozen dataclass (the camera tracker's state), goes as :class:`_LastResult` with that result's
+number (and the field's name). The cell treats a result as a value: it never changes one in place.
 The worker keeps the last arguments and the last ``KEPT_RESULTS`` results of each kind and puts
 them back. A result it no longer has fails the job (``JobFailed``), and the cell then sends the
 next job of that kind whole.
@@ -97,9 +99,23 @@ class _Same:
 
 @dataclass(frozen=True)
 class _LastResult:
-    """In a job sent to the worker: the worker's result number ``seq`` of this job's kind."""
+    """In a job sent to the worker: the worker's result number ``seq`` of this job's kind (or its
+    field ``field``)."""
 
     seq: int
+    field: str | None = None
+
+
+def _value_fields(result: Any) -> dict[int, str]:
+    """``id(value) -> name`` of the fields of a result (a NamedTuple or a dataclass) that hold a
+    tuple or a frozen dataclass: what a later job may take from it by reference."""
+    if isinstance(result, tuple) and hasattr(result, "_fields"):
+        pairs = zip(result._fields, result, strict=True)
+    elif hasattr(type(result), "__dataclass_fields__"):
+        pairs = ((f, getattr(result, f)) for f in type(result).__dataclass_fields__)
+    else:
+        return {}
+    return {id(v): name for name, v in pairs if isinstance(v, tuple) or _unchanging(v)}
 
 
 def _unchanging(a: Any) -> bool:
@@ -120,17 +136,20 @@ class JobRunner:
 
     def __init__(self, conn: Connection | None = None, *, deferred: bool = False) -> None:
         self._conn = conn
-        #: realtime: the tick only pickles a job (:meth:`submit`) and reads results off a queue
-        #: (:meth:`poll`); the cell's sender thread writes the bytes after the tick
+        #: realtime: the tick only queues a job (:meth:`submit`) and reads results off a queue
+        #: (:meth:`poll`); the cell's sender thread pickles and writes it after the tick
         #: (:meth:`take_outgoing`, :meth:`send_outgoing`) and a receiver thread reads the worker's
         #: pipe (:meth:`start_receiver`). On this 2-core VM, a write that wakes the worker costs
-        #: the writer 80-250 µs and a ``poll`` of the pipe 7-25 µs a tick: both were on the tick.
+        #: the writer 80-250 µs, pickling the camera job 30 µs warm and up to 200 µs in a tick
+        #: that runs it cold once every 33, and a ``poll`` of the pipe 7-25 µs a tick: all were
+        #: on the tick. A job's arguments are not changed after :meth:`submit` (they are pickled later).
         self.deferred = deferred and conn is not None
         self._outgoing: list[bytes] = []
         self._send_failed = False
         self._received: queue.SimpleQueue[bytes | None] | None = None
         self._sent: dict[str, tuple[Any, ...]] = {}  # the last args sent, by kind (module docstring)
-        self._last_result: dict[str, tuple[int, Any]] = {}  # (its number, the result), by kind
+        #: by kind: (its number, the last result received, :func:`_value_fields` of it)
+        self._last_result: dict[str, tuple[int, Any, dict[int, str]]] = {}
         self._pending: dict[str, _Pending] = {}
         self.submitted = 0
         self.skipped = 0
@@ -172,8 +191,8 @@ class JobRunner:
             return False
         msg = (job.kind, job.fn, self._compact(job.kind, job.args), job.progress)
         self._sent[job.kind] = job.args
-        if self.deferred:  # pickled here, on the tick (no long GIL hold on a thread the tick waits for)
-            self._outgoing.append(bytes(ForkingPickler.dumps(msg)))
+        if self.deferred:  # pickled and written by the sender thread, after the tick
+            self._outgoing.append(msg)
         else:
             try:
                 self._conn.send(msg)
@@ -192,25 +211,27 @@ class JobRunner:
         for i, a in enumerate(args):
             if last is not None and a is last[1]:
                 out.append(_LastResult(last[0]))
+            elif last is not None and id(a) in last[2] and getattr(last[1], last[2][id(a)]) is a:
+                out.append(_LastResult(last[0], last[2][id(a)]))
             elif i < len(prev) and a is prev[i] and _unchanging(a):
                 out.append(_Same(i))
             else:
                 out.append(a)
         return tuple(out)
 
-    def take_outgoing(self) -> list[bytes]:
-        """The pickled jobs submitted since the last call, for :meth:`send_outgoing` (deferred)."""
+    def take_outgoing(self) -> list[tuple[Any, ...]]:
+        """The jobs submitted since the last call, for :meth:`send_outgoing` (deferred)."""
         out, self._outgoing = self._outgoing, []
         return out
 
-    def send_outgoing(self, msgs: list[bytes]) -> None:
-        """Write pickled jobs to the worker (the sender thread; a failure is handled on the next poll)."""
+    def send_outgoing(self, msgs: list[tuple[Any, ...]]) -> None:
+        """Pickle and write jobs to the worker (the sender thread; a failure is handled on the next poll)."""
         conn = self._conn
         if conn is None:
             return
-        for data in msgs:
-            try:
-                conn.send_bytes(data)
+        for msg in msgs:
+            try:  # plain pickle: a job holds no connection or descriptor (ForkingPickler's extras)
+                conn.send_bytes(pickle.dumps(msg, protocol=pickle.HIGHEST_PROTOCOL))
             except (OSError, ValueError):
                 self._send_failed = True
                 return
@@ -280,7 +301,7 @@ class JobRunner:
             del self._pending[kind]
             self.applied += 1
             data, result = payload, pickle.loads(payload)  # a result comes pickled (worker_main)
-            self._last_result[kind] = (seq, result)
+            self._last_result[kind] = (seq, result, _value_fields(result))
             if isinstance(result, JobFailed) and result.message == _MEMO_MISS:
                 self._sent.pop(kind, None)  # the next job of this kind goes whole
                 self._last_result.pop(kind, None)
@@ -343,7 +364,7 @@ def worker_main(conn: Connection) -> None:
             elif isinstance(a, _LastResult):
                 if a.seq not in results:
                     return None
-                a = results[a.seq]
+                a = results[a.seq] if a.field is None else getattr(results[a.seq], a.field)
             out.append(a)
         return tuple(out)
 

@@ -6,7 +6,7 @@ import os
 from dataclasses import dataclass
 import time
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 import pytest
@@ -212,7 +212,7 @@ def test_a_worker_job_refers_to_what_the_worker_holds_and_gets_the_same_results(
             sync.submit(Job("acc", _accumulate_job, (params, want[-1] if want else None, float(i))), want.append)
             if deferred:
                 out = runner.take_outgoing()
-                sizes.append(len(out[0]))
+                sizes.append(len(pickle.dumps(out[0])))
                 runner.send_outgoing(out)
             else:
                 sizes.append(len(pickle.dumps(runner._compact("acc", job.args))))
@@ -223,7 +223,7 @@ def test_a_worker_job_refers_to_what_the_worker_holds_and_gets_the_same_results(
             whole, refs = [sizes[0], sizes[3]], [sizes[1], sizes[2], sizes[4], sizes[5]]
             assert max(refs) * 10 < min(whole), sizes  # the 2,000-number params went once each
         # a warm start the worker no longer holds: one JobFailed, then whole again
-        runner._last_result["acc"] = (10_000, got[-1])
+        runner._last_result["acc"] = (10_000, got[-1], {})
         assert runner.submit(Job("acc", _accumulate_job, (params, got[-1], 1.0)), got.append)
         if deferred:
             runner.send_outgoing(runner.take_outgoing())
@@ -234,6 +234,45 @@ def test_a_worker_job_refers_to_what_the_worker_holds_and_gets_the_same_results(
             runner.send_outgoing(runner.take_outgoing())
         _wait_for(runner, got, 8)
         assert got[-1] == (7, got[-3][1] + 3.0)
+    finally:
+        a.close()
+        worker.join(10.0)
+
+
+class _Trail(NamedTuple):
+    n: int
+    trail: tuple[float, ...]
+
+
+def _trail_job(trail: tuple[float, ...], x: float) -> _Trail:
+    return _Trail(len(trail) + 1, (*trail, x))
+
+
+def test_a_field_of_the_last_result_goes_as_a_reference() -> None:
+    """The camera arm's pattern: a job takes a field of the last result (the tracker's state)."""
+    import pickle
+
+    ctx = procs.context()
+    a, b = ctx.Pipe(duplex=True)
+    worker = ctx.Process(target=worker_main, args=(b,), daemon=True)
+    worker.start()
+    b.close()
+    try:
+        runner = JobRunner(a, deferred=True)
+        runner.start_receiver()
+        got: list[Any] = []
+        trail: tuple[float, ...] = tuple(float(i) for i in range(3000))
+        sizes = []
+        for i in range(4):
+            assert runner.submit(Job("trail", _trail_job, (trail, float(-i))), got.append)
+            out = runner.take_outgoing()
+            sizes.append(len(pickle.dumps(out[0])))
+            runner.send_outgoing(out)
+            _wait_for(runner, got, i + 1)
+            trail = got[-1].trail
+        assert [r.n for r in got] == [3001, 3002, 3003, 3004]
+        assert got[-1].trail[-4:] == (0.0, -1.0, -2.0, -3.0)
+        assert sizes[0] > 10 * max(sizes[1:]), sizes
     finally:
         a.close()
         worker.join(10.0)
