@@ -53,7 +53,7 @@ from server import protocol as P
 from server import reexecute
 from server import tuning as tuning_mod
 from server.demonstrations import DemonstrationSet
-from server.jobs import JobRunner, register_scene
+from server.jobs import JobRunner, Later, register_scene
 from server.loop import DT, HealthMeter
 from server.metrics import ObjectMonitor, ObjectStates, TickRecord, Trial
 from server.modes import MODES, Mode, ModeOutput, TickInput
@@ -253,18 +253,16 @@ class Cell:
         self._estop = bool(spec.estop)
         self._perception_seq = -1
         self._plan_key: str | None = None
-        self._plan_msg: dict[str, Any] | None = None
+        self._plan_msg: dict[str, Any] | Later | None = None
         self.assistance = tunables.apply(assistance.AssistanceParams(), self.tuning)
         model = self.sim.model
         self._object_bodies = tuple((o.name, int(o.body_id)) for o in scene.objects)
         self._object_body_ids = np.array([b for _, b in self._object_bodies], dtype=np.int64)
-        self._present_for: tuple[str, ...] | None = None
-        self._present_col = np.zeros(len(self._object_bodies))
         self._packer = Packer(Layout(int(model.ngeom), int(model.nq), tuple(o.name for o in scene.objects)))
         self._unpacker = Unpacker()
         self._packs = 0
         self._snap_cached: tuple[int, Snapshot] | None = None
-        self._plan_sent: dict[str, Any] | None = None
+        self._plan_sent: dict[str, Any] | Later | None = None
         self._reset_state(self.seed)
 
     # ------------------------------------------------------------------ inputs
@@ -685,7 +683,10 @@ class Cell:
         cached = self._snap_cached
         if cached is not None and cached[0] == self._packs:
             return cached[1]
-        snap = self._unpacker.unpack(self._packer.frame(), perception=self.perception.state, plan=self._plan_sent)
+        plan = self._plan_sent
+        if isinstance(plan, Later):
+            plan = self._plan_sent = self._plan_msg = plan()
+        snap = self._unpacker.unpack(self._packer.frame(), perception=self.perception.state, plan=plan)
         self._snap_cached = (self._packs, snap)
         return snap
 
@@ -737,10 +738,7 @@ class Cell:
             task, grasped, in_bin = None, (), ()
         data = sim.data
         objs = pk.objects
-        if self._present_for is not self.present:  # [present, position, wxyz] rows, body by body
-            self._present_for = self.present
-            self._present_col = np.array([float(n in self.present) for n, _ in self._object_bodies])
-        objs[:, 0] = self._present_col
+        objs[:, 0] = [n in self.present for n, _ in self._object_bodies]  # [present, position, wxyz] rows
         objs[:, 1:4] = data.xpos[self._object_body_ids]
         objs[:, 4:] = data.xquat[self._object_body_ids]  # (an absent object's row: read as absent)
         pk.geom_xpos[:] = data.geom_xpos
@@ -773,17 +771,22 @@ class Cell:
         self._packs += 1
         return pk
 
-    def _plan_message(self) -> dict[str, Any] | None:
+    def _plan_message(self) -> dict[str, Any] | Later | None:
         """The mode's ``plan`` message, rebuilt (and queued as an event) only when its key changed."""
         key = self._mode.plan_key(self._out)
         if key is None:
             self._plan_key, self._plan_msg = None, None
             return None
         if key != self._plan_key or self._plan_msg is None:
-            msg = self._mode.plan_message()
-            if msg is None:
-                return None
-            msg["key"] = key
+            later = self._mode.plan_message_later() if self.clock == "realtime" else None
+            msg: dict[str, Any] | Later | None
+            if later is not None:  # built by the host's sender thread, off the tick
+                msg = Later(later, {"key": key})
+            else:
+                msg = self._mode.plan_message()
+                if msg is None:
+                    return None
+                msg["key"] = key
             self._plan_key, self._plan_msg = key, msg
             self.events.append(("plan", msg))
             kept_key = self._mode.kept_key()

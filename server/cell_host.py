@@ -54,7 +54,7 @@ from typing import Any
 from server import procs
 from server.cell import Cell, CellSpec
 from server.errors import CellGone
-from server.jobs import JobRunner, worker_main
+from server.jobs import JobRunner, Later, worker_main
 from server.jobs import scene as job_scene
 from server.loop import DT, MAX_LAG_TICKS
 from server.shm import DEFAULT_SLOT_BYTES, SnapshotBuffer
@@ -101,6 +101,8 @@ class _Host:
             if msg[0] == _JOBS:
                 self.cell.jobs.send_outgoing(msg[1])
                 continue
+            if isinstance(msg[1], Later):  # (a plan message: built here, off the tick)
+                msg = (msg[0], msg[1]())
             try:
                 data = pickle.dumps(msg, protocol=pickle.HIGHEST_PROTOCOL)
                 with self._send_lock:

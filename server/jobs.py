@@ -334,6 +334,22 @@ class JobRunner:
         self._pending.pop(kind, None)
 
 
+class Later:
+    """An event's payload built when it is sent (the realtime host's sender thread, off the tick):
+    ``fn()``, a dict, updated with ``extra``."""
+
+    __slots__ = ("fn", "extra")
+
+    def __init__(self, fn: Callable[[], dict[str, Any] | None], extra: dict[str, Any]) -> None:
+        self.fn, self.extra = fn, extra
+
+    def __call__(self) -> dict[str, Any] | None:
+        msg = self.fn()
+        if msg is not None:
+            msg.update(self.extra)
+        return msg
+
+
 def worker_main(conn: Connection) -> None:
     """The worker process: run each received job on its kind's thread, send back the result."""
     from server.procs import die_with_parent

@@ -29,7 +29,7 @@ Frames: every twist and wrench here is in the world frame W, ordered [linear; an
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, ClassVar, Literal
 
@@ -197,6 +197,12 @@ class Mode(ABC):
 
     def plan_message(self) -> dict[str, Any] | None:
         """The wire ``plan`` message of the current plan (docs/protocol.md), or None."""
+        return None
+
+    def plan_message_later(self) -> Callable[[], dict[str, Any] | None] | None:
+        """:meth:`plan_message` as a call over what it reads now (immutable inputs captured), for a
+        mode whose plan changes at the slow-work rate: the realtime cell then builds the message on
+        its sender thread, off the tick. None (the default): the cell builds it on the tick."""
         return None
 
     def tune(self, tuning: Mapping[str, Any]) -> None:

@@ -56,8 +56,10 @@ ranges and units are declared on those fields (``GET /tunables``).
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -388,64 +390,75 @@ class IntegralMode(Mode):
         return f"{ex['plan_id']}:{ex.get('plan_seq')}"
 
     def plan_message(self) -> dict[str, Any]:
-        """The latest corrector result as a ``plan`` message (JSON-ready lists; world frame, m, wxyz).
+        """The latest corrector result as a ``plan`` message (:func:`plan_message_of`)."""
+        return plan_message_of(self._result, self._plan, self._traj, self.params.n_samples)
 
-        ``samples`` (S) of the future trajectory ``u ∈ [u_run, 1]`` with the cost ``H`` and its
-        terms per sample; ``control_points`` (n) as the run saw them; ``initial``: the initial
-        plan's positions at S uniform u; ``final_pose``: the trajectory's end ``(x_{n−1}, p_{n−1})``.
-        """
-        res, plan, traj = self._result, self._plan, self._traj
-        if plan is None or traj is None:
-            return {"type": "plan", "seq": 0, "evaluated": False}
-        if res is None or res.plan_id != plan.plan_id:  # not corrected yet: the samples, no cost
-            return self._unevaluated_message(plan, traj)
-        P_last = res.P[-1]
-        wxyz_last = (-P_last if P_last[0] < 0.0 else P_last).tolist()
-        return {
-            "type": "plan",
-            "evaluated": True,
-            "seq": res.seq,
-            "plan_id": res.plan_id,
-            "u": res.u,
-            "first_free": res.first_free,
-            "target": plan.target,
-            "object": plan.p_object.tolist(),
-            "u_samples": res.u_samples.tolist(),
-            "samples": {"positions": res.positions.tolist(), "wxyz": res.wxyz.tolist()},
-            "H": res.H.tolist(),
-            "H_terms": {"joint_limits": res.H_JL.tolist(), "singularity": res.H_S.tolist()},
-            "ik_ok": res.ik_ok.tolist(),
-            "control_points": {"positions": res.X.tolist(), "wxyz": res.P.tolist()},
-            "initial": plan.initial_positions.tolist(),
-            "final_pose": {"position": res.X[-1].tolist(), "wxyz": wxyz_last},
-            "f": res.f.tolist(),
-        }
+    def plan_message_later(self) -> Callable[[], dict[str, Any]]:
+        """:meth:`plan_message` over the (immutable) result, plan and trajectory of now: a new
+        correction comes 100 times a second, and the realtime cell builds it off the tick."""
+        return functools.partial(plan_message_of, self._result, self._plan, self._traj, self.params.n_samples)
 
-    def _unevaluated_message(self, plan: _Plan, traj: trajectory.Trajectory) -> dict[str, Any]:
-        S = self.params.n_samples
-        us = np.linspace(traj.u, 1.0, S)
-        pos, wxyz, _ = trajectory.sample_trajectory(traj, us)
-        P_last = traj.P[-1]
-        zeros = [0.0] * S
-        return {
-            "type": "plan",
-            "evaluated": False,
-            "seq": 0,
-            "plan_id": plan.plan_id,
-            "u": traj.u,
-            "first_free": trajectory.first_free(traj.spline, traj.u),
-            "target": plan.target,
-            "object": plan.p_object.tolist(),
-            "u_samples": us.tolist(),
-            "samples": {"positions": pos.tolist(), "wxyz": wxyz.tolist()},
-            "H": zeros,
-            "H_terms": {"joint_limits": zeros, "singularity": zeros},
-            "ik_ok": [False] * S,
-            "control_points": {"positions": traj.X.tolist(), "wxyz": traj.P.tolist()},
-            "initial": plan.initial_positions.tolist(),
-            "final_pose": {"position": traj.X[-1].tolist(), "wxyz": (-P_last if P_last[0] < 0.0 else P_last).tolist()},
-            "f": [0.0, 0.0, 0.0],
-        }
+
+def plan_message_of(
+    res: corrector.CorrectorResult | None, plan: _Plan | None, traj: trajectory.Trajectory | None, S: int
+) -> dict[str, Any]:
+    """A corrector result as a ``plan`` message (JSON-ready lists; world frame, m, wxyz).
+
+    ``samples`` (S) of the future trajectory ``u ∈ [u_run, 1]`` with the cost ``H`` and its
+    terms per sample; ``control_points`` (n) as the run saw them; ``initial``: the initial
+    plan's positions at S uniform u; ``final_pose``: the trajectory's end ``(x_{n−1}, p_{n−1})``.
+    """
+    if plan is None or traj is None:
+        return {"type": "plan", "seq": 0, "evaluated": False}
+    if res is None or res.plan_id != plan.plan_id:  # not corrected yet: the samples, no cost
+        return _unevaluated_message(plan, traj, S)
+    P_last = res.P[-1]
+    wxyz_last = (-P_last if P_last[0] < 0.0 else P_last).tolist()
+    return {
+        "type": "plan",
+        "evaluated": True,
+        "seq": res.seq,
+        "plan_id": res.plan_id,
+        "u": res.u,
+        "first_free": res.first_free,
+        "target": plan.target,
+        "object": plan.p_object.tolist(),
+        "u_samples": res.u_samples.tolist(),
+        "samples": {"positions": res.positions.tolist(), "wxyz": res.wxyz.tolist()},
+        "H": res.H.tolist(),
+        "H_terms": {"joint_limits": res.H_JL.tolist(), "singularity": res.H_S.tolist()},
+        "ik_ok": res.ik_ok.tolist(),
+        "control_points": {"positions": res.X.tolist(), "wxyz": res.P.tolist()},
+        "initial": plan.initial_positions.tolist(),
+        "final_pose": {"position": res.X[-1].tolist(), "wxyz": wxyz_last},
+        "f": res.f.tolist(),
+    }
+
+
+def _unevaluated_message(plan: _Plan, traj: trajectory.Trajectory, S: int) -> dict[str, Any]:
+    us = np.linspace(traj.u, 1.0, S)
+    pos, wxyz, _ = trajectory.sample_trajectory(traj, us)
+    P_last = traj.P[-1]
+    zeros = [0.0] * S
+    return {
+        "type": "plan",
+        "evaluated": False,
+        "seq": 0,
+        "plan_id": plan.plan_id,
+        "u": traj.u,
+        "first_free": trajectory.first_free(traj.spline, traj.u),
+        "target": plan.target,
+        "object": plan.p_object.tolist(),
+        "u_samples": us.tolist(),
+        "samples": {"positions": pos.tolist(), "wxyz": wxyz.tolist()},
+        "H": zeros,
+        "H_terms": {"joint_limits": zeros, "singularity": zeros},
+        "ik_ok": [False] * S,
+        "control_points": {"positions": traj.X.tolist(), "wxyz": traj.P.tolist()},
+        "initial": plan.initial_positions.tolist(),
+        "final_pose": {"position": traj.X[-1].tolist(), "wxyz": (-P_last if P_last[0] < 0.0 else P_last).tolist()},
+        "f": [0.0, 0.0, 0.0],
+    }
 
 
 def corrector_job(
