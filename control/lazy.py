@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from types import ModuleType
 
-__all__ = ["coaching_kernel", "kernels"]
+__all__ = ["coaching_kernel", "integral_kernel", "kernels"]
 
 _module: ModuleType | None = None
 
@@ -37,3 +37,16 @@ def coaching_kernel() -> ModuleType:
 
         _coaching = module
     return _coaching
+
+
+_integral: ModuleType | None = None
+
+
+def integral_kernel() -> ModuleType:
+    """The module :mod:`control.integral_kernel` (mode integral's trajectory on the tick), imported on first use."""
+    global _integral
+    if _integral is None:
+        from control import integral_kernel as module
+
+        _integral = module
+    return _integral

@@ -70,11 +70,11 @@ angular rows are angular velocities (``ṗ_i = M_QP(p_i) ω_i``; same informatio
 (:func:`advance_u`; the text gives no law). Eq. 10's assumption ``u̇ = 0`` during a correction is
 not enforced (the corrector is a continuous gradient flow).
 
-Tick kernels: the 1 ms tick uses compiled kernels (:mod:`control.kernels`, numba) of the same
-maths, each tested equal to its scalar Python, which is tested equal to the numpy reference:
-:func:`reference` (``γ(u)``, ``η(u)`` and their ``u``-derivatives from the four local control
-points; ``_reference_py``) and :func:`tick_step` (eq. 6-7 then 3-5 on the free rows;
-``_tick_step_reference``); :func:`control.plan_cost.tick_cost` is the cost's.
+Tick kernels: the 1 ms tick uses compiled kernels (:mod:`control.integral_kernel`, numba) of the
+same maths, each tested equal to its scalar Python there, which is tested equal to the numpy
+reference: :func:`reference` (``γ(u)``, ``η(u)`` and their ``u``-derivatives from the four local
+control points) and :func:`tick_step` (eq. 6-7 then 3-5 on the free rows);
+:func:`control.plan_cost.tick_cost` is the cost's.
 """
 
 from __future__ import annotations
@@ -88,7 +88,7 @@ import numpy.typing as npt
 
 from control.bspline import BSplineParams, de_boor_cox_derivatives, position
 from control.errors import ParameterError, ShapeError
-from control.lazy import kernels
+from control.lazy import integral_kernel
 from control.params import check_count, check_positive, tunable
 from control.quatspline import QuatControlPoints, orientation
 from control.rotations import (
@@ -101,14 +101,17 @@ from control.rotations import (
 )
 
 __all__ = [
+    "COS_HALF_MAX",
     "IntegralParams",
     "MAX_NEIGHBOUR_ROTATION_RAD",
     "Reference",
     "ReferenceTable",
     "Trajectory",
+    "accumulate_integrals",
     "advance_u",
     "first_free",
     "greville_abscissae",
+    "guard_neighbours",
     "human_velocities",
     "initial_plan",
     "merge_step",
@@ -466,17 +469,17 @@ def stacked_Q(params: IntegralParams, X: npt.ArrayLike, p_o: npt.ArrayLike, firs
     return out
 
 
-def _accumulate(integrals: FloatArray, f: int, dt: float, rates: FloatArray) -> FloatArray:
+def accumulate_integrals(integrals: FloatArray, f: int, dt: float, rates: FloatArray) -> FloatArray:
     out = integrals.copy()
     out[:, f:] += dt * rates
     return out
 
 
 MAX_NEIGHBOUR_ROTATION_RAD = math.radians(150.0)
-_COS_HALF_MAX = math.cos(MAX_NEIGHBOUR_ROTATION_RAD / 2.0)
+COS_HALF_MAX = math.cos(MAX_NEIGHBOUR_ROTATION_RAD / 2.0)
 
 
-def _guard_neighbours(P_old: FloatArray, P_new: FloatArray, first: int) -> FloatArray:
+def guard_neighbours(P_old: FloatArray, P_new: FloatArray, first: int) -> FloatArray:
     """Keep consecutive control rotations below 150° apart and their signs aligned (in place).
 
     The cumulative quaternion spline takes the shorter arc between neighbours
@@ -489,7 +492,7 @@ def _guard_neighbours(P_old: FloatArray, P_new: FloatArray, first: int) -> Float
     """
     for i in range(max(first, 1), len(P_new)):
         d = float(P_new[i - 1] @ P_new[i])
-        if abs(d) < _COS_HALF_MAX:
+        if abs(d) < COS_HALF_MAX:
             P_new[i] = P_old[i]
             d = float(P_new[i - 1] @ P_new[i])
         if d < 0.0:
@@ -529,12 +532,12 @@ def merge_step(
     q = quat_from_rotvec_batch(wH * dt)
     q = quat_multiply_batch(quat_from_rotvec_batch(wA * dt), quat_multiply_batch(q, P[f:]))
     P[f:] = q / np.sqrt(np.einsum("ij,ij->i", q, q))[:, None]
-    P = _guard_neighbours(traj.P, P, f)
+    P = guard_neighbours(traj.P, P, f)
 
     return traj._replace(
         X=readonly(X),
         P=readonly(P),
-        integrals=readonly(_accumulate(traj.integrals, f, dt, np.stack((vH, vA, wH, wA)))),
+        integrals=readonly(accumulate_integrals(traj.integrals, f, dt, np.stack((vH, vA, wH, wA)))),
     )
 
 
@@ -551,8 +554,9 @@ def tick_step(
     """:func:`human_velocities` then :func:`merge_step` in one compiled kernel (the 1 ms tick's path).
 
     The same maths (eq. 6-7 with the derived ``Q_i``, then eq. 3-5) on the free rows ``i ≥ first``
-    only: :func:`control.kernels.integral_tick_step`, tested equal to its scalar Python
-    (:func:`_tick_step_reference`), which is tested equal to the two reference functions.
+    only: :func:`control.integral_kernel.tick_step`, tested equal to its scalar Python
+    (:func:`control.integral_kernel.tick_step_reference`), which is tested equal to the two
+    reference functions.
     ``lam`` (3,) the human command; ``xdot_A``, ``omega_A`` (n, 3) the autonomous velocities or None.
     """
     n = traj.spline.n_control_points
@@ -564,97 +568,14 @@ def tick_step(
         zero = _ZEROS[n] = readonly(np.zeros((n, 3)))
     vA = zero if xdot_A is None else np.asarray(xdot_A, dtype=np.float64)
     wA = zero if omega_A is None else np.asarray(omega_A, dtype=np.float64)
-    X, P, integrals = kernels().integral_tick_step(
+    X, P, integrals = integral_kernel().tick_step(
         traj.X, traj.P, traj.integrals, params.gains, f, np.asarray(p_o, dtype=np.float64),
-        np.asarray(lam, dtype=np.float64), vA, wA, float(dt), params.min_distance_m, _COS_HALF_MAX,
+        np.asarray(lam, dtype=np.float64), vA, wA, float(dt), params.min_distance_m, COS_HALF_MAX,
     )  # fmt: skip
     return traj._replace(X=readonly(X), P=readonly(P), integrals=readonly(integrals))
 
 
 _ZEROS: dict[int, FloatArray] = {}  # (n, 3) zeros: "no autonomous velocity" for tick_step
-
-
-def _tick_step_reference(
-    params: IntegralParams,
-    traj: Trajectory,
-    first: int,
-    lam: tuple[float, float, float] | list[float],
-    p_o: npt.ArrayLike,
-    xdot_A: npt.ArrayLike | None,
-    omega_A: npt.ArrayLike | None,
-    dt: float,
-) -> Trajectory:
-    """:func:`tick_step` in scalar Python (the reference of its kernel; equal to
-    :func:`human_velocities` then :func:`merge_step`)."""
-    n = traj.spline.n_control_points
-    f = max(int(first), 1)
-    if f >= n:
-        return traj
-    ox, oy, oz = np.asarray(p_o, dtype=np.float64).tolist()
-    l1_, l2_, l3_ = (float(x) for x in lam)
-    gains = params.gains.tolist()
-    dmin = params.min_distance_m
-    Xr = traj.X[f:].tolist()
-    Pr = traj.P[f:].tolist()
-    zero = [[0.0, 0.0, 0.0]] * (n - f)
-    vA = zero if xdot_A is None else np.asarray(xdot_A, dtype=np.float64)[f:].tolist()
-    wA = zero if omega_A is None else np.asarray(omega_A, dtype=np.float64)[f:].tolist()
-    h = 0.5 * dt
-    X_new: list[tuple[float, ...]] = []
-    P_new: list[tuple[float, ...]] = []
-    vH_rows: list[tuple[float, float, float]] = []
-    wH_rows: list[tuple[float, float, float]] = []
-    for r in range(n - f):
-        x, y, z = Xr[r]
-        k = gains[f + r]
-        # eq. 7: s, l_1 = s × e_y = (−s_z, 0, s_x), l_2 = e_x × s = (0, −s_z, s_y), a = (l × s)/d
-        px, py, pz = ox - x, oy - y, oz - z
-        d = math.sqrt(px * px + py * py + pz * pz)
-        inv = 1.0 / d if d > 1e-12 else 0.0
-        sx, sy, sz = px * inv, py * inv, pz * inv
-        inv_d = 1.0 / max(d, dmin)
-        # l_1 × s = (−s_x s_y, s_x² + s_z², −s_y s_z), l_2 × s = (−(s_y² + s_z²), s_x s_y, s_x s_z)
-        a1x, a1y, a1z = -sx * sy * inv_d, (sx * sx + sz * sz) * inv_d, -sz * sy * inv_d
-        a2x, a2y, a2z = -(sz * sz + sy * sy) * inv_d, sy * sx * inv_d, sz * sx * inv_d
-        vx, vy, vz = k * (-l1_ * sz), k * (-l2_ * sz), k * (l1_ * sx + l2_ * sy)
-        wx = k * (l1_ * a1x + l2_ * a2x + l3_ * sx)
-        wy = k * (l1_ * a1y + l2_ * a2y + l3_ * sy)
-        wz = k * (l1_ * a1z + l2_ * a2z + l3_ * sz)
-        vax, vay, vaz = vA[r]
-        X_new.append((x + dt * vx + dt * vax, y + dt * vy + dt * vay, z + dt * vz + dt * vaz))
-        vH_rows.append((vx, vy, vz))
-        wH_rows.append((wx, wy, wz))
-        # eq. 4-5: p ← exp(ω_A dt/2) ⊗ exp(ω_H dt/2) ⊗ p
-        qw, qx, qy, qz = Pr[r]
-        for ex, ey, ez in ((wx, wy, wz), tuple(wA[r])):
-            ang = math.sqrt(ex * ex + ey * ey + ez * ez)
-            if ang == 0.0:
-                continue
-            c, sn = math.cos(h * ang), math.sin(h * ang) / ang
-            bx, by, bz = sn * ex, sn * ey, sn * ez
-            qw, qx, qy, qz = (
-                c * qw - bx * qx - by * qy - bz * qz,
-                c * qx + bx * qw + by * qz - bz * qy,
-                c * qy - bx * qz + by * qw + bz * qx,
-                c * qz + bx * qy - by * qx + bz * qw,
-            )
-        nq = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-        P_new.append((qw / nq, qx / nq, qy / nq, qz / nq))
-
-    def put(a: FloatArray, rows: list[tuple[float, ...]]) -> FloatArray:
-        out = a.copy()
-        out[f:] = rows
-        return readonly(out)
-
-    P_all = traj.P.copy()
-    P_all[f:] = P_new
-    P_all = _guard_neighbours(traj.P, P_all, f)
-    P_all.setflags(write=False)
-    return traj._replace(
-        X=put(traj.X, X_new),
-        P=P_all,
-        integrals=readonly(_accumulate(traj.integrals, f, dt, np.array((vH_rows, vA, wH_rows, wA)))),
-    )
 
 
 def advance_u(u: float, lambda_u: float, k_u_per_s: float, dt: float) -> float:
@@ -709,99 +630,11 @@ class Reference(NamedTuple):
 
 def reference(table: ReferenceTable, X: npt.ArrayLike, P: npt.ArrayLike, u: float) -> Reference:
     """``γ(u)``, ``η(u)``, ``γ'(u)``, ``Ω(u)`` from the four local control points: the compiled
-    :func:`control.kernels.integral_reference`, tested equal to :func:`_reference_py` (whose
-    docstring gives the maths)."""
+    :func:`control.integral_kernel.reference`, tested equal to its scalar Python
+    (:func:`control.integral_kernel.reference_py`, whose docstring gives the maths)."""
     sp = table.spline
-    p, wxyz, dp, om, f = kernels().integral_reference(
+    p, wxyz, dp, om, f = integral_kernel().reference(
         table.coef_array, table.starts_array, sp.knots, sp.n_spans,
         np.asarray(X, dtype=np.float64), np.asarray(P, dtype=np.float64), float(u),
     )  # fmt: skip
     return Reference(p=p, wxyz=wxyz, dp_du=dp, omega_du=om, first_free=int(f))
-
-
-def _reference_py(table: ReferenceTable, X: npt.ArrayLike, P: npt.ArrayLike, u: float) -> Reference:
-    """``γ(u)``, ``η(u)``, ``γ'(u)``, ``Ω(u)`` from the four local control points (scalar Python,
-    the reference of :func:`reference`'s kernel).
-
-    The same curve as :func:`control.bspline.position_derivatives` and
-    :func:`control.quatspline.orientation_derivatives` (tested): on span ``k``,
-    ``γ = Σ_r N_r x_{k−3+r}``, ``η = p_{k−3} ⊗ Π_j exp(ω_j β_j)``, ``Ω = Σ_j 2 β_j' R(q_{j−1}) ω_j``
-    with ``β_j = Σ_{r≥j} N_r`` and ``ω_j = log(p'_{j−1}⁻¹ p'_j)`` of the locally sign-aligned
-    control quaternions (the same rotations as the library's global alignment).
-    """
-    spline = table.spline
-    f = first_free(spline, u)
-    k0 = f - 4  # k − 3: the first local control point
-    uu = min(max(float(u), 0.0), 1.0)
-    dl = uu - table.starts[k0]
-    N = []
-    dN = []
-    for c0, c1, c2, c3 in table.coef[k0]:
-        N.append(c0 + dl * (c1 + dl * (c2 + dl * c3)))
-        dN.append(c1 + dl * (2.0 * c2 + 3.0 * dl * c3))
-    Xl = np.asarray(X, dtype=np.float64)[k0 : k0 + 4].tolist()
-    Pl = np.asarray(P, dtype=np.float64)[k0 : k0 + 4].tolist()
-    px = py = pz = dx = dy = dz = 0.0
-    for r in range(4):
-        x, y, z = Xl[r]
-        px += N[r] * x
-        py += N[r] * y
-        pz += N[r] * z
-        dx += dN[r] * x
-        dy += dN[r] * y
-        dz += dN[r] * z
-    beta = (N[1] + N[2] + N[3], N[2] + N[3], N[3])
-    dbeta = (dN[1] + dN[2] + dN[3], dN[2] + dN[3], dN[3])
-    w, a, b, c = Pl[0]
-    nrm = math.sqrt(w * w + a * a + b * b + c * c)
-    pw, pa, pb, pc = w / nrm, a / nrm, b / nrm, c / nrm  # previous aligned control quaternion
-    qw, qa, qb, qc = pw, pa, pb, pc  # running product q_{j−1}
-    ox = oy = oz = 0.0
-    for j in range(3):
-        w, a, b, c = Pl[j + 1]
-        nrm = math.sqrt(w * w + a * a + b * b + c * c)
-        w, a, b, c = w / nrm, a / nrm, b / nrm, c / nrm
-        if pw * w + pa * a + pb * b + pc * c < 0.0:
-            w, a, b, c = -w, -a, -b, -c
-        # ρ = conj(p_prev) ⊗ p
-        rw = pw * w + pa * a + pb * b + pc * c
-        rx = pw * a - pa * w - pb * c + pc * b
-        ry = pw * b + pa * c - pb * w - pc * a
-        rz = pw * c - pa * b + pb * a - pc * w
-        pw, pa, pb, pc = w, a, b, c
-        nv = math.sqrt(rx * rx + ry * ry + rz * rz)
-        if nv > 0.0:
-            ang = math.atan2(nv, rw)
-            ux, uy, uz = rx / nv, ry / nv, rz / nv
-        else:
-            ang, ux, uy, uz = 0.0, 0.0, 0.0, 0.0
-        wx, wy, wz = ang * ux, ang * uy, ang * uz  # ω_j (half rotation vector)
-        # a_j = R(q_{j−1}) ω_j: v + 2 qw (u × v) + 2 u × (u × v)
-        tx = 2.0 * (qb * wz - qc * wy)
-        ty = 2.0 * (qc * wx - qa * wz)
-        tz = 2.0 * (qa * wy - qb * wx)
-        ajx = wx + qw * tx + (qb * tz - qc * ty)
-        ajy = wy + qw * ty + (qc * tx - qa * tz)
-        ajz = wz + qw * tz + (qa * ty - qb * tx)
-        g = 2.0 * dbeta[j]
-        ox += g * ajx
-        oy += g * ajy
-        oz += g * ajz
-        # q_j = q_{j−1} ⊗ exp(ω_j β_j)
-        h = ang * beta[j]
-        ew, s = math.cos(h), math.sin(h)
-        ex, ey, ez = s * ux, s * uy, s * uz
-        qw, qa, qb, qc = (
-            qw * ew - qa * ex - qb * ey - qc * ez,
-            qw * ex + qa * ew + qb * ez - qc * ey,
-            qw * ey - qa * ez + qb * ew + qc * ex,
-            qw * ez + qa * ey - qb * ex + qc * ew,
-        )
-    nrm = math.sqrt(qw * qw + qa * qa + qb * qb + qc * qc)
-    return Reference(
-        p=np.array((px, py, pz)),
-        wxyz=np.array((qw / nrm, qa / nrm, qb / nrm, qc / nrm)),
-        dp_du=np.array((dx, dy, dz)),
-        omega_du=np.array((ox, oy, oz)),
-        first_free=f,
-    )

@@ -33,7 +33,13 @@ import threading
 from multiprocessing.context import BaseContext
 
 #: the kernels: compiled/loaded once, shared by every cell
-PRELOAD = ["server.cell_host", "control.kernels", "control.dmp_kernel", "control.coaching_kernel"]
+PRELOAD = [
+    "server.cell_host",
+    "control.kernels",
+    "control.dmp_kernel",
+    "control.coaching_kernel",
+    "control.integral_kernel",
+]
 REALTIME_PRIORITY = 5
 HELPER_PRIORITY = REALTIME_PRIORITY - 1  # a realtime cell's GIL-taking helper threads (module docstring)
 REALTIME_NICE = -10

@@ -19,6 +19,7 @@ from control import arm_kinematics as ak
 from control import bspline as bs
 from control import constraints
 from control import corrector as cor
+from control import integral_kernel as ik_
 from control import plan_cost as pc
 from control import quatspline as qs
 from control import trajectory as tr
@@ -581,7 +582,7 @@ def test_the_compiled_tick_step_equals_its_scalar_python_on_hostile_inputs() -> 
         first = int(rng.integers(0, n + 1))
         dt = float(rng.choice([1e-3, 0.3]))
         got = tr.tick_step(PRM, traj, first, lam, O, xA, wA, dt)
-        ref = tr._tick_step_reference(PRM, traj, first, lam, O, xA, wA, dt)
+        ref = ik_.tick_step_reference(PRM, traj, first, lam, O, xA, wA, dt)
         for a, b in ((got.X, ref.X), (got.P, ref.P), (got.integrals, ref.integrals)):
             np.testing.assert_allclose(a, b, rtol=1e-13, atol=1e-15)
             assert not a.flags.writeable
@@ -599,7 +600,7 @@ def test_the_compiled_reference_equals_its_scalar_python_on_hostile_inputs() -> 
         us += [float(v) for t in knots[4:-4] for v in (t, np.nextafter(t, 0.0), np.nextafter(t, 1.0))]
         for u in us:
             got = tr.reference(table, traj.X, traj.P, float(u))
-            ref = tr._reference_py(table, traj.X, traj.P, float(u))
+            ref = ik_.reference_py(table, traj.X, traj.P, float(u))
             assert got.first_free == ref.first_free == tr.first_free(traj.spline, float(u))
             for a, b in zip(got[:4], ref[:4], strict=True):
                 np.testing.assert_allclose(a, b, rtol=1e-13, atol=1e-15)

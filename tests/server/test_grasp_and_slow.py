@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
-from dataclasses import dataclass
 import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from multiprocessing.connection import Connection
 from pathlib import Path
 from typing import Any, ClassVar, NamedTuple
 
@@ -107,13 +110,23 @@ def test_slow_work_is_synchronous_at_fixed_ticks_outside_realtime(
     assert {pid for _, pid in mode.calls} == {os.getpid()}
 
 
-def test_realtime_jobs_run_in_a_worker_process_one_per_kind() -> None:
+@contextlib.contextmanager
+def _worker() -> Iterator[tuple[Connection, Any]]:
+    """A job worker process (server.jobs.worker_main) and the cell's end of its pipe."""
     ctx = procs.context()
     a, b = ctx.Pipe(duplex=True)
     worker = ctx.Process(target=worker_main, args=(b,), daemon=True)
     worker.start()
     b.close()
     try:
+        yield a, worker
+    finally:
+        a.close()
+        worker.join(10.0)
+
+
+def test_realtime_jobs_run_in_a_worker_process_one_per_kind() -> None:
+    with _worker() as (a, worker):
         runner = JobRunner(a)
         got: list[Any] = []
         assert runner.submit(Job("slow", _slow_job, (0.3,)), got.append)
@@ -126,9 +139,6 @@ def test_realtime_jobs_run_in_a_worker_process_one_per_kind() -> None:
         assert got[0] == (1.0, worker.pid)  # the quick one first: kinds do not wait for each other
         assert got[1] == worker.pid != os.getpid()
         assert runner.skipped == 1
-    finally:
-        a.close()
-        worker.join(10.0)
     assert worker.exitcode == 0  # the worker ends when its pipe closes
 
 
@@ -190,12 +200,7 @@ def test_a_worker_job_refers_to_what_the_worker_holds_and_gets_the_same_results(
     resolve fails one job, and the next one goes whole."""
     import pickle
 
-    ctx = procs.context()
-    a, b = ctx.Pipe(duplex=True)
-    worker = ctx.Process(target=worker_main, args=(b,), daemon=True)
-    worker.start()
-    b.close()
-    try:
+    with _worker() as (a, _):
         runner = JobRunner(a, deferred=deferred)
         runner.start_receiver()
         sync = JobRunner()
@@ -234,9 +239,6 @@ def test_a_worker_job_refers_to_what_the_worker_holds_and_gets_the_same_results(
             runner.send_outgoing(runner.take_outgoing())
         _wait_for(runner, got, 8)
         assert got[-1] == (7, got[-3][1] + 3.0)
-    finally:
-        a.close()
-        worker.join(10.0)
 
 
 class _Trail(NamedTuple):
@@ -252,12 +254,7 @@ def test_a_field_of_the_last_result_goes_as_a_reference() -> None:
     """The camera arm's pattern: a job takes a field of the last result (the tracker's state)."""
     import pickle
 
-    ctx = procs.context()
-    a, b = ctx.Pipe(duplex=True)
-    worker = ctx.Process(target=worker_main, args=(b,), daemon=True)
-    worker.start()
-    b.close()
-    try:
+    with _worker() as (a, _):
         runner = JobRunner(a, deferred=True)
         runner.start_receiver()
         got: list[Any] = []
@@ -273,6 +270,3 @@ def test_a_field_of_the_last_result_goes_as_a_reference() -> None:
         assert [r.n for r in got] == [3001, 3002, 3003, 3004]
         assert got[-1].trail[-4:] == (0.0, -1.0, -2.0, -3.0)
         assert sizes[0] > 10 * max(sizes[1:]), sizes
-    finally:
-        a.close()
-        worker.join(10.0)
