@@ -48,7 +48,6 @@ import weakref
 from collections.abc import Callable, Iterator
 from multiprocessing import reduction
 from multiprocessing.connection import Connection
-from multiprocessing.reduction import ForkingPickler
 from typing import Any
 
 from server import procs
@@ -88,7 +87,7 @@ class _Host:
         self._sender = threading.Thread(target=self._send_loop, name="cell-events", daemon=True)
         # realtime and fast: the command socket is read by a thread of the normal class (a
         # ``poll`` of it cost the tick 7-25 µs every tick); lockstep blocks on it on the tick thread
-        self._in: queue.SimpleQueue[bytes | None] | None = None if self.clock == "lockstep" else queue.SimpleQueue()
+        self._in: queue.SimpleQueue[Any] | None = None if self.clock == "lockstep" else queue.SimpleQueue()
         self._resync = True
 
     # ---------------------------------------------------------------- events
@@ -116,7 +115,9 @@ class _Host:
         assert inbox is not None
         while True:
             try:
-                inbox.put(self.conn.recv_bytes())  # unpickled on the tick (no GIL hold here)
+                # unpickled here, not on the tick (a hand pose, 50-60 a second, is a pydantic
+                # message); this thread's class keeps it from being preempted holding the GIL
+                inbox.put(self.conn.recv())
             except (EOFError, OSError):
                 inbox.put(None)  # the session went away
                 return
@@ -198,7 +199,7 @@ class _Host:
         while True:
             if data is None:
                 raise EOFError("the session's socket closed")
-            self._handle(ForkingPickler.loads(data))
+            self._handle(data)
             if self.stopping is not None or inbox.empty():
                 return
             data = inbox.get_nowait()

@@ -38,11 +38,10 @@ import logging
 import pickle
 import queue
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
-from multiprocessing.reduction import ForkingPickler
 from typing import Any
 
 import scenes
@@ -109,10 +108,11 @@ class _LastResult:
 def _value_fields(result: Any) -> dict[int, str]:
     """``id(value) -> name`` of the fields of a result (a NamedTuple or a dataclass) that hold a
     tuple or a frozen dataclass: what a later job may take from it by reference."""
+    pairs: Iterable[tuple[str, Any]]
     if isinstance(result, tuple) and hasattr(result, "_fields"):
         pairs = zip(result._fields, result, strict=True)
     elif hasattr(type(result), "__dataclass_fields__"):
-        pairs = ((f, getattr(result, f)) for f in type(result).__dataclass_fields__)
+        pairs = [(f, getattr(result, f)) for f in type(result).__dataclass_fields__]
     else:
         return {}
     return {id(v): name for name, v in pairs if isinstance(v, tuple) or _unchanging(v)}
@@ -136,17 +136,18 @@ class JobRunner:
 
     def __init__(self, conn: Connection | None = None, *, deferred: bool = False) -> None:
         self._conn = conn
-        #: realtime: the tick only queues a job (:meth:`submit`) and reads results off a queue
-        #: (:meth:`poll`); the cell's sender thread pickles and writes it after the tick
-        #: (:meth:`take_outgoing`, :meth:`send_outgoing`) and a receiver thread reads the worker's
-        #: pipe (:meth:`start_receiver`). On this 2-core VM, a write that wakes the worker costs
-        #: the writer 80-250 µs, pickling the camera job 30 µs warm and up to 200 µs in a tick
-        #: that runs it cold once every 33, and a ``poll`` of the pipe 7-25 µs a tick: all were
-        #: on the tick. A job's arguments are not changed after :meth:`submit` (they are pickled later).
+        #: realtime: the tick only queues a job (:meth:`submit`) and takes results off a queue
+        #: (:meth:`poll`); the cell's sender thread pickles and writes a job after the tick
+        #: (:meth:`take_outgoing`, :meth:`send_outgoing`), and a receiver thread reads the
+        #: worker's pipe and unpickles the results (:meth:`start_receiver`). On this 2-core VM a
+        #: write that wakes the worker costs the writer 80-250 µs, pickling the camera job 30 µs
+        #: warm and up to 200 µs in a tick that runs it cold once every 33, and a ``poll`` of the
+        #: pipe 7-25 µs a tick: all were on the tick. A job's arguments are not changed after
+        #: :meth:`submit` (they are pickled later).
         self.deferred = deferred and conn is not None
-        self._outgoing: list[bytes] = []
+        self._outgoing: list[tuple[Any, ...]] = []
         self._send_failed = False
-        self._received: queue.SimpleQueue[bytes | None] | None = None
+        self._received: queue.SimpleQueue[tuple[str, bool, Any, int, Any] | None] | None = None
         self._sent: dict[str, tuple[Any, ...]] = {}  # the last args sent, by kind (module docstring)
         #: by kind: (its number, the last result received, :func:`_value_fields` of it)
         self._last_result: dict[str, tuple[int, Any, dict[int, str]]] = {}
@@ -207,7 +208,7 @@ class JobRunner:
         """``args`` with what the worker already holds replaced by references (module docstring)."""
         prev = self._sent.get(kind, ())
         last = self._last_result.get(kind)
-        out = []
+        out: list[Any] = []
         for i, a in enumerate(args):
             if last is not None and a is last[1]:
                 out.append(_LastResult(last[0]))
@@ -240,7 +241,8 @@ class JobRunner:
         """Deferred: read the worker's pipe on a helper thread (``server.procs``); :meth:`poll` takes what it read."""
         if not self.deferred or self._received is not None:
             return
-        self._received = received = queue.SimpleQueue()
+        received: queue.SimpleQueue[tuple[str, bool, Any, int, Any] | None] = queue.SimpleQueue()
+        self._received = received
         conn = self._conn
         assert conn is not None
 
@@ -250,10 +252,15 @@ class JobRunner:
             helper_thread_priority(True)  # deferred: a realtime cell
             while True:
                 try:
-                    received.put(conn.recv_bytes())
+                    kind, is_progress, payload, seq = conn.recv()
                 except (EOFError, OSError):
                     received.put(None)  # the worker is gone
                     return
+                # a result is unpickled here, not on the tick (the corrector's, 9 KB, 100 times a
+                # second; the camera's, 30): this thread's class keeps it from being preempted
+                # while it holds the GIL (server.procs)
+                result = None if is_progress else pickle.loads(payload)
+                received.put((kind, is_progress, payload, seq, result))
 
         threading.Thread(target=receive, name="jobs-in", daemon=True).start()
 
@@ -278,11 +285,11 @@ class JobRunner:
             if received is not None:
                 if received.empty():
                     return
-                data = received.get_nowait()
-                if data is None:
+                item = received.get_nowait()
+                if item is None:
                     self._lose_worker()
                     return
-                kind, is_progress, payload, seq = ForkingPickler.loads(data)
+                kind, is_progress, payload, seq, result = item
             else:
                 try:
                     if not conn.poll():
@@ -291,6 +298,7 @@ class JobRunner:
                 except (EOFError, OSError):
                     self._lose_worker()
                     return
+                result = None if is_progress else pickle.loads(payload)  # a result comes pickled
             p = self._pending.get(kind)
             if p is None:
                 continue
@@ -300,7 +308,7 @@ class JobRunner:
                 continue
             del self._pending[kind]
             self.applied += 1
-            data, result = payload, pickle.loads(payload)  # a result comes pickled (worker_main)
+            data = payload  # its pickle (worker_main), recorded as it came
             self._last_result[kind] = (seq, result, _value_fields(result))
             if isinstance(result, JobFailed) and result.message == _MEMO_MISS:
                 self._sent.pop(kind, None)  # the next job of this kind goes whole
