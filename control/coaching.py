@@ -427,15 +427,34 @@ class CoachingTable:
         return float(self.t[-1])
 
 
-def _smooth_cov(params: DMPParams, s: FloatArray, Sigma: FloatArray) -> FloatArray:
-    """Algorithm 1, line 13: the coefficients of Σ (T, 3, 3) approximated by RBFs over ``s``
-    (the forcing terms' basis), then made positive semi-definite (eigenvalues clipped at 0)."""
+def _smooth_cov(params: DMPParams, s: FloatArray, *Sigmas: FloatArray) -> list[FloatArray]:
+    """Algorithm 1, line 13: the coefficients of each Σ (T, 3, 3) approximated by RBFs over ``s``
+    (the forcing terms' basis; one design and one solve for all), then made positive
+    semi-definite: eigenvalues clipped at 0 (:func:`_clip_psd`)."""
     A = rbf_design(params.n_basis, params.alpha_s, s)
-    flat = Sigma.reshape(len(s), 9)
-    sm = (A @ ridge_lstsq(A, flat)).reshape(-1, 3, 3)
-    sm = 0.5 * (sm + np.swapaxes(sm, 1, 2))
-    lam, V = np.linalg.eigh(sm)
-    out: FloatArray = np.einsum("tij,tj,tkj->tik", V, np.maximum(lam, 0.0), V)
+    flat = np.concatenate([S.reshape(len(s), 9) for S in Sigmas], axis=1)
+    sm_all = A @ ridge_lstsq(A, flat)
+    out = []
+    for k in range(len(Sigmas)):
+        sm = sm_all[:, 9 * k : 9 * (k + 1)].reshape(-1, 3, 3)
+        out.append(_clip_psd(0.5 * (sm + np.swapaxes(sm, 1, 2))))
+    return out
+
+
+def _clip_psd(sm: FloatArray) -> FloatArray:
+    """Symmetric (T, 3, 3) with negative eigenvalues set to 0 (``V max(Λ, 0) Vᵀ``); a matrix that
+    is positive definite (Sylvester: its leading minors > 0) is its own clip and is kept as it is,
+    so only the others are decomposed (most of a learned Σ is definite: the batched eigh was most
+    of a cycle's learning)."""
+    a, b, c = sm[:, 0, 0], sm[:, 0, 1], sm[:, 0, 2]
+    e, f, i = sm[:, 1, 1], sm[:, 1, 2], sm[:, 2, 2]
+    m2 = a * e - b * b
+    det = a * (e * i - f * f) - b * (b * i - f * c) + c * (b * f - e * c)
+    bad = ~((a > 0.0) & (m2 > 0.0) & (det > 0.0))
+    out: FloatArray = sm.copy()
+    if bad.any():
+        lam, V = np.linalg.eigh(sm[bad])
+        out[bad] = np.einsum("tij,tj,tkj->tik", V, np.maximum(lam, 0.0), V)
     return out
 
 
@@ -564,7 +583,8 @@ def learn_cycle(
     dmp = fit([(tab.t, p_new, q_new)], prm)
     dmp = dmp.with_nu(fit_nu(prm, tab.s, nu_new))
     roll = rollout_compiled(dmp, len(tab.t))
-    return tabulate(dmp, roll, _smooth_cov(prm, tab.s, Sp), _smooth_cov(prm, tab.s, Sq), frame, nu_bounds)
+    Sp_s, Sq_s = _smooth_cov(prm, tab.s, Sp, Sq)
+    return tabulate(dmp, roll, Sp_s, Sq_s, frame, nu_bounds)
 
 
 def first_table(

@@ -258,3 +258,20 @@ def test_a_cycle_whose_first_sample_comes_late_moves_the_whole_path_evenly(first
     cyc = C.Cycle(t=ts, p_m=p_m, q_m=np.tile(tab.q[0], (len(ts), 1)), nu=np.ones(len(ts)), zeta=np.full(len(ts), 0.4))
     new = C.learn_cycle(tab, cyc)
     np.testing.assert_allclose(new.p[:, 2] - tab.p[:, 2], 0.004, atol=3e-4)
+
+
+def test_the_psd_clip_keeps_definite_matrices_and_clips_the_others() -> None:
+    from control.coaching import _clip_psd
+
+    rng = np.random.default_rng(21)
+    A = rng.normal(size=(300, 3, 3))
+    sm = A @ np.swapaxes(A, 1, 2)  # positive (semi)definite
+    sm[::3] -= 2.0 * np.eye(3)  # a third indefinite or negative
+    sm[1::7] = np.outer([1.0, 2.0, 0.0], [1.0, 2.0, 0.0])  # singular: semidefinite, not definite
+    lam, V = np.linalg.eigh(sm)
+    want = np.einsum("tij,tj,tkj->tik", V, np.maximum(lam, 0.0), V)
+    got = _clip_psd(sm)
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+    assert np.linalg.eigvalsh(got).min() > -1e-12
+    definite = np.linalg.eigvalsh(sm).min(axis=1) > 1e-9
+    assert definite.sum() > 100 and np.array_equal(got[definite], sm[definite])  # kept as they are
