@@ -3,23 +3,25 @@
 :class:`CellProcess` (the session's side) starts a cell process (and, in ``realtime``, its
 slow-work worker process, ``server.jobs``) from the fork server (``server.procs``):
 
-- **commands in**: one socket (``multiprocessing.Pipe``); the tick thread drains it at the start
-  of every tick (``realtime``, ``fast``) or blocks on it (``lockstep``);
+- **commands in**: one socket (``multiprocessing.Pipe``); in ``realtime`` and ``fast`` a reader
+  thread receives and unpickles them and the tick thread drains its queue at the start of every
+  tick; in ``lockstep`` the tick thread blocks on the socket;
 - **snapshots out**: the shared :class:`server.shm.SnapshotBuffer` (a seqlock double buffer, never
   torn, never blocking the tick), a packed frame (``server.snapshot_frame``) written every
   ``PUBLISH_EVERY_TICKS`` ticks (realtime) or ``PUBLISH_EVERY_S`` of wall time (fast) and after
   every ``step`` (lockstep);
 - **events out**: the same socket back: a new perception state or plan message (too large for
   every snapshot), finished trials, ``step`` replies, and ``crashed`` with the traceback when a
-  tick raises. The tick thread only puts events on a queue; a sender thread in the normal
-  scheduling class writes them (lockstep replies too, after the events they follow).
+  tick raises. The tick thread only puts events on a queue; a sender thread pickles and writes
+  them after the tick (in lockstep the tick thread sends them itself, replies after the events
+  they follow).
 
 The tick thread is the only busy thread of the cell process and the only one in the real-time
 class at ``procs.REALTIME_PRIORITY`` (``SCHED_RR`` where allowed). In ``realtime`` the threads
 that take the GIL beside it (the event sender, the command reader, the job-result reader, a
 record writer) run one priority below (``procs.helper_thread_priority``, which says why): the
-sender pickles and writes events and jobs after the tick, the readers read bytes the tick
-unpickles. The cell exits on its
+sender pickles and writes events and jobs after the tick, the readers read and unpickle
+commands and job results for the tick to take. The cell exits on its
 command socket's EOF (the session or the whole console died) and with its parent (``PDEATHSIG``).
 
 Parent → cell messages: ``("cmd", command)`` (queued for the next tick), ``("step", n, token)``
@@ -85,8 +87,8 @@ class _Host:
         self._out: queue.SimpleQueue[tuple[str, Any] | None] = queue.SimpleQueue()  # events, or jobs
         self._send_lock = threading.Lock()
         self._sender = threading.Thread(target=self._send_loop, name="cell-events", daemon=True)
-        # realtime and fast: the command socket is read by a thread of the normal class (a
-        # ``poll`` of it cost the tick 7-25 µs every tick); lockstep blocks on it on the tick thread
+        # realtime and fast: the command socket is read by a helper thread (a ``poll`` of it cost
+        # the tick 7-25 µs every tick); lockstep blocks on it on the tick thread
         self._in: queue.SimpleQueue[Any] | None = None if self.clock == "lockstep" else queue.SimpleQueue()
         self._resync = True
 

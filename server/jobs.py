@@ -20,8 +20,8 @@ its result.
 The worker (:func:`worker_main`) runs each kind on its own thread, so a 4 s scan does not hold up
 the 100 Hz corrector; it exits when its pipe closes (its cell ended or died).
 
-What crosses the pipe again unchanged is not pickled again (realtime: the tick pickles each job,
-100 times a second for the corrector, whose inputs were 19 KB and 190 µs of pickling): an argument
+What crosses the pipe again unchanged is not pickled again (each job is pickled in the cell, 100
+times a second for the corrector, whose inputs were 19 KB and 190 µs of pickling): an argument
 that *is* (by identity) the one at the same place of the previous job of its kind and is a frozen
 dataclass (parameters, kinematics) goes as :class:`_Same`; an argument that *is* the last result of
 its kind the cell received (a warm start), or one of that result's fields holding a tuple or a

@@ -15,7 +15,7 @@
   below (``HELPER_PRIORITY``): they block on I/O and hold the GIL for microseconds at a time,
   but in the normal class another process (the browser) could preempt one while it held the GIL,
   and the tick then waited for it for milliseconds (priority inversion through the GIL:
-  ``bench/bench_loop.py --only realtime --realtime-modes integral --soak-s 30``, 120-209 ticks
+  ``bench/bench_loop.py --only realtime --realtime-modes integral --soak-s 30``, 120-434 ticks
   late by more than 2 ms with the helpers in the normal class, 0 one below the tick). The tick
   preempts them. Nothing inherits a class: each thread sets its own; the worker process and
   every other thread stay in the normal class.
