@@ -563,9 +563,7 @@ def tick_step(
     f = max(int(first), 1)
     if f >= n:
         return traj
-    zero = _ZEROS.get(n)
-    if zero is None:
-        zero = _ZEROS[n] = readonly(np.zeros((n, 3)))
+    zero = np.zeros((n, 3))  # no autonomous velocity
     vA = zero if xdot_A is None else np.asarray(xdot_A, dtype=np.float64)
     wA = zero if omega_A is None else np.asarray(omega_A, dtype=np.float64)
     X, P, integrals = integral_kernel().tick_step(
@@ -573,9 +571,6 @@ def tick_step(
         np.asarray(lam, dtype=np.float64), vA, wA, float(dt), params.min_distance_m, COS_HALF_MAX,
     )  # fmt: skip
     return traj._replace(X=readonly(X), P=readonly(P), integrals=readonly(integrals))
-
-
-_ZEROS: dict[int, FloatArray] = {}  # (n, 3) zeros: "no autonomous velocity" for tick_step
 
 
 def advance_u(u: float, lambda_u: float, k_u_per_s: float, dt: float) -> float:

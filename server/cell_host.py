@@ -211,7 +211,6 @@ class _Host:
         self._sender.start()
         if self._in is not None:
             threading.Thread(target=self._receive_loop, name="cell-commands", daemon=True).start()
-        self.cell.jobs.start_receiver()
         self.publish()
         policy = procs.raise_thread_priority() if self.clock == "realtime" else "normal"
         self.emit("ready", {"pid": os.getpid(), "policy": policy})
@@ -314,7 +313,7 @@ def cell_main(conn: Connection, spec: CellSpec, job_conn: Connection | None, slo
     fd = reduction.recv_handle(conn)
     buf = SnapshotBuffer(fd, slot_bytes)
     try:
-        cell = Cell(job_scene(spec.scene), spec, JobRunner(job_conn, deferred=spec.clock == "realtime"))
+        cell = Cell(job_scene(spec.scene), spec, JobRunner(job_conn))
     except BaseException:
         conn.send(("crashed", traceback.format_exc()))
         raise

@@ -35,8 +35,10 @@ next job of that kind whole.
 from __future__ import annotations
 
 import logging
+import os
 import pickle
 import queue
+import socket
 import threading
 from collections.abc import Callable, Iterable
 from concurrent.futures import ThreadPoolExecutor
@@ -134,20 +136,19 @@ class _Pending:
 class JobRunner:
     """Runs jobs for one cell: synchronously (``conn is None``) or through a worker process."""
 
-    def __init__(self, conn: Connection | None = None, *, deferred: bool = False) -> None:
+    def __init__(self, conn: Connection | None = None) -> None:
         self._conn = conn
-        #: realtime: the tick only queues a job (:meth:`submit`) and takes results off a queue
-        #: (:meth:`poll`); the cell's sender thread pickles and writes a job after the tick
-        #: (:meth:`take_outgoing`, :meth:`send_outgoing`), and a receiver thread reads the
-        #: worker's pipe and unpickles the results (:meth:`start_receiver`). On this 2-core VM a
+        #: with a worker (realtime): the tick only queues a job (:meth:`submit`) and takes results
+        #: off a queue (:meth:`poll`); the cell's sender thread pickles and writes a job after the
+        #: tick (:meth:`take_outgoing`, :meth:`send_outgoing`), and a receiver thread, started
+        #: here, reads the worker's pipe and unpickles the results. On this 2-core VM a
         #: write that wakes the worker costs the writer 80-250 µs, pickling the camera job 30 µs
         #: warm and up to 200 µs in a tick that runs it cold once every 33, and a ``poll`` of the
         #: pipe 7-25 µs a tick: all were on the tick. A job's arguments are not changed after
         #: :meth:`submit` (they are pickled later).
-        self.deferred = deferred and conn is not None
         self._outgoing: list[tuple[Any, ...]] = []
         self._send_failed = False
-        self._received: queue.SimpleQueue[tuple[str, bool, Any, int, Any] | None] | None = None
+        self._received: queue.SimpleQueue[tuple[str, bool, Any, int, Any] | None] = queue.SimpleQueue()
         self._sent: dict[str, tuple[Any, ...]] = {}  # the last args sent, by kind (module docstring)
         #: by kind: (its number, the last result received, :func:`_value_fields` of it)
         self._last_result: dict[str, tuple[int, Any, dict[int, str]]] = {}
@@ -159,6 +160,8 @@ class JobRunner:
         #: called with (kind, result, its pickle or None) just before each result is applied (the
         #: cell records it: a result that came from the worker is recorded as the bytes it came in)
         self.on_applied: Callable[[str, Any, bytes | None], None] | None = None
+        if conn is not None:
+            threading.Thread(target=self._receive, args=(conn,), name="jobs-in", daemon=True).start()
 
     @property
     def synchronous(self) -> bool:
@@ -190,16 +193,9 @@ class JobRunner:
         if job.kind in self._pending or self.worker_lost:
             self.skipped += 1
             return False
-        msg = (job.kind, job.fn, self._compact(job.kind, job.args), job.progress)
+        # pickled and written by the sender thread, after the tick (send_outgoing)
+        self._outgoing.append((job.kind, job.fn, self._compact(job.kind, job.args), job.progress))
         self._sent[job.kind] = job.args
-        if self.deferred:  # pickled and written by the sender thread, after the tick
-            self._outgoing.append(msg)
-        else:
-            try:
-                self._conn.send(msg)
-            except (OSError, ValueError):
-                self._lose_worker()
-                return False
         self._pending[job.kind] = _Pending(on_result, on_progress)
         self.submitted += 1
         return True
@@ -221,7 +217,7 @@ class JobRunner:
         return tuple(out)
 
     def take_outgoing(self) -> list[tuple[Any, ...]]:
-        """The jobs submitted since the last call, for :meth:`send_outgoing` (deferred)."""
+        """The jobs submitted since the last call, for :meth:`send_outgoing`."""
         out, self._outgoing = self._outgoing, []
         return out
 
@@ -237,32 +233,35 @@ class JobRunner:
                 self._send_failed = True
                 return
 
-    def start_receiver(self) -> None:
-        """Deferred: read the worker's pipe on a helper thread (``server.procs``); :meth:`poll` takes what it read."""
-        if not self.deferred or self._received is not None:
-            return
-        received: queue.SimpleQueue[tuple[str, bool, Any, int, Any] | None] = queue.SimpleQueue()
-        self._received = received
+    def _receive(self, conn: Connection) -> None:
+        """The receiver thread: results off the worker's pipe, unpickled, onto the queue :meth:`poll` reads."""
+        from server.procs import helper_thread_priority
+
+        helper_thread_priority(True)  # a worker: a realtime cell
+        while True:
+            try:
+                kind, is_progress, payload, seq = conn.recv()
+            except (EOFError, OSError):
+                self._received.put(None)  # the worker is gone
+                return
+            # a result is unpickled here, not on the tick (the corrector's, 9 KB, 100 times a
+            # second; the camera's, 30): this thread's class keeps it from being preempted
+            # while it holds the GIL (server.procs)
+            result = None if is_progress else pickle.loads(payload)
+            self._received.put((kind, is_progress, payload, seq, result))
+
+    def close(self) -> None:
+        """Close the worker's pipe, so that the worker ends. The socket is shut down first: the
+        receiver thread blocked reading it holds it open, and the worker would not see the end."""
         conn = self._conn
-        assert conn is not None
-
-        def receive() -> None:
-            from server.procs import helper_thread_priority
-
-            helper_thread_priority(True)  # deferred: a realtime cell
-            while True:
-                try:
-                    kind, is_progress, payload, seq = conn.recv()
-                except (EOFError, OSError):
-                    received.put(None)  # the worker is gone
-                    return
-                # a result is unpickled here, not on the tick (the corrector's, 9 KB, 100 times a
-                # second; the camera's, 30): this thread's class keeps it from being preempted
-                # while it holds the GIL (server.procs)
-                result = None if is_progress else pickle.loads(payload)
-                received.put((kind, is_progress, payload, seq, result))
-
-        threading.Thread(target=receive, name="jobs-in", daemon=True).start()
+        if conn is None:
+            return
+        try:
+            with socket.socket(fileno=os.dup(conn.fileno())) as sock:
+                sock.shutdown(socket.SHUT_RDWR)
+        except OSError:
+            pass  # closed already
+        conn.close()
 
     def _lose_worker(self) -> None:
         if not self.worker_lost:
@@ -282,23 +281,13 @@ class JobRunner:
             return
         received = self._received
         while True:
-            if received is not None:
-                if received.empty():
-                    return
-                item = received.get_nowait()
-                if item is None:
-                    self._lose_worker()
-                    return
-                kind, is_progress, payload, seq, result = item
-            else:
-                try:
-                    if not conn.poll():
-                        return
-                    kind, is_progress, payload, seq = conn.recv()
-                except (EOFError, OSError):
-                    self._lose_worker()
-                    return
-                result = None if is_progress else pickle.loads(payload)  # a result comes pickled
+            if received.empty():
+                return
+            item = received.get_nowait()
+            if item is None:
+                self._lose_worker()
+                return
+            kind, is_progress, payload, seq, result = item
             p = self._pending.get(kind)
             if p is None:
                 continue
@@ -308,13 +297,12 @@ class JobRunner:
                 continue
             del self._pending[kind]
             self.applied += 1
-            data = payload  # its pickle (worker_main), recorded as it came
             self._last_result[kind] = (seq, result, _value_fields(result))
             if isinstance(result, JobFailed) and result.message == _MEMO_MISS:
                 self._sent.pop(kind, None)  # the next job of this kind goes whole
                 self._last_result.pop(kind, None)
             if self.on_applied is not None:
-                self.on_applied(kind, result, data)
+                self.on_applied(kind, result, payload)  # (its pickle from worker_main, recorded as it came)
             p.on_result(result)
 
     def in_flight(self) -> dict[str, Any]:

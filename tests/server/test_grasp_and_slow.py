@@ -7,7 +7,6 @@ import os
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
-from multiprocessing.connection import Connection
 from pathlib import Path
 from typing import Any, ClassVar, NamedTuple
 
@@ -111,27 +110,29 @@ def test_slow_work_is_synchronous_at_fixed_ticks_outside_realtime(
 
 
 @contextlib.contextmanager
-def _worker() -> Iterator[tuple[Connection, Any]]:
-    """A job worker process (server.jobs.worker_main) and the cell's end of its pipe."""
+def _worker() -> Iterator[tuple[JobRunner, Any]]:
+    """A job worker process (server.jobs.worker_main) and a runner on the cell's end of its pipe
+    (closed at the end: the worker then ends)."""
     ctx = procs.context()
     a, b = ctx.Pipe(duplex=True)
     worker = ctx.Process(target=worker_main, args=(b,), daemon=True)
     worker.start()
     b.close()
+    runner = JobRunner(a)
     try:
-        yield a, worker
+        yield runner, worker
     finally:
-        a.close()
+        runner.close()
         worker.join(10.0)
 
 
 def test_realtime_jobs_run_in_a_worker_process_one_per_kind() -> None:
-    with _worker() as (a, worker):
-        runner = JobRunner(a)
+    with _worker() as (runner, worker):
         got: list[Any] = []
         assert runner.submit(Job("slow", _slow_job, (0.3,)), got.append)
         assert not runner.submit(Job("slow", _slow_job, (0.0,)), got.append)  # one in flight per kind
         assert runner.submit(Job("other", _count_job, (1.0,)), got.append)  # another kind runs beside it
+        runner.send_outgoing(runner.take_outgoing())  # (the realtime cell's sender thread does this)
         deadline = time.monotonic() + 30.0
         while len(got) < 2 and time.monotonic() < deadline:
             runner.poll()
@@ -193,16 +194,13 @@ def _wait_for(runner: JobRunner, got: list[Any], n: int) -> None:
     assert len(got) >= n
 
 
-@pytest.mark.parametrize("deferred", [False, True])
-def test_a_worker_job_refers_to_what_the_worker_holds_and_gets_the_same_results(deferred: bool) -> None:
+def test_a_worker_job_refers_to_what_the_worker_holds_and_gets_the_same_results() -> None:
     """Unchanged frozen inputs and the last result (a warm start) go as references (server.jobs):
     the jobs are smaller, the results those of a synchronous runner; a reference the worker cannot
     resolve fails one job, and the next one goes whole."""
     import pickle
 
-    with _worker() as (a, _):
-        runner = JobRunner(a, deferred=deferred)
-        runner.start_receiver()
+    with _worker() as (runner, _):
         sync = JobRunner()
         params = _Params(2.0)
         got: list[Any] = []
@@ -215,28 +213,22 @@ def test_a_worker_job_refers_to_what_the_worker_holds_and_gets_the_same_results(
             job = Job("acc", _accumulate_job, (params, warm, float(i)))
             assert runner.submit(job, got.append)
             sync.submit(Job("acc", _accumulate_job, (params, want[-1] if want else None, float(i))), want.append)
-            if deferred:
-                out = runner.take_outgoing()
-                sizes.append(len(pickle.dumps(out[0])))
-                runner.send_outgoing(out)
-            else:
-                sizes.append(len(pickle.dumps(runner._compact("acc", job.args))))
+            out = runner.take_outgoing()
+            sizes.append(len(pickle.dumps(out[0])))
+            runner.send_outgoing(out)
             _wait_for(runner, got, i + 1)
         assert got == want
         assert got[-1] == (6, 2.0 * (0 + 1 + 2) + 3.0 * (3 + 4 + 5))
-        if deferred:
-            whole, refs = [sizes[0], sizes[3]], [sizes[1], sizes[2], sizes[4], sizes[5]]
-            assert max(refs) * 10 < min(whole), sizes  # the 2,000-number params went once each
+        whole, refs = [sizes[0], sizes[3]], [sizes[1], sizes[2], sizes[4], sizes[5]]
+        assert max(refs) * 10 < min(whole), sizes  # the 2,000-number params went once each
         # a warm start the worker no longer holds: one JobFailed, then whole again
         runner._last_result["acc"] = (10_000, got[-1], {})
         assert runner.submit(Job("acc", _accumulate_job, (params, got[-1], 1.0)), got.append)
-        if deferred:
-            runner.send_outgoing(runner.take_outgoing())
+        runner.send_outgoing(runner.take_outgoing())
         _wait_for(runner, got, 7)
         assert isinstance(got[-1], JobFailed)
         assert runner.submit(Job("acc", _accumulate_job, (params, got[-2], 1.0)), got.append)
-        if deferred:
-            runner.send_outgoing(runner.take_outgoing())
+        runner.send_outgoing(runner.take_outgoing())
         _wait_for(runner, got, 8)
         assert got[-1] == (7, got[-3][1] + 3.0)
 
@@ -254,9 +246,7 @@ def test_a_field_of_the_last_result_goes_as_a_reference() -> None:
     """The camera arm's pattern: a job takes a field of the last result (the tracker's state)."""
     import pickle
 
-    with _worker() as (a, _):
-        runner = JobRunner(a, deferred=True)
-        runner.start_receiver()
+    with _worker() as (runner, _):
         got: list[Any] = []
         trail: tuple[float, ...] = tuple(float(i) for i in range(3000))
         sizes = []
